@@ -1,0 +1,47 @@
+# omnibench: two commands do all set-up on a fresh Debian 12 / Python 3.11 machine.
+#   make demo   render the demo dataset, train tiny FastViDAR, evaluate, print the leaderboard
+#   make test   run the test suite
+# Both create/reuse .venv and install only what is missing (idempotent).
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+STAMP  := $(VENV)/.omnibench-installed
+PYTEST_ARGS ?=
+
+.PHONY: demo test setup system-deps clean-venv
+
+demo: setup
+	$(VENV)/bin/omnibench demo
+
+test: setup
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+setup: system-deps $(STAMP)
+
+# Debian packages: libLLVM >= 17 for Mitsuba's CPU backend (a new machine has 14/15, with which
+# Dr.Jit aborts the process; research/generators.md §1.2); OSMesa/EGL for the pyrender backend.
+system-deps:
+	@if ! ls /usr/lib/x86_64-linux-gnu/libLLVM*.so.19* /usr/lib/aarch64-linux-gnu/libLLVM*.so.19* >/dev/null 2>&1 \
+	   || ! ls /usr/lib/*-linux-gnu/libOSMesa.so.8* >/dev/null 2>&1; then \
+	  echo "installing Debian packages libllvm19 libosmesa6 libegl1 libgl1-mesa-dri"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq \
+	    libllvm19 libosmesa6 libegl1 libgl1-mesa-dri >/dev/null; \
+	fi
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+
+# Re-install when the package metadata changes.
+$(STAMP): pyproject.toml | $(VENV)/bin/python
+	@$(PY) -c "import torch" 2>/dev/null || $(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[dev]'
+	# pyrender 0.1.45 pins PyOpenGL==3.1.0 (no OSMesa); its other needs come with the [pyrender] extra.
+	$(PIP) install -q --no-deps pyrender==0.1.45
+	@touch $(STAMP)
+
+clean-venv:
+	rm -rf $(VENV)

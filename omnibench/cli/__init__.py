@@ -1,0 +1,60 @@
+"""The ``omnibench`` command: one argparse app; every sub-command lives in its own module here.
+
+A command module defines ``register(subparsers)`` which adds its parser and sets ``func`` to a
+function ``(args) -> int`` (the exit code). Modules import heavy libraries (torch, mitsuba) inside
+their functions so ``omnibench --help`` stays fast. Library code raises
+:class:`omnibench.errors.OmnibenchError`; this front end prints it as one clear line and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+
+import omnibench
+from omnibench.errors import OmnibenchError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="omnibench",
+        description="Omnidirectional multi-fisheye depth: render RGB-D datasets, train and evaluate "
+                    "FastViDAR and baselines, time and export models.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'omnibench COMMAND --help' for a command's options.",
+    )
+    parser.add_argument("--version", action="version", version=f"omnibench {omnibench.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    modules = []
+    for info in pkgutil.iter_modules(__path__):
+        if info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"{__name__}.{info.name}")
+        if hasattr(mod, "register"):
+            modules.append(mod)
+    for mod in sorted(modules, key=lambda m: (getattr(m, "ORDER", 100), m.__name__)):
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        return int(args.func(args) or 0)
+    except OmnibenchError as e:
+        print(f"omnibench {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"omnibench {args.command}: interrupted; finished work is kept, re-run to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Geometry core: ERP projection, poses, camera models, resampling between projections."""

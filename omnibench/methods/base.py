@@ -1,0 +1,73 @@
+"""Method adapter contract (robustmvd-style: input adapter -> forward -> output adapter).
+
+A method turns one group into per-view ERP range depth. Frames and units (DESIGN §3, §7):
+
+* Inputs: ``rgb`` [S, H, W, 3] uint8 ERP images already FOV-masked (0 outside each camera's FOV),
+  ``fov_mask`` [S, H, W] bool, ``fov_deg`` per view, ``T_ref_cam`` [S, 4, 4] float64 known rig poses
+  with view 0 as the reference frame (metres, OpenCV camera frames).
+* Outputs: ``depth`` [S, H, W] float32 range in metres in each view's *own* camera frame on its ERP
+  grid, 0 = not predicted; optional ``confidence`` [S, H, W]; optional ``fused_depth`` [H, W] range in
+  view 0's frame (methods that natively predict in view 0's frame, e.g. OmniStereo, fill only this).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class GroupInput:
+    """What a method may see of a group (never the ground truth, never RGB outside the FOV)."""
+
+    group_id: str
+    scene_id: str
+    rgb: np.ndarray
+    fov_mask: np.ndarray
+    fov_deg: list[float]
+    T_ref_cam: np.ndarray
+
+    @property
+    def num_views(self) -> int:
+        return int(self.rgb.shape[0])
+
+    @property
+    def height(self) -> int:
+        return int(self.rgb.shape[1])
+
+    @property
+    def width(self) -> int:
+        return int(self.rgb.shape[2])
+
+
+@dataclass
+class MethodOutput:
+    """Per-view range depth (view frames) and/or fused range depth (view 0's frame); 0 = not predicted."""
+
+    depth: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    fused_depth: np.ndarray | None = None
+    fused_confidence: np.ndarray | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Method(ABC):
+    """Base class of every registered method. Subclasses set ``name`` and implement ``predict``."""
+
+    name: str = ""
+    #: True when ``predict`` returns only ``fused_depth`` (no per-view depth).
+    fused_only: bool = False
+
+    @abstractmethod
+    def predict(self, group: GroupInput) -> MethodOutput:
+        """Predict depth for one group (see the module docstring for frames and units)."""
+
+    def describe(self) -> dict[str, Any]:
+        """Fields recorded in every result row: ``variant``, ``checkpoint_sha256``, ``notes``."""
+        return {"variant": "", "checkpoint_sha256": "", "notes": ""}
+
+    def close(self) -> None:
+        """Release resources (GPU memory, subprocesses)."""

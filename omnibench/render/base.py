@@ -1,0 +1,52 @@
+"""Renderer protocol: ERP RGB + range depth of S camera centres in one scene.
+
+Frames: poses are ``T_world_cam`` (4x4 float64, camera frame OpenCV, world Z-up, metres); each
+view's ERP rays are ``omnibench.geometry.erp.ray_grid`` rotated into the world by R_world_cam.
+Outputs are whole-sphere (DESIGN §3): the FOV only matters for the network input mask.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from omnibench.scenes.base import Scene
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Render settings stored verbatim in the manifest.
+
+    height: ERP height in pixels (width = 2 * height).
+    max_range: range cap in metres; farther hits are invalid (depth 0).
+    depth_noise: relative std of optional multiplicative Gaussian range noise (0 = exact).
+    """
+
+    height: int = 320
+    max_range: float = 100.0
+    depth_noise: float = 0.0
+
+
+@dataclass
+class RenderedView:
+    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    valid: np.ndarray
+
+
+class Renderer(Protocol):
+    """A backend that has loaded one scene and renders any number of groups in it."""
+
+    name: str
+
+    def render(self, T_world_cam: Sequence[np.ndarray], config: RenderConfig,
+               seed: int = 0) -> list[RenderedView]:
+        """Render one ERP view per pose; ``seed`` drives the optional depth noise only."""
+        ...
+
+    def close(self) -> None:
+        ...
