@@ -23,8 +23,8 @@ setup: system-deps $(STAMP)
 # Debian packages: libLLVM >= 17 for Mitsuba's CPU backend (a new machine has 14/15, with which
 # Dr.Jit aborts the process; research/generators.md §1.2); OSMesa/EGL for the pyrender backend.
 system-deps:
-	@if ! ls /usr/lib/x86_64-linux-gnu/libLLVM*.so.19* /usr/lib/aarch64-linux-gnu/libLLVM*.so.19* >/dev/null 2>&1 \
-	   || ! ls /usr/lib/*-linux-gnu/libOSMesa.so.8* >/dev/null 2>&1; then \
+	@if ! /sbin/ldconfig -p | grep -q 'libLLVM[.-]so\.19\|libLLVM-19' \
+	   || ! /sbin/ldconfig -p | grep -q 'libOSMesa\.so\.8'; then \
 	  echo "installing Debian packages libllvm19 libosmesa6 libegl1 libgl1-mesa-dri"; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq \
