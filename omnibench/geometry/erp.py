@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from omnibench.errors import InputError
+
 
 def _xp(a: Any):
     """Return the array namespace (numpy or torch) of ``a``."""
@@ -31,16 +33,16 @@ def _xp(a: Any):
 
 
 def erp_width(height: int) -> int:
-    """ERP width for a given height (W = 2H)."""
+    """ERP width for a given height (W = 2H). Raises InputError (a ValueError) for a bad height."""
     if int(height) != height or height <= 0:
-        raise ValueError(f"ERP height must be a positive integer, got {height!r}")
+        raise InputError(f"ERP height must be a positive integer, got {height!r}")
     return 2 * int(height)
 
 
 def _check_hw(height: int, width: int | None) -> tuple[int, int]:
     width = erp_width(height) if width is None else int(width)
     if width != 2 * height:
-        raise ValueError(f"ERP images are W = 2H; got H={height}, W={width}")
+        raise InputError(f"ERP images are W = 2H; got H={height}, W={width}")
     return int(height), width
 
 
@@ -112,21 +114,22 @@ def ray_to_pixel_index(d, height: int, width: int | None = None):
     return u, v
 
 
-@functools.lru_cache(maxsize=32)
-def _ray_grid_cached(height: int, width: int) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def _ray_grid_cached(height: int, width: int, dtype_name: str) -> np.ndarray:
+    # computed in float64 and cast once, so float64 callers get exact rays (not float32 rounded)
     u = np.arange(width, dtype=np.float64) + 0.5
     v = np.arange(height, dtype=np.float64) + 0.5
     uu, vv = np.meshgrid(u, v)
-    grid = pixel_to_ray(uu, vv, height, width).astype(np.float32)
+    grid = pixel_to_ray(uu, vv, height, width).astype(dtype_name)
     grid.setflags(write=False)
     return grid
 
 
 def ray_grid(height: int, width: int | None = None, dtype=np.float32) -> np.ndarray:
-    """Unit ray through every pixel centre, shape [H, W, 3], camera frame. Read-only, cached."""
+    """Unit ray through every pixel centre (u + 0.5, v + 0.5), shape [H, W, 3], camera frame
+    (OpenCV axes). Read-only and cached; computed in float64, then cast to ``dtype``."""
     height, width = _check_hw(height, width)
-    grid = _ray_grid_cached(height, width)
-    return grid if dtype == np.float32 else grid.astype(dtype)
+    return _ray_grid_cached(height, width, np.dtype(dtype).name)
 
 
 def ray_grid_torch(height: int, width: int | None = None, device=None, dtype=None):
@@ -175,7 +178,7 @@ def fov_mask(height: int, fov_deg: float, width: int | None = None) -> np.ndarra
     sees the whole sphere.
     """
     if not (0 < fov_deg):
-        raise ValueError(f"fov_deg must be positive, got {fov_deg}")
+        raise InputError(f"fov_deg must be positive, got {fov_deg}")
     if fov_deg >= 360.0:
         height, width = _check_hw(height, width)
         return np.ones((height, width), dtype=bool)

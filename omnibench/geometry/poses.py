@@ -12,6 +12,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from omnibench.errors import InputError
+
 #: R_world_cam of an upright camera with yaw = pitch = roll = 0: it looks along world +X, its +y
 #: (down) is world -Z and its +x (right) is world -Y. Columns are the camera axes in world coordinates.
 R_WORLD_CAM_LEVEL = np.array(
@@ -72,7 +74,7 @@ def to_flat16(T: np.ndarray) -> list[float]:
     """4x4 -> 16 floats, row-major (the Parquet column layout, DESIGN §4)."""
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
-        raise ValueError(f"expected a 4x4 transform, got shape {T.shape}")
+        raise InputError(f"expected a 4x4 transform, got shape {T.shape}")
     return [float(x) for x in T.reshape(16)]
 
 
@@ -80,7 +82,7 @@ def from_flat16(values: Iterable[float]) -> np.ndarray:
     """16 floats, row-major -> 4x4 float64 (a multiple of 16 gives a stack [S, 4, 4])."""
     a = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64)
     if a.size % 16 or a.size == 0:
-        raise ValueError(f"pose data must hold a multiple of 16 floats, got {a.size}")
+        raise InputError(f"pose data must hold a multiple of 16 floats, got {a.size}")
     return a.reshape(4, 4) if a.size == 16 else a.reshape(-1, 4, 4)
 
 

@@ -1,0 +1,119 @@
+"""``omnibench convert``: calibrated fisheye/pinhole photos -> ERP images (and validity masks)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 60
+
+_DESCRIPTION = """\
+Convert real camera photos to equirectangular (ERP) images using a Kalibr camchain calibration.
+Each output is H x 2H in the camera's own frame (centre column = optical axis, top row = up),
+unless --frame cam0 rotates every camera into cam0's orientation. An ERP pixel is valid when its
+ray projects validly under the camera model and lands inside the photo; invalid pixels are black.
+
+One photo:   omnibench convert --calib camchain.yaml --image cam0.png --height 512 --out cam0_erp.png
+A whole rig: omnibench convert --calib camchain.yaml --image a.png --cam cam0 --image b.png --cam cam1 \\
+                 --height 512 --out erp/ --mask-out erp/
+  (with several photos --out/--mask-out are folders, giving <cam>_erp.png / <cam>_mask.png, or
+   templates containing {cam}, e.g. --out 'out/{cam}.png')
+"""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "convert", help="convert calibrated fisheye photos (Kalibr camchain) to ERP images",
+        description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--calib", required=True, metavar="CAMCHAIN.yaml", help="Kalibr camchain YAML")
+    p.add_argument("--image", required=True, action="append", metavar="IMG",
+                   help="input photo (repeat for several cameras)")
+    p.add_argument("--cam", action="append", metavar="NAME",
+                   help="camchain camera of the matching --image (repeat in the same order); "
+                        "default cam0, cam1, ... in order")
+    p.add_argument("--height", required=True, type=int, metavar="H", help="ERP height in pixels (width = 2H)")
+    p.add_argument("--out", required=True, metavar="ERP.png",
+                   help="output ERP PNG (several photos: a folder or a template with {cam})")
+    p.add_argument("--mask-out", metavar="MASK.png",
+                   help="also write the validity mask, 255 = valid, 0 = invalid (several photos: folder or {cam} template)")
+    p.add_argument("--frame", choices=("cam", "cam0"), default="cam",
+                   help="ERP orientation: each camera's own frame (default) or cam0's (rig) orientation")
+    p.add_argument("--interp", choices=("bilinear", "nearest"), default="bilinear",
+                   help="sampling (bilinear for photos, nearest for label/depth images)")
+    p.set_defaults(func=run)
+
+
+def _output_path(template: str, cam: str, suffix: str, multi: bool) -> Path:
+    if "{cam}" in template:
+        return Path(template.replace("{cam}", cam))
+    p = Path(template)
+    if multi or p.is_dir() or template.endswith(("/", "\\")):
+        return p / f"{cam}_{suffix}.png"
+    return p
+
+
+def run(args) -> int:
+    import cv2
+    from tqdm import tqdm
+
+    from omnibench.errors import InputError
+    from omnibench.geometry.kalibr import load_camchain
+    from omnibench.geometry.resample import camera_to_erp
+
+    if args.height <= 0:
+        raise InputError(f"--height must be a positive integer, got {args.height}")
+    chain = load_camchain(args.calib)
+    images = args.image
+    cams = args.cam or [f"cam{i}" for i in range(len(images))]
+    if len(cams) != len(images):
+        raise InputError(f"got {len(images)} --image but {len(cams)} --cam; give one --cam per --image")
+    if len(set(cams)) != len(cams):
+        raise InputError(f"--cam names repeat: {cams}")
+    multi = len(images) > 1
+    jobs = []
+    for img, cam in zip(images, cams):
+        calib = chain[cam]  # raises InputError naming the file and the known cameras
+        if not Path(img).is_file():
+            raise InputError(f"{img}: image not found")
+        out = _output_path(args.out, cam, "erp", multi)
+        mask = _output_path(args.mask_out, cam, "mask", multi) if args.mask_out else None
+        jobs.append((Path(img), calib, out, mask))
+    outs = [j[2] for j in jobs] + [j[3] for j in jobs if j[3] is not None]
+    if len(set(outs)) != len(outs):
+        raise InputError(f"output paths collide: {[str(o) for o in outs]}; use a folder or a {{cam}} template")
+
+    for img_path, calib, out, mask in tqdm(jobs, desc="convert", unit="image", disable=len(jobs) < 2):
+        image = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise InputError(f"{img_path}: cannot read the image (not a format OpenCV decodes)")
+        model = calib.model
+        h, w = image.shape[:2]
+        note = ""
+        if (w, h) != (model.width, model.height):
+            # a resized photo of the same sensor is fine: rescale the intrinsics; anything else is an error
+            if abs(w / h - model.width / model.height) > 1.0 / min(h, model.height):
+                raise InputError(f"{img_path}: image is {w}x{h} but {args.calib} {calib.name} is calibrated at "
+                                 f"{model.width}x{model.height} (different aspect ratio)")
+            model = model.resized(w, h)
+            note = f" (intrinsics rescaled from {calib.model.width}x{calib.model.height} to {w}x{h})"
+        R_erp_cam = calib.T_cam0_cam[:3, :3] if args.frame == "cam0" else None
+        erp_img, valid = camera_to_erp(image, model, args.height, R_erp_cam=R_erp_cam, mode=args.interp)
+        for path in (out, mask):
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+        _write(cv2, out, erp_img)
+        if mask is not None:
+            _write(cv2, mask, valid.astype("uint8") * 255)
+        print(f"{calib.name}: {img_path} -> {out} ({2 * args.height}x{args.height}, "
+              f"{100.0 * valid.mean():.1f}% valid){note}" + (f", mask {mask}" if mask else ""))
+    return 0
+
+
+def _write(cv2, path: Path, image) -> None:
+    from omnibench.errors import InputError
+
+    # write to a temp file and rename so an interrupted run never leaves a truncated PNG
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    if not cv2.imwrite(str(tmp), image):
+        raise InputError(f"{path}: cannot write the image (unsupported extension or folder not writable)")
+    tmp.replace(path)
