@@ -1,0 +1,264 @@
+"""``lightstereo``: LightStereo-M (Guo et al., ICRA 2025) from a user's OpenStereo checkout.
+
+The paper fine-tuned LightStereo-M on its own training data and "split ERP into stereo pairs and
+convert disparity to depth". Here the pairs are the ring's adjacent pairs, rectified spherically
+(Cassini; ``--rectification pinhole`` for the limited-coverage pinhole variant) by
+:mod:`omnibench.methods.stereo_common`, which also turns disparity into range and merges the pairs
+into each view's ERP. This module is the matcher:
+
+* **input** — rectified uint8 RGB -> float [0, 1] -> ImageNet normalisation (mean 0.485 0.456 0.406,
+  std 0.229 0.224 0.225; OpenStereo's ``NormalizeImage``) -> padded to multiples of 32 (the network
+  needs it) on the **top and right** with edge values, OpenStereo's ``RightTopPad`` convention;
+* **forward** — ``model({'left': L, 'right': R})['disp_pred']`` [B, 1, H, W], pixels;
+* **output** — cropped back to the rectified size (rows from the top pad on, columns up to the
+  width), so the disparity is in the rectified pair's pixels.
+
+Building the model: only ``stereo/modeling/models/lightstereo`` and the handful of modules it imports
+are loaded. ``stereo/modeling/__init__.py`` imports every trainer and raises when FoundationStereo's
+imports fail (OpenStereo v2 with its pinned ``timm==0.4.12``), so the two package ``__init__`` files
+are bypassed by registering the packages by path. The MobileNetV2 backbone asks timm for ImageNet
+weights (``pretrained=True``), a download: construction runs with ``pretrained=False`` and the
+checkpoint then provides every weight (loaded strictly, so nothing is left random).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import re
+import sys
+import types
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from omnibench.errors import DependencyError, InputError
+from omnibench.methods.registry import register_method
+from omnibench.methods.stereo_common import (StereoConfig, StereoMethod, StereoPairInput, check_weights,
+                                             checkout_path, prepend_sys_path, torch_device)
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+PAD_MULTIPLE = 32
+OPENSTEREO_URL = "https://github.com/XiandaGuo/OpenStereo (branch v2)"
+LIGHTSTEREO_FILE = "stereo/modeling/models/lightstereo/lightstereo.py"
+DEFAULT_CONFIG = "cfgs/lightstereo/lightstereo_m_sceneflow.yaml"
+#: File names of the public LightStereo checkpoints (OpenStereo model zoo, see baselines/README.md).
+PUBLIC_CHECKPOINTS = re.compile(r"^LightStereo-[SMLX]+-(SceneFlow|KITTI)", re.IGNORECASE)
+
+
+def pad_right_top(x, multiple: int = PAD_MULTIPLE):
+    """Pad a [B, C, H, W] tensor on the top and right with edge values to multiples of ``multiple``.
+    Returns (padded, pad_top, pad_right)."""
+    import torch.nn.functional as F
+
+    h, w = x.shape[-2:]
+    pt = (-h) % multiple
+    pr = (-w) % multiple
+    if pt or pr:
+        x = F.pad(x, (0, pr, pt, 0), mode="replicate")
+    return x, pt, pr
+
+
+class LightStereoMatcher:
+    """Stereo matcher around a LightStereo-like network (see the module docstring).
+
+    ``network(data: dict) -> dict`` takes ``{'left', 'right'}`` tensors [1, 3, Hp, Wp] (normalised,
+    padded) and returns ``{'disp_pred': [1, 1, Hp, Wp]}``; the real model or an oracle.
+    """
+
+    def __init__(self, network: Callable[[dict], dict], device: str = "cpu"):
+        self.network = network
+        self.device = device
+
+    def to_tensor(self, img: np.ndarray):
+        import torch
+
+        x = (img.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].to(self.device)
+
+    def __call__(self, inp: StereoPairInput) -> np.ndarray:
+        import torch
+
+        h, w = inp.left.shape[:2]
+        left, pt, _ = pad_right_top(self.to_tensor(inp.left))
+        right, _, _ = pad_right_top(self.to_tensor(inp.right))
+        with torch.no_grad():
+            out = self.network({"left": left, "right": right})
+        disp = out["disp_pred"]
+        if tuple(disp.shape[-2:]) != tuple(left.shape[-2:]):
+            raise InputError(f"lightstereo: disp_pred has shape {tuple(disp.shape)} for input {tuple(left.shape)}")
+        disp = disp.reshape(disp.shape[-2:])[pt:pt + h, :w]
+        return disp.detach().float().cpu().numpy()
+
+
+# =============================================================================== model construction
+
+
+class _Cfg(dict):
+    """The attribute-style config the LightStereo constructor reads (``cfgs.MAX_DISP``, ``cfgs.get``)."""
+
+    def __getattr__(self, k):
+        try:
+            return self[k]
+        except KeyError:
+            raise AttributeError(k) from None
+
+
+def _register_package(name: str, path: Path) -> None:
+    """Put a package in sys.modules by path, without running its ``__init__``."""
+    mod = sys.modules.get(name)
+    if mod is not None:
+        paths = [str(Path(p).resolve()) for p in getattr(mod, "__path__", [])]
+        if str(path.resolve()) not in paths:
+            raise DependencyError(f"lightstereo: a different '{name}' package is already imported "
+                                  f"({paths}); run with only one OpenStereo checkout")
+        return
+    mod = types.ModuleType(name)
+    mod.__path__ = [str(path)]
+    mod.__file__ = None
+    sys.modules[name] = mod
+    parent, _, child = name.rpartition(".")
+    if parent:
+        setattr(sys.modules[parent], child, mod)
+
+
+@contextlib.contextmanager
+def _timm_without_downloads():
+    """timm.create_model with pretrained=False (the checkpoint supplies the backbone weights)."""
+    import timm
+
+    original = timm.create_model
+
+    def create_model(*args, **kwargs):
+        kwargs["pretrained"] = False
+        return original(*args, **kwargs)
+
+    timm.create_model = create_model
+    try:
+        yield
+    finally:
+        timm.create_model = original
+
+
+def import_lightstereo(repo: Path):
+    """The ``LightStereo`` class from an OpenStereo checkout, bypassing the failing package inits."""
+    try:
+        import timm  # noqa: F401
+    except ImportError:
+        raise DependencyError("lightstereo needs the 'timm' package (OpenStereo's backbone): "
+                              "pip install timm; see baselines/README.md") from None
+    prepend_sys_path(repo)
+    _register_package("stereo", repo / "stereo")
+    _register_package("stereo.modeling", repo / "stereo" / "modeling")
+    try:
+        module = importlib.import_module("stereo.modeling.models.lightstereo.lightstereo")
+    except ImportError as e:
+        raise DependencyError(f"lightstereo: importing LightStereo from {repo} failed: {e}") from None
+    return module.LightStereo
+
+
+def lightstereo_config(repo: Path, config: str | None = None) -> _Cfg:
+    """The MODEL section of a LightStereo yaml (default: LightStereo-M SceneFlow) as the constructor's cfg."""
+    import yaml
+
+    p = Path(config) if config else repo / DEFAULT_CONFIG
+    if not p.is_absolute() and not p.exists():
+        p = repo / p
+    if not p.is_file():
+        raise DependencyError(f"lightstereo: config {p} not found in the OpenStereo checkout")
+    cfg = yaml.safe_load(p.read_text()).get("MODEL")
+    if not isinstance(cfg, dict) or "MAX_DISP" not in cfg:
+        raise InputError(f"lightstereo: {p} has no MODEL section with MAX_DISP")
+    return _Cfg(cfg)
+
+
+def load_state(path: Path) -> dict:
+    """An OpenStereo checkpoint's state dict: key ``model_state`` or ``model`` or a raw state dict;
+    ``module.`` prefixes (DataParallel) stripped."""
+    import torch
+
+    try:
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception:
+        # OpenStereo checkpoints may pickle optimiser/scheduler objects; the user supplied this file
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
+    state = ckpt
+    if isinstance(ckpt, dict):
+        for key in ("model_state", "model", "state_dict"):
+            if key in ckpt and isinstance(ckpt[key], dict):
+                state = ckpt[key]
+                break
+    if not isinstance(state, dict):
+        raise InputError(f"lightstereo: {path} is not a state dict or an OpenStereo checkpoint")
+    return {(k[7:] if k.startswith("module.") else k): v for k, v in state.items()}
+
+
+def build_lightstereo_model(repo: Path, weights: Path | None, config: str | None = None, device: str = "cpu"):
+    """LightStereo from the checkout; ``weights`` None leaves random weights (shape tests, timing)."""
+    LightStereo = import_lightstereo(repo)
+    cfg = lightstereo_config(repo, config)
+    with _timm_without_downloads():
+        model = LightStereo(cfg)
+    if weights is not None:
+        state = load_state(weights)
+        result = model.load_state_dict(state, strict=False)
+        if result.missing_keys:
+            raise InputError(f"lightstereo: {weights} does not fit {cfg.get('BACKBONE', 'MobileNetv2')} LightStereo "
+                             f"(MAX_DISP {cfg.MAX_DISP}, blocks {cfg.AGGREGATION_BLOCKS}): "
+                             f"{len(result.missing_keys)} missing keys, e.g. {result.missing_keys[:3]}; "
+                             f"pass the matching --lightstereo-config")
+    return model.eval().to(device), cfg
+
+
+def _truthy(v) -> bool | None:
+    if v is None:
+        return None
+    if isinstance(v, bool):
+        return v
+    return str(v).strip().lower() in ("1", "true", "yes", "y", "on")
+
+
+@register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs")
+def build_lightstereo(**options) -> StereoMethod:
+    """Options: ``repo`` (OpenStereo v2 checkout, or $OMNIBENCH_OPENSTEREO_REPO), ``weights``
+    (checkpoint), ``device``, ``lightstereo_config`` (yaml, default LightStereo-M SceneFlow),
+    ``finetuned`` (say whether the weights are a fine-tune; inferred from the file name otherwise),
+    ``rectification`` (spherical|pinhole), ``oversample`` (1), ``min_range`` (0.3)."""
+    problems = []
+    repo = weights = None
+    try:
+        repo = checkout_path(options.get("repo"), "lightstereo", "OMNIBENCH_OPENSTEREO_REPO", LIGHTSTEREO_FILE,
+                             OPENSTEREO_URL)
+    except DependencyError as e:
+        problems.append(str(e))
+    try:
+        weights = check_weights(options.get("weights"), "lightstereo", suffixes=(".ckpt", ".pth", ".pt", ".tar"))
+    except DependencyError as e:
+        problems.append(str(e))
+    if problems:
+        raise DependencyError(" | ".join(problems))
+    device = torch_device(options.get("device"), "lightstereo")
+    wfile = weights.files[0] if weights.path.is_dir() else weights.path
+    model, cfg = build_lightstereo_model(repo, wfile, options.get("lightstereo_config"), device)
+    finetuned = _truthy(options.get("finetuned"))
+    if finetuned is None:
+        finetuned = not PUBLIC_CHECKPOINTS.match(wfile.name)
+    backbone = cfg.get("BACKBONE", "MobileNetv2")
+    variant = "LightStereo-M" if list(cfg.AGGREGATION_BLOCKS) == [4, 8, 16] and backbone == "MobileNetv2" \
+        else f"LightStereo ({backbone}, blocks {list(cfg.AGGREGATION_BLOCKS)})"
+    variant += " fine-tuned" if finetuned else " public"
+    desc: dict[str, Any] = {
+        "variant": variant, "checkpoint_sha256": weights.sha256,
+        "notes": f"{'fine-tuned checkpoint' if finetuned else 'public checkpoint'} {wfile.name}; {weights.note()}; "
+                 f"ImageNet normalisation, right/top pad to x32 and crop back",
+    }
+    config = StereoConfig(projection=options.get("rectification") or "spherical",
+                          oversample=float(options.get("oversample") or 1.0),
+                          min_range=float(options.get("min_range") or 0.3))
+    return StereoMethod(LightStereoMatcher(model, device), config, name="lightstereo", description=desc)
+
+
+__all__ = ["LightStereoMatcher", "pad_right_top", "build_lightstereo", "build_lightstereo_model",
+           "import_lightstereo", "load_state", "IMAGENET_MEAN", "IMAGENET_STD"]

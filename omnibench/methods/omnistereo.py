@@ -1,0 +1,279 @@
+"""``omnistereo``: OmniStereo (Deng et al., CVPR 2025) from a user's checkout and its committed checkpoint.
+
+OmniStereo takes four fisheye images, four OCamCalib camera files and a rig pose file, and predicts a
+360° ERP depth map (320 x 640) centred on its rig origin. Its limits are its code's: **exactly four
+cameras** (``view(4, ...)`` throughout) and **a CUDA GPU** (``.cuda()`` in its constructor and a
+compiled CUDA splatting extension). Three stages:
+
+1. **input adapter** :meth:`OmniStereoMethod.prepare` — per view, an equidistant fisheye of the view's
+   FOV (``fisheye_size`` pixels square, our choice; the image circle fills the image) is rendered from
+   the view's ERP (:func:`omnibench.geometry.resample.erp_to_camera`, the fisheye shares the view's frame),
+   an OCamCalib model is fitted to that fisheye (:func:`omnibench.geometry.ocam.fit_ocam`, sub-0.05 px),
+   and the rig poses are written in OmniStereo's units: per camera one line ``rx ry rz tx ty tz`` —
+   the rotation vector (radians) of R_rig_cam and the camera centre in the rig frame in **centimetres**
+   (its ``utils/load_ocam.py`` divides by 100; its ``calibration.py`` example is a +-60 cm square).
+   Its pose convention is camera -> rig (``points_rig = R @ points_cam + t``, read from its
+   ``models/omnistereo.py``). Our rig frame: view 0's orientation, origin at the centroid of the four
+   camera centres (OmniStereo's training rigs are centred on their origin; its spherical sweep is
+   centred there).
+2. **forward** — the network (its own ``load_ocam`` reads our files, ``OmniStereo(ocams, poses,
+   max_disp=128, max_depth=1000)``, ``state_dict`` of the checkpoint into the ``DataParallel`` model,
+   ImageNet-normalised images): ``pred_refine`` [320, 640] metric range from the rig origin.
+3. **output adapter** :meth:`OmniStereoMethod.finish` — OmniStereo's ERP convention
+   (``utils/generate_grid.py``): longitude -pi..pi over columns, latitude -pi/2 (row 0) .. pi/2,
+   pixel centres at +0.5, ray (sin lon cos lat, sin lat, cos lon cos lat) in its (OpenCV, y-down) rig
+   frame. With lat = -phi that is exactly omnibench's ERP ray of the same pixel (DESIGN §3), so each
+   pixel's range becomes a point in the rig frame, is moved into view 0's frame (T_ref_rig: a
+   translation by the rig centroid) and splatted into view 0's ERP at the dataset's height
+   (:func:`omnibench.geometry.splat.splat_to_erp`) -> ``fused_depth``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from omnibench.errors import DependencyError, InputError
+from omnibench.geometry import erp
+from omnibench.geometry.cameras import Equidistant
+from omnibench.geometry.ocam import OCamCalib, fit_ocam
+from omnibench.geometry.poses import invert, matrix_to_rotvec, se3
+from omnibench.geometry.resample import erp_to_camera
+from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.registry import register_method
+from omnibench.methods.stereo_common import check_weights, checkout_path, prepend_sys_path, torch_device
+
+OMNISTEREO_URL = "https://github.com/DengJiaxi1/OmniStereo"
+OMNISTEREO_ERP_HEIGHT = 320
+OMNISTEREO_NUM_CAMERAS = 4
+DEFAULT_CHECKPOINT = "checkpoints/finetune/epoch29.tar"
+CAMERA_NAMES = ("cam1", "cam2", "cam3", "cam4")
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+def omnistereo_erp_rays(height: int = OMNISTEREO_ERP_HEIGHT) -> np.ndarray:
+    """Unit rays [H, 2H, 3] of OmniStereo's ERP pixels in its rig frame. Its grid (lon = -pi + (u+0.5)
+    2pi/W, lat = -pi/2 + (v+0.5) pi/H, ray = (sin lon cos lat, sin lat, cos lon cos lat)) is
+    omnibench's grid with lat = -phi, so the rays are :func:`omnibench.geometry.erp.ray_grid`'s."""
+    return erp.ray_grid(height, dtype=np.float64)
+
+
+def rig_pose_lines(T_rig_cam: np.ndarray) -> str:
+    """OmniStereo's ``poses.txt``: one line per camera, rotation vector of R_rig_cam (radians) then the
+    camera centre in the rig frame in centimetres."""
+    lines = []
+    for T in T_rig_cam:
+        rv = matrix_to_rotvec(T[:3, :3])
+        t_cm = T[:3, 3] * 100.0
+        lines.append(" ".join(f"{x:.9f}" for x in (*rv, *t_cm)))
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class OmniStereoInput:
+    """OmniStereo's inputs built from one group.
+
+    images: four [h, w, 3] uint8 fisheye images (equidistant, ``cameras``), view order.
+    ocams: the four fitted OCamCalib models; ocam_errors_px: their fit errors.
+    T_ref_rig: [4, 4] our rig frame in the reference (view 0) frame; T_rig_cam: [4, 4, 4].
+    poses_txt: the ``poses.txt`` text (rotation vectors, centimetres); fov_deg: FOV given to its loader.
+    """
+
+    images: list[np.ndarray]
+    cameras: list[Equidistant]
+    ocams: list[OCamCalib]
+    ocam_errors_px: list[float]
+    T_ref_rig: np.ndarray
+    T_rig_cam: np.ndarray
+    poses_txt: str
+    fov_deg: int
+
+    def write(self, folder: str | Path) -> Path:
+        """Write ``ocam1..4.txt`` and ``poses.txt`` into ``folder`` (OmniStereo's ``--ocam-path`` layout)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, oc in zip(CAMERA_NAMES, self.ocams):
+            oc.write(folder / f"o{name}.txt")
+        (folder / "poses.txt").write_text(self.poses_txt)
+        return folder
+
+
+class OmniStereoMethod(Method):
+    """OmniStereo (see the module docstring). ``network(OmniStereoInput) -> range [320, 640]`` in its
+    rig frame and ERP convention (metres, 0 = none)."""
+
+    name = "omnistereo"
+    fused_only = True
+
+    def __init__(self, network: Callable[[OmniStereoInput], np.ndarray], fisheye_size: int = 768,
+                 description: dict[str, Any] | None = None):
+        self.network = network
+        self.fisheye_size = int(fisheye_size)
+        self._description = description or {"variant": "OmniStereo", "checkpoint_sha256": "", "notes": ""}
+
+    def describe(self) -> dict[str, Any]:
+        d = dict(self._description)
+        geo = (f"equidistant fisheyes {self.fisheye_size}x{self.fisheye_size} rendered from the ERP views, "
+               f"OCamCalib fitted, rig origin at the camera centroid; pred_refine splatted to view 0's ERP")
+        d["notes"] = "; ".join(x for x in (d.get("notes", ""), geo) if x)
+        return d
+
+    # ------------------------------------------------------------------ input adapter
+    def prepare(self, group: GroupInput) -> OmniStereoInput:
+        S = group.num_views
+        if S != OMNISTEREO_NUM_CAMERAS:
+            raise InputError(f"omnistereo handles exactly {OMNISTEREO_NUM_CAMERAS} cameras (its code is written "
+                             f"for 4), but group {group.group_id} has {S} views")
+        n = self.fisheye_size
+        fov = min(float(f) for f in group.fov_deg)
+        fov_int = int(math.floor(min(fov, 359.0)))
+        images, cams, ocams, errs = [], [], [], []
+        for s in range(S):
+            half = math.radians(min(float(group.fov_deg[s]), 359.0)) / 2
+            f = (n / 2.0 - 1.0) / half  # the FOV edge 1 px inside the image border
+            cam = Equidistant(f, f, (n - 1) / 2.0, (n - 1) / 2.0, n, n)
+            img, ok = erp_to_camera(group.rgb[s], cam)
+            inside, _ = erp_to_camera(group.fov_mask[s], cam, mode="nearest")
+            img = np.where((np.asarray(ok, bool) & np.asarray(inside, bool))[..., None], img, 0).astype(np.uint8)
+            fit = fit_ocam(cam, fov_deg=min(float(group.fov_deg[s]), 359.0))
+            images.append(img)
+            cams.append(cam)
+            ocams.append(fit.model)
+            errs.append(fit.max_reprojection_px)
+        centres = group.T_ref_cam[:, :3, 3]
+        T_ref_rig = se3(np.eye(3), centres.mean(axis=0))
+        T_rig_cam = np.einsum("ij,sjk->sik", invert(T_ref_rig), group.T_ref_cam)
+        return OmniStereoInput(images, cams, ocams, errs, T_ref_rig, T_rig_cam, rig_pose_lines(T_rig_cam), fov_int)
+
+    # ------------------------------------------------------------------ output adapter
+    def finish(self, group: GroupInput, inp: OmniStereoInput, depth_rig: np.ndarray) -> MethodOutput:
+        d = np.asarray(depth_rig, dtype=np.float64)
+        h = d.shape[0]
+        if d.ndim != 2 or d.shape[1] != 2 * h:
+            raise InputError(f"omnistereo: expected an ERP depth [H, 2H], got shape {d.shape}")
+        ok = np.isfinite(d) & (d > 0)
+        P_rig = omnistereo_erp_rays(h)[ok] * d[ok][:, None]
+        P_ref = P_rig @ inp.T_ref_rig[:3, :3].T + inp.T_ref_rig[:3, 3]
+        from omnibench.geometry.splat import splat_to_erp
+
+        H = group.height
+        # an OmniStereo pixel spans H / h of ours: scale the footprint's reference range by that
+        res = splat_to_erp(P_ref, H, footprint="auto", reference_range=d[ok] * (H / h))
+        return MethodOutput(fused_depth=np.asarray(res.range, dtype=np.float32),
+                            info={"frame": "view0", "omnistereo_erp": [h, 2 * h],
+                                  "ocam_fit_px": [float(e) for e in inp.ocam_errors_px]})
+
+    def predict(self, group: GroupInput) -> MethodOutput:
+        inp = self.prepare(group)
+        return self.finish(group, inp, self.network(inp))
+
+
+# =============================================================================== the real network
+
+
+class OmniStereoNetwork:
+    """OmniStereo from its checkout: builds its model for a rig (cached per rig files) and runs it on CUDA."""
+
+    def __init__(self, repo: Path, checkpoint: Path, device: str = "cuda", max_disp: int = 128,
+                 max_depth: float = 1000.0):
+        self.repo, self.checkpoint, self.device = repo, checkpoint, device
+        self.max_disp, self.max_depth = max_disp, max_depth
+        self._models: dict[str, Any] = {}
+        self._state = None
+        self._tmp = tempfile.TemporaryDirectory(prefix="omnibench-omnistereo-")
+
+    def _model_for(self, inp: OmniStereoInput):
+        import torch
+
+        key = hashlib.sha256((inp.poses_txt + "".join(o.to_text() for o in inp.ocams)
+                              + str(inp.fov_deg)).encode()).hexdigest()[:16]
+        if key in self._models:
+            return self._models[key]
+        folder = inp.write(Path(self._tmp.name) / key)
+        load_ocam = importlib.import_module("utils.load_ocam").load_ocam
+        OmniStereo = importlib.import_module("models.omnistereo").OmniStereo
+        ocams, poses = load_ocam(str(folder), list(CAMERA_NAMES), inp.fov_deg)
+        model = torch.nn.DataParallel(OmniStereo(ocams, poses, self.max_disp, self.max_depth))
+        model.cuda()
+        if self._state is None:
+            ckpt = torch.load(str(self.checkpoint), map_location="cpu", weights_only=False)
+            self._state = ckpt["state_dict"] if isinstance(ckpt, dict) and "state_dict" in ckpt else ckpt
+        model.load_state_dict(self._state)
+        model.eval()
+        self._models = {key: model}  # one rig at a time (a fixed rig reuses it; random rigs rebuild)
+        return model
+
+    def __call__(self, inp: OmniStereoInput) -> np.ndarray:
+        import torch
+
+        model = self._model_for(inp)
+        imgs = [torch.from_numpy(((im.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD)
+                                 .transpose(2, 0, 1).copy())[None].cuda() for im in inp.images]
+        with torch.no_grad():
+            pred_refine = model(imgs)[0]
+        return pred_refine[0].float().cpu().numpy()
+
+
+def _check_checkpoint(path: Path) -> None:
+    if not path.is_file():
+        raise DependencyError(f"omnistereo: checkpoint {path} not found (the repository commits it as "
+                              f"{DEFAULT_CHECKPOINT}; pass --weights PATH). See baselines/README.md.")
+    if path.stat().st_size < 1 << 20:
+        head = path.read_bytes()[:200]
+        if b"git-lfs" in head:
+            raise DependencyError(f"omnistereo: {path} is a Git LFS pointer, not the checkpoint: run "
+                                  f"'git lfs pull' in the OmniStereo checkout. See baselines/README.md.")
+
+
+@register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)")
+def build_omnistereo(**options) -> OmniStereoMethod:
+    """Options: ``repo`` (OmniStereo checkout, or $OMNIBENCH_OMNISTEREO_REPO), ``weights`` (default the
+    committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768)."""
+    problems = []
+    repo = None
+    try:
+        repo = checkout_path(options.get("repo"), "omnistereo", "OMNIBENCH_OMNISTEREO_REPO", "models/omnistereo.py",
+                             OMNISTEREO_URL)
+    except DependencyError as e:
+        problems.append(str(e))
+    ckpt = None
+    if repo is not None:
+        ckpt = Path(options.get("weights") or repo / DEFAULT_CHECKPOINT).expanduser()
+        try:
+            _check_checkpoint(ckpt)
+        except DependencyError as e:
+            problems.append(str(e))
+    try:
+        importlib.import_module("ocamcamera")
+    except ImportError:
+        problems.append("omnistereo needs the 'ocamcamera' package it reads cameras with: clone "
+                        "https://github.com/matsuren/ocamcalib_undistort and 'pip install -e .' it")
+    try:
+        device = torch_device(options.get("device") or "cuda", "omnistereo", need_cuda=True)
+    except DependencyError as e:
+        problems.append(str(e))
+        device = "cuda"
+    if problems:
+        raise DependencyError(" | ".join(problems))
+    prepend_sys_path(repo)
+    try:
+        importlib.import_module("models.omnistereo")
+    except ImportError as e:
+        raise DependencyError(f"omnistereo: importing models.omnistereo from {repo} failed ({e}); build its "
+                              f"CUDA extension: cd utils/iter_pixels_cuda && python setup.py install") from None
+    checked = check_weights(ckpt, "omnistereo")
+    desc = {"variant": "OmniStereo", "checkpoint_sha256": checked.sha256,
+            "notes": f"checkpoint {ckpt.name} (pre-trained, no adaptation); {checked.note()}"}
+    return OmniStereoMethod(OmniStereoNetwork(repo, ckpt, device), int(options.get("fisheye_size") or 768), desc)
+
+
+__all__ = ["OmniStereoMethod", "OmniStereoInput", "OmniStereoNetwork", "omnistereo_erp_rays", "rig_pose_lines",
+           "build_omnistereo"]
