@@ -1,0 +1,195 @@
+"""Renderer benchmark: groups/s for 4 views at 640x320, Mitsuba vs pyrender, full render vs a bare
+ray cast of the same rays, on a demo scene and on a >= 1M-triangle scene, measured in one run.
+
+    .venv/bin/python benchmarks/bench_render.py [--height 320] [--reps 7] [--pyrender-reps 3]
+
+Rows per scene (median seconds per group of 4 views, and the ratio to the bare ray cast):
+* ``bare``: ``scene.ray_intersect_preliminary(coherent=True)`` of the 4·H·2H ERP rays (rays built and
+  evaluated beforehand, not timed), range to numpy;
+* ``full``: ``MitsubaRenderer.render`` end to end (rays from the poses, one batch, range + colour from
+  textures (nearest texel, the default; ``full_bilinear`` with bilinear filtering)/vertex/base colours,
+  valid masks, edge-miss re-cast, numpy views);
+* ``naive``: the textbook path for comparison: full ``ray_intersect`` + ``bsdf.eval_diffuse_reflectance``
+  with one bitmap BSDF (``raw=True``) per material;
+* ``pyrender``: ``PyrenderRenderer.render`` (6 cube faces per view, OSMesa/llvmpipe on CPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+from omnibench.render import RenderConfig, make_renderer  # noqa: E402
+from omnibench.rigs import load_rig, sample_group_poses  # noqa: E402
+from omnibench.scenes.base import Scene, SceneMesh  # noqa: E402
+
+
+def subdivide(mesh: SceneMesh) -> SceneMesh:
+    """One 4-way midpoint subdivision (same surface, 4x the triangles; uv/colours interpolated)."""
+    V, F = mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64)
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+    m = inv.reshape(3, -1).T + len(V)
+    a, b, c = F.T
+    ab, bc, ca = m.T
+    F2 = np.concatenate([np.stack(x, 1) for x in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    mid = lambda X: np.concatenate([X, X[uniq].mean(axis=1)])  # noqa: E731
+    return SceneMesh(mesh.name, mid(V).astype(np.float32), F2.astype(np.int32),
+                     uv=None if mesh.uv is None else mid(mesh.uv.astype(np.float64)).astype(np.float32),
+                     texture=mesh.texture,
+                     vertex_colors=None if mesh.vertex_colors is None else
+                     mid(mesh.vertex_colors.astype(np.float64)).round().astype(np.uint8),
+                     base_color=mesh.base_color)
+
+
+def big_scene(scene: Scene, min_triangles: int = 1_000_000) -> Scene:
+    meshes = list(scene.meshes)
+    while sum(m.num_triangles for m in meshes) < min_triangles:
+        meshes = [subdivide(m) for m in meshes]
+    return Scene(scene.scene_id + "-subdiv", scene.dataset, scene.split, meshes, scene.indoor,
+                 scene.source + " subdivided", dict(scene.meta))
+
+
+def median_time(fn, reps: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def naive_scene(mi, scene: Scene):
+    """Mitsuba scene with one bitmap/rgb diffuse BSDF per material (the naive colour path)."""
+    shapes = {}
+    for k, m in enumerate(scene.meshes):
+        has_uv = m.texture is not None and m.uv is not None
+        mesh = mi.Mesh(f"m{k}", len(m.vertices), len(m.faces), has_vertex_texcoords=has_uv)
+        p = mi.traverse(mesh)
+        p["vertex_positions"] = mi.Float(m.vertices.astype(np.float32).ravel())
+        p["faces"] = mi.UInt32(m.faces.astype(np.uint32).ravel())
+        if has_uv:
+            p["vertex_texcoords"] = mi.Float(m.uv.astype(np.float32).ravel())
+        p.update()
+        if has_uv:
+            bsdf = {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(m.texture), "raw": True}}
+        else:
+            bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [c / 255 for c in m.base_color]}}
+        mesh.set_bsdf(mi.load_dict(bsdf))
+        shapes[f"m{k}"] = mesh
+    return mi.load_dict({"type": "scene", **shapes})
+
+
+def bench_scene(label: str, scene: Scene, H: int, reps: int, pr_reps: int) -> dict:
+    import drjit as dr
+    import mitsuba as mi
+
+    g = sample_group_poses(scene, load_rig("random"), seed=0)
+    T = g.T_world_cam
+    cfg = RenderConfig(height=H)
+    t0 = time.perf_counter()
+    r = make_renderer("mitsuba", scene)                       # default: nearest texel
+    build_mi = time.perf_counter() - t0
+    r_bil = make_renderer("mitsuba", scene, texture_filter="bilinear")
+
+    ray = r.erp_rays(T, H)          # exactly the rays the renderer casts, built outside the timing
+    dr.eval(ray)
+
+    def bare():
+        pi = r._scene.ray_intersect_preliminary(ray, coherent=True)
+        return pi.t.numpy()
+
+    nscene = naive_scene(mi, scene)
+
+    def naive():
+        si = nscene.ray_intersect(ray, mi.RayFlags.All, True)
+        rgb = si.bsdf().eval_diffuse_reflectance(si, si.is_valid())
+        t = dr.select(si.is_valid(), si.t, 0.0)
+        dr.eval(t, rgb)
+        return t.numpy(), rgb.numpy()
+
+    fns = {"bare": bare, "full": lambda: r.render(T, cfg), "full_bilinear": lambda: r_bil.render(T, cfg),
+           "naive": naive}
+    # Interleaved so that the (shared, noisy) machine load hits every variant alike; wall-clock and
+    # process CPU time (all Dr.Jit threads) are both recorded.
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    for fn in fns.values():
+        fn(), fn()
+    for _ in range(reps):
+        for name, fn in fns.items():
+            c1, t1 = time.process_time(), time.perf_counter()
+            fn()
+            wall[name].append(time.perf_counter() - t1)
+            cpu[name].append(time.process_time() - c1)
+    out = {k: statistics.median(v) for k, v in wall.items()}
+    out.update({"cpu_" + k: statistics.median(v) for k, v in cpu.items()})
+    t0 = time.perf_counter()
+    p = make_renderer("pyrender", scene)
+    build_pr = time.perf_counter() - t0
+    p.render(T, cfg)
+    pw, pc = [], []
+    for _ in range(pr_reps):
+        c1, t1 = time.process_time(), time.perf_counter()
+        p.render(T, cfg)
+        pw.append(time.perf_counter() - t1)
+        pc.append(time.process_time() - c1)
+    out["pyrender"], out["cpu_pyrender"] = statistics.median(pw), statistics.median(pc)
+    p.close()
+    # sanity: the full render and the bare cast agree on range
+    depth = np.stack([v.depth for v in r.render(T, cfg)]).reshape(-1)
+    t_bare = bare()
+    hit = np.isfinite(t_bare) & (depth > 0)
+    assert np.array_equal(depth[hit], t_bare[hit].astype(np.float32))
+    out.update(label=label, triangles=scene.num_triangles, materials=len(scene.meshes),
+               build_mitsuba_s=build_mi, build_pyrender_s=build_pr)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--height", type=int, default=320)
+    ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--pyrender-reps", type=int, default=3)
+    ap.add_argument("--demo-index", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    from omnibench.scenes.procedural import generate_demo_scene
+
+    import drjit as dr
+    demo = generate_demo_scene(args.demo_index)
+    scenes = [("demo:%d" % args.demo_index, demo), ("demo:%d subdivided" % args.demo_index, big_scene(demo))]
+    rows = [bench_scene(label, sc, args.height, args.reps, args.pyrender_reps) for label, sc in scenes]
+    import mitsuba as mi
+    print(f"# render benchmark: 4 views x {2 * args.height}x{args.height}, {mi.variant()}, "
+          f"{dr.thread_count()} Dr.Jit threads, {os.cpu_count()} CPUs, median of {args.reps} interleaved "
+          f"(pyrender {args.pyrender_reps}); ms per group of 4 views, wall clock (process CPU time)")
+    print("| scene | triangles | bare | full (nearest) | full (bilinear) | naive | pyrender | full/bare "
+          "| bilinear/bare | naive/bare | pyrender/full | Mitsuba groups/s | pyrender groups/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    ms = lambda r, k: f"{1e3 * r[k]:.1f} ({1e3 * r['cpu_' + k]:.1f})"  # noqa: E731
+    ratio = lambda r, a, b: f"{r[a] / r[b]:.2f} ({r['cpu_' + a] / r['cpu_' + b]:.2f})"  # noqa: E731
+    for r in rows:
+        print(f"| {r['label']} | {r['triangles']:,} | {ms(r, 'bare')} | {ms(r, 'full')} | {ms(r, 'full_bilinear')} | "
+              f"{ms(r, 'naive')} | {ms(r, 'pyrender')} | {ratio(r, 'full', 'bare')} | "
+              f"{ratio(r, 'full_bilinear', 'bare')} | {ratio(r, 'naive', 'bare')} | {ratio(r, 'pyrender', 'full')} | "
+              f"{1 / r['full']:.1f} | {1 / r['pyrender']:.2f} |")
+    for r in rows:
+        print(f"# {r['label']}: scene build mitsuba {r['build_mitsuba_s']:.2f} s, pyrender {r['build_pyrender_s']:.2f} s,"
+              f" {r['materials']} materials")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

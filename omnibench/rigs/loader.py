@@ -1,0 +1,124 @@
+"""``load_rig``: a preset name (``rigs/<name>.yaml``), a rig YAML path, or a Kalibr camchain path.
+
+Rig YAML (angles in degrees, lengths in metres, rig frame Z-up)::
+
+    type: random            # random | ring | fixed | kalibr
+    name: random            # optional, defaults to the file name
+    num_cameras: 4          # random / ring
+    fov_deg: [160, 360]     # random: [min, max]; ring: one value
+    radius: 0.1             # random: camera centres in a ball of this radius; ring: circle radius
+    rotation: uniform       # random: uniform | level (with max_tilt_deg)
+    cameras:                # fixed: list of {fov_deg, T_rig_cam | position + yaw/pitch/roll_deg}
+    camchain: cams.yaml     # kalibr: path relative to this file; optional fov_deg, T_rig_cam0
+
+A file whose top level has ``cam0`` with ``camera_model`` is read as a Kalibr camchain directly.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from omnibench.errors import InputError
+from omnibench.rigs.samplers import (FixedRigSampler, RandomRigSampler, RingRigSampler, camera_from_yaml,
+                                     kalibr_rig)
+from omnibench.rigs.spec import RigSampler
+
+#: Where presets live: the repository's ``rigs/`` folder, or ``$OMNIBENCH_RIGS_DIR``.
+PRESET_DIR = Path(__file__).resolve().parents[2] / "rigs"
+
+
+def preset_dirs() -> list[Path]:
+    env = os.environ.get("OMNIBENCH_RIGS_DIR")
+    return ([Path(env)] if env else []) + [PRESET_DIR]
+
+
+def list_presets() -> list[str]:
+    """Names of the rig presets (``rigs/*.yaml``)."""
+    names = set()
+    for d in preset_dirs():
+        if d.is_dir():
+            names.update(p.stem for p in d.glob("*.yaml"))
+    return sorted(names)
+
+
+def _read_yaml(path: Path) -> dict:
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise InputError(f"rig file {path}: not valid YAML ({e})") from None
+    except OSError as e:
+        raise InputError(f"rig file {path}: cannot be read ({e})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"rig file {path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def _is_camchain(data: dict) -> bool:
+    return isinstance(data.get("cam0"), dict) and "camera_model" in data["cam0"]
+
+
+_ALLOWED = {
+    "random": {"num_cameras", "fov_deg", "radius", "rotation", "max_tilt_deg"},
+    "ring": {"num_cameras", "fov_deg", "radius", "pitch_deg"},
+    "fixed": {"cameras"},
+    "kalibr": {"camchain", "fov_deg", "T_rig_cam0"},
+}
+
+
+def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampler:
+    """Build a sampler from a parsed rig YAML mapping (see the module docstring)."""
+    kind = data.get("type")
+    if kind not in _ALLOWED:
+        raise InputError(f"{where}: 'type' must be one of {sorted(_ALLOWED)}, got {kind!r}")
+    name = str(data.get("name", name))
+    extra = set(data) - _ALLOWED[kind] - {"type", "name", "description"}
+    if extra:
+        raise InputError(f"{where}: unknown keys {sorted(extra)} for type {kind!r} "
+                         f"(allowed: {sorted(_ALLOWED[kind])})")
+    opts = {k: data[k] for k in _ALLOWED[kind] if k in data}
+    try:
+        if kind == "random":
+            return RandomRigSampler(name=name, **opts)
+        if kind == "ring":
+            return RingRigSampler(name=name, **opts)
+    except TypeError as e:
+        raise InputError(f"{where}: {e}") from None
+    if kind == "fixed":
+        cams = opts.get("cameras")
+        if not isinstance(cams, list) or not cams:
+            raise InputError(f"{where}: type fixed needs a non-empty 'cameras' list")
+        return FixedRigSampler([camera_from_yaml(c, f"{where} camera {i}") for i, c in enumerate(cams)], name=name)
+    chain = opts.get("camchain")
+    if not chain:
+        raise InputError(f"{where}: type kalibr needs 'camchain: PATH'")
+    chain_path = Path(chain) if os.path.isabs(chain) else base_dir / chain
+    T0 = opts.get("T_rig_cam0")
+    T0 = None if T0 is None else np.asarray(T0, dtype=np.float64).reshape(4, 4)
+    return kalibr_rig(str(chain_path), fov_deg=opts.get("fov_deg"), T_rig_cam0=T0, name=name)
+
+
+def load_rig(name_or_path: str) -> RigSampler:
+    """Rig sampler from a preset name (``rigs/<name>.yaml``), a rig YAML path or a Kalibr camchain path."""
+    if not name_or_path:
+        raise InputError("no rig given; use a preset name (" + ", ".join(list_presets()) + ") or a YAML path")
+    path = Path(name_or_path).expanduser()
+    if not path.is_file():
+        for d in preset_dirs():
+            cand = d / f"{name_or_path}.yaml"
+            if cand.is_file():
+                path = cand
+                break
+        else:
+            if name_or_path.endswith((".yaml", ".yml")) or os.sep in name_or_path:
+                raise InputError(f"rig file {name_or_path} does not exist")
+            raise InputError(f"unknown rig {name_or_path!r}: not a file and not a preset "
+                             f"(presets: {', '.join(list_presets()) or 'none found in ' + str(PRESET_DIR)})")
+    data = _read_yaml(path)
+    if _is_camchain(data):
+        return kalibr_rig(str(path))
+    return rig_from_dict(data, path.stem, path.parent, f"rig file {path}")

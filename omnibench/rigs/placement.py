@@ -1,0 +1,220 @@
+"""Free-space placement of a rig in a scene: bounded rejection sampling checked by ray casts.
+
+Frames and units: world Z-up, metres. The returned ``T_world_rig`` maps the rig frame (Z-up) to the
+world; the rig is upright (rig +Z = world +Z) up to an optional small random pitch/roll, with a
+uniformly random yaw. Camera poses are ``T_world_rig @ T_rig_cam``.
+
+A candidate is accepted when (all by ray casts from the candidate, see :class:`PlacementConfig`):
+* indoor scenes: geometry below (the floor) and above (the ceiling); open scenes need neither;
+* the rig origin is ``height_range`` above the first surface below it (or above the scene's lowest
+  point in an open scene with nothing below);
+* nothing lies within ``extent + clearance`` of the rig origin and within ``clearance`` of any camera
+  centre along ``num_directions`` evenly spread rays;
+* indoor: at least ``min_enclosed`` of those rays hit something (not outside the building), and at
+  most ``max_backface`` of the hits see a triangle's back side (not inside a closed object).
+Positions are drawn uniformly in the scene bounds, or in the free-space boxes of
+``scene.meta["free_space"]`` / ``scene.meta["free_boxes"]`` (``{"min": [x,y,z], "max": [x,y,z]}``
+each, world metres; the procedural ``demo`` scenes provide them) when the scene source has them. Every random number comes from the ``rng`` passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from omnibench.errors import InputError, OmnibenchError
+from omnibench.geometry import poses
+from omnibench.rigs.raycast import fibonacci_directions, get_caster
+from omnibench.rigs.spec import RigSampler, RigSpec
+from omnibench.scenes.base import Scene
+
+
+class PlacementError(OmnibenchError):
+    """No free-space placement was found within the configured number of tries."""
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    """Placement rules (metres, degrees).
+
+    clearance: minimum distance from every camera centre to any geometry (the whole ball of radius
+        rig extent + clearance around the rig origin must be free).
+    height_range: (min, max) height of the rig origin above the surface below it.
+    indoor: require a floor below and a ceiling above and an enclosing mesh; None = ``scene.indoor``
+        (set False for open/outdoor meshes without a ceiling).
+    max_tilt_deg: rig pitch and roll are uniform in ±max_tilt_deg (0 = exactly upright).
+    max_tries: candidate positions tried before giving up with PlacementError.
+    num_directions: rays per point for the clearance test.
+    min_enclosed: indoor: share of the origin's rays that must hit geometry.
+    max_backface: indoor: largest share of hits on back faces (None disables the inside-object test).
+    """
+
+    clearance: float = 0.2
+    height_range: tuple[float, float] = (0.5, 1.8)
+    indoor: bool | None = None
+    max_tilt_deg: float = 0.0
+    max_tries: int = 2000
+    num_directions: int = 512
+    min_enclosed: float = 0.95
+    max_backface: float | None = 0.5
+
+    def validate(self) -> None:
+        if not (self.clearance >= 0 and math.isfinite(self.clearance)):
+            raise InputError(f"placement clearance must be >= 0 metres, got {self.clearance!r}")
+        lo, hi = self.height_range
+        if not (0 <= lo <= hi):
+            raise InputError(f"placement height_range must be 0 <= min <= max metres, got {self.height_range!r}")
+        if self.max_tries < 1 or self.num_directions < 6:
+            raise InputError("placement max_tries must be >= 1 and num_directions >= 6")
+        if not (0 <= self.max_tilt_deg < 90):
+            raise InputError(f"placement max_tilt_deg must be in [0, 90), got {self.max_tilt_deg!r}")
+
+
+@dataclass
+class GroupPoses:
+    """Poses of one group: ``T_world_cam`` [S, 4, 4] float64 (camera OpenCV -> world Z-up, metres),
+    ``fov_deg`` [S] float64, ``rig`` JSON-able (name, params, T_world_rig as 16 floats)."""
+
+    T_world_cam: np.ndarray
+    fov_deg: np.ndarray
+    rig: dict[str, Any] = field(default_factory=dict)
+    T_world_rig: np.ndarray | None = None
+
+
+def _free_boxes(scene: Scene, bounds: np.ndarray) -> np.ndarray:
+    """[K, 2, 3] boxes to sample positions in: ``scene.meta["free_space"]`` if given, else the bounds."""
+    meta = scene.meta if isinstance(scene.meta, dict) else {}
+    hint = meta.get("free_space") or meta.get("free_boxes")
+    if hint:
+        try:
+            boxes = np.asarray([[b["min"], b["max"]] if isinstance(b, dict) else b for b in hint], dtype=np.float64)
+        except (TypeError, ValueError, KeyError):
+            raise InputError(f"scene {scene.scene_id!r}: meta['free_space'/'free_boxes'] must be a list of "
+                             "{'min': [x, y, z], 'max': [x, y, z]} or [[xmin, ymin, zmin], [xmax, ymax, zmax]] "
+                             "boxes") from None
+        if boxes.ndim != 3 or boxes.shape[1:] != (2, 3) or np.any(boxes[:, 1] < boxes[:, 0]):
+            raise InputError(f"scene {scene.scene_id!r}: meta free-space boxes malformed: {hint!r}")
+        return boxes
+    return bounds[None]
+
+
+def _sample_in_boxes(rng: np.random.Generator, boxes: np.ndarray, n: int) -> np.ndarray:
+    vol = np.prod(np.maximum(boxes[:, 1] - boxes[:, 0], 1e-9), axis=1)
+    k = rng.choice(len(boxes), size=n, p=vol / vol.sum())
+    return boxes[k, 0] + rng.random((n, 3)) * (boxes[k, 1] - boxes[k, 0])
+
+
+def _rig_rotation(rng: np.random.Generator, n: int, max_tilt_deg: float) -> np.ndarray:
+    yaw = rng.uniform(0.0, 2.0 * math.pi, n)
+    tilt = math.radians(max_tilt_deg)
+    pitch = rng.uniform(-tilt, tilt, n) if tilt > 0 else np.zeros(n)
+    roll = rng.uniform(-tilt, tilt, n) if tilt > 0 else np.zeros(n)
+    return np.stack([poses.rot_z(y) @ poses.rot_y(p) @ poses.rot_x(r) for y, p, r in zip(yaw, pitch, roll)])
+
+
+def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
+              placement: PlacementConfig | None = None) -> np.ndarray:
+    """Find ``T_world_rig`` (4x4 float64, rig Z-up -> world Z-up, metres) in free space.
+
+    Raises PlacementError naming the scene and the reasons candidates failed when none of
+    ``placement.max_tries`` candidates passes (rules in the module docstring).
+    """
+    cfg = placement or PlacementConfig()
+    cfg.validate()
+    indoor = scene.indoor if cfg.indoor is None else bool(cfg.indoor)
+    caster = get_caster(scene)
+    bounds = scene.bounds().astype(np.float64)
+    boxes = _free_boxes(scene, bounds)
+    if boxes is not None and boxes.shape[0] == 1 and np.array_equal(boxes[0], bounds) and (
+            not indoor or bounds[1, 2] - bounds[0, 2] < 1e-6):
+        # open (or flat) scenes: probe from up to the top of the height range above the geometry too
+        boxes = boxes.copy()
+        boxes[0, 1, 2] += cfg.height_range[1]
+    extent = rig_spec.extent
+    c_rig = rig_spec.centres
+    dirs = fibonacci_directions(cfg.num_directions)
+    up = np.array([0.0, 0.0, 1.0])
+    reasons = {"no floor below": 0, "no ceiling above": 0, "too close to geometry": 0,
+               "not enclosed (outside the scene)": 0, "inside an object (back faces)": 0,
+               "no room between floor and ceiling": 0}
+    tried = 0
+    batch = 64
+    while tried < cfg.max_tries:
+        n = min(batch, cfg.max_tries - tried)
+        tried += n
+        p = _sample_in_boxes(rng, boxes, n)
+        heights = rng.uniform(cfg.height_range[0], cfg.height_range[1], n)
+        R = _rig_rotation(rng, n, cfg.max_tilt_deg)
+
+        # Stage 1: floor / ceiling along the vertical through the sampled point.
+        t_dn, _ = caster.cast(p, np.broadcast_to(-up, p.shape).copy())
+        t_up, _ = caster.cast(p, np.broadcast_to(up, p.shape).copy())
+        has_floor, has_ceil = np.isfinite(t_dn), np.isfinite(t_up)
+        floor_z = np.where(has_floor, p[:, 2] - np.where(has_floor, t_dn, 0.0), bounds[0, 2])
+        q = p.copy()
+        q[:, 2] = floor_z + heights
+        ok = np.ones(n, dtype=bool)
+        if indoor:
+            reasons["no floor below"] += int((~has_floor).sum())
+            reasons["no ceiling above"] += int((has_floor & ~has_ceil).sum())
+            ok &= has_floor & has_ceil
+            ceil_z = p[:, 2] + np.where(has_ceil, t_up, np.inf)
+            room = q[:, 2] + extent + cfg.clearance < ceil_z
+            reasons["no room between floor and ceiling"] += int((ok & ~room).sum())
+            ok &= room
+        if not ok.any():
+            continue
+        idx = np.nonzero(ok)[0]
+
+        # Stage 2: clearance from the rig origin and every camera centre along evenly spread rays.
+        centres = q[idx, None, :] + np.einsum("nij,sj->nsi", R[idx], c_rig)        # [m, S, 3]
+        pts = np.concatenate([q[idx, None, :], centres], axis=1)                     # [m, 1+S, 3]
+        m, P = pts.shape[:2]
+        o = np.repeat(pts.reshape(-1, 3), len(dirs), axis=0)
+        d = np.tile(dirs, (m * P, 1))
+        t, back = caster.cast(o, d)
+        t = t.reshape(m, P, len(dirs))
+        back = back.reshape(m, P, len(dirs))
+        need = np.full(P, cfg.clearance)
+        need[0] = extent + cfg.clearance
+        clear = np.all(t.min(axis=2) >= need[None, :], axis=1)
+        reasons["too close to geometry"] += int((~clear).sum())
+        good = clear
+        if indoor:
+            hits0 = np.isfinite(t[:, 0])
+            enclosed = hits0.mean(axis=1) >= cfg.min_enclosed
+            reasons["not enclosed (outside the scene)"] += int((good & ~enclosed).sum())
+            good &= enclosed
+            if cfg.max_backface is not None:
+                frac_back = (back[:, 0] & hits0).sum(1) / np.maximum(hits0.sum(1), 1)
+                outside_obj = frac_back <= cfg.max_backface
+                reasons["inside an object (back faces)"] += int((good & ~outside_obj).sum())
+                good &= outside_obj
+        if good.any():
+            j = idx[int(np.argmax(good))]
+            return poses.se3(R[j], q[j])
+    why = ", ".join(f"{k}: {v}" for k, v in reasons.items() if v)
+    raise PlacementError(
+        f"scene {scene.scene_id!r} ({scene.source or scene.dataset}): no free space for rig "
+        f"{rig_spec.name!r} (extent {extent:.3f} m) after {tried} candidates with clearance "
+        f"{cfg.clearance} m, height {cfg.height_range[0]}-{cfg.height_range[1]} m, "
+        f"{'indoor (floor+ceiling)' if indoor else 'open mesh'}; rejected because {why or 'n/a'}. "
+        "Lower the clearance/height range, or set indoor=False for an open mesh.")
+
+
+def sample_group_poses(scene: Scene, rig_sampler: RigSampler, seed: int,
+                       placement: PlacementConfig | None = None) -> GroupPoses:
+    """Draw a rig from ``rig_sampler`` and place it in ``scene``, all from ``np.random.default_rng(seed)``.
+
+    Returns world poses of every camera (``T_world_cam = T_world_rig @ T_rig_cam``; OpenCV camera
+    frame, Z-up world, metres), their FOVs (degrees) and the rig description for the manifest.
+    """
+    rng = np.random.default_rng(seed)
+    spec = rig_sampler.sample(rng)
+    T_world_rig = place_rig(scene, spec, rng, placement)
+    T_world_cam = np.einsum("ij,sjk->sik", T_world_rig, spec.T_rig_cam)
+    rig = {"name": rig_sampler.name, "params": rig_sampler.params, "T_world_rig": poses.to_flat16(T_world_rig)}
+    return GroupPoses(T_world_cam=T_world_cam, fov_deg=spec.fov_deg, rig=rig, T_world_rig=T_world_rig)
