@@ -1,1 +1,29 @@
-"""omnibench.data"""
+"""omnibench.data: the dataset format (DESIGN §4), its reader and torch Dataset, and the render pipeline.
+
+Public names are imported lazily so ``import omnibench.data`` stays light (no torch, no renderer).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "encode_png": "omnibench.data.codecs", "decode_png": "omnibench.data.codecs",
+    "encode_exr": "omnibench.data.codecs", "decode_exr": "omnibench.data.codecs",
+    "open_dataset": "omnibench.data.reader", "DatasetReader": "omnibench.data.reader",
+    "OmniDataset": "omnibench.data.torch_dataset", "group_to_tensors": "omnibench.data.torch_dataset",
+    "RenderJob": "omnibench.data.pipeline", "RenderSummary": "omnibench.data.pipeline",
+    "render_dataset": "omnibench.data.pipeline", "plan_render": "omnibench.data.pipeline",
+    "group_seed": "omnibench.data.pipeline",
+    "PRESETS": "omnibench.data.presets", "get_preset": "omnibench.data.presets",
+    "verify_dataset": "omnibench.data.verify", "summarize_dataset": "omnibench.data.inspect",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'omnibench.data' has no attribute {name!r}")
+    return getattr(importlib.import_module(mod), name)

@@ -1,0 +1,193 @@
+"""Cost of encoding + writing shards against rendering alone (issue: "omnibench render" benchmark).
+
+Measured side by side in one run, on the same groups (same seeds, same poses) of one demo scene:
+
+1. ``render only``: ``sample_group_poses`` + ``renderer.render`` per group (what any generator must do);
+2. ``render + encode + write``: the pipeline's own ``build_shard`` (render, PNG/EXR cells, Parquet
+   bytes) + the atomic shard write, with the same warm scene/renderer;
+   rounds alternate between 1 and 2 so machine noise hits both; medians are reported;
+3. a codec table (ms and KB per 640x320 view) on the rendered views;
+4. ``omnibench render`` end to end (scene loading included) with 1 vs 2 worker processes.
+
+Usage: ``python benchmarks/bench_write.py [--groups 8] [--height 320] [--rounds 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _timed(fn):
+    """(wall seconds, CPU seconds of this process over all its threads) of one call."""
+    c0, t0 = os.times(), time.perf_counter()
+    fn()
+    c1, t1 = os.times(), time.perf_counter()
+    return t1 - t0, (c1.user - c0.user) + (c1.system - c0.system)
+
+
+def codec_table(views, depth_dtype_default):
+    import cv2
+    import OpenEXR
+    import pyarrow as pa
+
+    from omnibench.data import codecs
+
+    rows = []
+    rgbs = [v.rgb for v in views]
+    depths = [v.depth for v in views]
+
+    def bench(label, fn, items, note=""):
+        fn(items[0])
+        t = time.perf_counter()
+        sizes = [len(fn(x)) for x in items]
+        ms = (time.perf_counter() - t) / len(items) * 1e3
+        rows.append((label, ms, float(np.mean(sizes)) / 1e3, note))
+
+    for level in (0, 1, 3, 6):
+        bench(f"PNG cv2 level {level}" + (" (no filter)" if level == 0 else " (adaptive filters)"),
+              lambda x, lv=level: codecs.encode_png(x, lv), rgbs)
+    for lvl in (1, -1):
+        zstd = pa.Codec("zstd", lvl)
+        bench(f"PNG level 0 + Parquet zstd level {lvl}" + (" (shard default)" if lvl == -1 else ""),
+              lambda x, z=zstd: z.compress(codecs.encode_png(x, 0)).to_pybytes(), rgbs,
+              "on disk; the cell read back is the stored PNG")
+    for dtype in ("float32", "half"):
+        for comp in ("zip", "zips", "none", "piz"):
+            note = "DESIGN: ZIP" if comp == "zip" else "reference"
+            bench(f"EXR {dtype} {comp.upper()}", lambda x, d=dtype, c=comp: codecs.encode_exr(x, d, c), depths, note)
+    d = np.concatenate([x.ravel() for x in depths])
+    m = d > 0
+    h = d.astype(np.float16).astype(np.float32)
+    half_err = {"max_rel": float(np.max(np.abs(h - d)[m] / d[m])), "max_abs_m": float(np.max(np.abs(h - d))),
+                "depth_max_m": float(d.max())}
+    return rows, half_err
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="demo:0")
+    ap.add_argument("--groups", type=int, default=8)
+    ap.add_argument("--height", type=int, default=320)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scaling-groups", type=int, default=24, help="groups per scene for the 1 vs 2 worker run")
+    ap.add_argument("--skip-scaling", action="store_true")
+    args = ap.parse_args(argv)
+
+    from omnibench import provenance
+    from omnibench.data.pipeline import RenderJob, plan_render, render_dataset
+    from omnibench.data.shard_builder import SceneCache, WorkerSettings, build_shard, group_seed
+    from omnibench.data.writer import atomic_write_bytes
+    from omnibench.render.base import RenderConfig
+    from omnibench.rigs import sample_group_poses
+
+    job = RenderJob(out="unused", scenes=args.scene, groups_per_scene=args.groups, height=args.height,
+                    seed=args.seed, groups_per_shard=args.groups)
+    plan = plan_render(job)
+    j = plan.job
+    task = plan.shards[0]
+    settings = WorkerSettings(scenes=j.scenes, up=j.up, rig=j.rig, renderer=j.renderer, height=j.height,
+                              seed=j.seed, depth_dtype=j.depth_dtype, max_range=j.max_range,
+                              depth_noise=j.depth_noise, config_sha256=plan.config_sha256)
+    cache = SceneCache(settings)
+    scene, renderer = cache.scene_and_renderer(task)
+    rig = cache.rig()
+    config = RenderConfig(height=j.height, max_range=j.max_range)
+    seeds = [group_seed(j.seed, task.scene_id, i) for i in task.group_indices]
+
+    views_kept = []
+
+    def render_only():
+        for s in seeds:
+            poses = sample_group_poses(scene, rig, s)
+            vs = renderer.render(list(poses.T_world_cam), config, seed=s)
+            if len(views_kept) < 16:
+                views_kept.extend(vs)
+
+    tmpdir = Path(tempfile.mkdtemp(prefix="bench_write_"))
+    shard_bytes = []
+
+    def render_encode_write():
+        data, info = build_shard(cache, task)
+        atomic_write_bytes(tmpdir / task.name, data)
+        shard_bytes.append(info.bytes)
+
+    def render_encode_inline():
+        # the same work without the pipeline's background encoding thread, to show what overlap buys
+        from omnibench.data.schema import group_to_row
+        from omnibench.data.shard_builder import render_group
+        from omnibench.data.writer import ShardWriter
+
+        w = ShardWriter(plan.config_sha256, task.name)
+        for i in task.group_indices:
+            w.add_row(group_to_row(render_group(cache, task, i), j.depth_dtype))
+        atomic_write_bytes(tmpdir / ("inline-" + task.name), w.finish())
+
+    render_only()  # warm-up: kernels compiled, scene tables built
+    render_encode_write()
+    t_render, t_full, t_inline = [], [], []
+    for _ in range(args.rounds):
+        t_render.append(_timed(render_only))
+        t_full.append(_timed(render_encode_write))
+        t_inline.append(_timed(render_encode_inline))
+    r, f, fi = (statistics.median(x[0] for x in ts) for ts in (t_render, t_full, t_inline))
+    rc, fc, fic = (statistics.median(x[1] for x in ts) for ts in (t_render, t_full, t_inline))
+    n = args.groups
+    S = len(views_kept[0:4])
+    print(f"machine: {provenance.machine_info()}")
+    print(f"scene {task.scene_id}, {n} groups x {S} views at {2 * j.height}x{j.height}, renderer {j.renderer}, "
+          f"depth {j.depth_dtype}, {args.rounds} alternating rounds (median)")
+    print(f"render only            : {r / n * 1e3:7.1f} ms/group  {n / r:6.2f} groups/s")
+    print(f"render + encode + write: {f / n * 1e3:7.1f} ms/group  {n / f:6.2f} groups/s")
+    print(f"  (same, encoding inline, no overlap: {fi / n * 1e3:7.1f} ms/group, ratio {fi / r:.3f})")
+    print(f"overhead of encoding + writing: {100 * (f / r - 1):+.1f} % of render-only time "
+          f"(ratio {f / r:.3f}; target <= 1.25)")
+    print(f"CPU time (all threads): render only {rc / n * 1e3:.1f} ms/group, full {fc / n * 1e3:.1f} ms/group, "
+          f"ratio {fc / rc:.3f}; inline {fic / n * 1e3:.1f} ms/group, ratio {fic / rc:.3f}")
+    try:
+        print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    except OSError:
+        pass
+    print(f"bytes per group: {shard_bytes[-1] / n / 1e3:.1f} KB ({shard_bytes[-1] / n / (S * 2 * j.height ** 2):.2f} "
+          f"B/pixel-view)")
+
+    rows, half_err = codec_table(views_kept[:16], j.depth_dtype)
+    print(f"\ncodec table ({len(views_kept[:16])} rendered views of {task.scene_id}, ms and KB per view, 1 thread):")
+    print(f"| {'codec':<46} | {'ms/view':>8} | {'KB/view':>8} | note |")
+    print(f"|{'-' * 48}|{'-' * 10}|{'-' * 10}|------|")
+    for label, ms, kb, note in rows:
+        print(f"| {label:<46} | {ms:8.2f} | {kb:8.1f} | {note} |")
+    print(f"half precision on these views: max relative error {half_err['max_rel']:.2e}, max abs "
+          f"{half_err['max_abs_m'] * 1e3:.2f} mm (max range {half_err['depth_max_m']:.2f} m)")
+    cache.close()
+
+    if not args.skip_scaling:
+        print(f"\nomnibench render end to end (2 scenes x {args.scaling_groups} groups, shards of 8; scene loading and "
+              f"worker start-up included):")
+        spec = f"{args.scene},{args.scene.split(':')[0]}:{int(args.scene.split(':')[1]) + 1}" \
+            if args.scene.split(":")[-1].isdigit() else args.scene
+        results = {}
+        for workers in (1, 2):
+            out = tmpdir / f"w{workers}"
+            t = time.perf_counter()
+            s = render_dataset(RenderJob(out=str(out), scenes=spec, groups_per_scene=args.scaling_groups,
+                                         height=j.height, seed=j.seed, workers=workers, groups_per_shard=8))
+            dt = time.perf_counter() - t
+            results[workers] = s.groups_rendered / dt
+            print(f"  --workers {workers}: {s.groups_rendered} groups in {dt:.1f} s = {results[workers]:.2f} groups/s")
+        print(f"  scaling 1 -> 2 workers: x{results[2] / results[1]:.2f}")
+    shutil.rmtree(tmpdir, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""``omnibench render``: render a multi-camera ERP RGB-D dataset to Parquet shards (DESIGN §4)."""
+
+from __future__ import annotations
+
+import argparse
+
+ORDER = 10
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "render", help="render an omnidirectional RGB-D dataset (Parquet shards, PNG colour, EXR depth)",
+        description="Render groups of S ERP views (whole-sphere RGB + range depth) of randomly placed "
+                    "rigs in scenes, into DIR/manifest.json + DIR/shards/*.parquet. Deterministic "
+                    "(seeds from --seed, scene id and group index), resumable (re-run the same command "
+                    "after an interruption) and parallel (--workers, --executor ray).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scenes", help="scene spec: demo, demo:train, demo:test, demo:N, mesh:PATH, "
+                                    "hm3d:ROOT:val, s2d3ds:ROOT:area_1, comma lists, @FILE")
+    p.add_argument("--rig", help="rig preset name (rigs/*.yaml), YAML path or Kalibr camchain (default random)")
+    p.add_argument("--groups-per-scene", type=int, help="groups (rig placements) per scene")
+    p.add_argument("--out", help="output dataset folder")
+    p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
+    p.add_argument("--seed", type=int, default=0, help="global seed")
+    p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
+    p.add_argument("--renderer", choices=["mitsuba", "pyrender"], default="mitsuba", help="render backend")
+    p.add_argument("--depth-dtype", choices=["float32", "half"], default="half",
+                   help="EXR pixel type of depth cells (half: <= 0.025%% relative error, 10x smaller; "
+                        "float32: lossless)")
+    p.add_argument("--groups-per-shard", type=int, default=64, help="groups per Parquet shard")
+    p.add_argument("--preset", help="dataset preset (see --list-presets); explicit options override it")
+    p.add_argument("--list-presets", action="store_true", help="list the dataset presets and exit")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local process pool, or one Ray task per shard")
+    p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print scenes, groups, shards, estimated bytes and CPU time; render nothing")
+    p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
+    p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
+    p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _fmt_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB"):
+        if abs(n) < 1024 or unit == "TB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TB"
+
+
+def _fmt_seconds(s: float) -> str:
+    h, rem = divmod(int(round(s)), 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
+
+
+def run(args) -> int:
+    from omnibench.data.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
+    from omnibench.data.presets import format_presets
+    from omnibench.errors import InputError
+
+    if args.list_presets:
+        print(format_presets())
+        return 0
+    if not args.out:
+        raise InputError("pass --out DIR (the dataset folder to write)")
+    job = RenderJob(out=args.out, scenes=args.scenes, rig=args.rig, groups_per_scene=args.groups_per_scene,
+                    height=args.height, seed=args.seed, workers=args.workers, renderer=args.renderer,
+                    depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
+                    executor=args.executor, ray_address=args.ray_address, up=args.up,
+                    max_range=args.max_range, max_scenes=args.max_scenes)
+    plan = plan_render(job)
+    j = plan.job
+    if args.dry_run:
+        est = estimate_plan(plan)
+        print(f"dry run: {len(plan.scenes)} scenes, {plan.num_groups} groups, {len(plan.shards)} shards "
+              f"-> {j.out}")
+        print(f"  rig={j.rig} views/group={est['views_per_group']} height={j.height} width={2 * j.height} "
+              f"renderer={j.renderer} depth={j.depth_dtype} seed={j.seed} groups/shard={j.groups_per_shard}")
+        for s in plan.scenes[:20]:
+            print(f"  {s.scene_id:<40} {s.dataset:<8} split={s.split:<6} groups={s.num_groups:<6} "
+                  f"shards={len(s.shards)}")
+        if len(plan.scenes) > 20:
+            print(f"  ... and {len(plan.scenes) - 20} more scenes")
+        print(f"  estimated size: {_fmt_bytes(est['bytes'])} ({_fmt_bytes(est['bytes_per_group'])}/group)")
+        print(f"  estimated CPU time: {_fmt_seconds(est['cpu_seconds'])} of one core at the demo-scene rate "
+              f"of the 2-vCPU dev machine, ~{_fmt_seconds(est['cpu_seconds'] / max(1, j.workers))} wall with "
+              f"--workers {j.workers} (photo textures and large meshes are slower)")
+        return 0
+
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        def progress(ev):
+            nonlocal bar
+            if ev.kind == "start":
+                bar = tqdm(total=ev.groups_total, unit="group", desc="render", dynamic_ncols=True,
+                           smoothing=0.1)
+            elif bar is not None and ev.kind == "group":
+                bar.update(ev.groups_done - bar.n)
+                bar.set_postfix_str(f"shards {ev.shards_done}/{ev.shards_total}", refresh=False)
+            elif bar is not None and ev.kind == "shard":
+                bar.set_postfix_str(f"shards {ev.shards_done}/{ev.shards_total}")
+            elif bar is not None and ev.kind == "failed":
+                bar.n = ev.groups_done
+                bar.write(f"scene failed: {ev.message}")
+            elif bar is not None and ev.kind == "end":
+                bar.close()
+    else:
+        progress = None
+    try:
+        summary = render_dataset(job, progress=progress, plan=plan)
+    finally:
+        if bar is not None:
+            bar.close()
+    s = summary
+    print(f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
+          f"({s.groups_per_second:.2f} groups/s); reused {s.groups_reused} groups in {s.shards_reused} shards")
+    print(f"dataset: {s.out}: {s.groups_total} groups planned, "
+          f"{s.shards_total} shards planned, {_fmt_bytes(s.bytes_total)} on disk")
+    if s.cleared_temps:
+        print(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
+    if s.rerendered:
+        print(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
+    if s.failed_scenes:
+        print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")
+        for f in s.failed_scenes:
+            print(f"  {f['scene_id']}: {f['error']}")
+        return 1
+    return 0

@@ -1,0 +1,204 @@
+"""Looking at a dataset: a summary, a contact sheet, and loose files (``omnibench inspect``).
+
+* :func:`summarize_dataset` — scenes, groups, views, splits, FOV histogram, depth range, bytes per
+  group (cell sizes from the Parquet footers, depth range from a sample of decoded groups).
+* :func:`contact_sheet` — one PNG: for each of a few groups, per view the colour, the colour-mapped
+  depth (log range, invalid black) and the FOV mask.
+* :func:`dump_groups` — per group a folder with ``view<k>_rgb.png``, ``view<k>_depth.exr`` (the cell
+  itself), ``view<k>_depth_vis.png``, ``view<k>_fov_mask.png`` and ``group.json`` (poses, FOVs, rig).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from omnibench.data.reader import DatasetReader
+from omnibench.errors import InputError
+from omnibench.geometry.erp import fov_mask
+from omnibench.records import Group
+
+FOV_BINS = (0, 160, 180, 200, 220, 240, 260, 280, 300, 320, 340, 360.001)
+
+
+def _column_bytes(reader: DatasetReader) -> dict[str, int]:
+    """Compressed bytes of each top-level column over all shards (from footers; no data read)."""
+    out: dict[str, int] = {}
+    for name in reader.manifest.get("shards", {}):
+        md = pq.ParquetFile(reader.root / "shards" / name).metadata
+        for rg in range(md.num_row_groups):
+            g = md.row_group(rg)
+            for c in range(g.num_columns):
+                col = g.column(c)
+                top = col.path_in_schema.split(".")[0]
+                out[top] = out.get(top, 0) + col.total_compressed_size
+    return out
+
+
+def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
+    """Summary dict of the dataset folder ``path``; depth statistics from ``sample`` evenly spaced
+    groups (0 = all). Depth is range in metres; FOVs in degrees."""
+    reader = DatasetReader(path)
+    m = reader.manifest
+    n = len(reader)
+    fovs: list[float] = []
+    views = 0
+    sizes = set()
+    for name in m.get("shards", {}):
+        t = pq.read_table(reader.root / "shards" / name, columns=["fov_deg", "num_views", "height", "width"])
+        for f in t.column("fov_deg").to_pylist():
+            fovs.extend(f)
+        views += sum(t.column("num_views").to_pylist())
+        sizes.update(zip(t.column("height").to_pylist(), t.column("width").to_pylist()))
+    hist, edges = np.histogram(np.asarray(fovs, dtype=np.float64), bins=np.asarray(FOV_BINS))
+    col_bytes = _column_bytes(reader)
+    file_bytes = sum(s["bytes"] for s in m.get("shards", {}).values())
+    idx = range(n) if sample <= 0 or n <= sample else np.linspace(0, n - 1, sample).round().astype(int)
+    dmin, dmax, valid_px, total_px, dsum = np.inf, 0.0, 0, 0, 0.0
+    for i in idx:
+        g = reader[int(i)]
+        for v in g.views:
+            d = v.depth[v.valid]
+            total_px += v.depth.size
+            if d.size:
+                valid_px += d.size
+                dmin, dmax, dsum = min(dmin, float(d.min())), max(dmax, float(d.max())), dsum + float(d.sum())
+    cfg = m.get("config", {})
+    return {
+        "path": str(reader.root),
+        "scenes": len(reader.scene_ids),
+        "scenes_failed": [f["scene_id"] for f in m.get("failed_scenes", [])],
+        "groups": n,
+        "groups_by_split": {s: reader.group_splits.count(s) for s in reader.splits},
+        "views": views,
+        "views_per_group": views / n if n else 0,
+        "sizes": sorted(sizes),
+        "renderer": cfg.get("renderer"), "rig": cfg.get("rig"), "depth_dtype": cfg.get("depth_dtype"),
+        "complete": bool(m.get("complete")),
+        "fov_histogram": [(f"{edges[i]:.0f}-{min(edges[i + 1], 360):.0f}", int(hist[i]))
+                          for i in range(len(hist)) if hist[i]],
+        "fov_min": float(min(fovs)) if fovs else None, "fov_max": float(max(fovs)) if fovs else None,
+        "depth_min": None if not np.isfinite(dmin) else dmin, "depth_max": dmax if valid_px else None,
+        "depth_mean": dsum / valid_px if valid_px else None,
+        "valid_fraction": valid_px / total_px if total_px else None,
+        "depth_sampled_groups": len(idx),
+        "bytes": file_bytes,
+        "bytes_per_group": file_bytes / n if n else 0,
+        "rgb_bytes_per_group": col_bytes.get("rgb", 0) / n if n else 0,
+        "depth_bytes_per_group": col_bytes.get("depth", 0) / n if n else 0,
+    }
+
+
+def colorize_depth(depth: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    """Range map [H, W] (metres, 0 = invalid) -> [H, W, 3] uint8 RGB: log scale, turbo, invalid black."""
+    import cv2
+
+    valid = depth > 0
+    out = np.zeros(depth.shape + (3,), np.uint8)
+    if not valid.any():
+        return out
+    d = np.log(np.where(valid, depth, 1.0))
+    lo = np.log(lo) if lo else float(d[valid].min())
+    hi = np.log(hi) if hi else float(d[valid].max())
+    t = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
+    bgr = cv2.applyColorMap((t * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    out[valid] = bgr[valid][:, ::-1]
+    return out
+
+
+def _label(img: np.ndarray, text: str) -> np.ndarray:
+    import cv2
+
+    img = img.copy()
+    scale = max(0.3, img.shape[0] / 320)
+    cv2.putText(img, text, (3, int(12 * scale) + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * scale, (255, 255, 255),
+                1, cv2.LINE_AA)
+    return img
+
+
+def _tiles(group: Group, tile_h: int) -> list[np.ndarray]:
+    """One row per view: colour | colour-mapped range | colour with the FOV mask applied (black outside)."""
+    import cv2
+
+    def fit(img, nearest=False):
+        if img.shape[0] == tile_h:
+            return img
+        w = int(round(img.shape[1] * tile_h / img.shape[0]))
+        interp = cv2.INTER_NEAREST if nearest or img.shape[0] < tile_h else cv2.INTER_AREA
+        return cv2.resize(img, (w, tile_h), interpolation=interp)
+
+    rows = []
+    for k, v in enumerate(group.views):
+        mask = fov_mask(v.height, v.fov_deg)
+        masked = (v.rgb * mask[..., None]).astype(np.uint8)
+        tiles = [_label(fit(v.rgb), f"{group.group_id} view {k}"),
+                 _label(fit(colorize_depth(v.depth), nearest=True), "range (log)"),
+                 _label(fit(masked), f"FOV mask {v.fov_deg:.0f} deg")]
+        rows.append(np.concatenate(tiles, axis=1))
+    return rows
+
+
+def contact_sheet(reader: DatasetReader, out_png: str | os.PathLike, groups: list[int] | None = None,
+                  max_groups: int = 4, tile_height: int = 160) -> Path:
+    """Write a contact sheet PNG of ``groups`` (indices; default: ``max_groups`` evenly spaced)."""
+    from omnibench.data.codecs import PNG_LEVEL_LOOSE, encode_png
+
+    n = len(reader)
+    if n == 0:
+        raise InputError(f"{reader.root}: no groups to show")
+    if groups is None:
+        groups = sorted(set(np.linspace(0, n - 1, min(max_groups, n)).round().astype(int).tolist()))
+    rows = []
+    for i in groups:
+        rows += _tiles(reader[int(i)], tile_height)
+        rows.append(np.full((4, rows[-1].shape[1], 3), 40, np.uint8))
+    width = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
+    sheet = np.concatenate(rows[:-1], axis=0)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(encode_png(sheet, PNG_LEVEL_LOOSE))
+    return out
+
+
+def _safe(gid: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", gid)
+
+
+def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: list[str] | None = None,
+                max_groups: int = 4) -> list[Path]:
+    """Write loose files for ``group_ids`` (default: the first ``max_groups``) under ``out_dir``,
+    plus ``contact_sheet.png``. Returns the group folders. Poses: ``T_world_cam`` / ``T_ref_cam``
+    4x4 (OpenCV camera -> world Z-up / -> view 0's camera frame), metres."""
+    from omnibench.data.codecs import PNG_LEVEL_LOOSE, encode_png
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    indices = [reader.index_of(g) for g in group_ids] if group_ids else list(range(min(max_groups, len(reader))))
+    folders = []
+    for i in indices:
+        row = reader.row(i)
+        g = reader[i]
+        d = out / _safe(g.group_id)
+        d.mkdir(parents=True, exist_ok=True)
+        for k, v in enumerate(g.views):
+            (d / f"view{k}_rgb.png").write_bytes(encode_png(v.rgb, PNG_LEVEL_LOOSE))
+            (d / f"view{k}_depth.exr").write_bytes(row["depth"][k])
+            (d / f"view{k}_depth_vis.png").write_bytes(encode_png(colorize_depth(v.depth), PNG_LEVEL_LOOSE))
+            m = fov_mask(v.height, v.fov_deg).astype(np.uint8) * 255
+            (d / f"view{k}_fov_mask.png").write_bytes(encode_png(np.repeat(m[..., None], 3, axis=2), PNG_LEVEL_LOOSE))
+        meta = {"group_id": g.group_id, "dataset": g.dataset, "scene_id": g.scene_id, "split": g.split,
+                "height": g.height, "width": g.width, "num_views": g.num_views, "fov_deg": g.fov_deg,
+                "T_world_cam": g.T_world_cam.tolist(), "T_ref_cam": g.T_ref_cam.tolist(), "rig": g.rig,
+                "seed": g.seed, "renderer": g.renderer,
+                "depth": "range in metres along each ERP ray, 0 = invalid; EXR channel Z",
+                "frames": "OpenCV camera (+x right, +y down, +z forward), world Z-up, T_a_b maps b -> a"}
+        (d / "group.json").write_text(json.dumps(meta, indent=1) + "\n")
+        folders.append(d)
+    contact_sheet(reader, out / "contact_sheet.png", groups=indices[:max(max_groups, 1)])
+    return folders

@@ -1,0 +1,182 @@
+"""Reading a dataset folder: ``open_dataset(path) -> DatasetReader`` (random access across shards).
+
+The reader opens only the shards the manifest lists as finished, indexes their rows from the small
+scalar columns, and decodes a group's PNG/EXR cells on access. Parquet files are opened lazily and
+per process (the cache is keyed by PID), so a reader that crosses a ``fork`` into DataLoader
+workers never shares file handles with its parent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import pyarrow.parquet as pq
+
+from omnibench.data.manifest import SHARDS_DIR, content_sha256, load_manifest, manifest_path
+from omnibench.data.schema import row_to_group
+from omnibench.errors import InputError
+from omnibench.records import Group
+
+
+@dataclass(frozen=True)
+class GroupLocation:
+    """Where one group lives: shard file name, row group and row inside that row group."""
+
+    shard: str
+    row_group: int
+    row: int
+
+
+class DatasetReader:
+    """Random access to the groups of one dataset folder (``manifest.json`` + ``shards/``).
+
+    ``reader[i]`` is the i-th group (shards in name order, rows in file order) as a decoded
+    :class:`omnibench.records.Group` (rgb uint8, depth float32 range in metres, poses float64
+    ``T_world_cam``). ``split`` restricts the reader to the groups of one split.
+    """
+
+    def __init__(self, path: str | os.PathLike, split: str | None = None, max_open_files: int = 8):
+        self.root = Path(path)
+        manifest = load_manifest(self.root)
+        if manifest is None:
+            raise InputError(f"{self.root}: no {manifest_path(self.root).name} — not an omnibench dataset "
+                             f"(render one with 'omnibench render')")
+        self.manifest: dict = manifest
+        self.manifest_sha256: str = hashlib.sha256(manifest_path(self.root).read_bytes()).hexdigest()
+        self.content_sha256: str = content_sha256(manifest)
+        self._max_open = max_open_files
+        self._files: OrderedDict[str, pq.ParquetFile] = OrderedDict()
+        self._files_pid = os.getpid()
+        self._last_key = None
+        self._last_table = None
+        self._build_index(split)
+
+    # -- index --------------------------------------------------------------------------------
+    def _build_index(self, split: str | None) -> None:
+        shards = sorted(n for n, s in self.manifest.get("shards", {}).items())
+        ids: list[str] = []
+        locs: list[GroupLocation] = []
+        splits: list[str] = []
+        scenes: list[str] = []
+        for name in shards:
+            path = self._shard_path(name)
+            if not path.exists():
+                raise InputError(f"{path}: shard listed in the manifest is missing "
+                                 f"(run 'omnibench verify {self.root}' and re-run the render)")
+            try:
+                pf = pq.ParquetFile(path)
+                for rg in range(pf.metadata.num_row_groups):
+                    t = pf.read_row_group(rg, columns=["group_id", "split", "scene_id"])
+                    for r, (gid, sp, sc) in enumerate(zip(t.column("group_id").to_pylist(),
+                                                          t.column("split").to_pylist(),
+                                                          t.column("scene_id").to_pylist())):
+                        if split is not None and sp != split:
+                            continue
+                        ids.append(gid)
+                        splits.append(sp)
+                        scenes.append(sc)
+                        locs.append(GroupLocation(name, rg, r))
+            except InputError:
+                raise
+            except Exception as e:  # pyarrow raises ArrowInvalid/OSError on a damaged file
+                raise InputError(f"{path}: unreadable shard ({e}); run 'omnibench verify {self.root}'") from e
+        self.split = split
+        self.group_ids: list[str] = ids
+        self.group_splits: list[str] = splits
+        self.group_scenes: list[str] = scenes
+        self._locs = locs
+        self._pos = {g: i for i, g in enumerate(ids)}
+
+    def _shard_path(self, name: str) -> Path:
+        return self.root / SHARDS_DIR / name
+
+    @property
+    def splits(self) -> list[str]:
+        """The splits present (sorted)."""
+        return sorted(set(self.group_splits))
+
+    @property
+    def scene_ids(self) -> list[str]:
+        return sorted(set(self.group_scenes))
+
+    def __len__(self) -> int:
+        return len(self._locs)
+
+    # -- access -------------------------------------------------------------------------------
+    def _file(self, name: str) -> pq.ParquetFile:
+        if self._files_pid != os.getpid():  # forked into a worker: never reuse the parent's handles
+            self._files = OrderedDict()
+            self._files_pid = os.getpid()
+        f = self._files.get(name)
+        if f is None:
+            f = pq.ParquetFile(self._shard_path(name))
+            self._files[name] = f
+            while len(self._files) > self._max_open:
+                self._files.popitem(last=False)
+        else:
+            self._files.move_to_end(name)
+        return f
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_files"] = OrderedDict()  # handles are per process; reopened lazily
+        state["_last_key"] = None
+        state["_last_table"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._files_pid = os.getpid()
+
+    def _row_group(self, loc: GroupLocation):
+        # One cached row group: sequential reads inside a row group decode its file chunk once.
+        key = (os.getpid(), loc.shard, loc.row_group)
+        if self._last_key != key:
+            self._last_table = self._file(loc.shard).read_row_group(loc.row_group)
+            self._last_key = key
+        return self._last_table
+
+    def row(self, index: int) -> dict:
+        """Raw column values of group ``index`` (cells still encoded)."""
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"group index {index} out of range for {len(self)} groups")
+        loc = self._locs[index]
+        t = self._row_group(loc)
+        return {k: v[0] for k, v in t.slice(loc.row, 1).to_pydict().items()}
+
+    def __getitem__(self, index: int) -> Group:
+        return row_to_group(self.row(int(index)))
+
+    def index_of(self, group_id: str) -> int:
+        try:
+            return self._pos[group_id]
+        except KeyError:
+            raise InputError(f"group {group_id!r} is not in {self.root}") from None
+
+    def get(self, group_id: str) -> Group:
+        """The group with id ``<scene_id>/<index>``."""
+        return self[self.index_of(group_id)]
+
+    def iter_groups(self, split: str | None = None) -> Iterator[Group]:
+        """Decoded groups in dataset order, optionally one split only; reads each row group once."""
+        for i, loc in enumerate(self._locs):
+            if split is not None and self.group_splits[i] != split:
+                continue
+            table = self._row_group(loc)
+            yield row_to_group({k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()})
+
+    def __iter__(self) -> Iterator[Group]:
+        return self.iter_groups()
+
+
+def open_dataset(path: str | os.PathLike, split: str | None = None) -> DatasetReader:
+    """Open the dataset folder ``path`` (``manifest.json`` + ``shards/*.parquet``)."""
+    return DatasetReader(path, split=split)
+
+
+__all__ = ["DatasetReader", "GroupLocation", "open_dataset"]

@@ -1,0 +1,110 @@
+"""The Parquet schema of a shard (DESIGN §4) and the Group <-> row conversion.
+
+One row per group. ``T_world_cam`` is the S poses flattened row-major (16·S float64, camera frame
+OpenCV, world Z-up, metres); ``fov_deg`` lists the S fields of view in degrees; ``rgb`` and
+``depth`` list S complete PNG / single-channel EXR files (range in metres, 0 = invalid).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from omnibench.data import codecs
+from omnibench.errors import InputError
+from omnibench.records import Group, View
+
+#: Bumped when the on-disk layout changes incompatibly.
+FORMAT_VERSION = 1
+#: Key-value metadata keys stored in every shard's Parquet footer.
+META_FORMAT = b"omnibench.format_version"
+META_CONFIG = b"omnibench.config_sha256"
+META_SHARD = b"omnibench.shard"
+
+SCHEMA = pa.schema([
+    pa.field("group_id", pa.string(), nullable=False),
+    pa.field("dataset", pa.string(), nullable=False),
+    pa.field("scene_id", pa.string(), nullable=False),
+    pa.field("split", pa.string(), nullable=False),
+    pa.field("num_views", pa.int32(), nullable=False),
+    pa.field("height", pa.int32(), nullable=False),
+    pa.field("width", pa.int32(), nullable=False),
+    pa.field("fov_deg", pa.list_(pa.float64()), nullable=False),
+    pa.field("T_world_cam", pa.list_(pa.float64()), nullable=False),
+    # large_binary: 64-bit offsets, so a row group of big cells never hits binary's 2 GiB limit.
+    pa.field("rgb", pa.list_(pa.large_binary()), nullable=False),
+    pa.field("depth", pa.list_(pa.large_binary()), nullable=False),
+    pa.field("rig", pa.string(), nullable=False),
+    pa.field("seed", pa.int64(), nullable=False),
+    pa.field("renderer", pa.string(), nullable=False),
+])
+
+#: Columns holding encoded image files: no dictionary encoding (identical blobs would otherwise
+#: collapse and fake tiny shards); their Parquet compression is ``writer.BLOB_COMPRESSION``.
+BLOB_COLUMNS = ("rgb", "depth")
+SCALAR_COLUMNS = tuple(n for n in SCHEMA.names if n not in BLOB_COLUMNS)
+
+
+def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
+    """Encode a :class:`~omnibench.records.Group` into one Parquet row (a dict of column values)."""
+    if not group.views:
+        raise InputError(f"group {group.group_id!r} has no views")
+    h, w = group.height, group.width
+    for i, v in enumerate(group.views):
+        if v.rgb.shape != (h, w, 3) or v.depth.shape != (h, w):
+            raise InputError(f"group {group.group_id!r} view {i}: rgb {v.rgb.shape} / depth "
+                             f"{v.depth.shape} do not match view 0's {h}x{w}")
+    T = group.T_world_cam
+    return {
+        "group_id": group.group_id,
+        "dataset": group.dataset,
+        "scene_id": group.scene_id,
+        "split": group.split,
+        "num_views": group.num_views,
+        "height": h,
+        "width": w,
+        "fov_deg": [float(f) for f in group.fov_deg],
+        "T_world_cam": [float(x) for x in T.reshape(-1)],
+        "rgb": [codecs.encode_png(v.rgb, codecs.PNG_LEVEL) for v in group.views],
+        "depth": [codecs.encode_exr(v.depth, depth_dtype) for v in group.views],
+        "rig": json.dumps(group.rig, sort_keys=True, separators=(",", ":")),
+        "seed": int(group.seed),
+        "renderer": group.renderer,
+    }
+
+
+def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
+    """Rows from :func:`group_to_row` -> a table with exactly :data:`SCHEMA`."""
+    return pa.Table.from_pylist(rows, schema=SCHEMA)
+
+
+def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
+    """One Parquet row (dict of Python values) -> a decoded :class:`Group`.
+
+    The valid mask is ``depth > 0`` (DESIGN §3: 0 means invalid).
+    """
+    s = int(row["num_views"])
+    gid = row.get("group_id", "?")
+    T = np.asarray(row["T_world_cam"], dtype=np.float64)
+    if T.size != 16 * s or len(row["fov_deg"]) != s or len(row["rgb"]) != s or len(row["depth"]) != s:
+        raise InputError(f"group {gid!r}: columns disagree with num_views={s}")
+    T = T.reshape(s, 4, 4)
+    views = []
+    for i in range(s):
+        try:
+            rgb = codecs.decode_png(row["rgb"][i])
+            depth = codecs.decode_exr(row["depth"][i])
+        except InputError as e:
+            raise InputError(f"group {gid!r} view {i}: {e}") from e
+        views.append(View(rgb=rgb, depth=depth, valid=depth > 0, fov_deg=float(row["fov_deg"][i]),
+                          T_world_cam=T[i]))
+    try:
+        rig = json.loads(row["rig"]) if row["rig"] else {}
+    except json.JSONDecodeError as e:
+        raise InputError(f"group {gid!r}: rig column is not JSON ({e})") from e
+    return Group(group_id=row["group_id"], dataset=row["dataset"], scene_id=row["scene_id"],
+                 split=row["split"], views=views, rig=rig, seed=int(row["seed"]),
+                 renderer=row["renderer"])

@@ -1,0 +1,120 @@
+"""``OmniDataset``: a ``torch.utils.data.Dataset`` over an omnibench dataset folder.
+
+Each item is one group as tensors (DESIGN §3 frames and units):
+
+* ``images`` [S, 3, H, W] float32 in [0, 1], sRGB, zero outside each view's FOV mask (network input);
+* ``depth`` [S, H, W] float32 ERP range in metres over the whole sphere, 0 = invalid;
+* ``valid`` [S, H, W] bool (depth > 0); ``fov_mask`` [S, H, W] bool from each view's ``fov_deg``;
+* ``T_ref_cam`` [S, 4, 4] float32 camera poses in view 0's camera frame (OpenCV), view 0 = identity;
+* ``fov_deg`` [S] float32; ``group_id``, ``scene_id``, ``split`` strings.
+
+Safe with ``num_workers > 0``: the reader opens Parquet files lazily in each worker process.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import numpy as np
+import torch
+import torch.utils.data
+
+from omnibench.data.reader import DatasetReader
+from omnibench.errors import InputError
+from omnibench.geometry.erp import fov_mask as _fov_mask
+from omnibench.records import Group
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_fov_mask(height: int, fov_deg: float) -> np.ndarray:
+    m = _fov_mask(height, fov_deg)
+    m.setflags(write=False)
+    return m
+
+
+def _target_size(resize, height: int) -> tuple[int, int] | None:
+    """``resize`` (None, an ERP height, or (H, W) with W = 2H) -> (H, W) or None."""
+    if resize is None:
+        return None
+    if np.ndim(resize) == 0:
+        h = int(resize)
+        return (h, 2 * h)
+    h, w = (int(x) for x in resize)
+    if w != 2 * h:
+        raise InputError(f"OmniDataset resize={resize!r}: ERP images need W = 2H")
+    return (h, w)
+
+
+def resize_view(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Resize one ERP view to ``size`` (H, W): colour area/bilinear, depth nearest (no mixed ranges
+    across depth edges, 0 stays invalid). Pixel centres keep the +0.5 ERP convention."""
+    import cv2
+
+    h, w = size
+    if rgb.shape[:2] == (h, w):
+        return rgb, depth
+    interp = cv2.INTER_AREA if h < rgb.shape[0] else cv2.INTER_LINEAR
+    rgb_r = cv2.resize(rgb, (w, h), interpolation=interp)
+    depth_r = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    return rgb_r, depth_r
+
+
+def group_to_tensors(group: Group, resize=None) -> dict:
+    """A decoded :class:`Group` -> the item dict documented in the module docstring."""
+    size = _target_size(resize, group.height)
+    imgs, depths, fovs = [], [], []
+    for v in group.views:
+        rgb, depth = v.rgb, v.depth
+        if size is not None:
+            rgb, depth = resize_view(rgb, depth, size)
+        imgs.append(rgb)
+        depths.append(depth)
+        fovs.append(_cached_fov_mask(rgb.shape[0], float(v.fov_deg)))
+    rgb = np.stack(imgs)                                        # [S, H, W, 3] uint8
+    depth = np.stack(depths).astype(np.float32)                 # [S, H, W]
+    fov = np.stack(fovs)                                        # [S, H, W]
+    images = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
+    fov_t = torch.from_numpy(fov.copy())
+    images = images * fov_t[:, None].to(images.dtype)          # zero outside each camera's FOV
+    T = group.T_ref_cam.astype(np.float32)
+    T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
+    return {
+        "images": images.contiguous(),
+        "depth": torch.from_numpy(depth),
+        "valid": torch.from_numpy(depth > 0),
+        "fov_mask": fov_t,
+        "T_ref_cam": torch.from_numpy(T),
+        "fov_deg": torch.tensor(group.fov_deg, dtype=torch.float32),
+        "group_id": group.group_id,
+        "scene_id": group.scene_id,
+        "split": group.split,
+    }
+
+
+class OmniDataset(torch.utils.data.Dataset):
+    """Torch Dataset over ``path`` (a dataset folder), optionally one ``split`` and resized.
+
+    ``resize``: None (as stored), an ERP height ``h`` (-> h x 2h), or ``(H, W)`` with W = 2H.
+    Items are documented in this module's docstring; use the default collate to batch them
+    (all groups of a dataset share S, H and W when rendered by one command).
+    """
+
+    def __init__(self, path: str | os.PathLike, split: str | None = None, resize=None):
+        self.reader = DatasetReader(path, split=split)
+        self.resize = resize
+        if len(self.reader) == 0:
+            raise InputError(f"{path}: no groups" + (f" in split {split!r} (splits: {self.reader.splits})"
+                                                     if split else ""))
+        # Validate the size once, up front, rather than inside a worker.
+        _target_size(resize, 2)
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def __getitem__(self, index: int) -> dict:
+        return group_to_tensors(self.reader[int(index)], self.resize)
+
+    @property
+    def group_ids(self) -> list[str]:
+        return self.reader.group_ids
