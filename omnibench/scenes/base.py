@@ -2,6 +2,30 @@
 
 All geometry is in the omnibench world frame (DESIGN §3): right-handed, metres, +Z up. Loaders of
 Y-up sources convert with ``omnibench.geometry.poses.R_ZUP_FROM_YUP`` before building these.
+
+Texture convention (exact; ``omnibench.scenes.textures.sample_texture`` implements it):
+a vertex's ``uv = (u, v)`` has u to the right and v *up*; (0, 0) is the bottom-left corner of the
+image and (1, 1) the top-right. ``texture[r, c]`` (row 0 at the top) covers
+u in [c/w, (c+1)/w) and v in [1-(r+1)/h, 1-r/h); its centre is u = (c+0.5)/w, v = 1-(r+0.5)/h.
+So the continuous texel coordinates of (u, v) are column x = u*w - 0.5, row y = (1-v)*h - 0.5.
+uv outside [0, 1] **repeat** (wrap): the procedural scenes tile their textures this way, and it is
+glTF's default sampler and OBJ's default. Colours are sRGB-encoded uint8, shown as stored (no
+lighting is baked in or expected; HM3D/2D-3D-S textures are photographs with baked lighting).
+
+``Scene.meta`` keys that rig placement may use (all boxes axis-aligned, world metres, as
+``{"min": [x, y, z], "max": [x, y, z], ...}``). The ``demo`` scenes provide all of them; mesh
+files, HM3D and 2D-3D-S provide none (placement must probe the geometry, e.g. by ray casts):
+
+* ``rooms``: interior box of each room (floor at ``min[2]`` = 0, ceiling at ``max[2]``), ``name``.
+* ``passages``: doors, corridors and wide openings between rooms, with ``kind`` and ``rooms``
+  (the two room indices).
+* ``obstacles``: AABB of each furniture item / pillar / beam / ceiling light, with its ``room``.
+* ``free_boxes``: disjoint boxes whose interiors contain no geometry at all (room interiors minus
+  obstacle AABBs, kept 0.05 m off the walls where skirting boards and pictures are; corridors);
+  ``room`` is the room index, or ``-1 - k`` for corridor k. Sample a box by volume, shrink it by
+  the placement clearance, sample a point: that point is at least the clearance from every
+  obstacle AABB and 0.05 m + clearance from the walls. Free boxes lower than 0.3 m are omitted.
+* ``interior_bounds``: ``[min, max]`` of all rooms; ``floor_z``: 0.0; ``index``, ``version``.
 """
 
 from __future__ import annotations
@@ -18,8 +42,9 @@ class SceneMesh:
     vertices: [N, 3] float32 world coordinates (metres, Z up).
     faces: [M, 3] int32 vertex indices, counter-clockwise seen from the front.
     uv: [N, 2] float32 texture coordinates with the glTF/OBJ convention (u right, v *up*, origin at
-        the texture's bottom-left), or None.
-    texture: [h, w, 3] uint8 sRGB image with row 0 at the *top*, or None.
+        the texture's bottom-left; values outside [0, 1] repeat — see the module docstring), or None.
+    texture: [h, w, 3] uint8 sRGB image with row 0 at the *top*, or None. Several meshes may share
+        one texture array (do not modify it in place).
     vertex_colors: [N, 3] uint8 sRGB per-vertex colours, or None.
     base_color: (3,) uint8 sRGB colour used when there is neither texture nor vertex colours
         (multiplies neither: a textured mesh shows its texture unchanged).

@@ -1,0 +1,162 @@
+"""``omnibench scenes``: list the scenes a spec resolves to, and export their geometry as PLY."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+ORDER = 20
+
+SPEC_HELP = ("scene spec: demo, demo:train, demo:test, demo:N, demo:A-B, mesh:PATH, hm3d:ROOT[:split], "
+             "s2d3ds:ROOT[:area_1,...], comma lists, @FILE (see docs/scenes.md)")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "scenes", help="list scene sources and export scene meshes",
+        description="Inspect what a scene spec resolves to (ids, splits, triangles, bounds, materials) "
+                    "and export the exact world-frame geometry (metres, +Z up) with vertex colours.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  omnibench scenes list demo:0-4\n  omnibench scenes list hm3d:/data/hm3d:val --no-load\n"
+               "  omnibench scenes list hm3d:/data/hm3d:train --no-load --write-list scenes/hm3d/train.txt\n"
+               "  omnibench scenes export demo:3 --out demo3.ply\n  omnibench scenes export mesh:room.obj --up y --out room.ply")
+    sub = p.add_subparsers(dest="scenes_command", metavar="ACTION")
+
+    ls = sub.add_parser("list", help="list scenes: id, split, triangles, bounds, materials",
+                        description="Resolve SPEC and load each scene (unless --no-load) to report its id, "
+                                    "dataset, split, triangle count, world bounds (m) and materials.")
+    ls.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    ls.add_argument("--up", choices=("z", "y"), default="z",
+                    help="up axis of OBJ/PLY sources given with mesh: (default z; glTF is always Y-up)")
+    ls.add_argument("--no-load", action="store_true", help="only resolve the spec (fast; no triangle counts)")
+    ls.add_argument("--json", action="store_true", help="print one JSON object per scene")
+    ls.add_argument("--write-list", metavar="FILE",
+                    help="write the resolved scene ids, one per line (e.g. an HM3D split list)")
+    ls.set_defaults(func=run_list)
+
+    ex = sub.add_parser("export", help="write scene geometry with vertex colours as binary PLY",
+                        description="Write the exact world-frame triangles the renderers trace, with per-vertex "
+                                    "colours (vertex colour, else texture sampled at the vertex uv, else base "
+                                    "colour). One scene: --out is the file; several: --out is a folder "
+                                    "receiving <scene_id>.ply.")
+    ex.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    ex.add_argument("--out", required=True, help="output .ply file (one scene) or folder (several)")
+    ex.add_argument("--up", choices=("z", "y"), default="z",
+                    help="up axis of OBJ/PLY sources given with mesh: (default z)")
+    ex.set_defaults(func=run_export)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="scene", file=sys.stderr, disable=total <= 1)
+
+
+def run_list(args) -> int:
+    import numpy as np
+
+    from omnibench.errors import OmnibenchError
+    from omnibench.scenes import parse_scene_spec
+
+    refs = parse_scene_spec(args.spec, up=args.up)
+    failures = 0
+    if args.write_list:
+        from pathlib import Path
+        out = Path(args.write_list)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("".join(f"{r.scene_id}\n" for r in refs), encoding="utf-8")
+        print(f"wrote {len(refs)} scene ids to {out}", file=sys.stderr)
+    _print_hm3d_checks(refs)
+    if not args.json:
+        head = f"{'scene_id':<22} {'dataset':<7} {'split':<6}"
+        if not args.no_load:
+            head += f" {'triangles':>10} {'materials':>9} {'textured':>8}  bounds min -> max (m)"
+        else:
+            head += "  source"
+        print(head)
+    bar = _progress(0 if args.no_load else len(refs), "loading")
+    for ref in refs:
+        row = ref.to_dict()
+        if not args.no_load:
+            try:
+                scene = ref.load()
+            except OmnibenchError as e:
+                failures += 1
+                bar.update(1)
+                if args.json:
+                    print(json.dumps({**row, "error": str(e)}))
+                else:
+                    print(f"{ref.scene_id:<22} {ref.dataset:<7} {ref.split:<6} ERROR: {e}")
+                continue
+            bar.update(1)
+            b = scene.bounds()
+            row.update(triangles=scene.num_triangles, materials=len(scene.meshes),
+                       textured=sum(m.texture is not None for m in scene.meshes),
+                       bounds=np.round(b, 3).tolist(), material_names=[m.name for m in scene.meshes])
+        if args.json:
+            print(json.dumps(row))
+        elif args.no_load:
+            print(f"{ref.scene_id:<22} {ref.dataset:<7} {ref.split:<6}  {ref.source}")
+        else:
+            lo, hi = row["bounds"]
+            print(f"{ref.scene_id:<22} {ref.dataset:<7} {ref.split:<6} {row['triangles']:>10} "
+                  f"{row['materials']:>9} {row['textured']:>8}  "
+                  f"({lo[0]:.2f}, {lo[1]:.2f}, {lo[2]:.2f}) -> ({hi[0]:.2f}, {hi[1]:.2f}, {hi[2]:.2f})")
+    bar.close()
+    print(f"{len(refs)} scene(s)" + (f", {failures} failed to load" if failures else ""), file=sys.stderr)
+    return 1 if failures else 0
+
+
+def _print_hm3d_checks(refs) -> None:
+    """For HM3D sources, say how what is under ROOT compares with the scene lists."""
+    from pathlib import Path
+
+    from omnibench.scenes.hm3d import check_split
+
+    seen = set()
+    for r in refs:
+        if r.dataset != "hm3d":
+            continue
+        root = Path(r.source).parents[2]
+        key = (str(root), r.split)
+        if key in seen:
+            continue
+        seen.add(key)
+        check = check_split(root, r.split)
+        print(check.summary(), file=sys.stderr)
+        if r.split == "test" and r.meta.get("note"):
+            print(f"note: {r.meta['note']}", file=sys.stderr)
+
+
+def run_export(args) -> int:
+    from pathlib import Path
+
+    from omnibench.errors import InputError, OmnibenchError
+    from omnibench.scenes import parse_scene_spec
+    from omnibench.scenes.export import export_ply
+
+    refs = parse_scene_spec(args.spec, up=args.up)
+    out = Path(args.out)
+    if len(refs) > 1 and out.suffix.lower() == ".ply":
+        raise InputError(f"--out {out}: the spec names {len(refs)} scenes; give a folder for <scene_id>.ply files")
+    failures = 0
+    bar = _progress(len(refs), "exporting")
+    for ref in refs:
+        target = out if len(refs) == 1 and out.suffix.lower() == ".ply" else out / f"{ref.scene_id}.ply"
+        if target.exists() and len(refs) > 1:
+            bar.update(1)
+            print(f"{ref.scene_id}: {target} exists, kept", file=sys.stderr)
+            continue
+        try:
+            stats = export_ply(ref.load(), target)
+        except OmnibenchError as e:
+            failures += 1
+            bar.update(1)
+            print(f"{ref.scene_id}: ERROR: {e}", file=sys.stderr)
+            continue
+        bar.update(1)
+        print(f"{ref.scene_id}: {stats['triangles']} triangles, {stats['vertices']} vertices, "
+              f"{stats['materials']} materials -> {stats['path']}")
+    bar.close()
+    return 1 if failures else 0

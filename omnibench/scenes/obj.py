@@ -1,0 +1,408 @@
+"""Wavefront OBJ + MTL reader, vectorized for multi-million-triangle scans (2D-3D-S, HM3D OBJs).
+
+Frame: the file's own coordinates (metres), returned unchanged; ``mesh_loader`` applies the up
+axis. One ``SceneMesh`` per material (``usemtl``), each holding only the vertices its faces use
+(a vertex is a distinct (position, texcoord) pair), with the material's ``map_Kd`` texture or,
+without one, its ``Kd`` colour. Texture coordinates are kept as written (OBJ's v is up, like
+``SceneMesh.uv``); images are decoded with row 0 at the top. Textures used by several materials
+are decoded once and shared. ``map_Kd`` options ``-o`` / ``-s`` (offset / scale of uv) are
+applied; other options are skipped. A texture shows unchanged: ``Kd`` does not tint it.
+
+An OBJ without ``mtllib`` loads grey. A referenced MTL, texture or material that does not exist is
+an InputError naming the file, as is a face index out of range.
+
+Speed: one vectorized pass finds every line and its statement type from its first bytes; each
+run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed as one block by
+``numpy.fromstring`` (relative, negative indices are resolved per run from the counts before it).
+Only a run of faces with mixed polygon sizes or corner formats is parsed line by line.
+"""
+
+from __future__ import annotations
+
+import shlex
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from omnibench.errors import InputError
+from omnibench.scenes.base import SceneMesh
+
+DEFAULT_GREY = (180, 180, 180)
+
+
+
+@dataclass
+class Material:
+    name: str
+    kd: tuple[int, int, int] = DEFAULT_GREY
+    texture_path: Path | None = None
+    uv_offset: tuple[float, float] = (0.0, 0.0)
+    uv_scale: tuple[float, float] = (1.0, 1.0)
+
+
+@dataclass
+class _Faces:
+    v: list[np.ndarray] = field(default_factory=list)   # [n, 3] 0-based position indices
+    vt: list[np.ndarray] = field(default_factory=list)  # [n, 3] 0-based texcoord indices, or -1
+
+
+# ----------------------------------------------------------------------------------------------
+# MTL
+# ----------------------------------------------------------------------------------------------
+
+def parse_mtl(path: Path) -> dict[str, Material]:
+    """Materials of an MTL file: ``Kd`` and ``map_Kd`` (resolved to an existing file)."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise InputError(f"material file {path}: cannot read it ({e})") from e
+    mats: dict[str, Material] = {}
+    cur: Material | None = None
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        key, _, rest = line.partition(" ")
+        key = key.lower()
+        rest = rest.strip()
+        if key == "newmtl":
+            cur = Material(rest)
+            mats[rest] = cur
+        elif cur is None:
+            continue
+        elif key == "kd":
+            try:
+                vals = [float(x) for x in rest.split()[:3]]
+            except ValueError:
+                raise InputError(f"material file {path}, line {lineno}: bad Kd {rest!r}") from None
+            if len(vals) == 1:
+                vals = vals * 3
+            cur.kd = tuple(int(np.clip(round(v * 255), 0, 255)) for v in vals[:3])  # type: ignore
+        elif key == "map_kd":
+            name, offset, scale = _map_options(rest)
+            if not name:
+                raise InputError(f"material file {path}, line {lineno}: map_Kd without a file name")
+            cur.texture_path = _resolve_texture(path, name, lineno)
+            cur.uv_offset, cur.uv_scale = offset, scale
+    return mats
+
+
+def _map_options(rest: str) -> tuple[str, tuple[float, float], tuple[float, float]]:
+    """Split ``map_Kd [-opt args...] file`` into the file name and the -o / -s uv transform."""
+    nargs = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1, "-imfchan": 1,
+             "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1, "-type": 1}
+    toks = rest.split()
+    offset, scale = [0.0, 0.0], [1.0, 1.0]
+    i = 0
+    while i < len(toks) and toks[i].lower() in nargs:
+        opt = toks[i].lower()
+        n = nargs[opt]
+        args = []
+        j = i + 1
+        # -o / -s / -t take 1-3 numbers
+        while j < len(toks) and len(args) < n and _is_number(toks[j]):
+            args.append(float(toks[j]))
+            j += 1
+        if n == 1 and j == i + 1 and j < len(toks) - 1:
+            j += 1  # a non-numeric single argument (e.g. -clamp on, -imfchan r)
+        if opt == "-o" and args:
+            offset = [args[0], args[1] if len(args) > 1 else 0.0]
+        if opt == "-s" and args:
+            scale = [args[0], args[1] if len(args) > 1 else args[0]]
+        i = j
+    name = " ".join(toks[i:])
+    return name, (offset[0], offset[1]), (scale[0], scale[1])
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _resolve_texture(mtl: Path, name: str, lineno: int) -> Path:
+    name = name.strip().strip('"').replace("\\", "/")
+    cand = Path(name)
+    tries = [cand] if cand.is_absolute() else [mtl.parent / cand, mtl.parent / cand.name]
+    for t in tries:
+        if t.is_file():
+            return t
+    raise InputError(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno})")
+
+
+def load_texture(path: Path) -> np.ndarray:
+    """Decode an image file as uint8 [h, w, 3] sRGB, row 0 at the top (alpha dropped)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode in ("I;16", "I;16B", "I;16L", "I"):
+                arr = np.asarray(im, dtype=np.float64)
+                arr = np.clip(arr / (256.0 if arr.max() > 255 else 1.0), 0, 255).astype(np.uint8)
+                return np.ascontiguousarray(np.repeat(arr[..., None], 3, axis=2))
+            return np.ascontiguousarray(np.asarray(im.convert("RGB"), dtype=np.uint8))
+    except FileNotFoundError:
+        raise InputError(f"texture file {path} not found") from None
+    except Exception as e:
+        raise InputError(f"texture file {path}: cannot decode image ({type(e).__name__}: {e})") from e
+
+
+# ----------------------------------------------------------------------------------------------
+# OBJ
+# ----------------------------------------------------------------------------------------------
+
+_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB = 1, 2, 3, 4, 5
+
+
+def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start, end, kind) of every line, from a vectorized scan for newlines and first bytes.
+
+    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 0 anything else."""
+    arr = np.frombuffer(data, np.uint8)
+    nl = np.flatnonzero(arr == 10)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [len(data)]])
+    pad = np.concatenate([arr, np.array([10, 10], np.uint8)])
+    c0 = pad[starts]
+    c1 = pad[starts + 1]
+    ws = (c1 == 32) | (c1 == 9)
+    kind = np.zeros(len(starts), np.int8)
+    kind[(c0 == ord("v")) & ws] = _K_V
+    kind[(c0 == ord("v")) & (c1 == ord("t"))] = _K_VT
+    kind[(c0 == ord("f")) & ws] = _K_F
+    kind[c0 == ord("u")] = _K_USEMTL
+    kind[c0 == ord("m")] = _K_MTLLIB
+    return starts, ends, kind
+
+
+def _runs(kind: np.ndarray) -> list[tuple[int, int, int]]:
+    """Maximal runs of equal kind as (kind, first line, last line)."""
+    if len(kind) == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(kind)) + 1
+    first = np.concatenate([[0], cuts])
+    last = np.concatenate([cuts - 1, [len(kind) - 1]])
+    return [(int(kind[f]), int(f), int(l)) for f, l in zip(first, last) if kind[f] != 0]
+
+
+def _numbers(block: bytes, prefix: bytes) -> np.ndarray:
+    return np.fromstring(block.replace(prefix, b" ").decode("ascii", "replace"), sep=" ")
+
+
+def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, what: str) -> np.ndarray:
+    """n lines of ``prefix x y ...`` -> [n, k] (k >= min_cols), per line when counts vary."""
+    vals = _numbers(block, prefix)
+    if vals.size % n == 0 and vals.size // n >= min_cols:
+        k = vals.size // n
+        first = block.split(b"\n", 1)[0].split()
+        if len(first) - 1 == k:
+            return vals.reshape(n, k)
+    rows = []
+    for ln in block.split(b"\n"):
+        try:
+            v = [float(x) for x in ln.split()[1:]]
+        except ValueError:
+            raise InputError(f"OBJ file {path}: bad {what} line {ln[:60]!r}") from None
+        if len(v) < min_cols:
+            raise InputError(f"OBJ file {path}: {what} line with {len(v)} values: {ln[:60]!r}")
+        rows.append(v[:min_cols])
+    return np.asarray(rows, np.float64)
+
+
+def _faces_fast(block: bytes, n: int, nv: int, nvt: int) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """Vectorized parse of n face lines if all are triangles (or all quads) in one corner format.
+
+    nv / nvt: positions / texcoords defined before these lines (for negative, relative indices).
+    Returns 0-based (v [m, 3], vt [m, 3] or None), or None to use the line-by-line path."""
+    first = block.split(b"\n", 1)[0].split()[1:]
+    corners = len(first)
+    if corners not in (3, 4):
+        return None
+    tok = first[0]
+    slashes = tok.count(b"/")
+    fields = tok.split(b"/")
+    has_vt = slashes >= 1 and len(fields) > 1 and fields[1] != b""
+    k = 1 + (1 if has_vt else 0) + (1 if slashes == 2 else 0)
+    if block.count(b"/") != n * corners * slashes:
+        return None
+    if block.count(b"//") != (n * corners if (slashes == 2 and not has_vt) else 0):
+        return None
+    nums = _numbers(block.replace(b"/", b" "), b"f")
+    if nums.size != n * corners * k:
+        return None
+    idx = nums.reshape(n, corners, k).astype(np.int64)
+    v = idx[:, :, 0]
+    v = np.where(v > 0, v - 1, nv + v)
+    vt = None
+    if has_vt:
+        vt = idx[:, :, 1]
+        vt = np.where(vt > 0, vt - 1, nvt + vt)
+    if corners == 4:  # split quads (0, 1, 2, 3) -> (0, 1, 2), (0, 2, 3)
+        v = np.concatenate([v[:, [0, 1, 2]], v[:, [0, 2, 3]]])
+        if vt is not None:
+            vt = np.concatenate([vt[:, [0, 1, 2]], vt[:, [0, 2, 3]]])
+    return v, vt
+
+
+def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Line by line: polygons fan-triangulated; negative indices relative to nv / nvt (the counts
+    defined before these lines). Lines are face bodies without the leading ``f``."""
+    vs, ts = [], []
+    for ln in lines:
+        cs = ln.split()
+        if len(cs) < 3:
+            raise InputError(f"OBJ file {path}: face with fewer than 3 corners: {ln[:60]!r}")
+        pv, pt = [], []
+        for c in cs:
+            parts = c.split(b"/")
+            try:
+                a = int(parts[0])
+                b = int(parts[1]) if len(parts) > 1 and parts[1] else 0
+            except ValueError:
+                raise InputError(f"OBJ file {path}: bad face line {ln[:60]!r}") from None
+            pv.append(a - 1 if a > 0 else nv + a)
+            pt.append((b - 1 if b > 0 else nvt + b) if b != 0 else -1)
+        for j in range(1, len(cs) - 1):
+            vs.append((pv[0], pv[j], pv[j + 1]))
+            ts.append((pt[0], pt[j], pt[j + 1]))
+    return np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3)
+
+
+def load_obj(path: str | Path) -> list[SceneMesh]:
+    """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise InputError(f"OBJ file {path}: cannot read it ({e})") from e
+    if b"\r" in data:
+        data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    starts, ends, kind = _line_kinds(data)
+    # statements indented by whitespace are legal but rare: check the indented lines only
+    indented = np.flatnonzero(np.isin(np.frombuffer(data, np.uint8)[np.minimum(starts, max(len(data) - 1, 0))],
+                                      (32, 9))) if len(data) else np.zeros(0, np.int64)
+    for i in indented:
+        if data[starts[i]:ends[i]].lstrip()[:1] in (b"v", b"f", b"u", b"m"):
+            data = b"\n".join(ln.strip() for ln in data.split(b"\n"))
+            starts, ends, kind = _line_kinds(data)
+            break
+
+    def line(i: int) -> bytes:
+        return data[starts[i]:ends[i]]
+
+    # materials
+    materials: dict[str, Material] = {}
+    mtl_lines = [i for i in np.flatnonzero(kind == _K_MTLLIB) if line(i).startswith(b"mtllib")]
+    for i in mtl_lines:
+        lib = line(i)[6:].strip().decode("utf-8", "replace")
+        cand = [lib] if (path.parent / lib).is_file() else _split_names(lib)
+        for name in cand:
+            mtl = path.parent / name.replace("\\", "/")
+            if not mtl.is_file():
+                raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path})")
+            materials.update(parse_mtl(mtl))
+    use_materials = bool(mtl_lines)
+    use_idx = np.array([i for i in np.flatnonzero(kind == _K_USEMTL) if line(i).startswith(b"usemtl")], np.int64)
+    use_names = [line(i)[6:].strip().decode("utf-8", "replace") for i in use_idx]
+
+    cum_v = np.cumsum(kind == _K_V)
+    cum_vt = np.cumsum(kind == _K_VT)
+    pos_parts, col_parts, uv_parts = [], [], []
+    faces: dict[str, _Faces] = {}
+    order: list[str] = []
+    for k, a, b in _runs(kind):
+        n = b - a + 1
+        block = data[starts[a]:ends[b]]
+        if k == _K_V:
+            arr = _float_run(block, n, b"v", 3, path, "vertex")
+            pos_parts.append(arr[:, :3])
+            col_parts.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
+        elif k == _K_VT:
+            uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2])
+        elif k == _K_F:
+            nv_before = int(cum_v[a - 1]) if a > 0 else 0
+            nvt_before = int(cum_vt[a - 1]) if a > 0 else 0
+            fast = _faces_fast(block, n, nv_before, nvt_before)
+            if fast is None:
+                fv, ft = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before, path)
+            else:
+                fv, ft = fast
+            j = int(np.searchsorted(use_idx, a)) - 1
+            key = use_names[j] if (j >= 0 and use_materials) else ""
+            if key not in faces:
+                faces[key] = _Faces()
+                order.append(key)
+            faces[key].v.append(fv)
+            faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
+    positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3))
+    colors = None
+    if col_parts and all(c is not None for c in col_parts):
+        colors = np.concatenate(col_parts)
+    uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2))
+    return _assemble(path, faces, order, materials, positions, colors, uvs)
+
+
+def _split_names(s: str) -> list[str]:
+    try:
+        return shlex.split(s)
+    except ValueError:
+        return s.split()
+
+
+def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials: dict[str, Material],
+              positions: np.ndarray, colors: np.ndarray | None, uvs: np.ndarray) -> list[SceneMesh]:
+    from omnibench.scenes.mesh_loader import colors_to_u8
+
+    nv, nvt = len(positions), len(uvs)
+    tex_cache: dict[Path, np.ndarray] = {}
+    meshes: list[SceneMesh] = []
+    for key in order:
+        fv = np.concatenate(faces[key].v)
+        ft = np.concatenate(faces[key].vt)
+        if fv.size and (fv.min() < 0 or fv.max() >= nv):
+            raise InputError(f"OBJ file {path}: face index out of range in material {key or '(none)'!r} "
+                             f"({int(fv.min()) + 1}..{int(fv.max()) + 1} for {nv} vertices)")
+        mat = None
+        if key:
+            mat = materials.get(key)
+            if mat is None:
+                raise InputError(f"OBJ file {path}: material {key!r} (usemtl) is not defined in its MTL file(s)")
+        has_uv = (ft >= 0).all(axis=1)
+        groups = [(has_uv, True), (~has_uv, False)] if has_uv.any() and not has_uv.all() else \
+            [(np.ones(len(fv), bool), bool(has_uv.all()) and len(ft) > 0)]
+        for sel, with_uv in groups:
+            gv, gt = fv[sel], ft[sel]
+            if len(gv) == 0:
+                continue
+            textured = with_uv and mat is not None and mat.texture_path is not None
+            name = key or "default"
+            if not with_uv and len(groups) == 2:
+                name = f"{name}#no-uv"
+            if textured:
+                if gt.min() < 0 or gt.max() >= nvt:
+                    raise InputError(f"OBJ file {path}: texture coordinate index out of range in material "
+                                     f"{key!r} ({int(gt.min()) + 1}..{int(gt.max()) + 1} for {nvt} texcoords)")
+                # a vertex is a (position, texcoord) pair
+                pair = gv.astype(np.int64) * nvt + gt
+                uniq, inv = np.unique(pair.reshape(-1), return_inverse=True)
+                pv, pt = uniq // nvt, uniq % nvt
+                uv = uvs[pt] * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
+                tex = tex_cache.get(mat.texture_path)
+                if tex is None:
+                    tex = tex_cache[mat.texture_path] = load_texture(mat.texture_path)
+                mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
+                                 uv=uv.astype(np.float32), texture=tex, base_color=mat.kd)
+            else:
+                uniq, inv = np.unique(gv.reshape(-1), return_inverse=True)
+                pv = uniq
+                base = mat.kd if mat is not None else DEFAULT_GREY
+                mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
+                                 base_color=base)
+            if colors is not None and mesh.texture is None:
+                mesh.vertex_colors = colors_to_u8(colors[pv])
+            meshes.append(mesh)
+    return meshes
