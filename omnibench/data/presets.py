@@ -10,7 +10,9 @@ Numbers:
   526 per scene gives 420,800 groups (-0.08 %).
 * ``hm3d-test``: the paper has 52,484 test groups from 200 scenes = 262.4 per scene. HM3D v0.2
   publishes only 100 *val* scenes (the test GLBs are withheld), so the preset renders the 100 val
-  scenes at the paper's density, 262 per scene = 26,200 groups — half the paper's test set.
+  scenes at the paper's density, 262 per scene = 26,200 groups — half the paper's test set. The
+  spec ``hm3d:ROOT:test`` reads ``ROOT/val/`` and labels the groups ``test`` (so ``eval --split
+  test`` selects them); the scene refs record that val stands in for test.
 * ``s2d3ds-zeroshot``: the 220 deg ring, 1000 groups for each of the 6 areas = 6000; the
   2D-3D-S release splits area 5 into meshes 5a and 5b, which share area 5's thousand (500 each).
 * ``demo-train`` / ``demo-test``: built-in procedural scenes for ``omnibench demo``, which must
@@ -46,7 +48,7 @@ PRESETS: dict[str, Preset] = {p.name: p for p in [
            expected_groups="800 scenes x 526 = 420,800 (paper: 421,127)"),
     Preset("hm3d-test", "paper §IV-A HM3D test set at the paper's per-scene density; the 100 public "
                         "val scenes stand in for the paper's 200 test scenes",
-           {"scenes": "hm3d:{HM3D_ROOT}:val", "rig": "random", "groups_per_scene": 262, "height": 320,
+           {"scenes": "hm3d:{HM3D_ROOT}:test", "rig": "random", "groups_per_scene": 262, "height": 320,
             "up": "z"},
            expected_groups="100 val scenes x 262 = 26,200 (paper: 200 test scenes, 52,484)"),
     Preset("s2d3ds-zeroshot", "paper §IV-A 2D-3D-S zero-shot set: 4 x 220 deg ring (20 mm radius), "
