@@ -1,0 +1,75 @@
+"""``omnibench demo``: render the demo data, train tiny FastViDAR, evaluate it and SGBM, print the results."""
+
+from __future__ import annotations
+
+import argparse
+
+ORDER = 5
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "demo", help="the whole loop on this machine: render, train tiny FastViDAR, evaluate, report",
+        description="Render the demo-train/demo-test presets (procedural scenes), train the tiny FastViDAR for a "
+                    "bounded time, evaluate it and the offline baselines (sgbm) on demo-test under the paper's "
+                    "protocol, then print the leaderboard and where the tables and figures are. Every step is "
+                    "reused on a second run. Target: about 15 minutes on a 2-core CPU.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--root", default="renders/demo", help="where everything goes (git-ignored)")
+    p.add_argument("--train-minutes", type=float, default=8.0, help="training time bound")
+    p.add_argument("--epochs", type=int, default=6, help="epochs of the one-cycle schedule (time bound may stop earlier)")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate")
+    p.add_argument("--workers", type=int, default=1, help="render worker processes")
+    p.add_argument("--figures", type=int, default=4, help="figure panels per method")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from omnibench.eval.demo import DemoConfig, run_demo
+    from omnibench.eval.leaderboard import format_table
+
+    bars: dict[str, tqdm] = {}
+
+    def progress(step, done, total, msg):
+        bar = bars.get(step)
+        if bar is None:
+            for b in bars.values():
+                b.close()
+            bar = bars[step] = tqdm(desc=step, total=total, unit="step" if step == "train" else "group",
+                                    dynamic_ncols=True)
+        if total is not None and bar.total != total:
+            bar.total = total
+        bar.n = done
+        bar.set_postfix_str(str(msg)[:40], refresh=False)
+        bar.refresh()
+
+    t0 = time.monotonic()
+    cfg = DemoConfig(root=args.root, train_minutes=args.train_minutes, epochs=args.epochs, batch_size=args.batch_size,
+                     lr=args.lr, seed=args.seed, workers=args.workers, figures=args.figures, device=args.device)
+    try:
+        res = run_demo(cfg, progress)
+    finally:
+        for b in bars.values():
+            b.close()
+    print()
+    print(format_table(res.rows))
+    print()
+    for step, was in res.reused.items():
+        print(f"{step:14s} {'reused' if was else 'done'}")
+    for name, why in res.skipped.items():
+        print(f"{name:14s} skipped: {why}")
+    print(f"\ndata:        {res.train_dir}, {res.test_dir}")
+    print(f"checkpoint:  {res.run_dir}")
+    print(f"leaderboard: {res.leaderboard}")
+    print(f"tables:      {res.tables[0].parent if res.tables else '-'}")
+    for d in sorted({f.parent for f in res.figures}):
+        print(f"figures:     {d} ({sum(1 for f in res.figures if f.parent == d)} PNG)")
+    print(f"total time:  {time.monotonic() - t0:.0f} s")
+    return 0

@@ -1,0 +1,160 @@
+"""``omnibench eval``: score methods on a dataset under the paper's protocol (DESIGN §7)."""
+
+from __future__ import annotations
+
+import argparse
+
+ORDER = 40
+
+
+def add_protocol_args(p: argparse.ArgumentParser) -> None:
+    """Protocol options shared by ``eval`` and ``figures``."""
+    p.add_argument("--split", default=None, help="only groups of this split (default: every group)")
+    p.add_argument("--mode", choices=("fused", "per-view"), default="fused",
+                   help="fused: all views' predictions in view 0's frame vs view 0's whole-sphere GT (the "
+                        "paper's tables); per-view: each view in its own frame (default: fused)")
+    p.add_argument("--fusion", choices=("mean", "nearest", "weighted", "none"), default="mean",
+                   help="how per-view predictions are fused into view 0 (default: mean, the paper's); none = "
+                        "no fusion, each view scored in its own frame (the paper's No-fusion row)")
+    p.add_argument("--mask", choices=("per-method", "common"), default="per-method",
+                   help="per-method: M = GT-valid ∧ method-available; common: one M for all --method values "
+                        "per group (the paper's 'same M for all methods')")
+    p.add_argument("--align", choices=("none", "median"), default="none",
+                   help="none (metric, default) or median scale per item (scale-free methods, e.g. VGGT)")
+    p.add_argument("--average", choices=("scene", "group"), default="scene",
+                   help="scene: mean over each scene's groups, then over scenes (default, the paper's); "
+                        "group: mean over groups")
+    p.add_argument("--max-depth", type=float, default=None, metavar="M",
+                   help="GT range cap in metres: pixels with GT > M are not scored (default: none)")
+    p.add_argument("--min-depth", type=float, default=None, metavar="M",
+                   help="pixels with GT < M are not scored (default: none)")
+    p.add_argument("--clamp", default=None, metavar="LO:HI",
+                   help="clamp predictions to [LO, HI] metres before scoring, e.g. 0.1:10 (either side may be "
+                        "empty; default: no clamping)")
+    p.add_argument("--area-weighting", action="store_true",
+                   help="weight pixels by cos(latitude), normalised by the sum of weights (default: off)")
+    p.add_argument("--eps", type=float, default=1e-6, help="ε in AbsRel's denominator (default 1e-6)")
+    p.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate at most N groups")
+
+
+def add_method_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", action="append", required=True, metavar="NAME",
+                   help="method to evaluate (repeatable); see 'omnibench eval --list-methods'")
+    p.add_argument("--checkpoint", default=None, help="fastvidar: run directory or .safetensors file")
+    p.add_argument("--weights", default=None, help="baselines: local weight file/folder")
+    p.add_argument("--repo", default=None, help="baselines: path of the method's own checkout")
+    p.add_argument("--pred-dir", default=None, help="predictions: DIR/<scene_id>/<index>/view<k>.exr")
+    p.add_argument("--device", default=None, help="torch device, e.g. cpu or cuda (default: cpu)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+
+
+def parse_clamp(text: str | None) -> tuple[float | None, float | None]:
+    from omnibench.errors import InputError
+
+    if not text:
+        return None, None
+    if ":" not in text:
+        raise InputError(f"--clamp {text!r}: expected LO:HI in metres, e.g. 0.1:10")
+    lo, hi = text.split(":", 1)
+    try:
+        return (float(lo) if lo.strip() else None), (float(hi) if hi.strip() else None)
+    except ValueError:
+        raise InputError(f"--clamp {text!r}: LO and HI must be numbers (metres)") from None
+
+
+def config_from_args(args):
+    from omnibench.errors import InputError
+    from omnibench.eval.metrics import MetricConfig
+    from omnibench.eval.protocol import EvalConfig
+
+    lo, hi = parse_clamp(args.clamp)
+    try:
+        mc = MetricConfig(eps=args.eps, min_depth=args.min_depth, max_depth=args.max_depth, clamp_min=lo,
+                          clamp_max=hi, area_weighting=args.area_weighting)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    return EvalConfig(mode=args.mode, fusion=args.fusion, mask=args.mask, align=args.align, average=args.average,
+                      split=args.split, limit=args.limit, metrics=mc)
+
+
+def method_options(args) -> dict:
+    return {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo, "pred_dir": args.pred_dir,
+            "device": args.device, "threads": args.threads, "fusion": args.fusion, "align": args.align}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "eval", help="evaluate methods on a dataset; writes per_group.csv and leaderboard rows",
+        description="Score one or more methods on an omnibench dataset under the paper's protocol "
+                    "(metrics on the ERP grid under M = GT-valid ∧ method-available). Writes OUT/per_group.csv "
+                    "(one row per method, group and view), appends one summary row per method to the "
+                    "leaderboard, and resumes an interrupted run without counting anything twice.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--list-methods", action="store_true", help="list the registered methods and exit")
+    p.add_argument("--data", help="dataset folder (manifest.json + shards/)")
+    p.add_argument("--out", help="output folder (per_group.csv, eval_config.json, figures/)")
+    p.add_argument("--leaderboard", default="leaderboard/leaderboard.csv", help="leaderboard CSV to append to")
+    p.add_argument("--no-leaderboard", action="store_true", help="do not write leaderboard rows")
+    p.add_argument("--save-predictions", default=None, metavar="DIR",
+                   help="write each method's predictions as DIR/<scene_id>/<index>/view<k>.exr "
+                        "(DIR/<method>/... with several methods), re-scorable with --method predictions")
+    p.add_argument("--figures", type=int, default=0, metavar="N", help="PNG panels for the first N groups")
+    p.add_argument("--export-ply", action="store_true", help="with --figures: fused coloured point clouds")
+    add_method_args(p)
+    add_protocol_args(p)
+    # --method is required unless --list-methods: checked in run()
+    for a in p._actions:
+        if a.dest == "method":
+            a.required = False
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from omnibench.errors import InputError
+    from omnibench.methods.registry import available_methods
+
+    if args.list_methods:
+        for name, entry in available_methods().items():
+            print(f"{name:14s} {entry.help}")
+        return 0
+    if not args.method or not args.data or not args.out:
+        raise InputError("eval needs --method NAME, --data DIR and --out DIR")
+    from tqdm import tqdm
+
+    from omnibench.eval.harness import run_eval
+
+    config = config_from_args(args)
+    bar = tqdm(desc="eval", unit="group", dynamic_ncols=True)
+
+    def progress(done, total, group_id):
+        if total is not None and bar.total != total:
+            bar.total = total
+        bar.n = done
+        bar.set_postfix_str(group_id, refresh=False)
+        bar.refresh()
+
+    try:
+        res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
+                             leaderboard=None if args.no_leaderboard else args.leaderboard,
+                             save_predictions=args.save_predictions, figures=args.figures,
+                             export_ply=args.export_ply, progress=progress)
+    finally:
+        bar.close()
+    from omnibench.eval.leaderboard import format_table
+
+    print(format_table(rows))
+    print(f"\n{res.n_groups_selected} groups ({res.n_groups_computed} computed, {res.n_groups_reused} reused "
+          f"from {res.per_group_csv})")
+    if not args.no_leaderboard:
+        print(f"leaderboard: {args.leaderboard}")
+    if res.warnings:
+        print(f"{len(res.warnings)} prediction warning(s) (values treated as not predicted):")
+        for w in res.warnings[:10]:
+            print(f"  {w}")
+        if len(res.warnings) > 10:
+            print(f"  ... and {len(res.warnings) - 10} more")
+    if res.figures:
+        print(f"figures: {res.figures[0].parent} ({len(res.figures)} PNG)")
+    if res.point_clouds:
+        print(f"point clouds: {len(res.point_clouds)} PLY in {res.point_clouds[0].parent}")
+    return 0

@@ -1,0 +1,62 @@
+"""``omnibench figures``: qualitative panels (input, GT, prediction, error, fused) for a few groups."""
+
+from __future__ import annotations
+
+import argparse
+
+ORDER = 61
+
+
+def register(sub) -> None:
+    from omnibench.cli.eval import add_method_args, add_protocol_args
+
+    p = sub.add_parser(
+        "figures", help="error-map figures like the paper's Fig. 2/6 (PNG) and fused point clouds (PLY)",
+        description="Run the methods on the first N groups of a dataset and write one PNG per group: the "
+                    "FOV-masked input ERP per view, GT, each method's prediction and error map (δ<1.25 pixels "
+                    "dark blue) and the fused depth in view 0's frame. Scores are not written (use 'eval').",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", required=True, help="dataset folder")
+    p.add_argument("--out", required=True, help="output folder (PNG/PLY go to OUT/figures/)")
+    p.add_argument("--groups", type=int, default=4, metavar="N", help="number of groups")
+    p.add_argument("--export-ply", action="store_true", help="also write the fused coloured point clouds")
+    add_method_args(p)
+    add_protocol_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import dataclasses
+    import tempfile
+
+    from tqdm import tqdm
+
+    from omnibench.cli.eval import config_from_args, method_options
+    from omnibench.eval.harness import run_eval
+
+    config = dataclasses.replace(config_from_args(args), limit=args.groups)
+    bar = tqdm(desc="figures", unit="group", total=args.groups)
+
+    def progress(done, total, gid):
+        bar.n = done
+        bar.refresh()
+
+    # the scores go to a scratch folder; only the figures are kept
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            res, _ = run_eval(args.method, args.data, tmp, config, method_options(args), leaderboard=None,
+                              figures=args.groups, export_ply=args.export_ply, progress=progress)
+        finally:
+            bar.close()
+        import shutil
+        from pathlib import Path
+
+        dst = Path(args.out) / "figures"
+        dst.mkdir(parents=True, exist_ok=True)
+        written = []
+        for f in [*res.figures, *res.point_clouds]:
+            shutil.copy2(f, dst / f.name)
+            written.append(dst / f.name)
+    for f in written:
+        print(f)
+    return 0

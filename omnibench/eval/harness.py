@@ -1,0 +1,421 @@
+"""The evaluation loop: groups → methods → (fusion) → masks → metrics → per_group.csv → summaries.
+
+``evaluate`` takes any iterable of :class:`omnibench.records.Group` (a ``DatasetReader``'s
+``iter_groups()``, or groups built in memory) and a dict of built methods, so it is independent of
+where the data comes from. Frames (DESIGN §3, §7): fused scoring carries every view's prediction into
+view 0's camera frame (metres, OpenCV) on view 0's ERP grid; per-view scoring keeps each view in its
+own frame. Depth is range in metres, 0 = not predicted.
+
+Resuming: rows go to ``OUT/per_group.csv`` one group at a time (all methods of a group in one append,
+flushed), and ``OUT/eval_config.json`` records the protocol and the methods. A restarted run skips the
+groups whose rows are complete, recomputes a partly written group, and computes the summaries from the
+de-duplicated rows of the selected groups only — nothing is counted twice.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+
+from omnibench.errors import InputError, OmnibenchError
+from omnibench.eval.metrics import METRIC_KEYS, compute_metrics
+from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
+                                     summarize)
+from omnibench.methods.base import GroupInput, Method, MethodOutput
+
+PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS)
+PER_GROUP_FILE = "per_group.csv"
+CONFIG_FILE = "eval_config.json"
+
+
+class PredictionWarning(UserWarning):
+    """A prediction had values treated as "not predicted" (NaN, inf, negative) or another fixable fault."""
+
+
+@dataclass
+class EvalResult:
+    """What an evaluation run produced. ``summaries``: method name → summary metrics (see
+    :func:`omnibench.eval.protocol.summarize`); ``warnings``: every prediction fault met (also issued
+    through :mod:`warnings`); ``figures``/``point_clouds``: files written."""
+
+    out_dir: Path
+    per_group_csv: Path
+    summaries: dict[str, dict[str, Any]]
+    descriptions: dict[str, dict[str, Any]]
+    n_groups_selected: int
+    n_groups_computed: int
+    n_groups_reused: int
+    warnings: list[str] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+    point_clouds: list[Path] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- method outputs
+
+def check_output(name: str, out: MethodOutput, gi: GroupInput, method: Method) -> tuple[MethodOutput, list[str]]:
+    """Validate a method's output shapes and sanitise values: NaN/inf/negative → 0 (not predicted), with
+    a message per fault (returned, and issued as :class:`PredictionWarning`). Wrong shapes raise."""
+    S, H, W = gi.num_views, gi.height, gi.width
+    msgs: list[str] = []
+
+    def clean(arr, shape, what):
+        if arr is None:
+            return None
+        a = np.asarray(arr.detach().cpu().numpy() if hasattr(arr, "detach") else arr, dtype=np.float32)
+        if a.shape != shape:
+            raise InputError(f"method {name!r} returned {what} of shape {a.shape} for group {gi.group_id}; "
+                             f"expected {shape}")
+        bad = ~np.isfinite(a) | (a < 0)
+        if bad.any():
+            n_nan = int((~np.isfinite(a)).sum())
+            n_neg = int(bad.sum()) - n_nan
+            msgs.append(f"{name}: group {gi.group_id} {what}: {n_nan} NaN/inf and {n_neg} negative values "
+                        f"treated as not predicted")
+            a = np.where(bad, 0.0, a).astype(np.float32)
+        return a
+
+    depth = clean(out.depth, (S, H, W), "depth")
+    conf = clean(out.confidence, (S, H, W), "confidence")
+    fused = clean(out.fused_depth, (H, W), "fused_depth")
+    fconf = clean(out.fused_confidence, (H, W), "fused_confidence")
+    if depth is None and fused is None:
+        raise InputError(f"method {name!r} returned neither per-view depth nor fused depth for group {gi.group_id}")
+    for m in msgs:
+        warnings.warn(m, PredictionWarning, stacklevel=3)
+    return MethodOutput(depth=depth, confidence=conf, fused_depth=fused, fused_confidence=fconf,
+                        info=dict(out.info)), msgs
+
+
+@dataclass
+class Fused:
+    """A fused prediction in view 0's frame: range [H, W] (0 = not predicted), confidence, rgb [H,W,3]."""
+
+    depth: np.ndarray
+    confidence: np.ndarray | None = None
+    rgb: np.ndarray | None = None
+
+
+def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str) -> Fused:
+    """View 0's fused depth of a method output: its own ``fused_depth`` when it gives one (colours from
+    ``info["fused_rgb"]`` if set), else the model engineer's ERP fusion
+    (``omnibench.model.fusion.fuse_views``) of its per-view depths with ``strategy``
+    (``mean``/``nearest``/``weighted``), carrying FOV masks, confidences and colours along."""
+    if out.fused_depth is not None:
+        return Fused(out.fused_depth, out.fused_confidence, out.info.get("fused_rgb"))
+    if strategy == "none":
+        raise OmnibenchError("internal: fuse_output called with fusion 'none'")
+    try:
+        from omnibench.model.fusion import fuse_views
+    except ImportError as e:
+        raise OmnibenchError(f"fused scoring needs omnibench.model.fusion.fuse_views, which failed to import: {e}") from e
+
+    res = fuse_views(out.depth, gi.T_ref_cam, gi.fov_mask, confidence=out.confidence,
+                     rgb=gi.rgb.astype(np.float32), strategy=strategy)
+    depth = np.asarray(res.depth, dtype=np.float32)
+    depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+    rgb = None if res.rgb is None else np.clip(np.round(np.asarray(res.rgb)), 0, 255).astype(np.uint8)
+    conf = None if res.confidence is None else np.asarray(res.confidence, dtype=np.float32)
+    return Fused(depth, conf, rgb)
+
+
+def scored_prediction(out: MethodOutput, gi: GroupInput, config: EvalConfig,
+                      name: str) -> tuple[np.ndarray, Fused | None]:
+    """The prediction [K, H, W] that is scored (K = 1 fused, or S per view) and the fused result."""
+    if config.scoring == "fused":
+        f = fuse_output(out, gi, config.fusion)
+        return f.depth[None], f
+    if out.depth is None:
+        raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); it cannot be scored "
+                         f"--mode per-view or --fusion none: use --mode fused")
+    return out.depth, None
+
+
+# --------------------------------------------------------------------------- per_group.csv
+
+def _fmt(v) -> str:
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    return str(v)
+
+
+def read_per_group(path: Path) -> list[dict[str, Any]]:
+    """Rows of a per_group.csv as dicts with float metrics (``n_pixels`` int)."""
+    rows = []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is None or tuple(reader.fieldnames) != PER_GROUP_COLUMNS:
+            raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
+        for r in reader:
+            try:
+                d: dict[str, Any] = {k: r[k] for k in ("method", "group_id", "scene_id", "view")}
+                for k in METRIC_KEYS:
+                    d[k] = int(r[k]) if k == "n_pixels" else float(r[k])
+            except (TypeError, ValueError):
+                continue  # a line cut by an interrupted write: that group is recomputed
+            rows.append(d)
+    return rows
+
+
+def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(PER_GROUP_COLUMNS)
+        for r in rows:
+            w.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+    os.replace(tmp, path)
+
+
+def _check_or_write_config(out_dir: Path, config: EvalConfig, descriptions: dict[str, dict],
+                           dataset: dict[str, Any]) -> None:
+    """Refuse to mix rows of a different protocol, dataset or checkpoint into an existing OUT."""
+    path = out_dir / CONFIG_FILE
+    record = {"scoring_key": config.scoring_key(), "config": config.to_dict(),
+              "dataset": {k: dataset.get(k, "") for k in ("dataset", "manifest_sha256")}, "methods": {}}
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise InputError(f"{path}: unreadable ({e}); remove it or choose another --out") from e
+        if old.get("scoring_key") != record["scoring_key"]:
+            raise InputError(f"{out_dir} holds results of another protocol (see {path}); choose another --out "
+                             f"or remove it")
+        if old.get("dataset") != record["dataset"]:
+            raise InputError(f"{out_dir} holds results on another dataset ({old.get('dataset')}); choose another --out")
+        for name, desc in descriptions.items():
+            prev = old.get("methods", {}).get(name)
+            if prev is not None and prev != desc:
+                raise InputError(f"{out_dir} holds rows of method {name!r} with other settings ({prev}); "
+                                 f"choose another --out")
+        record["methods"] = old.get("methods", {})
+    record["methods"].update(descriptions)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------- the loop
+
+ProgressFn = Callable[[int, int | None, str], None]
+
+
+def select_groups(groups: Iterable, config: EvalConfig) -> Iterable:
+    """Groups of ``config.split`` (all when None), at most ``config.limit`` of them, in dataset order."""
+    n = 0
+    for g in groups:
+        if config.split is not None and g.split != config.split:
+            continue
+        if config.limit is not None and n >= config.limit:
+            return
+        n += 1
+        yield g
+
+
+def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig, out_dir: str | os.PathLike, *,
+             dataset: Mapping[str, Any] | None = None, total: int | None = None,
+             save_predictions: str | os.PathLike | None = None, figures: int = 0, export_ply: bool = False,
+             progress: ProgressFn | None = None) -> EvalResult:
+    """Evaluate ``methods`` (name → built :class:`Method`) on ``groups`` under ``config``; write
+    ``out_dir/per_group.csv`` and return the per-method summaries.
+
+    ``dataset``: ``{"dataset", "manifest_sha256", "path"}`` recorded for resume checks. ``total``: the
+    number of groups, for the progress callback ``progress(done, total, group_id)``. ``save_predictions``:
+    write every method's per-view range (``view<k>.exr``, confidence ``view<k>_confidence.exr``, or
+    ``fused.exr`` for fused-only methods) under ``DIR/<group_id>/`` (one method) or
+    ``DIR/<method>/<group_id>/`` (several). ``figures``: PNG panels for the first N groups under
+    ``out_dir/figures/``; ``export_ply``: the fused coloured point cloud of those groups (view 0's frame).
+    """
+    if not methods:
+        raise InputError("evaluate needs at least one method")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dataset = dict(dataset or {})
+    descriptions = {name: {**m.describe(), "fused_only": bool(m.fused_only)} for name, m in methods.items()}
+    _check_or_write_config(out_dir, config, descriptions, dataset)
+    if config.mask == "common" and len(methods) < 2:
+        warnings.warn("--mask common with a single method is the same as per-method", PredictionWarning, stacklevel=2)
+    if config.scoring == "per-view":
+        for name, m in methods.items():
+            if m.fused_only:
+                raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); "
+                                 f"use --mode fused with a fusion other than 'none'")
+
+    csv_path = out_dir / PER_GROUP_FILE
+    existing: dict[tuple[str, str, str], dict] = {}
+    if csv_path.exists():
+        for r in read_per_group(csv_path):
+            existing[(r["method"], r["group_id"], r["view"])] = r  # later lines win
+        _write_rows_atomic(csv_path, list(existing.values()))  # drop duplicates / cut lines
+    else:
+        _write_rows_atomic(csv_path, [])
+
+    pred_root = Path(save_predictions) if save_predictions is not None else None
+    fig_dir = out_dir / "figures"
+    names = list(methods)
+    selected: list[str] = []
+    computed = reused = 0
+    all_msgs: list[str] = []
+    fig_paths: list[Path] = []
+    ply_paths: list[Path] = []
+
+    with open(csv_path, "a", newline="") as fh:
+        writer = csv.writer(fh)
+        for idx, group in enumerate(select_groups(groups, config)):
+            selected.append(group.group_id)
+            labels = ["fused"] if config.scoring == "fused" else [str(k) for k in range(group.num_views)]
+            done = all((n, group.group_id, lab) in existing for n in names for lab in labels)
+            want_fig = idx < figures
+            fig_path = fig_dir / (group.group_id.replace("/", "__") + ".png")
+            need_fig = want_fig and not fig_path.exists()
+            need_pred = pred_root is not None and not _predictions_exist(pred_root, names, group)
+            if done and not need_fig and not need_pred:
+                reused += 1
+                if progress:
+                    progress(idx + 1, total, group.group_id)
+                continue
+
+            gi = make_group_input(group)
+            outs: dict[str, MethodOutput] = {}
+            for name, m in methods.items():
+                raw = m.predict(gi)
+                outs[name], msgs = check_output(name, raw, gi, m)
+                all_msgs.extend(msgs)
+                all_msgs.extend(str(w) for w in outs[name].info.get("warnings", []))
+            if pred_root is not None:
+                from omnibench.methods.predictions import save_method_output
+
+                for name, o in outs.items():
+                    root = pred_root if len(names) == 1 else pred_root / name
+                    save_method_output(root, group.group_id, o)
+
+            view_labels, gt = ground_truth(group, config.scoring)
+            preds: dict[str, np.ndarray] = {}
+            fused: dict[str, Fused | None] = {}
+            for name, o in outs.items():
+                p, f = scored_prediction(o, gi, config, name)
+                if config.align == "median":
+                    p = np.stack([median_align(p[k], gt[k])[0] for k in range(len(p))])
+                preds[name], fused[name] = p, f
+            common = None
+            if config.mask == "common":
+                common = np.logical_and.reduce([available(p) for p in preds.values()])
+
+            rows = []
+            for name, p in preds.items():
+                met = compute_metrics(p, gt, mask=common, config=config.metrics, per_item=True)
+                if common is not None:
+                    # coverage stays the method's own share of GT-valid pixels; only the scored mask is common
+                    own = compute_metrics(p, gt, config=config.metrics, per_item=True)
+                    met["coverage"] = own["coverage"]
+                for k, lab in enumerate(view_labels):
+                    rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
+                                 "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS}})
+            if not done:
+                for r in rows:
+                    writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+                    existing[(r["method"], r["group_id"], r["view"])] = r
+                fh.flush()
+                os.fsync(fh.fileno())
+                computed += 1
+            else:
+                reused += 1
+            if want_fig:
+                from omnibench.eval.figures import save_group_figure
+
+                fig_dir.mkdir(parents=True, exist_ok=True)
+                save_group_figure(fig_path, group, gi, outs, fused)
+                fig_paths.append(fig_path)
+                if export_ply:
+                    from omnibench.eval.figures import export_fused_ply
+
+                    for name in names:
+                        if fused.get(name) is not None:
+                            ply = fig_dir / f"{group.group_id.replace('/', '__')}_{name}.ply"
+                            export_fused_ply(ply, fused[name], gi)
+                            ply_paths.append(ply)
+            if progress:
+                progress(idx + 1, total, group.group_id)
+
+    if not selected:
+        raise InputError("no group to evaluate" + (f" in split {config.split!r}" if config.split else "")
+                         + (f" (dataset {dataset.get('path', '')})" if dataset.get("path") else ""))
+    sel = set(selected)
+    final_rows = sorted((r for r in existing.values()), key=lambda r: (r["method"], r["group_id"], r["view"]))
+    _write_rows_atomic(csv_path, final_rows)
+    summaries = {}
+    for name in names:
+        rs = [r for r in final_rows if r["method"] == name and r["group_id"] in sel]
+        summaries[name] = summarize(rs, config.average)
+    return EvalResult(out_dir=out_dir, per_group_csv=csv_path, summaries=summaries, descriptions=descriptions,
+                      n_groups_selected=len(selected), n_groups_computed=computed, n_groups_reused=reused,
+                      warnings=all_msgs, figures=fig_paths, point_clouds=ply_paths)
+
+
+def _predictions_exist(root: Path, names: list[str], group) -> bool:
+    for n in names:
+        d = (root if len(names) == 1 else root / n) / group.group_id
+        if not ((d / "view0.exr").exists() or (d / "fused.exr").exists()):
+            return False
+    return True
+
+
+# --------------------------------------------------------------------------- dataset-level entry point
+
+def dataset_info(reader, path) -> dict[str, Any]:
+    """What is recorded about a dataset: its name, its hash and its path.
+
+    The hash is the data engineer's content hash of the manifest (render config + every shard's
+    sha256, ``omnibench.data.manifest.content_sha256``): unlike the manifest file's bytes it does not
+    change when a finished render is re-run (timestamps), so results stay tied to the data itself."""
+    m = reader.manifest
+    cfg = m.get("config", {}) if isinstance(m.get("config"), dict) else {}
+    name = m.get("name") or cfg.get("name") or cfg.get("preset") or Path(path).resolve().name
+    digest = getattr(reader, "content_sha256", None) or reader.manifest_sha256
+    return {"dataset": str(name), "manifest_sha256": digest, "path": str(path)}
+
+
+def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
+    """Build each registered method once (names must be distinct)."""
+    from omnibench.methods.registry import build_method
+
+    if len(set(names)) != len(names):
+        raise InputError(f"--method given twice: {list(names)}")
+    return {n: build_method(n, **{k: v for k, v in options.items() if v is not None}) for n in names}
+
+
+def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,
+             leaderboard: str | os.PathLike | None = None, save_predictions=None, figures: int = 0,
+             export_ply: bool = False, progress: ProgressFn | None = None, methods: Mapping[str, Method] | None = None):
+    """Open dataset ``data``, build the methods, :func:`evaluate`, and append one leaderboard row per method
+    (unless ``leaderboard`` is None). Returns (EvalResult, leaderboard rows)."""
+    from omnibench.data import open_dataset
+    from omnibench.eval.leaderboard import append_rows, summary_row
+
+    reader = open_dataset(data)
+    info = dataset_info(reader, data)
+    if config.split is not None and config.split not in set(reader.group_splits):
+        raise InputError(f"--split {config.split!r}: dataset {data} has splits {sorted(set(reader.group_splits))}")
+    total = len(reader) if config.split is None else sum(1 for s in reader.group_splits if s == config.split)
+    if config.limit is not None:
+        total = min(total, config.limit)
+    built = dict(methods) if methods is not None else build_methods(list(method_names), options)
+    try:
+        res = evaluate(built, reader.iter_groups(config.split), config, out_dir, dataset=info, total=total,
+                       save_predictions=save_predictions, figures=figures, export_ply=export_ply, progress=progress)
+    finally:
+        if methods is None:
+            for m in built.values():
+                m.close()
+    rows = [summary_row(n, res.descriptions[n], res.summaries[n], config, info, out_dir) for n in built]
+    if leaderboard is not None:
+        append_rows(leaderboard, rows)
+    return res, rows

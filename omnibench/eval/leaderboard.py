@@ -1,0 +1,132 @@
+"""The CSV leaderboard (``leaderboard/leaderboard.csv``): one summary row per evaluated method and setting.
+
+Columns (DESIGN §7) record everything that changes a number: method, variant, checkpoint sha256,
+dataset + split + manifest hash, mode, fusion, mask policy, alignment, averaging, the range cap and
+the other metric settings, group/scene counts, the metrics, and provenance (omnibench version, git
+commit, date). ``source`` is ``measured`` for every row this code writes (the paper's numbers live in
+``paper_reference.csv`` and are ``reported``).
+
+Appending is idempotent per ``run_id`` (a hash of method description + dataset + split + protocol):
+re-running the same evaluation replaces its row instead of adding a second one. Writes are atomic.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from omnibench.errors import InputError
+
+DEFAULT_LEADERBOARD = Path("leaderboard") / "leaderboard.csv"
+
+LEADERBOARD_COLUMNS = (
+    "method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
+    "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth", "clamp", "area_weighting",
+    "eps", "n_groups", "n_scenes",
+    "abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage", "n_pixels",
+    "source", "notes", "omnibench_version", "git_commit", "date", "run_id", "out_dir",
+)
+
+
+def _s(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[str, Any], config,
+                dataset: Mapping[str, Any], out_dir: str | os.PathLike = "") -> dict[str, str]:
+    """One leaderboard row from an :class:`~omnibench.eval.harness.EvalResult` entry.
+
+    ``config``: the :class:`~omnibench.eval.protocol.EvalConfig`; ``dataset``: ``dataset`` name and
+    ``manifest_sha256``. The mode recorded is the scoring actually done (``--fusion none`` scores per view).
+    """
+    import omnibench
+    from omnibench.provenance import git_commit, utc_now
+
+    mc = config.metrics
+    clamp = "" if mc.clamp_min is None and mc.clamp_max is None else f"{_s(mc.clamp_min)}:{_s(mc.clamp_max)}"
+    row = {
+        "method": method, "variant": description.get("variant", ""),
+        "checkpoint_sha256": description.get("checkpoint_sha256", ""),
+        "dataset": dataset.get("dataset", ""), "split": config.split or "all",
+        "manifest_sha256": dataset.get("manifest_sha256", ""),
+        "mode": config.scoring, "fusion": config.fusion_used, "mask": config.mask, "alignment": config.align,
+        "averaging": config.average, "range_cap": _s(mc.max_depth) or "none", "min_depth": _s(mc.min_depth) or "none",
+        "clamp": clamp or "none", "area_weighting": "cos_lat" if mc.area_weighting else "none", "eps": _s(mc.eps),
+        "n_groups": _s(summary.get("n_groups")), "n_scenes": _s(summary.get("n_scenes")),
+        **{k: _s(summary.get(k)) for k in ("abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage",
+                                            "n_pixels")},
+        "source": "measured", "notes": description.get("notes", ""),
+        "omnibench_version": omnibench.__version__, "git_commit": git_commit(), "date": utc_now(),
+        "out_dir": str(out_dir),
+    }
+    key = {k: row[k] for k in ("method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
+                               "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth",
+                               "clamp", "area_weighting", "eps", "notes")}
+    key["limit"] = config.limit
+    row["run_id"] = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return row
+
+
+def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
+    """Rows of a leaderboard CSV (missing columns of older files read as '')."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is None:
+            return []
+        missing = {"method", "abs_rel"} - set(reader.fieldnames)
+        if missing:
+            raise InputError(f"{path}: not an omnibench leaderboard (missing columns {sorted(missing)})")
+        return [{c: (r.get(c) or "") for c in (*LEADERBOARD_COLUMNS, *[k for k in r if k not in LEADERBOARD_COLUMNS])}
+                for r in reader]
+
+
+def append_rows(path: str | os.PathLike, rows: Iterable[Mapping[str, str]]) -> Path:
+    """Add ``rows`` to the leaderboard at ``path`` (created with its header if needed); a row whose
+    ``run_id`` is already there replaces the old one. Atomic (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    old = read_leaderboard(path)
+    new = list(rows)
+    ids = {r.get("run_id") for r in new}
+    kept = [r for r in old if not (r.get("run_id") and r.get("run_id") in ids)]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LEADERBOARD_COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for r in (*kept, *new):
+            w.writerow({c: r.get(c, "") for c in LEADERBOARD_COLUMNS})
+    os.replace(tmp, path)
+    return path
+
+
+def format_table(rows: Iterable[Mapping[str, str]], columns=("method", "variant", "split", "mode", "fusion",
+                                                             "alignment", "n_groups", "abs_rel", "rmse",
+                                                             "log10", "delta1", "coverage")) -> str:
+    """A plain-text table of leaderboard rows for the terminal (metrics to 3 decimals)."""
+    rows = list(rows)
+
+    def cell(r, c):
+        v = r.get(c, "")
+        if c in ("abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage") and v not in ("", None):
+            try:
+                return f"{float(v):.3f}"
+            except ValueError:
+                return str(v)
+        return str(v)
+
+    table = [list(columns)] + [[cell(r, c) for c in columns] for r in rows]
+    widths = [max(len(t[i]) for t in table) for i in range(len(columns))]
+    lines = ["  ".join(v.ljust(w) for v, w in zip(t, widths)) for t in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

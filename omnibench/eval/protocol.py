@@ -1,0 +1,163 @@
+"""The evaluation protocol (DESIGN §7): every choice in one record, masks, frames, alignment, averaging.
+
+Frames: in ``fused`` mode a method's predictions are carried into **view 0's camera frame** (OpenCV,
+metres) and scored on view 0's ERP grid against view 0's whole-sphere range GT; in ``per-view`` mode
+each view's prediction is scored in its own camera frame against its own GT. Depth is range (DESIGN §3).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+from omnibench.errors import InputError
+from omnibench.eval.metrics import METRIC_KEYS, MetricConfig, mean_metrics
+from omnibench.methods.base import GroupInput
+
+MODES = ("fused", "per-view")
+MASK_POLICIES = ("per-method", "common")
+ALIGNMENTS = ("none", "median")
+AVERAGING = ("scene", "group")
+FUSIONS = ("mean", "nearest", "weighted", "none")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Every protocol choice of an evaluation run; all of it is recorded with the results.
+
+    mode: ``fused`` (paper tables) or ``per-view``. fusion: how per-view predictions become view 0's
+    fused depth (``none`` = no fusion: each view's own prediction is scored in its own frame — the
+    paper's "No-fusion (per-frame)" row — so it implies per-view scoring). mask: ``per-method`` or
+    ``common`` (one mask across the compared methods per group). align: ``none`` (metric) or
+    ``median`` (per-item median scale, for scale-free methods). average: ``scene`` (mean over each
+    scene's groups, then over scenes) or ``group``. split: only groups of this split (None = all).
+    limit: at most this many groups (after the split filter; None = all). metrics: the metric settings.
+    """
+
+    mode: str = "fused"
+    fusion: str = "mean"
+    mask: str = "per-method"
+    align: str = "none"
+    average: str = "scene"
+    split: str | None = None
+    limit: int | None = None
+    metrics: MetricConfig = field(default_factory=MetricConfig)
+
+    def __post_init__(self):
+        for name, allowed in (("mode", MODES), ("fusion", FUSIONS), ("mask", MASK_POLICIES),
+                              ("align", ALIGNMENTS), ("average", AVERAGING)):
+            if getattr(self, name) not in allowed:
+                raise InputError(f"evaluation setting {name}={getattr(self, name)!r} is not one of {', '.join(allowed)}")
+        if self.limit is not None and self.limit <= 0:
+            raise InputError(f"evaluation setting limit must be positive, got {self.limit}")
+
+    @property
+    def scoring(self) -> str:
+        """The scoring actually done: ``fused`` or ``per-view`` (``fusion=none`` scores per view)."""
+        return "per-view" if (self.mode == "per-view" or self.fusion == "none") else "fused"
+
+    @property
+    def fusion_used(self) -> str:
+        return "none" if self.scoring == "per-view" else self.fusion
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["metrics"] = self.metrics.to_dict()
+        d["scoring"] = self.scoring
+        return d
+
+    def scoring_key(self) -> str:
+        """Hash of the settings that change per-group rows (not split/limit/average: those only select
+        or aggregate rows), so a resumed run can check it continues the same protocol."""
+        d = self.to_dict()
+        for k in ("split", "limit", "average"):
+            d.pop(k)
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- inputs and ground truth
+
+def group_fov_masks(group) -> np.ndarray:
+    """[S, H, W] bool FOV masks of a :class:`omnibench.records.Group` (from each view's ``fov_deg``)."""
+    from omnibench.geometry.erp import fov_mask
+
+    return np.stack([fov_mask(v.height, float(v.fov_deg), v.width) for v in group.views])
+
+
+def make_group_input(group) -> GroupInput:
+    """What a method sees of a group: FOV-masked ERP RGB [S,H,W,3] uint8 (0 outside each FOV), the FOV
+    masks, ``fov_deg`` and the known rig poses ``T_ref_cam`` [S,4,4] (view 0's camera frame, metres).
+    Never the ground truth."""
+    fov = group_fov_masks(group)
+    rgb = np.stack([v.rgb for v in group.views]).astype(np.uint8, copy=True)
+    rgb[~fov] = 0
+    return GroupInput(group_id=group.group_id, scene_id=group.scene_id, rgb=rgb, fov_mask=fov,
+                      fov_deg=group.fov_deg, T_ref_cam=group.T_ref_cam)
+
+
+def ground_truth(group, scoring: str) -> tuple[list[str], np.ndarray]:
+    """(view labels, GT range [K, H, W] float32) for a scoring mode: ``fused`` → (["fused"], view 0's
+    whole-sphere GT in view 0's frame); ``per-view`` → (["0", "1", ...], each view's GT in its frame).
+    Pixels the GT marks invalid (``valid`` False) are 0."""
+    if scoring == "fused":
+        v = group.views[0]
+        return ["fused"], np.where(v.valid, v.depth, 0).astype(np.float32)[None]
+    return ([str(k) for k in range(group.num_views)],
+            np.stack([np.where(v.valid, v.depth, 0).astype(np.float32) for v in group.views]))
+
+
+# --------------------------------------------------------------------------- alignment
+
+def available(pred: np.ndarray) -> np.ndarray:
+    """Method-available mask: finite and > 0 (0/NaN/negative = not predicted)."""
+    return np.isfinite(pred) & (pred > 0)
+
+
+def median_align(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Scale ``pred`` by median(gt)/median(pred) over GT-valid ∧ available (∧ ``mask``); returns
+    (aligned prediction, scale). The scale is NaN and the prediction unchanged when no pixel overlaps.
+    Range in metres in whatever frame both share."""
+    m = available(pred) & np.isfinite(gt) & (gt > 0)
+    if mask is not None:
+        m &= mask
+    if not m.any():
+        return pred, float("nan")
+    s = float(np.median(gt[m]) / np.median(pred[m]))
+    return np.where(available(pred), pred * s, pred).astype(np.float32), s
+
+
+# --------------------------------------------------------------------------- averaging
+
+def summarize(rows: Iterable[dict[str, Any]], average: str) -> dict[str, Any]:
+    """Aggregate per-group rows of ONE method into the summary metrics.
+
+    Views of a group are averaged first (per-view mode has one row per view), then ``average``:
+    ``group`` = mean over groups, ``scene`` = mean over each scene's groups then over scenes. NaN metrics
+    (no scored pixel) are skipped; ``n_groups`` counts the groups with at least one scored pixel,
+    ``n_scenes`` the scenes among them, ``n_pixels`` sums every scored pixel.
+    """
+    if average not in AVERAGING:
+        raise InputError(f"averaging {average!r} is not one of {', '.join(AVERAGING)}")
+    by_group: dict[str, list[dict]] = {}
+    scene_of: dict[str, str] = {}
+    for r in rows:
+        by_group.setdefault(r["group_id"], []).append(r)
+        scene_of[r["group_id"]] = r["scene_id"]
+    group_means = {g: mean_metrics(rs) for g, rs in by_group.items()}
+    scored = {g: m for g, m in group_means.items() if m["n_pixels"] > 0}
+    if average == "group":
+        summary = mean_metrics(list(scored.values()))
+    else:
+        by_scene: dict[str, list[dict]] = {}
+        for g, m in scored.items():
+            by_scene.setdefault(scene_of[g], []).append(m)
+        summary = mean_metrics([mean_metrics(ms) for ms in by_scene.values()])
+    summary["n_pixels"] = int(sum(m["n_pixels"] for m in group_means.values()))
+    summary["n_groups"] = len(scored)
+    summary["n_groups_total"] = len(group_means)
+    summary["n_scenes"] = len({scene_of[g] for g in scored})
+    return {k: summary[k] for k in (*METRIC_KEYS, "n_groups", "n_groups_total", "n_scenes")}
