@@ -5,10 +5,18 @@ ray cast of the same rays, on a demo scene and on a >= 1M-triangle scene, measur
 
 Rows per scene (median seconds per group of 4 views, and the ratio to the bare ray cast):
 * ``bare``: ``scene.ray_intersect_preliminary(coherent=True)`` of the 4·H·2H ERP rays (rays built and
-  evaluated beforehand, not timed), range to numpy;
+  evaluated beforehand, not timed) in the renderer's own Mitsuba scene (all meshes merged into one
+  ``mi.Mesh``), range to numpy;
+* ``bare_permat``: the same bare cast in a scene with one ``mi.Mesh`` per material (the usual
+  layout, also the naive path's), to show the merged mesh does not make the baseline cheaper;
 * ``full``: ``MitsubaRenderer.render`` end to end (rays from the poses, one batch, range + colour from
   textures (nearest texel, the default; ``full_bilinear`` with bilinear filtering)/vertex/base colours,
   valid masks, edge-miss re-cast, numpy views);
+* stages of ``full`` (same loop, for "where the time goes"): ``rays``: the bare cast of rays that the
+  renderer generates in the kernel (``erp_rays``) instead of pre-evaluated ones; ``kernel1``: + face
+  records, UV, texel address / vertex or base colour, range cap, valid mask (``shade``);
+  ``kernel2``: + the deferred texel fetch and the RGB byte layout (``rgb_words``); the rest of
+  ``full`` is numpy (zero-copy views, valid count, miss scan if any, views) and Python;
 * ``naive``: the textbook path for comparison: full ``ray_intersect`` + ``bsdf.eval_diffuse_reflectance``
   with one bitmap BSDF (``raw=True``) per material;
 * ``pyrender``: ``PyrenderRenderer.render`` (6 cube faces per view, OSMesa/llvmpipe on CPU).
@@ -59,17 +67,6 @@ def big_scene(scene: Scene, min_triangles: int = 1_000_000) -> Scene:
                  scene.source + " subdivided", dict(scene.meta))
 
 
-def median_time(fn, reps: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
-
-
 def naive_scene(mi, scene: Scene):
     """Mitsuba scene with one bitmap/rgb diffuse BSDF per material (the naive colour path)."""
     shapes = {}
@@ -112,6 +109,10 @@ def bench_scene(label: str, scene: Scene, H: int, reps: int, pr_reps: int) -> di
 
     nscene = naive_scene(mi, scene)
 
+    def bare_permat():
+        pi = nscene.ray_intersect_preliminary(ray, coherent=True)
+        return pi.t.numpy()
+
     def naive():
         si = nscene.ray_intersect(ray, mi.RayFlags.All, True)
         rgb = si.bsdf().eval_diffuse_reflectance(si, si.is_valid())
@@ -119,22 +120,44 @@ def bench_scene(label: str, scene: Scene, H: int, reps: int, pr_reps: int) -> di
         dr.eval(t, rgb)
         return t.numpy(), rgb.numpy()
 
-    fns = {"bare": bare, "full": lambda: r.render(T, cfg), "full_bilinear": lambda: r_bil.render(T, cfg),
+    def stage_rays():
+        return r._scene.ray_intersect_preliminary(r.erp_rays(T, H), coherent=True).t.numpy()
+
+    def stage_kernel1():
+        rng, code = r.shade(r.erp_rays(T, H), cfg.max_range)
+        valid = rng > 0.0
+        dr.eval(rng, code, valid)
+        dr.sync_thread()
+        return code
+
+    def stage_kernel2():
+        words = r.rgb_words(stage_kernel1())
+        dr.eval(words)
+        dr.sync_thread()
+
+    fns = {"bare": bare, "bare_permat": bare_permat, "rays": stage_rays, "kernel1": stage_kernel1,
+           "kernel2": stage_kernel2, "full": lambda: r.render(T, cfg), "full_bilinear": lambda: r_bil.render(T, cfg),
            "naive": naive}
-    # Interleaved so that the (shared, noisy) machine load hits every variant alike; wall-clock and
-    # process CPU time (all Dr.Jit threads) are both recorded.
+    # Interleaved, in a fresh random order each repetition, so that the (shared, noisy) machine load
+    # hits every variant alike; wall-clock and process CPU time (all Dr.Jit threads) are both
+    # recorded. Besides the ratio of medians, the median of the per-repetition ratios full/bare
+    # pairs measurements taken seconds apart (the steadier statistic under a drifting load).
     wall = {k: [] for k in fns}
     cpu = {k: [] for k in fns}
     for fn in fns.values():
         fn(), fn()
+    order = np.random.default_rng(0)
     for _ in range(reps):
-        for name, fn in fns.items():
+        for name in order.permutation(list(fns)):
             c1, t1 = time.process_time(), time.perf_counter()
-            fn()
+            fns[name]()
             wall[name].append(time.perf_counter() - t1)
             cpu[name].append(time.process_time() - c1)
     out = {k: statistics.median(v) for k, v in wall.items()}
     out.update({"cpu_" + k: statistics.median(v) for k, v in cpu.items()})
+    for base in ("bare", "bare_permat"):
+        out[f"paired_{base}"] = statistics.median(a / b for a, b in zip(wall["full"], wall[base]))
+        out[f"cpu_paired_{base}"] = statistics.median(a / b for a, b in zip(cpu["full"], cpu[base]))
     t0 = time.perf_counter()
     p = make_renderer("pyrender", scene)
     build_pr = time.perf_counter() - t0
@@ -175,16 +198,28 @@ def main(argv=None) -> int:
     print(f"# render benchmark: 4 views x {2 * args.height}x{args.height}, {mi.variant()}, "
           f"{dr.thread_count()} Dr.Jit threads, {os.cpu_count()} CPUs, median of {args.reps} interleaved "
           f"(pyrender {args.pyrender_reps}); ms per group of 4 views, wall clock (process CPU time)")
-    print("| scene | triangles | bare | full (nearest) | full (bilinear) | naive | pyrender | full/bare "
-          "| bilinear/bare | naive/bare | pyrender/full | Mitsuba groups/s | pyrender groups/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| scene | triangles | bare | bare (per-material meshes) | full (nearest) | full (bilinear) | naive | pyrender "
+          "| full/bare | full/bare per-material | bilinear/bare | naive/bare | pyrender/full | Mitsuba groups/s "
+          "| pyrender groups/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     ms = lambda r, k: f"{1e3 * r[k]:.1f} ({1e3 * r['cpu_' + k]:.1f})"  # noqa: E731
     ratio = lambda r, a, b: f"{r[a] / r[b]:.2f} ({r['cpu_' + a] / r['cpu_' + b]:.2f})"  # noqa: E731
     for r in rows:
-        print(f"| {r['label']} | {r['triangles']:,} | {ms(r, 'bare')} | {ms(r, 'full')} | {ms(r, 'full_bilinear')} | "
-              f"{ms(r, 'naive')} | {ms(r, 'pyrender')} | {ratio(r, 'full', 'bare')} | "
+        print(f"| {r['label']} | {r['triangles']:,} | {ms(r, 'bare')} | {ms(r, 'bare_permat')} | {ms(r, 'full')} | "
+              f"{ms(r, 'full_bilinear')} | {ms(r, 'naive')} | {ms(r, 'pyrender')} | {ratio(r, 'full', 'bare')} | "
+              f"{ratio(r, 'full', 'bare_permat')} | "
               f"{ratio(r, 'full_bilinear', 'bare')} | {ratio(r, 'naive', 'bare')} | {ratio(r, 'pyrender', 'full')} | "
               f"{1 / r['full']:.1f} | {1 / r['pyrender']:.2f} |")
+    for r in rows:
+        print(f"# {r['label']}: full/bare as the median of per-repetition ratios: {r['paired_bare']:.2f} "
+              f"({r['cpu_paired_bare']:.2f}); against the per-material bare cast {r['paired_bare_permat']:.2f} "
+              f"({r['cpu_paired_bare_permat']:.2f})")
+    print("\n# where the time goes: median ms per group, wall (process CPU), and as a multiple of bare")
+    print("| scene | bare | + rays made in the kernel | + shading (kernel 1) | + texel fetch, RGB (kernel 2) | full render |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['label']} | " + " | ".join(f"{ms(r, k)}; {ratio(r, k, 'bare')}" for k in
+                                               ("bare", "rays", "kernel1", "kernel2", "full")) + " |")
     for r in rows:
         print(f"# {r['label']}: scene build mitsuba {r['build_mitsuba_s']:.2f} s, pyrender {r['build_pyrender_s']:.2f} s,"
               f" {r['materials']} materials")

@@ -4,13 +4,27 @@ Frames and units: poses ``T_world_cam`` map the OpenCV camera frame to the Z-up 
 Each view's rays are ``omnibench.geometry.erp.ray_grid`` (camera frame, unit length) rotated by
 R_world_cam, starting at the camera centre. ``si.t`` of a unit ray is the range (metres).
 
-How it is fast (benchmarks/bench_render.py): per group there is exactly one
-``ray_intersect_preliminary(coherent=True)`` over all S views, fed by rays that Dr.Jit builds
-itself from the cached ERP grid and the S poses (no numpy ray arrays); the colour is computed
-from ``prim_index`` + ``prim_uv`` with our own per-shape record, per-face UV / colour tables and a
-packed RGBA texel buffer (nearest texel by default, bilinear as an option; repeat wrap), fused
-into one kernel, instead of the costlier full ``ray_intersect`` + BSDF ``eval_diffuse_reflectance``. The Mitsuba scene and the
-tables are built once per scene, so later groups hit Dr.Jit's kernel cache.
+How it is fast (benchmarks/bench_render.py, benchmarks/results/render.md):
+* The scene's meshes are concatenated into ONE ``mi.Mesh``, so ``prim_index`` alone names the
+  face; a per-face 32-byte record (``_face_records``) holds what colour needs: the corner UVs +
+  texel offset + texture size of textured faces, or the three packed corner colours (vertex
+  colours, or the base colour thrice) of the others. All textures (each distinct array once) are
+  packed as 32-bit RGB texels into one buffer (an atlas addressed by per-face offsets).
+* Per group there is ONE ray batch of S·H·W rays in view-major order and two kernels. Kernel 1:
+  ``ray_intersect_preliminary(coherent=True)`` (Embree is called inside the kernel), two 4-word
+  packet gathers of the face record, the UV interpolation and texel address (or the blended
+  vertex/base colour), the range cap, the valid mask. Kernel 2 fetches the texels (nearest
+  filter, the default; see ``shade`` for why that is cheaper than fetching them in kernel 1) and
+  writes the colours directly as the bytes of a contiguous [S, H, W, 3] uint8 image
+  (``rgb_words``). Rays are made in kernel 1 from the cached ERP grid and the pose entries,
+  passed as opaque scalars (a new pose or range cap recompiles nothing). H·W lanes each casting
+  its pixel's S rays measured slower (the bare cast alone rose to 1.4-1.5x) than one lane per ray.
+* Results come back zero-copy (``.numpy()`` of a Dr.Jit LLVM array is a view); the edge-miss scan
+  runs only when some pixel is invalid. Every numpy pass after the kernels is serial time during
+  which Dr.Jit's idle worker threads still burn CPU, so there are almost none left (a numpy
+  ``[..., :3]`` copy of RGBA words alone cost 3-5 ms per group).
+The Mitsuba scene and the tables are built once per scene, so later groups hit Dr.Jit's kernel
+cache (one kernel set per ERP height, number of views S and texture filter).
 
 Colour conventions: ``SceneMesh.uv`` has v up with texture row 0 at the top, so texel row
 y = (1 - v)·h; textures are sRGB uint8 and are returned unchanged (no linearisation: the
@@ -32,7 +46,7 @@ import numpy as np
 from omnibench.errors import DependencyError, InputError
 from omnibench.geometry import erp
 from omnibench.render.base import RenderConfig, RenderedView
-from omnibench.render.postprocess import finish_views, isolated_misses, validate_config, validate_poses
+from omnibench.render.postprocess import finish_views, isolated_among, isolated_misses, validate_config, validate_poses
 from omnibench.scenes.base import Scene
 
 _MI = None  # (mitsuba, drjit) once imported with a variant
@@ -78,13 +92,67 @@ def import_mitsuba(variant: str | None = None):
     return _MI
 
 
-_HAS_VERTEX_COLOURS = 1 << 24  # flag bit in the per-shape colour table
+_HIT = 0xFF000000  # alpha byte of a packed colour: "the ray hit something" (before the range cap)
 
 
 def _pack_rgb(rgb: np.ndarray) -> np.ndarray:
     """uint8 [..., 3] -> uint32 r | g << 8 | b << 16 (one gather fetches a whole texel)."""
     rgb = rgb.astype(np.uint32)
     return rgb[..., 0] | (rgb[..., 1] << 8) | (rgb[..., 2] << 16)
+
+
+def _face_records(meshes, scene_id: str):
+    """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
+
+    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, texels [K] uint32)``.
+    Record of a textured face: words 0-5 the float32 bits of its corner UVs u0 v0 u1 v1 u2 v2,
+    word 6 the offset of its texture in ``texels``, word 7 width | height << 16. Any other face:
+    words 0-2 its packed corner colours (vertex colours, else the base colour three times),
+    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture array
+    shared by several meshes is stored once.
+    """
+    verts, faces, records, texels = [], [], [], []
+    tex_at: dict[int, tuple[int, int]] = {}   # id(texture array) -> (texel offset, w | h << 16)
+    n_vert = n_texels = 0
+    for m in meshes:
+        V = np.asarray(m.vertices, dtype=np.float32)
+        F = np.asarray(m.faces)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
+        if not np.all(np.isfinite(V)):
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
+        if F.min() < 0 or F.max() >= len(V):
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
+        F = F.astype(np.int64)
+        rec = np.zeros((len(F), 8), dtype=np.uint32)
+        if m.texture is not None and m.uv is not None:
+            key = id(m.texture)
+            if key not in tex_at:
+                tex = np.asarray(m.texture)
+                if tex.ndim == 2:
+                    tex = np.repeat(tex[..., None], 3, axis=2)
+                tex = tex[..., :3].astype(np.uint8)
+                if not (0 < tex.shape[0] < 65536 and 0 < tex.shape[1] < 65536):
+                    raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: texture {tex.shape[1]}x"
+                                     f"{tex.shape[0]} must be between 1 and 65535 pixels a side")
+                tex_at[key] = (n_texels, tex.shape[1] | (tex.shape[0] << 16))
+                texels.append(_pack_rgb(tex).ravel())
+                n_texels += tex.shape[0] * tex.shape[1]
+            uv = np.ascontiguousarray(np.asarray(m.uv, dtype=np.float32)[F].reshape(-1, 6))
+            rec[:, :6] = uv.view(np.uint32)
+            rec[:, 6], rec[:, 7] = tex_at[key]
+        elif m.vertex_colors is not None:
+            rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[F]
+        else:
+            rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
+        verts.append(V)
+        faces.append((F + n_vert).astype(np.uint32))
+        records.append(rec)
+        n_vert += len(V)
+    if n_vert >= 2**32:
+        raise InputError(f"scene {scene_id!r} has {n_vert} vertices, more than one Mitsuba mesh can index")
+    return (np.concatenate(verts), np.concatenate(faces), np.concatenate(records),
+            np.concatenate(texels) if texels else np.zeros(1, dtype=np.uint32))
 
 
 class MitsubaRenderer:
@@ -100,84 +168,27 @@ class MitsubaRenderer:
         meshes = [m for m in scene.meshes if m.num_triangles > 0]
         if not meshes:
             raise InputError(f"scene {scene.scene_id!r} ({scene.source or scene.dataset}) has no triangles to render")
-
         if texture_filter not in ("bilinear", "nearest"):
             raise InputError(f"texture_filter must be 'bilinear' or 'nearest', got {texture_filter!r}")
         self.texture_filter = texture_filter
 
-        shapes, corner_uv, corner_col, texels = {}, [], [], []
-        face_offset, tex_offset, tex_info, colour = [], [], [], []
-        n_faces = n_texels = 0
-        for k, m in enumerate(meshes):
-            V = np.asarray(m.vertices, dtype=np.float32)
-            F = np.asarray(m.faces)
-            if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-                raise InputError(f"mesh {m.name!r} of scene {scene.scene_id!r}: vertices must be [N,3], faces [M,3]")
-            if not np.all(np.isfinite(V)):
-                raise InputError(f"mesh {m.name!r} of scene {scene.scene_id!r} has non-finite vertices")
-            if F.min() < 0 or F.max() >= len(V):
-                raise InputError(f"mesh {m.name!r} of scene {scene.scene_id!r} has face indices outside its vertices")
-            F = F.astype(np.uint32)
-            mesh = mi.Mesh(f"m{k}", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
-            params = mi.traverse(mesh)
-            params["vertex_positions"] = mi.Float(V.ravel())
-            params["faces"] = mi.UInt32(F.ravel())
-            params.update()
-            shapes[f"m{k}"] = mesh
-
-            face_offset.append(n_faces)
-            textured = m.texture is not None and m.uv is not None
-            base = int(_pack_rgb(np.asarray(m.base_color, dtype=np.uint8)))
-            if textured:
-                tex = np.asarray(m.texture)
-                if tex.ndim == 2:
-                    tex = np.repeat(tex[..., None], 3, axis=2)
-                tex = tex[..., :3].astype(np.uint8)
-                if not (0 < tex.shape[0] < 65536 and 0 < tex.shape[1] < 65536):
-                    raise InputError(f"mesh {m.name!r} of scene {scene.scene_id!r}: texture {tex.shape[1]}x"
-                                     f"{tex.shape[0]} must be between 1 and 65535 pixels a side")
-                tex_offset.append(n_texels)
-                tex_info.append(tex.shape[1] | (tex.shape[0] << 16))
-                texels.append(_pack_rgb(tex).ravel())
-                n_texels += tex.shape[0] * tex.shape[1]
-                cuv = np.zeros((len(F), 8), dtype=np.float32)   # 6 used + 2 pad: one 32-byte record per face
-                cuv[:, :6] = np.asarray(m.uv, dtype=np.float32)[F].reshape(-1, 6)
-                corner_uv.append(cuv.reshape(-1))
-                corner_col.append(np.zeros(3 * len(F), dtype=np.uint32))
-                colour.append(base)
-            else:
-                tex_offset.append(0)
-                tex_info.append(0)
-                corner_uv.append(np.zeros(8 * len(F), dtype=np.float32))
-                if m.vertex_colors is not None:
-                    vc = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])
-                    corner_col.append(vc[F].reshape(-1))
-                    colour.append(base | _HAS_VERTEX_COLOURS)
-                else:
-                    corner_col.append(np.zeros(3 * len(F), dtype=np.uint32))
-                    colour.append(base)
-            n_faces += len(F)
-
-        self.num_triangles = n_faces
-        self._scene = mi.load_dict({"type": "scene", **shapes})
-        # Lookup tables indexed by the shape registry id (what a ShapePtr array holds), so each hit
-        # needs one independent gather per table.
-        reg = np.array([int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shapes[f"m{k}"])).numpy()[0])
-                        for k in range(len(meshes))])
-
-        # One 4-word record per shape registry id (what a ShapePtr array holds): face offset,
-        # texture width | height << 16, texel offset, packed base colour (+ vertex-colour flag),
-        # fetched with a single packet gather per hit.
-        table = np.zeros((reg.max() + 1, 4), dtype=np.uint32)
-        table[reg] = np.stack([face_offset, tex_info, tex_offset, colour], axis=1).astype(np.uint32)
-        self._lut = mi.UInt32(table.ravel())
+        V, F, records, texels = _face_records(meshes, scene.scene_id)
+        if len(texels) >= 2**31 - 1 or 2 * len(F) >= 2**32:
+            raise InputError(f"scene {scene.scene_id!r}: {len(F)} faces / {len(texels)} texels exceed the 32-bit "
+                             "indices of the colour tables (at most 2**31 - 1 faces and 2**31 - 2 texels)")
+        mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = mi.Float(V.ravel())
+        params["faces"] = mi.UInt32(F.ravel())
+        params.update()
+        self.num_triangles = len(F)
+        self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
         backend = getattr(dr, mi.variant().split("_")[0]).ad
-        self._Array4u, self._Array4f = backend.Array4u, backend.Array4f
-        self._corner_uv = mi.Float(np.concatenate(corner_uv))
-        self._corner_col = mi.UInt32(np.concatenate(corner_col))
-        self._texels = mi.UInt32(np.concatenate(texels) if texels else np.zeros(1, dtype=np.uint32))
+        self._Array4u = backend.Array4u
+        self._records = mi.UInt32(records.ravel())
+        self._texels = mi.UInt32(texels)
         self._grids: dict[int, tuple] = {}
-        dr.eval(self._lut, self._corner_uv, self._corner_col, self._texels)
+        dr.eval(self._records, self._texels)
 
     # -- building blocks ------------------------------------------------------------------------
     def _grid(self, height: int):
@@ -191,22 +202,32 @@ class MitsubaRenderer:
         return self._grids[height]
 
     def erp_rays(self, T: np.ndarray, height: int):
-        """Dr.Jit rays for all S views: index i = s·H·W + v·W + u; world frame, unit directions."""
+        """Dr.Jit rays for all S views of ``T`` [S,4,4] (camera OpenCV -> world Z-up) as one batch:
+        index i = s·H·W + v·W + u; world frame, unit directions R_world_cam·ray_grid, origin the
+        camera centre.
+
+        The grid comes from the cached ERP grid (one gather per axis); the pose entries are opaque
+        scalars picked per lane by the view index (S - 1 selects per entry, no gathers), so a new
+        pose does not recompile the kernel (a new S does, once)."""
         mi, dr = self._mi, self._dr
         gx, gy, gz = self._grid(height)
         hw = 2 * height * height
-        n = T.shape[0] * hw
-        idx = dr.arange(mi.UInt32, n)
+        S = T.shape[0]
+        idx = dr.arange(mi.UInt32, S * hw)
         view = idx // hw
         pix = idx - view * hw
         x, y, z = (dr.gather(mi.Float, g, pix) for g in (gx, gy, gz))
-        Rt = mi.Float(np.ascontiguousarray(T[:, :3, :4].astype(np.float32).reshape(-1)))  # 12 per view
-        e = [dr.gather(mi.Float, Rt, view * 12 + j) for j in range(12)]
+        Rt = np.asarray(T, dtype=np.float32)[:, :3, :4].reshape(S, 12)
+        e = []
+        for j in range(12):
+            val = dr.opaque(mi.Float, float(Rt[0, j]))
+            for s in range(1, S):
+                val = dr.select(view >= s, dr.opaque(mi.Float, float(Rt[s, j])), val)
+            e.append(val)
         d = mi.Vector3f(e[0] * x + e[1] * y + e[2] * z,
                         e[4] * x + e[5] * y + e[6] * z,
                         e[8] * x + e[9] * y + e[10] * z)
-        o = mi.Point3f(e[3], e[7], e[11])
-        return mi.Ray3f(o, d)
+        return mi.Ray3f(mi.Point3f(e[3], e[7], e[11]), d)
 
     def _unpack(self, c):
         mi = self._mi
@@ -216,36 +237,42 @@ class MitsubaRenderer:
         mi, dr = self._mi, self._dr
         return self._unpack(dr.gather(mi.UInt32, self._texels, off + mi.UInt32(iy) * w + mi.UInt32(ix), active))
 
-    def trace(self, ray, max_range: float = float("inf")):
-        """Cast ``ray`` (world frame, unit directions). Returns Dr.Jit arrays: range in metres (0 = no
-        hit or beyond ``max_range``) and packed colour r | g << 8 | b << 16 | a << 24 with a = 255
-        where the ray hit anything (before the range cap), 0 for a miss."""
+    def shade(self, ray, max_range: float = float("inf")):
+        """Cast ``ray`` (world frame, unit directions); lazy Dr.Jit arrays ``(range, code)``.
+
+        range: metres, 0 = no hit or beyond ``max_range``. code: the packed colour
+        r | g << 8 | b << 16 | a << 24 with a = 255 where the ray hit anything (before the range
+        cap) and 0 for a miss, except that with nearest filtering a textured hit holds its texel's
+        index + 1 (< 2**31) instead: the texel fetch is deferred to :meth:`resolve`, a second,
+        small kernel. Why: after the ray cast a texel gather is a cache miss (the textures do not
+        fit in L2) that nothing overlaps; in a loop doing only gathers the CPU keeps many misses in
+        flight (measured on demo:0: the fetch cost fell from ≈ 0.35x to 0.1-0.2x of the bare cast).
+        """
         mi, dr = self._mi, self._dr
         pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
         hit = pi.is_valid()
-        sid = dr.reinterpret_array(mi.UInt32, pi.shape)
-        rec = dr.gather(self._Array4u, self._lut, sid, hit)
-        f = rec[0] + pi.prim_index
-        info, off, col = rec[1], rec[2], rec[3]
+        f2 = pi.prim_index * 2
+        ra = dr.gather(self._Array4u, self._records, f2, hit)        # u0 v0 u1 v1 | colours c0 c1 c2 -
+        rb = dr.gather(self._Array4u, self._records, f2 + 1, hit)    # u2 v2 offset size | 0 0 0 0
+        off, info = rb[2], rb[3]
         w, h = info & 0xFFFF, info >> 16
         textured = hit & (w > 0)
-        vcol = hit & (w == 0) & ((col & _HAS_VERTEX_COLOURS) != 0)
         b1, b2 = pi.prim_uv.x, pi.prim_uv.y
         b0 = 1.0 - b1 - b2
 
         # Textured: interpolate the corner UVs; v is up and row 0 the top, so the texel row is (1 - v)·h.
-        uv_a = dr.gather(self._Array4f, self._corner_uv, f * 2, textured)       # u0 v0 u1 v1
-        uv_b = dr.gather(self._Array4f, self._corner_uv, f * 2 + 1, textured)   # u2 v2 (pad)
-        u = b0 * uv_a[0] + b1 * uv_a[2] + b2 * uv_b[0]
-        v = b0 * uv_a[1] + b1 * uv_a[3] + b2 * uv_b[1]
+        fl = [dr.reinterpret_array(mi.Float, c) for c in (ra[0], ra[1], ra[2], ra[3], rb[0], rb[1])]
+        u = b0 * fl[0] + b1 * fl[2] + b2 * fl[4]
+        v = b0 * fl[1] + b1 * fl[3] + b2 * fl[5]
         wf, hf = mi.Float(w), mi.Float(h)
-        if self.texture_filter == "nearest":
+        nearest = self.texture_filter == "nearest"
+        if nearest:
             px, py = u * wf, (1.0 - v) * hf
             x0 = px - wf * dr.floor(px / wf)             # repeat wrap into [0, w)
             y0 = py - hf * dr.floor(py / hf)
             x0 = dr.minimum(dr.floor(x0), wf - 1.0)
             y0 = dr.minimum(dr.floor(y0), hf - 1.0)
-            tex = list(self._texel(off, w, x0, y0, textured))
+            texel_code = off + mi.UInt32(y0) * w + mi.UInt32(x0) + 1
         else:                                             # bilinear between texel centres
             px, py = u * wf - 0.5, (1.0 - v) * hf - 0.5
             x0, y0 = dr.floor(px), dr.floor(py)
@@ -262,17 +289,56 @@ class MitsubaRenderer:
             c11 = self._texel(off, w, x1, y1, textured)
             tex = [dr.lerp(dr.lerp(a, b, fx), dr.lerp(c, d, fx), fy) for a, b, c, d in zip(c00, c10, c01, c11)]
 
-        # Vertex colours: barycentric blend of the three corners; else the mesh's base colour.
-        k0, k1, k2 = (self._unpack(dr.gather(mi.UInt32, self._corner_col, f * 3 + j, vcol)) for j in range(3))
-        base = self._unpack(col)
-        packed = dr.select(hit, mi.UInt32(0xFF000000), mi.UInt32(0))   # alpha byte = "ray hit something"
+        # Untextured: barycentric blend of the corner colours (three equal ones for a base colour,
+        # which the rounding below returns exactly: the weights sum to 1 within 1e-6).
+        k0, k1, k2 = (self._unpack(ra[j]) for j in range(3))
+        packed = dr.select(hit, mi.UInt32(_HIT), mi.UInt32(0))
         for ch in range(3):
-            val = dr.select(textured, tex[ch], dr.select(vcol, b0 * k0[ch] + b1 * k1[ch] + b2 * k2[ch], base[ch]))
+            val = b0 * k0[ch] + b1 * k1[ch] + b2 * k2[ch]
+            if not nearest:
+                val = dr.select(textured, tex[ch], val)
             val = dr.select(hit, dr.clip(dr.round(val), 0.0, 255.0), 0.0)
             packed = packed | (mi.UInt32(val) << (8 * ch))
+        code = dr.select(textured, texel_code, packed) if nearest else packed
         cap = dr.opaque(mi.Float, float(max_range))      # opaque: a new cap does not recompile the kernel
         rng = dr.select(hit & (pi.t <= cap), pi.t, 0.0)
-        dr.eval(rng, packed)
+        return rng, code
+
+    def resolve(self, code):
+        """Packed colours (see :meth:`shade`) from evaluated ``code``: fetch the deferred texels."""
+        if self.texture_filter != "nearest":
+            return code
+        mi, dr = self._mi, self._dr
+        textured = (code - 1) < 0x7FFFFFFF                # 1 <= code < 2**31 (a miss, 0, wraps around)
+        tex = dr.gather(mi.UInt32, self._texels, code - 1, textured)
+        return dr.select(textured, tex | _HIT, code)
+
+    def rgb_words(self, code):
+        """The colours of evaluated ``code`` (N pixels, see :meth:`shade`) as the bytes of a
+        contiguous uint8 RGB image: lazy UInt32 of ceil(3N/4) little-endian words, word j holding
+        bytes 4j..4j+3 of the r, g, b, r, g, b, ... stream (a word spans two pixels).
+
+        Building the RGB layout in Dr.Jit (both threads) instead of converting RGBA words in numpy
+        afterwards keeps the serial tail of a render short."""
+        mi, dr = self._mi, self._dr
+        n = dr.width(code)
+        j = dr.arange(mi.UInt32, (3 * n + 3) // 4)
+        p0 = (4 * j) // 3
+        shift = 8 * (4 * j - 3 * p0)                      # 0, 8 or 16: where word j starts in pixel p0
+        c0 = dr.gather(mi.UInt32, code, p0)
+        c1 = dr.gather(mi.UInt32, code, p0 + 1, p0 + 1 < n)
+        c0 = self.resolve(c0) & 0xFFFFFF
+        c1 = self.resolve(c1) & 0xFFFFFF
+        return (c0 >> shift) | (c1 << (24 - shift))
+
+    def trace(self, ray, max_range: float = float("inf")):
+        """Cast ``ray``: evaluated Dr.Jit arrays (range Float in metres, 0 = invalid; packed colour
+        UInt32 r | g << 8 | b << 16 | a << 24, a = 255 where the ray hit), see :meth:`shade`."""
+        dr = self._dr
+        rng, code = self.shade(ray, max_range)
+        dr.eval(rng, code)
+        packed = self.resolve(code)
+        dr.eval(packed)
         return rng, packed
 
     # -- protocol ---------------------------------------------------------------------------------
@@ -281,7 +347,8 @@ class MitsubaRenderer:
         """Render one whole-sphere ERP view per pose (``T_world_cam``: 4x4, camera OpenCV -> world Z-up).
 
         All views go through one ray batch. Returns RGB uint8 sRGB, range float32 (m, 0 = invalid),
-        valid mask; ``seed`` drives only the optional depth noise.
+        valid mask; ``seed`` drives only the optional depth noise. The arrays may be views of
+        Dr.Jit memory (kept alive by them).
         """
         validate_config(config)
         T = validate_poses(T_world_cam)
@@ -289,21 +356,33 @@ class MitsubaRenderer:
         if S == 0:
             return []
         W = 2 * H
-        rng, packed = self.trace(self.erp_rays(T, H), config.max_range)
-        depth = rng.numpy().reshape(S, H, W)
-        rgba = packed.numpy().view(np.uint8).reshape(S, H, W, 4)
-        hit = rgba[..., 3] != 0
-        rgb = np.ascontiguousarray(rgba[..., :3])
-        self._fill_edge_misses(T, H, hit, depth, rgb, config.max_range)
-        return finish_views(depth, rgb, config, seed, capped=True)
+        dr = self._dr
+        rng, code = self.shade(self.erp_rays(T, H), config.max_range)    # all S views in one batch
+        valid = rng > 0.0
+        dr.eval(rng, code, valid)
+        words = self.rgb_words(code)
+        dr.eval(words)
+        depth = rng.numpy().reshape(S, H, W)                      # zero-copy views of Dr.Jit memory
+        valid = valid.numpy().reshape(S, H, W)
+        rgb = words.numpy().view(np.uint8)[:S * H * W * 3].reshape(S, H, W, 3)
+        if np.count_nonzero(valid) < valid.size:                  # a closed scene skips the miss scan
+            c = code.numpy()                                      # 0 exactly where the ray missed
+            s, v, u = isolated_among(np.flatnonzero(c == 0), lambda i: c[i] != 0, (S, H, W))
+            self._recast(T, H, (s, v, u), depth, rgb, config.max_range)
+            valid[s, v, u] = depth[s, v, u] > 0
+        return finish_views(depth, rgb, config, seed, capped=True, valid=valid)
 
     def _fill_edge_misses(self, T: np.ndarray, H: int, hit: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
                           max_range: float) -> None:
-        """Re-cast isolated single-pixel misses (Embree edge misses) with a ray nudged by 1e-4 px.
+        """Re-cast isolated single-pixel misses of ``hit`` [S,H,W] (Embree edge misses) with a ray
+        nudged by 1e-4 px. Modifies ``depth`` [S,H,W] / ``rgb`` [S,H,W,3] in place; a pixel that
+        misses again stays invalid."""
+        self._recast(T, H, isolated_misses(hit), depth, rgb, max_range)
 
-        Modifies ``depth``/``rgb`` in place; a pixel that misses again stays invalid.
-        """
-        s, v, u = isolated_misses(hit)
+    def _recast(self, T: np.ndarray, H: int, holes, depth: np.ndarray, rgb: np.ndarray, max_range: float) -> None:
+        """Re-cast the pixels ``holes`` = (s, v, u) index arrays with rays nudged by 1e-4 px (see
+        :meth:`_fill_edge_misses`), writing their range and colour into ``depth``/``rgb``."""
+        s, v, u = holes
         if len(s) == 0:
             return
         mi = self._mi
@@ -316,10 +395,8 @@ class MitsubaRenderer:
         ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T.astype(np.float32))),
                        mi.Vector3f(np.ascontiguousarray(d.T.astype(np.float32))))
         r, p = self.trace(ray, max_range)
-        r = r.numpy()
-        p = p.numpy().view(np.uint8).reshape(-1, 4)[:, :3]
-        depth[s, v, u] = r
-        rgb[s, v, u] = p
+        depth[s, v, u] = r.numpy()
+        rgb[s, v, u] = p.numpy().view(np.uint8).reshape(-1, 4)[:, :3]
 
     def close(self) -> None:
         self._scene = None
