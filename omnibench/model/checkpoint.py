@@ -1,0 +1,119 @@
+"""FastViDAR checkpoints: safetensors weights with the model config (and training extras) in the
+file's metadata, so a checkpoint alone rebuilds its network.
+
+``--checkpoint`` everywhere accepts a run directory (its ``best.safetensors``, else
+``last.safetensors``) or a checkpoint file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from omnibench.errors import InputError
+
+CONFIG_KEY = "omnibench.model_config"
+EXTRA_KEY = "omnibench.extra"
+
+
+def _unwrap(model):
+    return model.module if hasattr(model, "module") else model
+
+
+def save_checkpoint(path, model, extra: dict | None = None) -> Path:
+    """Write ``model``'s weights + config (+ JSON-able ``extra``) to ``path`` atomically."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    net = _unwrap(model)
+    state = {k: v.detach().contiguous().cpu() for k, v in net.state_dict().items()}
+    meta = {CONFIG_KEY: json.dumps(net.config, sort_keys=True), EXTRA_KEY: json.dumps(extra or {}, sort_keys=True)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(state, str(tmp), metadata=meta)
+    os.replace(tmp, path)
+    return path
+
+
+def resolve_checkpoint(path_or_run_dir) -> Path:
+    """A run directory -> its best.safetensors, else last.safetensors; a file -> itself."""
+    p = Path(path_or_run_dir)
+    if p.is_dir():
+        for name in ("best.safetensors", "last.safetensors"):
+            if (p / name).is_file():
+                return p / name
+        raise InputError(f"checkpoint: run directory {p} has neither best.safetensors nor last.safetensors")
+    if not p.is_file():
+        raise InputError(f"checkpoint: {p} does not exist")
+    return p
+
+
+def read_checkpoint(path_or_run_dir):
+    """-> (state_dict, config, extra, file path). Clear InputError on unreadable / foreign files."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    p = resolve_checkpoint(path_or_run_dir)
+    try:
+        with safe_open(str(p), framework="pt") as f:
+            meta = f.metadata() or {}
+        state = load_file(str(p))
+    except Exception as e:  # safetensors raises several types for truncated/corrupt files
+        raise InputError(f"checkpoint {p} is corrupt or not a safetensors file ({type(e).__name__}: {e})") from e
+    if CONFIG_KEY not in meta:
+        raise InputError(f"checkpoint {p} has no FastViDAR config in its metadata (not an omnibench checkpoint)")
+    try:
+        config = json.loads(meta[CONFIG_KEY])
+        extra = json.loads(meta.get(EXTRA_KEY, "{}"))
+    except json.JSONDecodeError as e:
+        raise InputError(f"checkpoint {p}: metadata is not valid JSON ({e})") from e
+    return state, config, extra, p
+
+
+def load_model(path_or_run_dir, device="cpu", preset: str | None = None, variant: str | None = None):
+    """Load a FastViDAR checkpoint -> (model in eval mode on ``device``, config dict).
+
+    ``preset`` / ``variant``, when given, must match the checkpoint's (clear error otherwise); the
+    weights must match the config exactly (missing / unexpected / mis-shaped tensors are an error).
+    """
+    from omnibench.model.network import build_model
+
+    state, config, extra, p = read_checkpoint(path_or_run_dir)
+    if preset is not None and config.get("preset") != preset:
+        raise InputError(f"checkpoint {p} is preset {config.get('preset')!r}, not the requested {preset!r}")
+    if variant is not None and config.get("variant") != variant:
+        raise InputError(f"checkpoint {p} is variant {config.get('variant')!r}, not the requested {variant!r}")
+    cfg = dict(config)
+    pr, va = cfg.pop("preset", "tiny"), cfg.pop("variant", "aha")
+    model = build_model(pr, va, **cfg)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()
+        raise InputError(f"checkpoint {p} does not match its config (preset {pr!r}, variant {va!r}): "
+                         f"{' '.join(first[:3])}") from e
+    model.to(device).eval()
+    out = dict(model.config)
+    out["checkpoint"] = str(p)
+    out["extra"] = extra
+    return model, out
+
+
+def load_weights_into(model, path_or_run_dir) -> dict:
+    """Load a checkpoint's weights into an existing model (same config required) -> its extra dict."""
+    state, config, extra, p = read_checkpoint(path_or_run_dir)
+    net = _unwrap(model)
+    mine = {k: v for k, v in net.config.items()}
+    norm = json.loads(json.dumps(mine, sort_keys=True))
+    if norm != config:
+        diff = sorted(k for k in set(norm) | set(config) if norm.get(k) != config.get(k))
+        raise InputError(f"checkpoint {p} was made with a different model config (differs in {diff}: "
+                         f"{ {k: config.get(k) for k in diff} } vs { {k: norm.get(k) for k in diff} })")
+    try:
+        net.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise InputError(f"checkpoint {p} does not match the model: {str(e).splitlines()[0]}") from e
+    return extra

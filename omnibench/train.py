@@ -1,0 +1,429 @@
+"""Training loop for FastViDAR (the library behind ``omnibench train``).
+
+* Data: ``omnibench.data.OmniDataset`` items (``images`` [S,3,H,W] FOV-masked, ``depth`` [S,H,W]
+  range in metres over the whole sphere, ``valid``, ``fov_mask``); the loss is
+  ``omnibench.model.loss.erp_depth_loss`` on every view's whole-sphere ground truth.
+* Optimiser: AdamW; OneCycleLR (``warmup_pct`` = 10 % warm-up, cosine annealing) over
+  ``epochs * steps_per_epoch`` steps; gradient clipping; AMP (bf16, or fp16 + GradScaler) on CUDA.
+* Order: every epoch a permutation of the training groups drawn from ``seed + epoch``; incomplete
+  last global batches are dropped. Under ``torchrun`` (WORLD_SIZE > 1) each rank takes every
+  world-th index of each global batch (DistributedSampler's layout), gradients are averaged by
+  DistributedDataParallel (NCCL on GPUs, gloo on CPU) and BatchNorm statistics span the ranks, so
+  the loss curve equals one process at the same global batch.
+* Validation: ``val_data``; else a held-out share of the training *scenes* (``val_fraction``, by
+  scene id, seeded); else (one scene only, or ``val_fraction = 0``) skipped. The log says which.
+  Metrics per view on the whole-sphere GT (``omnibench.eval.metrics.compute_metrics``), averaged
+  over views.
+* Files (rank 0) at the top of ``out``: ``last.safetensors`` (every epoch and on a time-limit stop),
+  ``best.safetensors`` (lowest validation AbsRel), ``config.json``, ``log.csv`` (one row per epoch),
+  ``train_state.pt`` (optimiser, scheduler, RNG, position) for ``resume``.
+* ``resume=True`` continues the exact schedule (same step count, LR and data order) from the last
+  saved position; the schedule length (epochs, batch size, dataset size) must match.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from omnibench.errors import InputError
+
+LOG_FIELDS = ["epoch", "step", "lr", "train_loss", "train_data", "train_grad", "val_abs_rel", "val_rmse",
+              "val_delta1", "val_groups", "seconds"]
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run (saved to ``config.json``)."""
+
+    data: str
+    out: str
+    val_data: str | None = None
+    preset: str = "tiny"
+    variant: str = "aha"
+    epochs: int = 20
+    batch_size: int = 20
+    lr: float = 1e-4
+    weight_decay: float = 0.05
+    warmup_pct: float = 0.1
+    grad_clip: float = 1.0
+    grad_weight: float = 0.5       # lambda_grad of the loss
+    grad_scales: int = 4           # R of the multi-scale gradient term
+    huber_delta: float = 1.0
+    confidence_loss: bool = True   # weight the loss by the predicted confidence (+ -alpha log C)
+    conf_alpha: float = 0.2
+    height: int | None = None      # resize groups to this ERP height (None: as stored)
+    val_fraction: float = 0.2      # held-out share of training scenes when val_data is None
+    val_max_groups: int | None = None
+    resume: bool = False
+    seed: int = 0
+    max_minutes: float | None = None
+    max_steps: int | None = None   # stop (resumably) after this many steps in total
+    num_workers: int = 0
+    num_threads: int | None = None  # torch intra-op threads (1 is fastest on a contended CPU)
+    device: str = "auto"
+    amp: bool = True
+    model_overrides: dict = field(default_factory=dict)
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    epochs_done: int
+    steps: int
+    total_steps: int
+    history: list[dict]
+    best_abs_rel: float | None
+    validation: str
+    stopped_early: bool
+    last_checkpoint: Path | None
+    best_checkpoint: Path | None
+    model: object = None  # the trained network (unwrapped), in eval mode
+
+
+# ----------------------------------------------------------------------------------------------
+def _dist_info():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    return world, rank, local
+
+
+def _seed_everything(seed: int) -> None:
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    torch.manual_seed(seed)
+
+
+def epoch_indices(n: int, global_batch: int, seed: int, epoch: int, rank: int = 0, world: int = 1,
+                  start_step: int = 0) -> list[int]:
+    """This rank's dataset indices for one epoch, from step ``start_step`` on.
+
+    A permutation of range(n) drawn from (seed, epoch), cut into ``n // global_batch`` global
+    batches; rank r takes positions r, r + world, ... of each (DistributedSampler's interleaving)."""
+    import torch
+
+    g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(epoch))
+    perm = torch.randperm(n, generator=g).tolist()
+    steps = n // global_batch
+    out: list[int] = []
+    for b in range(start_step, steps):  # loop over batches (a few hundred), not pixels
+        chunk = perm[b * global_batch:(b + 1) * global_batch]
+        out.extend(chunk[rank::world])
+    return out
+
+
+class _ListSampler:
+    def __init__(self, indices):
+        self.indices = list(indices)
+
+    def __iter__(self):
+        return iter(self.indices)
+
+    def __len__(self):
+        return len(self.indices)
+
+
+def _split_by_scene(reader, fraction: float, seed: int):
+    """(train indices, val indices, description) holding out whole scenes of ``reader``."""
+    scenes = sorted(set(reader.group_scenes))
+    if fraction <= 0:
+        return list(range(len(reader))), [], "skipped (val_fraction = 0)"
+    if len(scenes) < 2:
+        return list(range(len(reader))), [], f"skipped (training data has {len(scenes)} scene; no --val-data)"
+    k = min(len(scenes) - 1, max(1, int(round(fraction * len(scenes)))))
+    rng = np.random.default_rng(seed)
+    held = set(rng.choice(scenes, size=k, replace=False).tolist())
+    tr = [i for i, s in enumerate(reader.group_scenes) if s not in held]
+    va = [i for i, s in enumerate(reader.group_scenes) if s in held]
+    return tr, va, f"held-out training scenes ({k} of {len(scenes)}): {sorted(held)}"
+
+
+def _to_device(batch, device):
+    return {k: (v.to(device, non_blocking=True) if hasattr(v, "to") else v) for k, v in batch.items()}
+
+
+def _compute_loss(model_out, batch, cfg: TrainConfig):
+    from omnibench.model.loss import erp_depth_loss
+
+    conf = model_out["confidence"] if cfg.confidence_loss else None
+    return erp_depth_loss(model_out["depth"], batch["depth"], batch["valid"], conf, grad_weight=cfg.grad_weight,
+                          scales=cfg.grad_scales, delta=cfg.huber_delta, alpha=cfg.conf_alpha)
+
+
+def evaluate_views(model, loader, device, amp_ctx=None, max_groups: int | None = None) -> dict:
+    """Per-view metrics (AbsRel, RMSE, delta1; whole-sphere GT, views averaged) of ``model`` on ``loader``."""
+    import contextlib
+
+    import torch
+
+    from omnibench.eval.metrics import compute_metrics
+
+    model.eval()
+    vals = {"abs_rel": [], "rmse": [], "delta1": []}
+    groups = 0
+    with torch.no_grad():
+        for batch in loader:
+            batch = _to_device(batch, device)
+            with amp_ctx() if amp_ctx else contextlib.nullcontext():
+                out = model(batch["images"], batch["fov_mask"])
+            m = compute_metrics(out["depth"].float(), batch["depth"], mask=batch["valid"], per_item=True)
+            for k in vals:
+                v = m[k].reshape(-1)
+                vals[k].append(v[torch.isfinite(v)].double().cpu())
+            groups += batch["depth"].shape[0]
+            if max_groups is not None and groups >= max_groups:
+                break
+    res = {k: float(torch.cat(v).mean()) if v and torch.cat(v).numel() else float("nan") for k, v in vals.items()}
+    res["groups"] = groups
+    return res
+
+
+def _manifest_hash(path) -> str | None:
+    from omnibench.data.reader import DatasetReader
+
+    try:
+        return DatasetReader(path).manifest_sha256
+    except Exception:
+        return None
+
+
+def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, datasets=None) -> TrainResult:
+    """Train FastViDAR per ``config`` (see the module docstring). ``progress`` gets a dict per step
+    (``step``, ``total_steps``, ``epoch``, ``loss``, ``lr``) and per epoch (``event="epoch"``).
+    ``datasets``: optional (train_dataset, val_dataset | None) torch Datasets with OmniDataset items,
+    used instead of reading ``config.data`` (programmatic use, synthetic data)."""
+    import torch
+    import torch.distributed as dist
+
+    from omnibench import provenance
+    from omnibench.model.checkpoint import load_weights_into, save_checkpoint
+    from omnibench.model.network import build_model
+
+    cfg = config
+    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
+        raise InputError(f"train: epochs ({cfg.epochs}), batch size ({cfg.batch_size}) and lr ({cfg.lr}) "
+                         "must be positive")
+    world, rank, local_rank = _dist_info()
+    if cfg.num_threads:
+        torch.set_num_threads(int(cfg.num_threads))
+    if cfg.batch_size % world:
+        raise InputError(f"train: global batch size {cfg.batch_size} is not divisible by the {world} processes")
+    per_rank = cfg.batch_size // world
+    if cfg.device == "auto":
+        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    else:
+        device = torch.device(cfg.device)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    own_pg = False
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        own_pg = True
+    is_main = rank == 0
+    run_dir = Path(cfg.out)
+
+    try:
+        # ---------------- data
+        if datasets is not None:
+            train_set, val_set = datasets
+            validation = "given dataset" if val_set is not None else "skipped (no validation dataset given)"
+            data_hash = None
+        else:
+            from omnibench.data import OmniDataset
+
+            full = OmniDataset(cfg.data, resize=cfg.height)
+            data_hash = full.reader.manifest_sha256
+            if cfg.val_data:
+                val_set = OmniDataset(cfg.val_data, resize=cfg.height)
+                train_set = full
+                validation = f"--val-data {cfg.val_data}"
+            else:
+                tr, va, validation = _split_by_scene(full.reader, cfg.val_fraction, cfg.seed)
+                train_set = torch.utils.data.Subset(full, tr)
+                val_set = torch.utils.data.Subset(full, va) if va else None
+        n_train = len(train_set)
+        steps_per_epoch = n_train // cfg.batch_size
+        if steps_per_epoch < 1:
+            raise InputError(f"train: {n_train} training groups are fewer than the batch size {cfg.batch_size}")
+        total_steps = steps_per_epoch * cfg.epochs
+
+        # ---------------- model, optimiser, schedule
+        _seed_everything(cfg.seed)
+        model = build_model(cfg.preset, cfg.variant, **cfg.model_overrides).to(device)
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=total_steps,
+                                                    pct_start=cfg.warmup_pct, anneal_strategy="cos")
+        use_amp = cfg.amp and device.type == "cuda"
+        amp_dtype = torch.bfloat16 if (use_amp and torch.cuda.is_bf16_supported()) else torch.float16
+        scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+
+        def amp_ctx():
+            return torch.autocast("cuda", dtype=amp_dtype, enabled=use_amp)
+
+        start_epoch, start_step_in_epoch, step = 0, 0, 0
+        history: list[dict] = []
+        best = None
+        state_path = run_dir / "train_state.pt"
+        if cfg.resume:
+            if not state_path.is_file() or not (run_dir / "last.safetensors").is_file():
+                raise InputError(f"train --resume: {run_dir} has no last.safetensors + train_state.pt to resume from")
+            st = torch.load(state_path, map_location="cpu", weights_only=False)
+            if st["total_steps"] != total_steps or st["batch_size"] != cfg.batch_size:
+                raise InputError(f"train --resume: {run_dir} was a {st['total_steps']}-step schedule at batch "
+                                 f"{st['batch_size']}; this run asks for {total_steps} steps at batch "
+                                 f"{cfg.batch_size} (same epochs, batch size and data needed; use a new --out)")
+            load_weights_into(model, run_dir / "last.safetensors")
+            opt.load_state_dict(st["optimizer"])
+            sched.load_state_dict(st["scheduler"])
+            scaler.load_state_dict(st["scaler"])
+            torch.set_rng_state(st["torch_rng"])
+            start_epoch, start_step_in_epoch, step = st["epoch"], st["step_in_epoch"], st["step"]
+            history, best = st["history"], st["best"]
+        elif (run_dir / "last.safetensors").exists():
+            raise InputError(f"train: {run_dir} already holds a run (last.safetensors); pass --resume or a new --out")
+
+        if world > 1:
+            ddp = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda"
+                                                            else None)
+        else:
+            ddp = model
+
+        if is_main:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            info = {"preset": cfg.preset, "variant": cfg.variant, "model": model.config,
+                    "data": cfg.data, "data_manifest_sha256": data_hash,
+                    "val_data": cfg.val_data, "val_manifest_sha256": _manifest_hash(cfg.val_data) if cfg.val_data
+                    else None, "validation": validation, "train_groups": n_train,
+                    "steps_per_epoch": steps_per_epoch, "total_steps": total_steps, "world_size": world,
+                    "args": dataclasses.asdict(cfg), "versions": provenance.dependency_versions(),
+                    "git_commit": provenance.git_commit(), "date": provenance.utc_now(),
+                    "device": str(device), "amp": str(amp_dtype) if use_amp else "off"}
+            (run_dir / "config.json").write_text(json.dumps(info, indent=1, sort_keys=True, default=str) + "\n")
+
+        loader_kw = dict(num_workers=cfg.num_workers, pin_memory=device.type == "cuda",
+                         persistent_workers=False)
+        val_loader = None
+        if val_set is not None and is_main:
+            val_loader = torch.utils.data.DataLoader(val_set, batch_size=per_rank, shuffle=False, **loader_kw)
+
+        def save_state(epoch, step_in_epoch):
+            save_checkpoint(run_dir / "last.safetensors", model,
+                            {"epoch": epoch, "step": step, "total_steps": total_steps, "seed": cfg.seed})
+            torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                        "scaler": scaler.state_dict(), "torch_rng": torch.get_rng_state(),
+                        "epoch": epoch, "step_in_epoch": step_in_epoch, "step": step,
+                        "total_steps": total_steps, "batch_size": cfg.batch_size,
+                        "history": history, "best": best}, str(state_path) + ".tmp")
+            os.replace(str(state_path) + ".tmp", state_path)
+
+        t0 = time.monotonic()
+        stopped = False
+        epoch = start_epoch
+        for epoch in range(start_epoch, cfg.epochs):
+            first = start_step_in_epoch if epoch == start_epoch else 0
+            idx = epoch_indices(n_train, cfg.batch_size, cfg.seed, epoch, rank, world, first)
+            loader = torch.utils.data.DataLoader(train_set, batch_size=per_rank, sampler=_ListSampler(idx),
+                                                 drop_last=True, **loader_kw)
+            ddp.train()
+            sums = torch.zeros(3, dtype=torch.float64)
+            n_steps = 0
+            step_in_epoch = first
+            last_lr = sched.get_last_lr()[0]
+            ep_t = time.monotonic()
+            for batch in loader:
+                batch = _to_device(batch, device)
+                with amp_ctx():
+                    out = ddp(batch["images"], batch["fov_mask"])
+                terms = _compute_loss(out, batch, cfg)
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(terms.total).backward()
+                scaler.unscale_(opt)
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                scaler.step(opt)
+                scaler.update()
+                lr = last_lr = sched.get_last_lr()[0]  # the LR this step used
+                sched.step()
+                vals = torch.stack([terms.total.detach(), terms.data.detach(), terms.grad.detach()]).double().cpu()
+                if world > 1:
+                    dist.all_reduce(vals)
+                    vals /= world
+                sums += vals
+                n_steps += 1
+                step += 1
+                step_in_epoch += 1
+                if progress and is_main:
+                    progress({"event": "step", "step": step, "total_steps": total_steps, "epoch": epoch + 1,
+                              "loss": float(vals[0]), "lr": lr})
+                out_of_time = cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes
+                out_of_steps = cfg.max_steps is not None and step >= cfg.max_steps
+                if world > 1:
+                    flag = torch.tensor([1.0 if (out_of_time or out_of_steps) else 0.0])
+                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                    out_of_time = bool(flag.item() > 0)
+                if (out_of_time or out_of_steps) and step_in_epoch < steps_per_epoch:
+                    stopped = True
+                    break
+            row = {"epoch": epoch + 1, "step": step, "lr": last_lr,
+                   "train_loss": float(sums[0] / max(1, n_steps)), "train_data": float(sums[1] / max(1, n_steps)),
+                   "train_grad": float(sums[2] / max(1, n_steps)), "val_abs_rel": "", "val_rmse": "",
+                   "val_delta1": "", "val_groups": 0, "seconds": round(time.monotonic() - ep_t, 2)}
+            if stopped:
+                if is_main:
+                    save_state(epoch, step_in_epoch)
+                break
+            if is_main:
+                if val_loader is not None:
+                    vm = evaluate_views(model, val_loader, device, amp_ctx if use_amp else None, cfg.val_max_groups)
+                    row.update(val_abs_rel=vm["abs_rel"], val_rmse=vm["rmse"], val_delta1=vm["delta1"],
+                               val_groups=vm["groups"])
+                    if math.isfinite(vm["abs_rel"]) and (best is None or vm["abs_rel"] < best):
+                        best = vm["abs_rel"]
+                        save_checkpoint(run_dir / "best.safetensors", model,
+                                        {"epoch": epoch + 1, "step": step, "val_abs_rel": best, "seed": cfg.seed})
+                history.append(row)
+                save_state(epoch + 1, 0)
+                _write_log(run_dir / "log.csv", history)
+                if progress:
+                    progress({"event": "epoch", **row})
+            if world > 1:
+                dist.barrier()
+            if cfg.max_steps is not None and step >= cfg.max_steps and epoch + 1 < cfg.epochs:
+                stopped = True
+                break
+            if cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes \
+                    and epoch + 1 < cfg.epochs:
+                stopped = True
+                break
+        done = len(history)
+        return TrainResult(run_dir=run_dir, epochs_done=done, steps=step, total_steps=total_steps,
+                           history=history, best_abs_rel=best, validation=validation, stopped_early=stopped,
+                           last_checkpoint=run_dir / "last.safetensors" if is_main else None,
+                           best_checkpoint=(run_dir / "best.safetensors")
+                           if is_main and (run_dir / "best.safetensors").exists() else None,
+                           model=model.eval())
+    finally:
+        if own_pg and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _write_log(path: Path, history: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+        w.writeheader()
+        for row in history:
+            w.writerow({k: row.get(k, "") for k in LOG_FIELDS})
+    os.replace(tmp, path)

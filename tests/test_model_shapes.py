@@ -1,0 +1,118 @@
+"""FastViDAR network: shapes for any S and odd sizes, positivity, the cross-frame paths of the
+variants (no-global / window have none, aha / full do), padding invariance, attention counting."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from omnibench.errors import InputError
+from omnibench.model import build_model
+from omnibench.model.attention import count_attention
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread: much faster than two on the shared 2-core test machine; restored after."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+
+@pytest.fixture(scope="module")
+def models():
+    torch.manual_seed(0)
+    return {v: build_model("tiny", v).eval() for v in ("aha", "no-global", "window", "full")}
+
+
+@pytest.mark.parametrize("views", [1, 2, 4, 6])
+@pytest.mark.parametrize("size", [(100, 200), (320, 640)])
+def test_shapes_any_views_and_odd_sizes(models, views, size):
+    h, w = size
+    x = torch.rand(1, views, 3, h, w)
+    with torch.no_grad():
+        out = models["aha"](x)
+    assert out["depth"].shape == (1, views, h, w) and out["confidence"].shape == (1, views, h, w)
+    assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
+    assert (out["confidence"] >= 1).all()
+
+
+@pytest.mark.parametrize("variant", ["no-global", "window", "full"])
+def test_other_variants_shapes(models, variant):
+    x = torch.rand(2, 3, 3, 90, 150)  # not W = 2H, not multiples of 32: adaptive padding
+    with torch.no_grad():
+        out = models[variant](x, torch.rand(2, 3, 90, 150) > 0.3)
+    assert out["depth"].shape == (2, 3, 90, 150) and (out["depth"] > 0).all()
+
+
+def _view0_change(model, views=4):
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(1, views, 3, 64, 128, generator=g)
+    y = x.clone()
+    y[:, 2] = torch.rand(3, 64, 128, generator=g)
+    with torch.no_grad():
+        a, b = model(x)["depth"], model(y)["depth"]
+    assert not torch.allclose(a[:, 2], b[:, 2])  # view 2 itself did change
+    return float((a[:, 0] - b[:, 0]).abs().max())
+
+
+def test_no_global_has_no_cross_frame_path(models):
+    assert _view0_change(models["no-global"]) == 0.0
+    assert _view0_change(models["window"]) == 0.0
+
+
+def test_aha_and_full_have_a_cross_frame_path(models):
+    assert _view0_change(models["aha"]) > 1e-6
+    assert _view0_change(models["full"]) > 1e-6
+
+
+def test_batch_items_are_independent_in_eval(models):
+    x = torch.rand(2, 2, 3, 64, 128)
+    with torch.no_grad():
+        both = models["aha"](x)["depth"]
+        one = models["aha"](x[:1])["depth"]
+    assert torch.allclose(both[:1], one, atol=1e-5)
+
+
+def test_fov_channel_defaults_to_all_ones(models):
+    x = torch.rand(1, 2, 3, 64, 128)
+    with torch.no_grad():
+        a = models["aha"](x)["depth"]
+        b = models["aha"](x, torch.ones(1, 2, 64, 128, dtype=torch.bool))["depth"]
+        c = models["aha"](x, torch.zeros(1, 2, 64, 128, dtype=torch.bool))["depth"]
+    assert torch.equal(a, b) and not torch.allclose(a, c)
+
+
+def test_more_views_than_camera_embeddings_still_runs():
+    m = build_model("tiny", "aha", max_views=2).eval()
+    with torch.no_grad():
+        out = m(torch.rand(1, 3, 3, 64, 128))
+    assert out["depth"].shape == (1, 3, 64, 128)
+
+
+def test_attention_is_counted_and_window_tokens_padded(models):
+    m = models["aha"]
+    with count_attention() as c, torch.no_grad():
+        m(torch.rand(1, 4, 3, 320, 640))
+    kinds = {r.kind for r in c.records}
+    assert kinds == {"window", "frame", "global", "refine"}
+    glob = [r for r in c.records if r.kind == "global"][0]
+    win = [r for r in c.records if r.kind == "window"][0]
+    # 640 x 320 -> 20 x 10 tokens at 1/32, padded to 21 x 14 = 6 windows of 49 (DESIGN §6)
+    assert (win.batch, win.length) == (4 * 6, 49) and (glob.batch, glob.length) == (1, 24)
+    assert c.total("flops") > 0 and c.total("elements") > 0
+    assert m.token_grid(320, 640) == {"grid": (10, 20), "padded_grid": (14, 21), "tokens": 200,
+                                      "padded_tokens": 294, "windows": 6, "window_tokens": 49}
+
+
+def test_build_model_errors():
+    with pytest.raises(InputError, match="preset"):
+        build_model("huge")
+    with pytest.raises(InputError, match="variant"):
+        build_model("tiny", "sparse")
+    with pytest.raises(InputError, match="setting"):
+        build_model("tiny", "aha", colour=3)
+    m = build_model("small", "full")
+    assert m.config["preset"] == "small" and m.config["variant"] == "full" and m.config["channels"] == 32

@@ -1,0 +1,204 @@
+"""Training: a 2-step run on a tiny dataset folder (written through the data module's own schema
+and codecs from analytic box rooms) saves a checkpoint that reloads to identical outputs, ``resume``
+continues the schedule exactly, checkpoints resolve from run dirs, bad checkpoints fail clearly,
+and 2 gloo processes give the loss curve of 1 process at the same global batch."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from omnibench.errors import InputError
+from omnibench.geometry import erp, poses
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread: much faster than two on the shared 2-core test machine; restored after."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+
+def box_range(height, T_world_cam, lo, hi):
+    """Closed-form ERP range from a camera inside an axis-aligned box room (world frame, metres)."""
+    d = erp.ray_grid(height).astype(np.float64) @ T_world_cam[:3, :3].T
+    c = T_world_cam[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(d > 0, (hi - c) / d, np.where(d < 0, (lo - c) / d, np.inf))
+    return t.min(-1).astype(np.float32)
+
+
+def make_groups(n_scenes=2, groups_per_scene=2, height=32, views=2, seed=0):
+    from omnibench.records import Group, View
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for sc in range(n_scenes):
+        lo = -rng.uniform(1.5, 3.0, 3)
+        hi = rng.uniform(1.5, 3.0, 3)
+        for g in range(groups_per_scene):
+            vs = []
+            base = poses.se3(t=rng.uniform(-0.3, 0.3, 3))
+            for s in range(views):
+                R = poses.camera_rotation(rng.uniform(-np.pi, np.pi), rng.uniform(-0.3, 0.3))
+                T = base @ poses.se3(R, rng.uniform(-0.05, 0.05, 3))
+                depth = box_range(height, T, lo, hi)
+                # colour: a function of the world point, so views agree
+                p = erp.ray_grid(height) @ T[:3, :3].T * depth[..., None] + T[:3, 3]
+                rgb = (np.stack([np.sin(p[..., 0] * 2), np.cos(p[..., 1] * 3), np.sin(p[..., 2])], -1) * 0.5 + 0.5)
+                vs.append(View(rgb=(rgb * 255).astype(np.uint8), depth=depth, valid=depth > 0,
+                               fov_deg=float(rng.uniform(160, 360)), T_world_cam=T))
+            out.append(Group(group_id=f"box{sc}/{g}", dataset="box", scene_id=f"box{sc}", split="train",
+                             views=vs, rig={"name": "test"}, seed=g, renderer="analytic"))
+    return out
+
+
+def write_dataset(root: Path, groups) -> Path:
+    """A dataset folder (manifest + one shard) via omnibench.data's schema/writer functions."""
+    from omnibench.data import manifest as mf
+    from omnibench.data import schema, writer
+
+    root = Path(root)
+    (root / mf.SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+    table = schema.rows_to_table([schema.group_to_row(g) for g in groups])
+    data = writer.table_to_parquet_bytes(table, "test", "box-000.parquet")
+    writer.atomic_write_bytes(root / mf.SHARDS_DIR / "box-000.parquet", data)
+    mf.save_manifest(root, {"format": mf.FORMAT_NAME, "config_sha256": "test",
+                            "shards": {"box-000.parquet": {"sha256": writer.sha256_bytes(data),
+                                                           "rows": len(groups)}}})
+    return root
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("boxdata"), make_groups())
+
+
+def _cfg(data, out, **kw):
+    from omnibench.train import TrainConfig
+
+    base = dict(data=str(data), out=str(out), preset="tiny", epochs=2, batch_size=2, lr=1e-3, seed=3,
+                val_fraction=0.5, model_overrides={"channels": 8, "heads": 2})
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _images(groups_root):
+    from omnibench.data import OmniDataset
+
+    ds = OmniDataset(groups_root)
+    item = ds[0]
+    return item["images"][None], item["fov_mask"][None]
+
+
+def test_two_step_run_writes_checkpoint_that_reloads_identically(dataset, tmp_path):
+    from omnibench.model.checkpoint import load_model
+    from omnibench.train import train
+
+    run = tmp_path / "run"
+    res = train(_cfg(dataset, run, epochs=1, val_fraction=0.5))  # 2 scenes -> 1 held out, 2 groups train
+    assert res.steps == 1 == res.total_steps
+    res = None
+    run2 = tmp_path / "run2"
+    res = train(_cfg(dataset, run2, epochs=1, val_fraction=0.0))  # 4 groups, batch 2 -> 2 steps
+    assert res.steps == 2 and "skipped" in res.validation
+    for name in ("last.safetensors", "config.json", "log.csv", "train_state.pt"):
+        assert (run2 / name).is_file(), name
+    cfg = json.loads((run2 / "config.json").read_text())
+    assert cfg["preset"] == "tiny" and cfg["variant"] == "aha" and len(cfg["data_manifest_sha256"]) == 64
+    rows = list(csv.DictReader(open(run2 / "log.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1] and int(rows[0]["step"]) == 2
+    images, fov = _images(dataset)
+    loaded, lcfg = load_model(run2)  # no best (not validated) -> last
+    assert lcfg["checkpoint"].endswith("last.safetensors")
+    with torch.no_grad():
+        a = res.model(images, fov)
+        b = loaded(images, fov)
+    assert torch.equal(a["depth"], b["depth"]) and torch.equal(a["confidence"], b["confidence"])
+    # the weights did move away from initialisation
+    from omnibench.model import build_model
+
+    fresh = build_model("tiny", "aha", channels=8, heads=2)
+    assert any(not torch.equal(p, q) for p, q in zip(fresh.state_dict().values(), loaded.state_dict().values()))
+    # validated run: best.safetensors exists and a run dir resolves to it
+    assert (run / "best.safetensors").is_file()
+    _, bcfg = load_model(run)
+    assert bcfg["checkpoint"].endswith("best.safetensors")
+
+
+def test_resume_continues_the_schedule_exactly(dataset, tmp_path):
+    from omnibench.train import train
+
+    full = train(_cfg(dataset, tmp_path / "full", epochs=2, val_fraction=0.0))
+    part = train(_cfg(dataset, tmp_path / "part", epochs=2, val_fraction=0.0, max_steps=1))
+    assert part.stopped_early and part.steps == 1
+    rest = train(_cfg(dataset, tmp_path / "part", epochs=2, val_fraction=0.0, resume=True))
+    assert rest.steps == 4 == full.steps == rest.total_steps  # 2 epochs x 2 steps
+    assert [r["lr"] for r in rest.history] == [r["lr"] for r in full.history]
+    assert rest.history[-1]["train_loss"] == pytest.approx(full.history[-1]["train_loss"], rel=1e-5)
+    for p, q in zip(full.model.state_dict().values(), rest.model.state_dict().values()):
+        assert torch.allclose(p.float(), q.float(), atol=1e-6)
+    # the schedule length is fixed: asking for more epochs on resume is a clear error
+    with pytest.raises(InputError, match="schedule"):
+        train(_cfg(dataset, tmp_path / "part", epochs=3, val_fraction=0.0, resume=True))
+    # and a finished run is not silently overwritten
+    with pytest.raises(InputError, match="resume"):
+        train(_cfg(dataset, tmp_path / "full", epochs=2, val_fraction=0.0))
+
+
+def test_checkpoint_errors_are_clear(tmp_path):
+    from omnibench.model import build_model
+    from omnibench.model.checkpoint import load_model, save_checkpoint
+
+    m = build_model("tiny", "no-global")
+    path = save_checkpoint(tmp_path / "a.safetensors", m, {"note": 1})
+    model, cfg = load_model(path, preset="tiny", variant="no-global")
+    assert cfg["variant"] == "no-global" and cfg["extra"] == {"note": 1}
+    with pytest.raises(InputError, match="preset"):
+        load_model(path, preset="base")
+    with pytest.raises(InputError, match="variant"):
+        load_model(path, variant="aha")
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(InputError, match="corrupt"):
+        load_model(bad)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="neither"):
+        load_model(tmp_path / "empty")
+    with pytest.raises(InputError, match="does not exist"):
+        load_model(tmp_path / "nope.safetensors")
+
+
+def _run_cli(args, nproc, env_extra=None, cwd=None):
+    env = dict(os.environ, OMP_NUM_THREADS="1", **(env_extra or {}))
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+           "-m", "omnibench", "train", *args] if nproc > 1 else \
+          [sys.executable, "-m", "omnibench", "train", *args]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-4000:]
+    return out
+
+
+def test_ddp_gloo_two_processes_match_one_process(dataset, tmp_path):
+    common = ["--data", str(dataset), "--epochs", "2", "--batch-size", "4", "--lr", "1e-3", "--seed", "1",
+              "--val-fraction", "0", "--override", "channels=8", "--override", "heads=2"]
+    _run_cli([*common, "--out", str(tmp_path / "one")], 1)
+    _run_cli([*common, "--out", str(tmp_path / "two")], 2)
+    one = list(csv.DictReader(open(tmp_path / "one" / "log.csv")))
+    two = list(csv.DictReader(open(tmp_path / "two" / "log.csv")))
+    assert len(one) == len(two) == 2
+    for a, b in zip(one, two):
+        assert float(a["lr"]) == pytest.approx(float(b["lr"]), rel=1e-9)
+        assert float(a["train_loss"]) == pytest.approx(float(b["train_loss"]), rel=1e-4)
+    assert json.loads((tmp_path / "two" / "config.json").read_text())["world_size"] == 2
