@@ -463,12 +463,12 @@ def _fastvidar_model(cfg: BenchConfig):
     import torch
 
     if cfg.checkpoint:
-        from omnibench.methods.fastvidar import file_sha256
+        from omnibench.provenance import sha256_file
         from omnibench.model.checkpoint import load_model, resolve_checkpoint
 
         path = resolve_checkpoint(cfg.checkpoint)
         model, conf = load_model(path, device="cpu")
-        return model, f"checkpoint:{file_sha256(path)[:12]}", str(conf.get("preset", "")), str(conf.get("variant", ""))
+        return model, f"checkpoint:{sha256_file(path)[:12]}", str(conf.get("preset", "")), str(conf.get("variant", ""))
     from omnibench.model import build_model
 
     torch.manual_seed(cfg.seed)

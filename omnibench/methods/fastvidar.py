@@ -9,25 +9,13 @@ with the chosen strategy (``mean`` is the paper's), using the known rig poses ``
 
 from __future__ import annotations
 
-import hashlib
-from pathlib import Path
 
 import numpy as np
 
 from omnibench.errors import InputError
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 from omnibench.methods.registry import register_method
-
-
-def file_sha256(path: str | Path, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
+from omnibench.provenance import sha256_file
 
 
 class FastViDARMethod(Method):
@@ -46,7 +34,7 @@ class FastViDARMethod(Method):
         self.model, self.config = load_model(self.path, device=device)
         self.device = device
         self.fusion = fusion
-        self.sha256 = file_sha256(self.path)
+        self.sha256 = sha256_file(self.path)
 
     def predict(self, group: GroupInput) -> MethodOutput:
         import torch

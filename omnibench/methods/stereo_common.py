@@ -40,6 +40,7 @@ from omnibench.errors import DependencyError, InputError
 from omnibench.geometry.rectify import (RectifiedPair, erp_alpha, range_to_left_erp, range_to_right_erp,
                                         rectify_images, rectify_pair, right_match_valid)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.provenance import sha256_file
 
 # =============================================================================== stereo pairs
 
@@ -192,15 +193,6 @@ class StereoMethod(Method):
 
 #: Where the manifest lives in a source checkout; ``OMNIBENCH_WEIGHTS_MANIFEST`` overrides it.
 DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "baselines" / "weights.sha256"
-
-
-def sha256_file(path: str | os.PathLike, chunk: int = 1 << 22) -> str:
-    """Hex sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(chunk), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def read_manifest(path: str | os.PathLike | None = None) -> dict[str, str]:

@@ -11,7 +11,6 @@ import json
 import os
 from pathlib import Path
 
-import torch
 
 from omnibench.errors import InputError
 

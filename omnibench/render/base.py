@@ -12,7 +12,6 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from omnibench.scenes.base import Scene
 
 
 @dataclass(frozen=True)
