@@ -52,18 +52,45 @@ def codec_table(views, depth_dtype_default):
         ms = (time.perf_counter() - t) / len(items) * 1e3
         rows.append((label, ms, float(np.mean(sizes)) / 1e3, note))
 
-    for level in (0, 1, 3, 6):
-        bench(f"PNG cv2 level {level}" + (" (no filter)" if level == 0 else " (adaptive filters)"),
-              lambda x, lv=level: codecs.encode_png(x, lv), rgbs)
-    for lvl in (1, -1):
+    def cv2_stored(x):
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 0, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+        return cv2.imencode(".png", np.ascontiguousarray(x[:, :, ::-1]), params)[1].tobytes()
+
+    bench("PNG stored, omnibench writer (shard cell)", lambda x: codecs.encode_png(x, 0), rgbs,
+          "zlib stored blocks + crc32")
+    bench("PNG stored, cv2 level 0 no filter (previous)", cv2_stored, rgbs)
+    for level in (1, 3, 6):
+        bench(f"PNG cv2 level {level} (adaptive filters)", lambda x, lv=level: codecs.encode_png(x, lv), rgbs)
+    for lvl in (1, -1, -5):
         zstd = pa.Codec("zstd", lvl)
-        bench(f"PNG level 0 + Parquet zstd level {lvl}" + (" (shard default)" if lvl == -1 else ""),
+        bench(f"PNG stored + Parquet zstd level {lvl}" + (" (shard default)" if lvl == -1 else ""),
               lambda x, z=zstd: z.compress(codecs.encode_png(x, 0)).to_pybytes(), rgbs,
               "on disk; the cell read back is the stored PNG")
+    lz4 = pa.Codec("lz4")
+    bench("PNG stored + Parquet lz4", lambda x: lz4.compress(codecs.encode_png(x, 0)).to_pybytes(), rgbs, "on disk")
+    if codecs._isal_zlib() is not None:
+        isal_zlib = codecs._isal_zlib()
+
+        def isal_png_payload(x, lv):
+            # the deflate part of a filter-0 PNG (what a deflated-cell variant would cost)
+            h, w, _ = x.shape
+            rows_ = np.zeros((h, 1 + 3 * w), np.uint8)
+            rows_[:, 1:] = x.reshape(h, -1)
+            return isal_zlib.compress(rows_, lv)
+
+        for lv in (1, 2):
+            bench(f"PNG filter 0 + ISA-L level {lv} (not used)", lambda x, lv=lv: isal_png_payload(x, lv), rgbs,
+                  "cells would be deflated, not stored")
     for dtype in ("float32", "half"):
-        for comp in ("zip", "zips", "none", "piz"):
-            note = "DESIGN: ZIP" if comp == "zip" else "reference"
-            bench(f"EXR {dtype} {comp.upper()}", lambda x, d=dtype, c=comp: codecs.encode_exr(x, d, c), depths, note)
+        a = [np.asarray(x, dtype=np.float16 if dtype == "half" else np.float32) for x in depths]
+        if codecs._isal_zlib() is not None:
+            for lv in (0, 1, 2):
+                bench(f"EXR {dtype} ZIP, omnibench writer ISA-L level {lv}" + (" (default)" if lv == 1 else ""),
+                      lambda x, lv=lv: codecs._zip_exr(x, lv), a, "DESIGN: ZIP")
+        bench(f"EXR {dtype} ZIP, OpenEXR binding (previous)", lambda x: codecs._binding_exr(x, "zip"), a,
+              "DESIGN: ZIP")
+        for comp in ("zips", "none", "piz"):
+            bench(f"EXR {dtype} {comp.upper()} (binding)", lambda x, c=comp: codecs._binding_exr(x, c), a, "reference")
     d = np.concatenate([x.ravel() for x in depths])
     m = d > 0
     h = d.astype(np.float16).astype(np.float32)

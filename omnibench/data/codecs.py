@@ -23,6 +23,8 @@ The defaults were chosen by ``benchmarks/bench_write.py`` on rendered demo views
 from __future__ import annotations
 
 import io
+import struct
+import zlib
 
 import numpy as np
 
@@ -58,15 +60,36 @@ def encode_png(rgb: np.ndarray, level: int = PNG_LEVEL_LOOSE) -> bytes:
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise InputError(f"encode_png expects an [H, W, 3] uint8 image, got {rgb.dtype} {rgb.shape}")
+    if int(level) == 0:
+        return _stored_png(rgb)
     cv2 = _cv2()
     params = [cv2.IMWRITE_PNG_COMPRESSION, int(level)]
-    if int(level) == 0:  # filters only help deflate; a stored PNG skips the per-row filter search
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
     # OpenCV writes BGR-ordered arrays; flip the channel axis so the file holds RGB.
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), params)
     if not ok:
         raise InputError(f"OpenCV failed to encode a {rgb.shape} image as PNG")
     return buf.tobytes()
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def _stored_png(rgb: np.ndarray) -> bytes:
+    """A standard PNG (RGB8, filter type 0 on every row) whose zlib stream uses stored blocks.
+
+    Written here rather than by OpenCV: libpng walks the rows and computes the checksums in
+    small pieces (~1.7 ms per 640x320 view); one vectorised copy to prepend the filter bytes plus
+    ``zlib.compress(level=0)`` (stored blocks + Adler-32) and ``zlib.crc32`` take ~0.6 ms. The
+    bytes follow the PNG specification (IHDR, one IDAT, IEND), so any decoder reads them.
+    """
+    h, w, _ = rgb.shape
+    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
+    rows[:, 0] = 0  # filter type None
+    rows[:, 1:] = rgb.reshape(h, 3 * w)
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, deflate, adaptive, no interlace
+    return b"".join((_PNG_SIGNATURE, _png_chunk(b"IHDR", ihdr),
+                     _png_chunk(b"IDAT", zlib.compress(rows, 0)), _png_chunk(b"IEND", b"")))
 
 
 def decode_png(data: bytes) -> np.ndarray:
@@ -98,9 +121,10 @@ def encode_exr(depth: np.ndarray, dtype: str = "float32", compression: str = "zi
     ``dtype`` is ``float32`` (lossless, the default here) or ``half`` (IEEE binary16: relative
     spacing 2^-11, max 65504 m; the renderer's 100 m range cap keeps values finite). Shards use the
     render job's ``depth_dtype`` (default ``half``, see the module docstring).
-    """
-    import OpenEXR
 
+    ZIP files are written by :func:`_zip_exr` (ISA-L deflate at ``level``) when the ``isal``
+    package is installed, otherwise by the OpenEXR binding; both decode to the same pixels.
+    """
     depth = np.asarray(depth)
     if depth.ndim != 2:
         raise InputError(f"encode_exr expects an [H, W] depth map, got shape {depth.shape}")
@@ -110,15 +134,92 @@ def encode_exr(depth: np.ndarray, dtype: str = "float32", compression: str = "zi
         arr = np.ascontiguousarray(depth, dtype=np.float16)
     else:
         raise InputError(f"unknown depth dtype {dtype!r}; choose one of {DEPTH_DTYPES}")
+    if compression == "zip" and _isal_zlib() is not None and arr.size > 0:
+        return _zip_exr(arr, int(level))
+    return _binding_exr(arr, compression)
+
+
+def _binding_exr(arr: np.ndarray, compression: str) -> bytes:
+    """The same file written by the OpenEXR binding (any compression; its default ZIP level)."""
+    import OpenEXR
+
+    # The binding has no ZIP-level setting (a "zipCompressionLevel" key only adds a custom
+    # attribute); OpenEXR uses its default level.
     header = {"compression": _exr_compression(compression), "type": OpenEXR.scanlineimage}
-    if compression in ("zip", "zips"):
-        header["zipCompressionLevel"] = int(level)
     # One thread: parallelism comes from the render workers; EXR's own pool would oversubscribe.
     f = OpenEXR.File(header, {DEPTH_CHANNEL: arr}, num_threads=1) if _FILE_TAKES_THREADS else \
         OpenEXR.File(header, {DEPTH_CHANNEL: arr})
     out = io.BytesIO()
     f.write(out)
     return out.getvalue()
+
+
+_ISAL = []
+
+
+def _isal_zlib():
+    """The ``isal.isal_zlib`` module (Intel ISA-L deflate, zlib-format streams) or None."""
+    if not _ISAL:
+        try:
+            from isal import isal_zlib
+        except ImportError:
+            isal_zlib = None
+        _ISAL.append(isal_zlib)
+    return _ISAL[0]
+
+
+#: Scanlines per chunk of a ZIP-compressed EXR (fixed by the format; ZIPS is 1).
+_EXR_ZIP_LINES = 16
+_EXR_PIXEL_TYPE = {np.dtype(np.float16): 1, np.dtype(np.float32): 2}  # HALF, FLOAT
+
+
+def _exr_attr(name: str, kind: str, value: bytes) -> bytes:
+    return name.encode() + b"\0" + kind.encode() + b"\0" + struct.pack("<i", len(value)) + value
+
+
+def _zip_exr(arr: np.ndarray, level: int) -> bytes:
+    """A single-part scanline OpenEXR file, one channel ``Z`` (half or float), ZIP compression.
+
+    Follows the OpenEXR file layout: magic + version 2, the required header attributes (the
+    same ones the OpenEXR library writes), a table of absolute chunk offsets, then one chunk per
+    16 scanlines: (first y, byte count, data). ZIP chunk data is the pixel bytes split into even-
+    then odd-indexed bytes, delta-coded (d = b[i] - b[i-1] + 128 mod 256), zlib-compressed, or
+    raw when that is not smaller. The split and the deltas run vectorised over all chunks; the
+    deflate is ISA-L (``level`` 0-3; ~2.5x faster than OpenEXR's own zlib on rendered ranges).
+    """
+    isal_zlib = _isal_zlib()
+    h, w = arr.shape
+    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
+    chlist = DEPTH_CHANNEL.encode() + b"\0" + struct.pack("<iB3xii", _EXR_PIXEL_TYPE[arr.dtype], 0, 1, 1) + b"\0"
+    header = b"".join((_EXR_MAGIC, struct.pack("<i", 2),
+                       _exr_attr("channels", "chlist", chlist),
+                       _exr_attr("compression", "compression", b"\x03"),  # ZIP_COMPRESSION
+                       _exr_attr("dataWindow", "box2i", box), _exr_attr("displayWindow", "box2i", box),
+                       _exr_attr("lineOrder", "lineOrder", b"\x00"),  # INCREASING_Y
+                       _exr_attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
+                       _exr_attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
+                       _exr_attr("screenWindowWidth", "float", struct.pack("<f", 1.0)),
+                       _exr_attr("type", "string", b"scanlineimage"), b"\0"))
+    raw = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<")).view(np.uint8).reshape(h, -1)
+    lv = min(max(int(level), 0), 3)
+    chunks = []
+    for y in range(0, h, _EXR_ZIP_LINES):
+        block = raw[y:y + _EXR_ZIP_LINES].reshape(-1)
+        split = np.concatenate((block[0::2], block[1::2]))
+        coded = np.empty_like(split)
+        coded[0] = split[0]
+        np.subtract(split[1:], split[:-1], out=coded[1:])
+        coded[1:] += 128
+        packed = isal_zlib.compress(coded, lv)
+        if len(packed) >= block.size:
+            packed = block.tobytes()
+        chunks.append(struct.pack("<ii", y, len(packed)) + packed)
+    offset = len(header) + 8 * len(chunks)
+    table = []
+    for c in chunks:
+        table.append(offset)
+        offset += len(c)
+    return header + struct.pack(f"<{len(table)}Q", *table) + b"".join(chunks)
 
 
 def _file_takes_threads() -> bool:

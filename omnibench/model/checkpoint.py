@@ -11,7 +11,6 @@ import json
 import os
 from pathlib import Path
 
-
 from omnibench.errors import InputError
 
 CONFIG_KEY = "omnibench.model_config"
