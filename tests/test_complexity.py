@@ -7,18 +7,11 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 
 from omnibench.model.complexity import complexity_report, json_object, paper_ratio
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: much faster than two on the shared 2-core test machine; restored after."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 

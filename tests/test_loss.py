@@ -13,13 +13,7 @@ from omnibench.geometry import erp
 from omnibench.model.loss import erp_depth_loss
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: much faster than two on the shared 2-core test machine; restored after."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 

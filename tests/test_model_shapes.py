@@ -11,13 +11,7 @@ from omnibench.model import build_model
 from omnibench.model.attention import count_attention
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: much faster than two on the shared 2-core test machine; restored after."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 

@@ -14,13 +14,7 @@ from omnibench.geometry.splat import footprint_sizes, splat_to_erp
 from omnibench.model.fusion import export_point_clouds, fuse_views, write_ply
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: much faster than two on the shared 2-core test machine; restored after."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 LO, HI = np.array([-2.0, -3.0, -1.2]), np.array([3.0, 2.5, 1.5])
