@@ -46,6 +46,10 @@ def add_method_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pred-dir", default=None, help="predictions: DIR/<scene_id>/<index>/view<k>.exr")
     p.add_argument("--device", default=None, help="torch device, e.g. cpu or cuda (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a method-specific setting passed to the adapter (repeatable), e.g. "
+                        "sgbm_block_size=7, rectification=pinhole, finetuned=true, oversample=1.5, "
+                        "vggt_points=depth; see docs/baselines.md")
 
 
 def parse_clamp(text: str | None) -> tuple[float | None, float | None]:
@@ -78,8 +82,20 @@ def config_from_args(args):
 
 
 def method_options(args) -> dict:
-    return {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo, "pred_dir": args.pred_dir,
-            "device": args.device, "threads": args.threads, "fusion": args.fusion, "align": args.align}
+    from omnibench.errors import InputError
+
+    options = {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo,
+               "pred_dir": args.pred_dir, "device": args.device, "threads": args.threads,
+               "fusion": args.fusion, "align": args.align}
+    for item in getattr(args, "option", None) or []:
+        key, sep, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise InputError(f"--option {item!r}: expected KEY=VALUE")
+        if key in options:
+            raise InputError(f"--option {key}: use the dedicated --{key.replace('_', '-')} flag")
+        options[key] = value
+    return options
 
 
 def register(sub) -> None:
