@@ -6,7 +6,10 @@ Measured side by side in one run, on the same groups (same seeds, same poses) of
 2. ``render + encode + write``: the pipeline's own ``build_shard`` (render, PNG/EXR cells, Parquet
    bytes) + the atomic shard write, with the same warm scene/renderer;
    rounds alternate between 1 and 2 so machine noise hits both; medians are reported;
-3. a codec table (ms and KB per 640x320 view) on the rendered views;
+   plus the same with encoding inline and with the rgb column uncompressed;
+3. a per-stage breakdown (CPU ms per group: PNG cells, EXR cells, row building, pyarrow/Parquet pages,
+   file write + fsync) and a codec table (ms and KB per 640x320 view: omnibench's own stored-PNG and
+   ISA-L ZIP-EXR writers against cv2 / the OpenEXR binding) on the rendered views;
 4. ``omnibench render`` end to end (scene loading included) with 1 vs 2 worker processes.
 
 Usage: ``python benchmarks/bench_write.py [--groups 8] [--height 320] [--rounds 3]``
@@ -36,7 +39,6 @@ def _timed(fn):
 
 def codec_table(views, depth_dtype_default):
     import cv2
-    import OpenEXR
     import pyarrow as pa
 
     from omnibench.data import codecs
@@ -99,6 +101,56 @@ def codec_table(views, depth_dtype_default):
     return rows, half_err
 
 
+def breakdown(groups, depth_dtype, config_sha256, tmpdir, reps=3):
+    """CPU ms per group (this thread) of each stage of encoding + writing, on already rendered groups."""
+    import pyarrow as pa
+
+    from omnibench.data import codecs
+    from omnibench.data.schema import SCHEMA, group_to_row
+    from omnibench.data.writer import ShardWriter, atomic_write_bytes
+
+    n = len(groups)
+    stages = {}
+
+    def stage(label, fn):
+        fn()
+        best = None
+        for _ in range(reps):
+            c, t = time.thread_time(), time.perf_counter()
+            out = fn()
+            c, t = time.thread_time() - c, time.perf_counter() - t
+            best = (c, t) if best is None or c < best[0] else best
+        stages[label] = (best[0] / n * 1e3, best[1] / n * 1e3)
+        return out
+
+    views = [v for g in groups for v in g.views]
+    stage("PNG cells (stored)", lambda: [codecs.encode_png(v.rgb, codecs.PNG_LEVEL) for v in views])
+    stage(f"EXR cells ({depth_dtype} ZIP)", lambda: [codecs.encode_exr(v.depth, depth_dtype) for v in views])
+    rows = stage("group_to_row total (cells + Python)", lambda: [group_to_row(g, depth_dtype) for g in groups])
+    stage("pyarrow Table.from_pylist", lambda: pa.Table.from_pylist(rows, schema=SCHEMA))
+
+    def shard(rgb_codec):
+        def run():
+            from omnibench.data import writer
+
+            saved = writer.BLOB_COMPRESSION["rgb"]
+            writer.BLOB_COMPRESSION["rgb"] = rgb_codec
+            try:
+                w = ShardWriter(config_sha256, "bench")
+                for r in rows:
+                    w.add_row(r)
+                return w.finish()
+            finally:
+                writer.BLOB_COMPRESSION["rgb"] = saved
+        return run
+
+    data = stage("ShardWriter: table + Parquet pages (rgb zstd -1) + footer", shard(("zstd", -1)))
+    stage("ShardWriter, rgb column uncompressed", shard(("none", None)))
+    stage("ShardWriter, rgb column lz4", shard(("lz4", None)))
+    stage("file write + fsync + rename", lambda: atomic_write_bytes(tmpdir / "breakdown.parquet", data))
+    return stages
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="demo:0")
@@ -148,6 +200,21 @@ def main(argv=None) -> int:
         atomic_write_bytes(tmpdir / task.name, data)
         shard_bytes.append(info.bytes)
 
+    def render_encode_write_rgb_raw():
+        # the pipeline with the rgb column left uncompressed (stored PNGs as they are)
+        from omnibench.data import writer
+
+        saved = writer.BLOB_COMPRESSION["rgb"]
+        writer.BLOB_COMPRESSION["rgb"] = ("none", None)
+        try:
+            data, info = build_shard(cache, task)
+            atomic_write_bytes(tmpdir / ("raw-" + task.name), data)
+            shard_bytes_raw.append(info.bytes)
+        finally:
+            writer.BLOB_COMPRESSION["rgb"] = saved
+
+    shard_bytes_raw = []
+
     def render_encode_inline():
         # the same work without the pipeline's background encoding thread, to show what overlap buys
         from omnibench.data.schema import group_to_row
@@ -161,13 +228,15 @@ def main(argv=None) -> int:
 
     render_only()  # warm-up: kernels compiled, scene tables built
     render_encode_write()
-    t_render, t_full, t_inline = [], [], []
+    load0 = os.getloadavg()[0]
+    t_render, t_full, t_inline, t_raw = [], [], [], []
     for _ in range(args.rounds):
         t_render.append(_timed(render_only))
         t_full.append(_timed(render_encode_write))
         t_inline.append(_timed(render_encode_inline))
-    r, f, fi = (statistics.median(x[0] for x in ts) for ts in (t_render, t_full, t_inline))
-    rc, fc, fic = (statistics.median(x[1] for x in ts) for ts in (t_render, t_full, t_inline))
+        t_raw.append(_timed(render_encode_write_rgb_raw))
+    r, f, fi, fr = (statistics.median(x[0] for x in ts) for ts in (t_render, t_full, t_inline, t_raw))
+    rc, fc, fic, frc = (statistics.median(x[1] for x in ts) for ts in (t_render, t_full, t_inline, t_raw))
     n = args.groups
     S = len(views_kept[0:4])
     print(f"machine: {provenance.machine_info()}")
@@ -180,12 +249,25 @@ def main(argv=None) -> int:
           f"(ratio {f / r:.3f}; target <= 1.25)")
     print(f"CPU time (all threads): render only {rc / n * 1e3:.1f} ms/group, full {fc / n * 1e3:.1f} ms/group, "
           f"ratio {fc / rc:.3f}; inline {fic / n * 1e3:.1f} ms/group, ratio {fic / rc:.3f}")
-    try:
-        print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    except OSError:
-        pass
+    print(f"  (same, rgb column uncompressed: {fr / n * 1e3:7.1f} ms/group, ratio {fr / r:.3f}; CPU "
+          f"{frc / n * 1e3:.1f} ms/group, ratio {frc / rc:.3f}; {shard_bytes_raw[-1] / n / 1e3:.1f} KB/group)")
+    print(f"load average (1 min) before / after the timed rounds: {load0:.2f} / {os.getloadavg()[0]:.2f} "
+          f"on {os.cpu_count()} cores")
     print(f"bytes per group: {shard_bytes[-1] / n / 1e3:.1f} KB ({shard_bytes[-1] / n / (S * 2 * j.height ** 2):.2f} "
           f"B/pixel-view)")
+
+    kept_groups = [views_kept[i:i + S] for i in range(0, len(views_kept), S)]
+    from omnibench.records import Group, View
+
+    groups = [Group(f"{task.scene_id}/{i}", task.dataset, task.scene_id, task.split,
+                    [View(v.rgb, v.depth, v.valid, 200.0, np.eye(4)) for v in vs], rig={}, seed=i,
+                    renderer=j.renderer) for i, vs in enumerate(kept_groups)]
+    stages = breakdown(groups, j.depth_dtype, plan.config_sha256, tmpdir)
+    print(f"\nper-group breakdown of encoding + writing ({len(groups)} rendered groups, best of 3, this thread; "
+          f"render only: {rc / n * 1e3:.1f} CPU-ms/group, 25 % of it = {rc / n * 1e3 / 4:.1f} ms):")
+    print("| stage | CPU ms/group | wall ms/group |\n|---|---|---|")
+    for label, (c_ms, w_ms) in stages.items():
+        print(f"| {label} | {c_ms:.2f} | {w_ms:.2f} |")
 
     rows, half_err = codec_table(views_kept[:16], j.depth_dtype)
     print(f"\ncodec table ({len(views_kept[:16])} rendered views of {task.scene_id}, ms and KB per view, 1 thread):")

@@ -6,17 +6,23 @@ without omnibench. Depth cells hold ERP *range* in metres (0 = invalid) in one c
 The defaults were chosen by ``benchmarks/bench_write.py`` on rendered demo views (table in
 ``benchmarks/results/data.md``):
 
-* Colour: PNG written *stored* (zlib level 0, no filter) by OpenCV, and the shard's ``rgb`` column
-  zstd-compressed by Parquet (fast level -1). zlib inside PNG costs ~12x the time of the stored file
-  (adaptive filters + deflate: ~20 ms per 640x320 view here) for ~20 % fewer bytes than zstd -1 of
-  the stored file gives; Parquet decompresses transparently, so every cell a user reads is still
-  a standard PNG. ``encode_png(rgb, level=N)`` writes a deflated PNG for loose files.
+* Colour: PNG written *stored* (zlib stored blocks, filter 0 on every row) by :func:`_stored_png`,
+  and the shard's ``rgb`` column zstd-compressed by Parquet (fast level -1). Deflate inside the
+  PNG costs ~7x the time of the stored file with OpenCV/libpng (adaptive filters + zlib) for ~20 %
+  fewer bytes than zstd -1 of the stored file gives; Parquet decompresses transparently, so every
+  cell a user reads is still a standard PNG. Our stored writer is ~3x faster than OpenCV's stored
+  PNG (0.6 vs 2 ms per 640x320 view): one vectorised copy + ``zlib.compress(level=0)`` +
+  ``zlib.crc32``. ``encode_png(rgb, level=N)`` with N > 0 writes a deflated PNG (OpenCV).
 * Depth: OpenEXR, one channel ``Z``, ``ZIP`` compression (zlib over 16-scanline blocks, DESIGN §4).
+  When the ``isal`` package (Intel ISA-L) is installed, ZIP files are written by :func:`_zip_exr`
+  (the OpenEXR layout, header byte-identical to the library's, ISA-L deflate level 1: ~1.3 ms
+  and 85 KB per half view against the binding's ~3-4 ms and 67 KB); without it, by the OpenEXR
+  binding. Both decode to the same pixels with OpenEXR.
   ``half`` is the default: its relative spacing is 2^-11, so the error is <= 0.025 % of the range
   (<= 3.9 mm at 13 m, <= 31 mm at 100 m), far below the renderer's own accuracy (one 640x320 ERP
   pixel spans 0.56 deg, so the range varies by >= 1 % across a pixel on any surface tilted
   more than ~45 deg; the two backends agree to 0.5 %), and half ZIP cells are ~10x smaller and
-  ~3x faster to write than float32 ZIP, whose noisy low mantissa bits barely compress (-5 %).
+  ~3x faster to write than float32 ZIP, whose noisy low mantissa bits barely compress (-3 %).
   ``float32`` stays available and is lossless.
 """
 
@@ -35,7 +41,8 @@ PNG_LEVEL = 0
 #: zlib level for PNG files meant to be opened loose (the default of ``encode_png``): level 3 is
 #: within 0.5 % of level 6's size at a third of its time on rendered views.
 PNG_LEVEL_LOOSE = 3
-#: zlib level inside EXR ZIP blocks (1-9).
+#: Deflate level inside EXR ZIP blocks with ISA-L (0-3; level 1: 85 KB at 1.3 ms per half view,
+#: level 0: 99 KB at 1.1 ms). The OpenEXR binding offers no level and uses its default.
 EXR_ZIP_LEVEL = 1
 #: Name of the single EXR channel holding range depth.
 DEPTH_CHANNEL = "Z"
@@ -202,18 +209,24 @@ def _zip_exr(arr: np.ndarray, level: int) -> bytes:
                        _exr_attr("type", "string", b"scanlineimage"), b"\0"))
     raw = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<")).view(np.uint8).reshape(h, -1)
     lv = min(max(int(level), 0), 3)
+    full = h // _EXR_ZIP_LINES * _EXR_ZIP_LINES
+    blocks = [raw[:full].reshape(full // _EXR_ZIP_LINES, -1)] if full else []
+    if full < h:
+        blocks.append(raw[full:].reshape(1, -1))
     chunks = []
-    for y in range(0, h, _EXR_ZIP_LINES):
-        block = raw[y:y + _EXR_ZIP_LINES].reshape(-1)
-        split = np.concatenate((block[0::2], block[1::2]))
+    y = 0
+    for b in blocks:  # at most two batches: all full 16-line chunks at once, then the remainder
+        split = b.reshape(b.shape[0], -1, 2).transpose(0, 2, 1).reshape(b.shape[0], -1)  # even, odd bytes
         coded = np.empty_like(split)
-        coded[0] = split[0]
-        np.subtract(split[1:], split[:-1], out=coded[1:])
-        coded[1:] += 128
-        packed = isal_zlib.compress(coded, lv)
-        if len(packed) >= block.size:
-            packed = block.tobytes()
-        chunks.append(struct.pack("<ii", y, len(packed)) + packed)
+        coded[:, 0] = split[:, 0]
+        np.subtract(split[:, 1:], split[:, :-1], out=coded[:, 1:])  # uint8 wraps mod 256
+        coded[:, 1:] += 128
+        for k in range(b.shape[0]):
+            packed = isal_zlib.compress(coded[k], lv)
+            if len(packed) >= b.shape[1]:
+                packed = b[k].tobytes()
+            chunks.append(struct.pack("<ii", y, len(packed)) + packed)
+            y += _EXR_ZIP_LINES
     offset = len(header) + 8 * len(chunks)
     table = []
     for c in chunks:

@@ -39,7 +39,8 @@ from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, cont
 from omnibench.data.presets import get_preset, resolve_scene_template
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.data.shard_builder import ShardTask, WorkerSettings, group_seed
-from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp, sha256_file
+from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
+from omnibench.provenance import sha256_file
 from omnibench.errors import InputError
 
 __all__ = ["RenderJob", "RenderPlan", "RenderSummary", "ProgressEvent", "plan_render", "render_dataset",

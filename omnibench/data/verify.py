@@ -21,7 +21,8 @@ import pyarrow.parquet as pq
 from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
 from omnibench.data.schema import META_SHARD, SCHEMA
-from omnibench.data.writer import is_temp_name, sha256_file
+from omnibench.data.writer import is_temp_name
+from omnibench.provenance import sha256_file
 from omnibench.errors import InputError
 
 

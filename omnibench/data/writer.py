@@ -25,8 +25,10 @@ ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
 ROW_GROUP_BYTES = 8 * 1024 * 1024
 TEMP_SUFFIX = ".tmp"
 #: Parquet page compression of the blob columns: ``rgb`` cells are stored PNGs (codecs.PNG_LEVEL = 0)
-#: that zstd's fast level -1 shrinks ~35 % at ~2.4 ms per 640x320 view (level 1: same size, 2.6x
-#: the time, measured on demo views); ``depth`` cells are ZIP EXRs already.
+#: that zstd's fast level -1 shrinks ~35 % at ~1.7 ms per 640x320 view (level 1: same size, slower;
+#: level -5 / lz4: ~10 % larger for ~0.3 ms less; uncompressed: +0.9 MB per group, and no faster
+#: end to end here once the larger file is written; benchmarks/results/data.md);
+#: ``depth`` cells are ZIP EXRs already.
 BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None)}
 
 
@@ -151,17 +153,6 @@ def atomic_write_bytes(final: Path, data: bytes) -> None:
 
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
 
 
 def is_temp_name(name: str) -> bool:
