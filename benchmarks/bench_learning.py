@@ -11,8 +11,12 @@ wall-clock cap as a safety net), then score the *last* checkpoint on the test se
 
 Prints a table and writes ``--json`` (metrics + per-epoch curves). Usage:
 
-    nice -n 10 python benchmarks/bench_learning.py --train renders/demo-train --test renders/demo-test \
-        --epochs 6 --batch-size 4 --height 64 --seeds 0 1 2 --variants aha no-global --out /tmp/learn
+    nice -n 5 python benchmarks/bench_learning.py --train renders/demo/demo-train --test renders/demo/demo-test \
+        --epochs 4 --batch-size 4 --height 64 --seeds 0 1 2 --variants aha no-global --out /tmp/learn
+
+(the recipe of ``omnibench demo``; defaults ``--loss-space log --augment mirror,color --threads 1``).
+``--rescore`` re-scores the finished runs in ``--out`` without training. Scores also split each
+view's error into the pixels its camera sees (``per_view_in_fov``) and the rest (``per_view_out_fov``).
 """
 
 from __future__ import annotations
@@ -32,7 +36,9 @@ import torch
 def constant_baselines(test_ds) -> dict:
     from omnibench.eval.metrics import compute_metrics
 
-    gts = [test_ds[i]["depth"].numpy() for i in range(len(test_ds))]
+    items = [test_ds[i] for i in range(len(test_ds))]
+    gts = [it["depth"].numpy() for it in items]
+    fovs = [it["fov_mask"].numpy() for it in items]
     allv = np.concatenate([g[g > 0] for g in gts])
     med = float(np.median(allv))
     # AbsRel = E[|c - D| / D] is minimised by the median of D weighted by 1/D
@@ -42,7 +48,9 @@ def constant_baselines(test_ds) -> dict:
     out = {}
     for name, c in (("median_gt", med), ("absrel_optimal", c_opt)):
         per_view = [compute_metrics(np.full_like(g, c), g, mask=g > 0, per_item=True) for g in gts]
+        in_fov = [compute_metrics(np.full_like(g, c), g, mask=(g > 0) & f, per_item=True) for g, f in zip(gts, fovs)]
         out[name] = {"depth_m": c, "abs_rel": float(np.mean([m["abs_rel"].mean() for m in per_view])),
+                     "abs_rel_in_fov": float(np.mean([np.nanmean(m["abs_rel"]) for m in in_fov])),
                      "abs_rel_view0": float(np.mean([m["abs_rel"][0] for m in per_view]))}
     return out
 
@@ -52,7 +60,8 @@ def score(model, test_ds, height) -> dict:
     from omnibench.eval.metrics import compute_metrics
     from omnibench.model.fusion import fuse_views
 
-    rows = {k: [] for k in ("per_view", "no_fusion", "mean", "nearest", "weighted")}
+    rows = {k: [] for k in ("per_view", "per_view_in_fov", "per_view_out_fov", "no_fusion", "mean", "nearest",
+                            "weighted")}
     keys = ("abs_rel", "rmse", "delta1")
     model.eval()
     with torch.no_grad():
@@ -63,6 +72,10 @@ def score(model, test_ds, height) -> dict:
             gt = it["depth"]
             m = compute_metrics(d, gt, mask=it["valid"], per_item=True)
             rows["per_view"].append({k: float(m[k].mean()) for k in keys})
+            # where the error comes from: pixels each camera sees vs the rest of its sphere
+            for name, region in (("per_view_in_fov", it["fov_mask"]), ("per_view_out_fov", ~it["fov_mask"])):
+                mr = compute_metrics(d, gt, mask=it["valid"] & region, per_item=True)
+                rows[name].append({k: float(np.nanmean(mr[k].numpy())) for k in keys})
             fused = {s: fuse_views(d, it["T_ref_cam"], it["fov_mask"], confidence=c, strategy=s)
                      for s in ("mean", "nearest", "weighted")}
             cover = fused["mean"].coverage & it["valid"][0]  # one mask for all strategies
@@ -89,8 +102,14 @@ def main() -> int:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--height", type=int, default=64)
     ap.add_argument("--max-minutes", type=float, default=30.0)
+    ap.add_argument("--loss-space", choices=["metric", "log"], default="log")
+    ap.add_argument("--huber-delta", type=float, default=None, help="default: 1.0 metric, 0.1 log")
+    ap.add_argument("--grad-weight", type=float, default=0.5)
+    ap.add_argument("--augment", default="mirror,color", help="comma list of TrainConfig augmentations; '' = none")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: fastest on a shared CPU)")
     ap.add_argument("--json", default="benchmarks/results/learning.json")
+    ap.add_argument("--rescore", action="store_true",
+                    help="score the finished runs in --out (<variant>-s<seed>/last.safetensors) instead of training")
     args = ap.parse_args()
 
     torch.set_num_threads(args.threads)
@@ -103,11 +122,27 @@ def main() -> int:
     for variant in args.variants:
         for seed in args.seeds:
             run_dir = Path(args.out) / f"{variant}-s{seed}"
+            if args.rescore:
+                from omnibench.model.checkpoint import load_model
+
+                model, _ = load_model(run_dir / "last.safetensors")
+                state = json.loads((run_dir / "config.json").read_text())
+                curve = list(csv.DictReader(open(run_dir / "log.csv")))
+                runs.append({"variant": variant, "seed": seed, "steps": int(curve[-1]["step"]),
+                             "total_steps": state["total_steps"], "stopped_early": False,
+                             "minutes": sum(float(r["seconds"]) for r in curve) / 60,
+                             "scores": score(model, test_ds, args.height),
+                             "curve": [{k: r[k] for k in ("epoch", "step", "lr", "train_loss", "seconds")}
+                                       for r in curve]})
+                continue
             shutil.rmtree(run_dir, ignore_errors=True)
             cfg = TrainConfig(data=args.train, out=str(run_dir), preset="tiny", variant=variant,
                               epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, height=args.height,
                               val_fraction=0.0, seed=seed, max_minutes=args.max_minutes,
-                              num_threads=args.threads)
+                              num_threads=args.threads, loss_space=args.loss_space,
+                              huber_delta=args.huber_delta if args.huber_delta is not None else
+                              (0.1 if args.loss_space == "log" else 1.0), grad_weight=args.grad_weight,
+                              augment=tuple(a for a in args.augment.split(",") if a))
             t0 = time.monotonic()
             res = train(cfg)
             minutes = (time.monotonic() - t0) / 60
@@ -125,7 +160,7 @@ def main() -> int:
     for variant in args.variants:
         rs = [r for r in runs if r["variant"] == variant]
         summary[variant] = {}
-        for mode in ("per_view", "no_fusion", "mean", "nearest", "weighted"):
+        for mode in ("per_view", "per_view_in_fov", "per_view_out_fov", "no_fusion", "mean", "nearest", "weighted"):
             for k in ("abs_rel", "rmse", "delta1"):
                 vals = [r["scores"][mode][k] for r in rs]
                 summary[variant][f"{mode}.{k}"] = {"mean": statistics.mean(vals),

@@ -10,6 +10,16 @@
   world-th index of each global batch (DistributedSampler's layout), gradients are averaged by
   DistributedDataParallel (NCCL on GPUs, gloo on CPU) and BatchNorm statistics span the ranks, so
   the loss curve equals one process at the same global batch.
+* Loss space: ``loss_space="metric"`` (the paper's loss on range in metres) or ``"log"`` (the same
+  ERP-weighted Huber + gradient loss on log range, i.e. on relative errors; ``huber_delta`` is then
+  a log ratio). The demo recipe uses ``"log"``.
+* Augmentation (training batches only, never validation; ``augment``, default ``("mirror", "color")``,
+  ``()`` turns it off), drawn per group from ``(seed, step)`` so ``resume`` replays it exactly:
+  ``mirror`` flips every view of a group about its centre column with probability 1/2 — the world
+  mirrored through each camera's y-z plane (x -> -x), applied to images, depth, valid and FOV masks,
+  with ``T_ref_cam`` conjugated by diag(-1, 1, 1, 1) so the group stays a consistent rig
+  (:func:`mirror_group`); ``color`` scales each group's brightness by U[0.8, 1.2] and each channel
+  by U[0.9, 1.1] (clipped to [0, 1], still zero outside the FOV) (:func:`jitter_colors`).
 * Validation: ``val_data``; else a held-out share of the training *scenes* (``val_fraction``, by
   scene id, seeded); else (one scene only, or ``val_fraction = 0``) skipped. The log says which.
   Metrics per view on the whole-sphere GT (``omnibench.eval.metrics.compute_metrics``), averaged
@@ -60,6 +70,7 @@ class TrainConfig:
     grad_weight: float = 0.5       # lambda_grad of the loss
     grad_scales: int = 4           # R of the multi-scale gradient term
     huber_delta: float = 1.0
+    loss_space: str = "metric"     # "metric": the loss on range (m); "log": on log range (relative errors)
     confidence_loss: bool = True   # weight the loss by the predicted confidence (+ -alpha log C)
     conf_alpha: float = 0.2
     height: int | None = None      # resize groups to this ERP height (None: as stored)
@@ -74,6 +85,7 @@ class TrainConfig:
     device: str = "auto"
     amp: bool = True
     model_overrides: dict = field(default_factory=dict)
+    augment: tuple[str, ...] = ("mirror", "color")  # training-batch augmentations (see AUGMENTATIONS)
 
 
 @dataclass
@@ -91,7 +103,75 @@ class TrainResult:
     model: object = None  # the trained network (unwrapped), in eval mode
 
 
+#: augmentations ``TrainConfig.augment`` may name
+AUGMENTATIONS = ("mirror", "color")
+
+#: diag(-1, 1, 1, 1): the reflection x -> -x of an OpenCV camera frame (the ERP column flip)
+_MIRROR = (-1.0, 1.0, 1.0, 1.0)
+
+
 # ----------------------------------------------------------------------------------------------
+def mirror_group(batch: dict, which=None) -> dict:
+    """Mirror whole groups: every view's ERP flipped about its centre column.
+
+    Frames: each view's OpenCV camera frame is reflected by D = diag(-1, 1, 1) (x -> -x); ERP
+    column j <-> W - 1 - j is exactly longitude -> -longitude under DESIGN §3's +0.5 centres, so
+    ``images`` [B,S,3,H,W], ``depth`` (range, metres; a reflection keeps distances), ``valid`` and
+    ``fov_mask`` [B,S,H,W] flip along W, and ``T_ref_cam`` [B,S,4,4] (view -> view 0) becomes
+    D T D — the mirrored rig of the mirrored world, so fusing the mirrored views gives the mirrored
+    fusion. ``which`` [B] bool selects the groups (None: all). Returns a new dict (inputs untouched)."""
+    import torch
+
+    out = dict(batch)
+    B = batch["depth"].shape[0]
+    sel = torch.ones(B, dtype=torch.bool) if which is None else torch.as_tensor(which, dtype=torch.bool)
+    sel = sel.to(batch["depth"].device)
+    for key in ("images", "depth", "valid", "fov_mask"):
+        if key in batch:
+            x = batch[key]
+            shape = (B,) + (1,) * (x.ndim - 1)
+            out[key] = torch.where(sel.view(shape), x.flip(-1), x)
+    if "T_ref_cam" in batch:
+        T = batch["T_ref_cam"]
+        d = torch.tensor(_MIRROR, dtype=T.dtype, device=T.device)
+        DTD = d[:, None] * T * d[None, :]  # D @ T @ D for a diagonal D
+        out["T_ref_cam"] = torch.where(sel.view(B, 1, 1, 1), DTD, T)
+    return out
+
+
+def jitter_colors(images, fov_mask, gain, chan):
+    """Photometric jitter per group: images x ``gain`` [B] (brightness) x ``chan`` [B, 3] (per
+    channel), clipped to [0, 1]; pixels outside the FOV stay 0. ``images`` [B,S,3,H,W] in [0, 1];
+    ``fov_mask`` [B,S,H,W]."""
+    scale = (gain[:, None, None, None, None] * chan[:, None, :, None, None]).to(images.device, images.dtype)
+    return (images * scale).clamp_(0.0, 1.0) * fov_mask[:, :, None].to(images.dtype)
+
+
+def augment_batch(batch: dict, augment, seed: int, step: int, rank: int = 0, world: int = 1) -> dict:
+    """Apply ``augment`` (names in :data:`AUGMENTATIONS`) to this rank's part of a training batch.
+
+    The draws (mirror with p = 1/2, brightness U[0.8, 1.2], channel gains U[0.9, 1.1]) are made for
+    the whole global batch from (seed, step) only and rank r takes positions r, r + world, ... (the
+    data layout of :func:`epoch_indices`): a resumed run, and any number of processes, draw the
+    same augmentation for the same group."""
+    import torch
+
+    if not augment:
+        return batch
+    g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(step) + 17)
+    B = batch["depth"].shape[0]
+    n = B * world
+    flips = (torch.rand(n, generator=g) < 0.5)[rank::world]
+    gain = (0.8 + 0.4 * torch.rand(n, generator=g))[rank::world]
+    chan = (0.9 + 0.2 * torch.rand(n, 3, generator=g))[rank::world]
+    if "mirror" in augment:
+        batch = mirror_group(batch, flips)
+    if "color" in augment:
+        batch = dict(batch)
+        batch["images"] = jitter_colors(batch["images"], batch["fov_mask"], gain, chan)
+    return batch
+
+
 def _dist_info():
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -158,8 +238,16 @@ def _to_device(batch, device):
 def _compute_loss(model_out, batch, cfg: TrainConfig):
     from omnibench.model.loss import erp_depth_loss
 
+    import torch
+
     conf = model_out["confidence"] if cfg.confidence_loss else None
-    return erp_depth_loss(model_out["depth"], batch["depth"], batch["valid"], conf, grad_weight=cfg.grad_weight,
+    pred, target = model_out["depth"], batch["depth"]
+    if cfg.loss_space == "log":
+        # the same ERP-weighted loss on log range: residuals become log ratios, so near and far
+        # pixels count by their relative error (what AbsRel measures) instead of metres
+        pred = torch.log(pred.float().clamp_min(1e-6))
+        target = torch.where(batch["valid"], torch.log(target.clamp_min(1e-6)), torch.zeros_like(target))
+    return erp_depth_loss(pred, target, batch["valid"], conf, grad_weight=cfg.grad_weight,
                           scales=cfg.grad_scales, delta=cfg.huber_delta, alpha=cfg.conf_alpha)
 
 
@@ -216,6 +304,11 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
     if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
         raise InputError(f"train: epochs ({cfg.epochs}), batch size ({cfg.batch_size}) and lr ({cfg.lr}) "
                          "must be positive")
+    if cfg.loss_space not in ("metric", "log"):
+        raise InputError(f"train: loss_space must be 'metric' or 'log', got {cfg.loss_space!r}")
+    unknown_aug = [a for a in (cfg.augment or ()) if a not in AUGMENTATIONS]
+    if unknown_aug:
+        raise InputError(f"train: unknown augmentation(s) {unknown_aug}; choose from {list(AUGMENTATIONS)}")
     world, rank, local_rank = _dist_info()
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
@@ -344,6 +437,7 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
             last_lr = sched.get_last_lr()[0]
             ep_t = time.monotonic()
             for batch in loader:
+                batch = augment_batch(batch, cfg.augment, cfg.seed, step, rank, world)
                 batch = _to_device(batch, device)
                 with amp_ctx():
                     out = ddp(batch["images"], batch["fov_mask"])

@@ -252,6 +252,8 @@ def test_other_config_in_same_folder_is_refused(reference, capsys):
 
 
 def test_presets_match_the_paper_counts(capsys):
+    from omnibench.rigs import load_rig
+
     assert cli(["render", "--list-presets"]) == 0
     text = capsys.readouterr().out
     for name in ("hm3d-train", "hm3d-test", "s2d3ds-zeroshot", "demo-train", "demo-test"):
@@ -266,8 +268,17 @@ def test_presets_match_the_paper_counts(capsys):
     areas = ["area_1", "area_2", "area_3", "area_4", "area_5a", "area_5b", "area_6"]
     assert sum(_groups_for(job, f"s2d3ds/{a}") for a in areas) == 6000
     assert s2.fields["rig"] == "s2d3ds-ring" and train["rig"] == "random" and train["height"] == 320
+    assert PRESETS["hm3d-test"].fields["rig"] == "random"  # the paper's SO(3) rig; only the demo is upright
     plan = plan_render(RenderJob(out="x", preset="demo-test"))
-    assert len(plan.scenes) == 6 and plan.num_groups == 24 and {s.split for s in plan.scenes} == {"test"}
+    assert len(plan.scenes) == 8 and plan.num_groups == 32 and {s.split for s in plan.scenes} == {"test"}
+    plan = plan_render(RenderJob(out="x", preset="demo-train"))
+    assert len(plan.scenes) == 128 and plan.num_groups == 1024 and {s.split for s in plan.scenes} == {"train"}
+    assert not {s.scene_id for s in plan.scenes} & {s.scene_id for s in plan_render(
+        RenderJob(out="x", preset="demo-test")).scenes}
+    for name in ("demo-train", "demo-test"):
+        f = PRESETS[name].fields
+        assert f["rig"] == "random-level" and f["height"] == 64
+        assert load_rig(f["rig"]).params["rotation"] == "level"
 
 
 def test_shard_renamed_but_not_recorded_is_adopted_after_checking(tmp_path, reference):

@@ -202,3 +202,101 @@ def test_ddp_gloo_two_processes_match_one_process(dataset, tmp_path):
         assert float(a["lr"]) == pytest.approx(float(b["lr"]), rel=1e-9)
         assert float(a["train_loss"]) == pytest.approx(float(b["train_loss"]), rel=1e-4)
     assert json.loads((tmp_path / "two" / "config.json").read_text())["world_size"] == 2
+
+
+# ---------------------------------------------------------------------------------------------- augmentation
+def _level_box_group(height=32, views=3, seed=5):
+    """A box room and a level rig whose view 0 looks along world +X (camera_rotation yaw 0), so
+    view 0's x axis is world -Y: the mirror x -> -x of view 0's frame is the world reflection
+    through the plane Y = c_y (view 0's centre)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = -rng.uniform(1.5, 3.0, 3), rng.uniform(1.5, 3.0, 3)
+    c = rng.uniform(-0.3, 0.3, 3)
+    Ts = [poses.se3(poses.camera_rotation(0.0), c)]
+    for _ in range(views - 1):
+        R = poses.camera_rotation(rng.uniform(-np.pi, np.pi), rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2))
+        Ts.append(poses.se3(R, c + rng.uniform(-0.08, 0.08, 3)))
+    fov = [360.0] + [float(rng.uniform(160, 300)) for _ in range(views - 1)]
+    return lo, hi, c, Ts, fov
+
+
+def _batch_of(height, Ts, lo, hi, fov):
+    depth = np.stack([box_range(height, T, lo, hi) for T in Ts])
+    fm = np.stack([erp.fov_mask(height, f) for f in fov])
+    T0inv = np.linalg.inv(Ts[0])
+    T_ref = np.stack([T0inv @ T for T in Ts]).astype(np.float32)
+    rgb = np.stack([np.linspace(0, 1, 3 * height * 2 * height).reshape(3, height, 2 * height)] * len(Ts))
+    return {"images": torch.from_numpy(rgb).float()[None] * torch.from_numpy(fm)[None, :, None],
+            "depth": torch.from_numpy(depth)[None], "valid": torch.from_numpy(depth > 0)[None],
+            "fov_mask": torch.from_numpy(fm)[None], "T_ref_cam": torch.from_numpy(T_ref)[None]}
+
+
+def test_mirror_equals_rendering_the_mirrored_world():
+    """Independent check: mirror_group's views are the analytic box renders of the reflected room
+    seen by the reflected rig (world reflection P through Y = c_y, camera frames P T D)."""
+    from omnibench.train import mirror_group
+
+    h = 32
+    lo, hi, c, Ts, fov = _level_box_group(h)
+    m = mirror_group(_batch_of(h, Ts, lo, hi, fov))
+    P = np.diag([1.0, -1.0, 1.0, 1.0])
+    P[1, 3] = 2 * c[1]                                  # y -> 2 c_y - y
+    D = np.diag([-1.0, 1.0, 1.0, 1.0])
+    lo_m = lo.copy(); hi_m = hi.copy()
+    lo_m[1], hi_m[1] = 2 * c[1] - hi[1], 2 * c[1] - lo[1]
+    for s, T in enumerate(Ts):
+        Tm = P @ T @ D
+        assert np.isclose(np.linalg.det(Tm[:3, :3]), 1.0)
+        np.testing.assert_allclose(m["depth"][0, s].numpy(), box_range(h, Tm, lo_m, hi_m), rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(m["fov_mask"][0, s].numpy(), erp.fov_mask(h, fov[s]))  # cones are symmetric
+        # the mirrored rig pose is the pose of the mirrored camera in the mirrored view 0
+        np.testing.assert_allclose(m["T_ref_cam"][0, s].numpy(), np.linalg.inv(P @ Ts[0] @ D) @ Tm, atol=1e-5)
+    assert torch.equal(m["images"][0, :, :, :, 0], _batch_of(h, Ts, lo, hi, fov)["images"][0, :, :, :, -1])
+
+
+def test_fused_gt_of_a_mirrored_group_is_the_mirrored_fused_gt():
+    from omnibench.model.fusion import fuse_views
+    from omnibench.train import mirror_group
+
+    h = 32
+    lo, hi, c, Ts, fov = _level_box_group(h, views=4, seed=9)
+    fov[0] = 220.0
+    b = _batch_of(h, Ts, lo, hi, fov)
+    m = mirror_group(b)
+    f = fuse_views(b["depth"][0], b["T_ref_cam"][0], b["fov_mask"][0], strategy="mean")
+    fm = fuse_views(m["depth"][0], m["T_ref_cam"][0], m["fov_mask"][0], strategy="mean")
+    both = f.coverage.flip(-1) & fm.coverage
+    # the same surface points land on mirrored pixels; only float ties at pixel borders may differ
+    assert both.sum() >= 0.99 * max(int(f.coverage.sum()), int(fm.coverage.sum())) > 0.5 * h * 2 * h
+    rel = (fm.depth - f.depth.flip(-1)).abs()[both] / f.depth.flip(-1)[both]
+    assert float((rel < 1e-4).float().mean()) > 0.99
+    # and a wrong pose treatment (T left as is) breaks it: the check can fail
+    wrong = fuse_views(m["depth"][0], b["T_ref_cam"][0], m["fov_mask"][0], strategy="mean")
+    relw = (wrong.depth - f.depth.flip(-1)).abs()[both & wrong.coverage] / f.depth.flip(-1)[both & wrong.coverage]
+    assert float((relw < 1e-4).float().mean()) < 0.9
+
+
+def test_augment_batch_is_seeded_selective_and_keeps_the_fov_zero():
+    from omnibench.train import TrainConfig, augment_batch, train
+
+    h = 16
+    lo, hi, c, Ts, fov = _level_box_group(h, views=2)
+    one = _batch_of(h, Ts, lo, hi, fov)
+    batch = {k: v.repeat((8,) + (1,) * (v.ndim - 1)) for k, v in one.items()}
+    a1 = augment_batch(batch, ("mirror", "color"), seed=1, step=4)
+    a2 = augment_batch(batch, ("mirror", "color"), seed=1, step=4)
+    a3 = augment_batch(batch, ("mirror", "color"), seed=1, step=5)
+    assert all(torch.equal(a1[k], a2[k]) for k in a1)                     # replayable (resume)
+    assert not torch.equal(a1["images"], a3["images"])
+    flipped = torch.tensor([torch.equal(a1["depth"][i], batch["depth"][i].flip(-1)) for i in range(8)])
+    kept = torch.tensor([torch.equal(a1["depth"][i], batch["depth"][i]) for i in range(8)])
+    assert torch.all(flipped | kept) and 0 < int(flipped.sum()) < 8       # whole groups, some of them
+    assert float(a1["images"].min()) >= 0 and float(a1["images"].max()) <= 1
+    assert torch.all(a1["images"][~a1["fov_mask"][:, :, None].expand_as(a1["images"])] == 0)
+    ratio = a1["images"].sum((1, 2, 3, 4)) / a1["images"].new_tensor(
+        [float(batch["images"][i].sum()) for i in range(8)])
+    assert float(ratio.std()) > 0.01                                      # colours really jittered
+    assert augment_batch(batch, (), seed=1, step=4) is batch
+    assert TrainConfig(data="x", out="y").augment == ("mirror", "color")  # on by default
+    with pytest.raises(InputError, match="unknown augmentation"):
+        train(TrainConfig(data="x", out="y", augment=("rotate",)))

@@ -16,9 +16,13 @@ Numbers:
 * ``s2d3ds-zeroshot``: the 220 deg ring, 1000 groups for each of the 6 areas = 6000; the
   2D-3D-S release splits area 5 into meshes 5a and 5b, which share area 5's thousand (500 each).
 * ``demo-train`` / ``demo-test``: built-in procedural scenes for ``omnibench demo``, which must
-  render, train and evaluate in ~15 min on a 2-core CPU: 24 train scenes x 8 groups and
-  6 test scenes x 4 groups at 96 x 192 (the tiny model's 1/32 grid is then 3 x 6 tokens; 64 would
-  leave 2 x 4 and starve the window attention). Rendering them takes well under a minute here.
+  render, train and evaluate in ~15 min on a 2-core CPU: 128 train scenes x 8 groups = 1024 and
+  8 test scenes x 4 groups = 32 (the ``demo:test`` indices, disjoint from train) at 64 x 128, with
+  the upright ``random-level`` rig (real robot rigs are upright; the hm3d presets keep the paper's
+  SO(3) ``random`` rig). 64 rows (2.25x fewer pixels than 96; the tiny model's 1/32 grid is 2 x 4
+  tokens) let ``omnibench demo`` train ~1000 steps (0.2-0.3 s each here) in its time bound, and
+  1024 groups replace the 192 on which the tiny model overfitted (``benchmarks/results/model.md`` §3).
+  Rendering both takes under two minutes here.
 """
 
 from __future__ import annotations
@@ -57,16 +61,16 @@ PRESETS: dict[str, Preset] = {p.name: p for p in [
             "rig": "s2d3ds-ring", "groups_per_scene": 1000, "height": 320, "up": "z"},
            groups_by_scene_suffix={"area_5a": 500, "area_5b": 500},
            expected_groups="5 x 1000 + 2 x 500 = 6,000 (paper: 6,000)"),
-    Preset("demo-train", "built-in procedural train scenes for 'omnibench demo': 24 scenes x 8 groups, "
-                         "96x192, random 4-camera rig",
-           {"scenes": "demo:train", "rig": "random", "groups_per_scene": 8, "height": 96, "up": "z",
-            "max_scenes": 24},
-           expected_groups="24 x 8 = 192"),
-    Preset("demo-test", "built-in procedural test scenes for 'omnibench demo': 6 scenes x 4 groups, "
-                        "96x192, random 4-camera rig",
-           {"scenes": "demo:test", "rig": "random", "groups_per_scene": 4, "height": 96, "up": "z",
-            "max_scenes": 6},
-           expected_groups="6 x 4 = 24"),
+    Preset("demo-train", "built-in procedural train scenes for 'omnibench demo': 128 scenes x 8 groups, "
+                         "64x128, upright random 4-camera rig (random-level)",
+           {"scenes": "demo:train", "rig": "random-level", "groups_per_scene": 8, "height": 64, "up": "z",
+            "max_scenes": 128},
+           expected_groups="128 x 8 = 1024"),
+    Preset("demo-test", "built-in procedural test scenes for 'omnibench demo': 8 scenes x 4 groups, "
+                        "64x128, upright random 4-camera rig (random-level)",
+           {"scenes": "demo:test", "rig": "random-level", "groups_per_scene": 4, "height": 64, "up": "z",
+            "max_scenes": 8},
+           expected_groups="8 x 4 = 32"),
 ]}
 
 _ROOT_VARS = {"HM3D_ROOT": "OMNIBENCH_HM3D_ROOT", "S2D3DS_ROOT": "OMNIBENCH_S2D3DS_ROOT"}

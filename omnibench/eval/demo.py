@@ -4,9 +4,12 @@ Steps (each reused when its output is already complete, so a second run only rep
 
 1. render the ``demo-train`` and ``demo-test`` presets (built-in procedural scenes) with the data
    engineer's ``render_dataset`` (resumable: finished shards are kept);
-2. train the ``tiny`` FastViDAR (``omnibench.train.train``) for at most ``train_minutes`` minutes,
-   validating on a held-out share of the training scenes; a finished run (``demo_train.json``) is
-   reused, an interrupted one is resumed;
+2. train the ``tiny`` FastViDAR (``omnibench.train.train``) with the recipe that
+   ``benchmarks/bench_learning.py`` validated (``benchmarks/results/model.md`` §3): 4 epochs x 256
+   steps of batch 4 on the 1024 demo-train groups, AdamW one-cycle peak lr 1e-3, the loss on log
+   range (Huber delta 0.1), mirror + colour augmentation, one torch thread, no validation split
+   (demo-test is the held-out set), at most ``train_minutes`` minutes; a finished run
+   (``demo_train.json``) is reused, an interrupted one is resumed;
 3. evaluate FastViDAR and every registered method that needs no weights (``sgbm``) on ``demo-test``
    under the paper's protocol (fused, mean fusion, per-method mask, scene averaging), with figures;
 4. write the leaderboard rows, the regenerated tables and the figures under ``root`` (default
@@ -33,9 +36,14 @@ class DemoConfig:
 
     root: str = "renders/demo"
     train_minutes: float = 8.0
-    epochs: int = 6
+    epochs: int = 4
     batch_size: int = 4
     lr: float = 1e-3
+    loss_space: str = "log"
+    huber_delta: float = 0.1
+    augment: tuple[str, ...] = ("mirror", "color")
+    #: torch threads for training (1 is several times faster than 2 on a loaded 2-core CPU)
+    threads: int = 1
     seed: int = 0
     workers: int = 1
     figures: int = 4
@@ -86,7 +94,8 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
 
     marker = run_dir / "demo_train.json"
     settings = {"preset": "tiny", "variant": "aha", "epochs": cfg.epochs, "batch_size": cfg.batch_size,
-                "lr": cfg.lr, "seed": cfg.seed, "max_steps": cfg.max_steps}
+                "lr": cfg.lr, "seed": cfg.seed, "max_steps": cfg.max_steps, "loss_space": cfg.loss_space,
+                "huber_delta": cfg.huber_delta, "augment": list(cfg.augment)}
     if marker.exists():
         done = json.loads(marker.read_text())
         if done.get("settings") == settings and (run_dir / "last.safetensors").exists():
@@ -96,7 +105,9 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
     resume = (run_dir / "last.safetensors").exists() and (run_dir / "train_state.pt").exists()
     tc = TrainConfig(data=str(train_dir), out=str(run_dir), preset="tiny", variant="aha", epochs=cfg.epochs,
                      batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, max_minutes=cfg.train_minutes,
-                     resume=resume, device=cfg.device, max_steps=cfg.max_steps)
+                     resume=resume, device=cfg.device, max_steps=cfg.max_steps, val_fraction=0.0,
+                     loss_space=cfg.loss_space, huber_delta=cfg.huber_delta, augment=tuple(cfg.augment),
+                     num_threads=cfg.threads)
 
     def cb(ev: dict):
         if progress and ev.get("event") == "step":
