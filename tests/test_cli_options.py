@@ -25,3 +25,22 @@ def test_options_are_passed_to_the_builder():
 def test_malformed_or_shadowing_options_fail_clearly(bad):
     with pytest.raises(InputError, match="--option"):
         method_options(_args("--option", bad))
+
+
+def test_train_flags_reach_the_train_config():
+    from omnibench.cli.train import config_from_args
+
+    base = ["train", "--data", "d", "--out", "o"]
+    cfg = config_from_args(build_parser().parse_args(base))
+    assert cfg.loss_space == "metric" and cfg.huber_delta == 1.0 and cfg.augment == ("mirror", "color")
+    cfg = config_from_args(build_parser().parse_args(base + ["--loss-space", "log", "--augment", "none"]))
+    assert cfg.loss_space == "log" and cfg.huber_delta == 0.1 and cfg.augment == ()
+
+
+def test_demo_cli_defaults_are_the_demo_config_defaults():
+    from omnibench.eval.demo import DemoConfig
+
+    args = build_parser().parse_args(["demo"])
+    d = DemoConfig()
+    assert (args.epochs, args.batch_size, args.lr, args.train_minutes) == (d.epochs, d.batch_size, d.lr,
+                                                                          d.train_minutes)

@@ -17,7 +17,7 @@ from omnibench.methods.registry import build_method
 
 @pytest.fixture(scope="module")
 def demo_dataset(tmp_path_factory):
-    """One demo-test scene, two groups at the demo resolution (96 x 192), the random 4-camera rig."""
+    """One demo-test scene, two groups of the demo-test preset (its resolution and level random rig)."""
     from omnibench.data.pipeline import RenderJob, render_dataset
 
     out = tmp_path_factory.mktemp("demo_test")

@@ -15,15 +15,19 @@ def register(sub) -> None:
                     "protocol, then print the leaderboard and where the tables and figures are. Every step is "
                     "reused on a second run. Target: about 15 minutes on a 2-core CPU.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--root", default="renders/demo", help="where everything goes (git-ignored)")
-    p.add_argument("--train-minutes", type=float, default=8.0, help="training time bound")
-    p.add_argument("--epochs", type=int, default=6, help="epochs of the one-cycle schedule (time bound may stop earlier)")
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate")
-    p.add_argument("--workers", type=int, default=1, help="render worker processes")
-    p.add_argument("--figures", type=int, default=4, help="figure panels per method")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--seed", type=int, default=0)
+    from omnibench.eval.demo import DemoConfig
+
+    d = DemoConfig()  # one place for the defaults: the recipe benchmarks/bench_learning.py validated
+    p.add_argument("--root", default=d.root, help="where everything goes (git-ignored)")
+    p.add_argument("--train-minutes", type=float, default=d.train_minutes, help="training time bound")
+    p.add_argument("--epochs", type=int, default=d.epochs,
+                   help="epochs of the one-cycle schedule (time bound may stop earlier)")
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr, help="peak learning rate")
+    p.add_argument("--workers", type=int, default=d.workers, help="render worker processes")
+    p.add_argument("--figures", type=int, default=d.figures, help="figure panels per method")
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--seed", type=int, default=d.seed)
     p.set_defaults(func=run)
 
 

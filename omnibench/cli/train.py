@@ -40,6 +40,13 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
+    p.add_argument("--loss-space", choices=["metric", "log"], default="metric",
+                   help="metric: the paper's Huber loss on range in metres; log: the same loss on log range "
+                        "(relative errors; what the demo recipe uses)")
+    p.add_argument("--huber-delta", type=float, default=None,
+                   help="Huber delta (default 1.0 m for metric, 0.1 for log)")
+    p.add_argument("--augment", default="mirror,color",
+                   help="training-batch augmentations, comma-separated (mirror, color), or 'none'")
     p.add_argument("--override", action="append", default=[], metavar="KEY=JSON",
                    help="model setting override, e.g. --override channels=24 (repeatable)")
     p.set_defaults(func=run)
@@ -60,20 +67,30 @@ def _overrides(items) -> dict:
     return out
 
 
-def run(args) -> int:
-    import os
+def config_from_args(args):
+    """The TrainConfig the parsed command line asks for."""
+    from omnibench.train import TrainConfig
 
-    from tqdm import tqdm
-
-    from omnibench.train import TrainConfig, train
-
-    cfg = TrainConfig(data=args.data, val_data=args.val_data, out=args.out, preset=args.preset,
+    return TrainConfig(data=args.data, val_data=args.val_data, out=args.out, preset=args.preset,
                       variant=args.variant, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       weight_decay=args.weight_decay, height=args.height, val_fraction=args.val_fraction,
                       grad_weight=args.grad_weight, confidence_loss=not args.no_confidence_loss,
                       resume=args.resume, seed=args.seed, max_minutes=args.max_minutes, max_steps=args.max_steps,
                       num_workers=args.num_workers, num_threads=args.threads, device=args.device, amp=not args.no_amp,
-                      model_overrides=_overrides(args.override))
+                      model_overrides=_overrides(args.override), loss_space=args.loss_space,
+                      huber_delta=(args.huber_delta if args.huber_delta is not None
+                                   else (0.1 if args.loss_space == "log" else 1.0)),
+                      augment=tuple(a for a in args.augment.split(",") if a and a != "none"))
+
+
+def run(args) -> int:
+    import os
+
+    from tqdm import tqdm
+
+    from omnibench.train import train
+
+    cfg = config_from_args(args)
     main = int(os.environ.get("RANK", "0")) == 0
     bar = tqdm(total=None, unit="step", disable=not main, dynamic_ncols=True)
 
