@@ -4,7 +4,7 @@ Every cell is a complete, standard file, so users decode it with PIL/OpenCV (PNG
 without omnibench. Depth cells hold ERP *range* in metres (0 = invalid) in one channel named ``Z``.
 
 The defaults were chosen by ``benchmarks/bench_write.py`` on rendered demo views (table in
-``benchmarks/results/data.md``):
+``benchmarks/RESULTS.md (Dataset writing)``):
 
 * Colour: PNG written *stored* (zlib stored blocks, filter 0 on every row) by :func:`_stored_png`,
   and the shard's ``rgb`` column zstd-compressed by Parquet (fast level -1). Deflate inside the

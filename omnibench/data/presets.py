@@ -21,7 +21,7 @@ Numbers:
   the upright ``random-level`` rig (real robot rigs are upright; the hm3d presets keep the paper's
   SO(3) ``random`` rig). 64 rows (2.25x fewer pixels than 96; the tiny model's 1/32 grid is 2 x 4
   tokens) let ``omnibench demo`` train ~1000 steps (0.2-0.3 s each here) in its time bound, and
-  1024 groups replace the 192 on which the tiny model overfitted (``benchmarks/results/model.md`` §3).
+  1024 groups replace the 192 on which the tiny model overfitted (``benchmarks/RESULTS.md (FastViDAR: complexity, latency, learning)`` §3).
   Rendering both takes under two minutes here.
 """
 

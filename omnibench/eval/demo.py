@@ -5,7 +5,7 @@ Steps (each reused when its output is already complete, so a second run only rep
 1. render the ``demo-train`` and ``demo-test`` presets (built-in procedural scenes) with the data
    engineer's ``render_dataset`` (resumable: finished shards are kept);
 2. train the ``tiny`` FastViDAR (``omnibench.train.train``) with the recipe that
-   ``benchmarks/bench_learning.py`` validated (``benchmarks/results/model.md`` §3): 4 epochs x 256
+   ``benchmarks/bench_learning.py`` validated (``benchmarks/RESULTS.md (FastViDAR: complexity, latency, learning)`` §3): 4 epochs x 256
    steps of batch 4 on the 1024 demo-train groups, AdamW one-cycle peak lr 1e-3, the loss on log
    range (Huber delta 0.1), mirror + colour augmentation, one torch thread, no validation split
    (demo-test is the held-out set), at most ``train_minutes`` minutes; a finished run

@@ -4,7 +4,7 @@ Frames and units: poses ``T_world_cam`` map the OpenCV camera frame to the Z-up 
 Each view's rays are ``omnibench.geometry.erp.ray_grid`` (camera frame, unit length) rotated by
 R_world_cam, starting at the camera centre. ``si.t`` of a unit ray is the range (metres).
 
-How it is fast (benchmarks/bench_render.py, benchmarks/results/render.md):
+How it is fast (benchmarks/bench_render.py, benchmarks/RESULTS.md (Rendering)):
 * The scene's meshes are concatenated into ONE ``mi.Mesh``, so ``prim_index`` alone names the
   face; a per-face 32-byte record (``_face_records``) holds what colour needs: the corner UVs +
   texel offset + texture size of textured faces, or the three packed corner colours (vertex
