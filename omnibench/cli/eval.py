@@ -87,11 +87,10 @@ def method_options(args) -> dict:
     options = {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo,
                "pred_dir": args.pred_dir, "device": args.device, "threads": args.threads,
                "fusion": args.fusion, "align": args.align}
-    for item in getattr(args, "option", None) or []:
-        key, sep, value = item.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep or not key:
-            raise InputError(f"--option {item!r}: expected KEY=VALUE")
+    from omnibench.cli._args import key_values
+
+    for key, value in key_values(getattr(args, "option", None), "--option").items():
+        key = key.replace("-", "_")
         if key in options:
             raise InputError(f"--option {key}: use the dedicated --{key.replace('_', '-')} flag")
         options[key] = value

@@ -32,17 +32,9 @@ def register(sub) -> None:
 
 
 def parse_images(items) -> dict:
-    from omnibench.errors import InputError
+    from omnibench.cli._args import key_values
 
-    out = {}
-    for it in items:
-        if "=" not in it:
-            raise InputError(f"--image {it!r}: expected CAM=IMG, e.g. cam0=front.png")
-        cam, path = it.split("=", 1)
-        if cam in out:
-            raise InputError(f"--image: camera {cam} given twice")
-        out[cam.strip()] = path
-    return out
+    return key_values(items, "--image", "CAM=IMG, e.g. cam0=front.png")
 
 
 def run(args) -> int:

@@ -53,13 +53,10 @@ def register(subparsers) -> None:
 
 
 def _overrides(items) -> dict:
-    from omnibench.errors import InputError
+    from omnibench.cli._args import key_values
 
-    out = {}
-    for it in items:
-        if "=" not in it:
-            raise InputError(f"--override {it!r}: expected KEY=VALUE")
-        k, v = it.split("=", 1)
+    out: dict = {}
+    for k, v in key_values(items, "--override").items():
         try:
             out[k] = json.loads(v)
         except json.JSONDecodeError:
