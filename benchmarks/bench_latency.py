@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     from omnibench.deploy.onnx_export import (FP16_TOLERANCE, FP32_TOLERANCE, decomposed_attention, example_inputs,
                                               export_onnx, parity_check)
     from omnibench.deploy.runners import OnnxRuntimeRunner, TorchRunner
-    from omnibench.eval.timing import cpu_threads, device_facts, library_versions, percentile_trtexec
+    from omnibench.bench.timing import cpu_threads, device_facts, library_versions, percentile_trtexec
     from omnibench.model import build_model
     from omnibench.model.attention import count_attention
 

@@ -88,9 +88,9 @@ def codec_table(views, depth_dtype_default):
         if codecs._isal_zlib() is not None:
             for lv in (0, 1, 2):
                 bench(f"EXR {dtype} ZIP, omnibench writer ISA-L level {lv}" + (" (default)" if lv == 1 else ""),
-                      lambda x, lv=lv: codecs._zip_exr(x, lv), a, "DESIGN: ZIP")
+                      lambda x, lv=lv: codecs._zip_exr(x, lv), a, "format: ZIP")
         bench(f"EXR {dtype} ZIP, OpenEXR binding (previous)", lambda x: codecs._binding_exr(x, "zip"), a,
-              "DESIGN: ZIP")
+              "format: ZIP")
         for comp in ("zips", "none", "piz"):
             bench(f"EXR {dtype} {comp.upper()} (binding)", lambda x, c=comp: codecs._binding_exr(x, c), a, "reference")
     d = np.concatenate([x.ravel() for x in depths])
@@ -163,8 +163,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from omnibench import provenance
-    from omnibench.data.pipeline import RenderJob, plan_render, render_dataset
-    from omnibench.data.shard_builder import SceneCache, WorkerSettings, build_shard, group_seed
+    from omnibench.generate.pipeline import RenderJob, plan_render, render_dataset
+    from omnibench.generate.shard_builder import SceneCache, WorkerSettings, build_shard, group_seed
     from omnibench.data.writer import atomic_write_bytes
     from omnibench.render.base import RenderConfig
     from omnibench.rigs import sample_group_poses
@@ -218,7 +218,7 @@ def main(argv=None) -> int:
     def render_encode_inline():
         # the same work without the pipeline's background encoding thread, to show what overlap buys
         from omnibench.data.schema import group_to_row
-        from omnibench.data.shard_builder import render_group
+        from omnibench.generate.shard_builder import render_group
         from omnibench.data.writer import ShardWriter
 
         w = ShardWriter(plan.config_sha256, task.name)

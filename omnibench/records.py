@@ -1,6 +1,6 @@
 """Typed records that cross module boundaries (renderer -> writer -> reader -> methods -> eval).
 
-Frames and units follow DESIGN §3: depth is *range* in metres (0 = invalid), poses are float64 4x4
+Frames and units follow docs/design.md §3: depth is *range* in metres (0 = invalid), poses are float64 4x4
 ``T_world_cam`` (camera frame OpenCV, world Z-up), images are ERP with W = 2H.
 """
 
@@ -40,7 +40,7 @@ class View:
 
 @dataclass
 class Group:
-    """One rig placement in one scene: S views sharing a time instant (DESIGN §3 "Group").
+    """One rig placement in one scene: S views sharing a time instant (docs/design.md §3 "Group").
 
     ``group_id`` is ``<scene_id>/<index>``; ``split`` is the split of the scene spec that made it.
     ``rig`` holds the rig's name and parameters (JSON-serialisable).

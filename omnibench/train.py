@@ -115,7 +115,7 @@ def mirror_group(batch: dict, which=None) -> dict:
     """Mirror whole groups: every view's ERP flipped about its centre column.
 
     Frames: each view's OpenCV camera frame is reflected by D = diag(-1, 1, 1) (x -> -x); ERP
-    column j <-> W - 1 - j is exactly longitude -> -longitude under DESIGN §3's +0.5 centres, so
+    column j <-> W - 1 - j is exactly longitude -> -longitude under docs/design.md §3's +0.5 centres, so
     ``images`` [B,S,3,H,W], ``depth`` (range, metres; a reflection keeps distances), ``valid`` and
     ``fov_mask`` [B,S,H,W] flip along W, and ``T_ref_cam`` [B,S,4,4] (view -> view 0) becomes
     D T D — the mirrored rig of the mirrored world, so fusing the mirrored views gives the mirrored

@@ -18,7 +18,7 @@ from omnibench.methods.registry import available_methods, build_method
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    from omnibench.data.pipeline import RenderJob, render_dataset
+    from omnibench.generate.pipeline import RenderJob, render_dataset
 
     out = tmp_path_factory.mktemp("tiny")
     render_dataset(RenderJob(out=str(out), preset="demo-test", max_scenes=1, groups_per_scene=1, height=32))

@@ -38,7 +38,7 @@ def test_train_flags_reach_the_train_config():
 
 
 def test_demo_cli_defaults_are_the_demo_config_defaults():
-    from omnibench.eval.demo import DemoConfig
+    from omnibench.workflows.demo import DemoConfig
 
     args = build_parser().parse_args(["demo"])
     d = DemoConfig()

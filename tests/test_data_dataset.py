@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from omnibench.data import OmniDataset, open_dataset
-from omnibench.data.pipeline import RenderJob, render_dataset
+from omnibench.generate.pipeline import RenderJob, render_dataset
 from omnibench.geometry.erp import angle_to_axis, ray_grid
 from omnibench.geometry.poses import invert
 

@@ -12,10 +12,10 @@ import pytest
 
 from omnibench.data import codecs
 from omnibench.data.manifest import FORMAT_NAME, save_manifest
-from omnibench.data.pipeline import shard_name
+from omnibench.generate.pipeline import shard_name
 from omnibench.data.reader import open_dataset
 from omnibench.data.schema import SCHEMA, group_to_row, rows_to_table
-from omnibench.data.shard_builder import group_seed
+from omnibench.generate.shard_builder import group_seed
 from omnibench.data.writer import (ROW_GROUP_MAX_BYTES, ShardWriter, atomic_write_bytes, clear_stale_temps,
                                    is_temp_name, sha256_bytes, table_to_parquet_bytes, temp_path_for, write_temp)
 from omnibench.geometry.poses import camera_rotation, se3
@@ -139,7 +139,7 @@ def test_temp_files_never_look_like_shards(tmp_path):
 
 
 def test_group_seed_is_stable_across_processes_and_distinct():
-    code = ("from omnibench.data.shard_builder import group_seed;"
+    code = ("from omnibench.generate.shard_builder import group_seed;"
             "print(group_seed(7, 'demo_0003', 5), group_seed(0, 'hm3d/00800-TEEsavR23oF', 0))")
     outs = set()
     for hashseed in ("1", "2"):  # Python's hash() differs between these; ours must not

@@ -114,7 +114,7 @@ def test_infer_bad_inputs(rig, checkpoint, tmp_path):
 def test_demo_reuses_a_finished_training_run(tmp_path, monkeypatch):
     """The demo's training step: a finished run (demo_train.json) is reused, another run's settings refused."""
     from omnibench.errors import OmnibenchError
-    from omnibench.eval import demo
+    from omnibench.workflows import demo
 
     cfg = demo.DemoConfig(root=str(tmp_path))
     run_dir = tmp_path / "run"
@@ -146,7 +146,7 @@ def test_demo_reuses_a_finished_training_run(tmp_path, monkeypatch):
 def test_demo_end_to_end_small(tmp_path):
     """The whole demo on a shrunken preset (3 scenes x 2 groups, 32 rows, 2 training steps): render → train →
     evaluate fastvidar and sgbm → tables; a second run reuses every step and reprints the same rows."""
-    from omnibench.eval.demo import DemoConfig, run_demo
+    from omnibench.workflows.demo import DemoConfig, run_demo
 
     cfg = DemoConfig(root=str(tmp_path / "demo"), train_minutes=2.0, epochs=1, batch_size=2, max_steps=2, figures=1,
                      render_overrides={"max_scenes": 3, "groups_per_scene": 2, "height": 32})

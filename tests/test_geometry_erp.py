@@ -1,4 +1,4 @@
-"""ERP conventions of DESIGN §3, pinned: pixel <-> ray, orientation, row weights, FOV cone, solid angle."""
+"""ERP conventions of docs/design.md §3, pinned: pixel <-> ray, orientation, row weights, FOV cone, solid angle."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""SE(3) helpers and the orientation conventions of DESIGN §3 (T_a_b maps b -> a, Z-up world)."""
+"""SE(3) helpers and the orientation conventions of docs/design.md §3 (T_a_b maps b -> a, Z-up world)."""
 
 import math
 

@@ -38,7 +38,7 @@ def test_row_weights_are_cos_phi():
         p = t.clone()
         p[..., row, 3] += 0.5  # one pixel off by 0.5 m: Huber = 0.125
         losses.append(float(erp_depth_loss(p, t, v, grad_weight=0.0).total))
-    phi = [math.pi * (0.5 - (r + 0.5) / h) for r in (0, 5, 8)]  # by hand, DESIGN §3
+    phi = [math.pi * (0.5 - (r + 0.5) / h) for r in (0, 5, 8)]  # by hand, docs/design.md §3
     norm = 2 * h * np.cos([math.pi * (0.5 - (r + 0.5) / h) for r in range(h)]).sum()
     for l, f in zip(losses, phi):
         assert l == pytest.approx(0.125 * math.cos(f) / norm, rel=1e-5)

@@ -1,4 +1,4 @@
-"""Metrics (DESIGN §7) against values computed by hand on small arrays; numpy and torch agree."""
+"""Metrics (docs/design.md §7) against values computed by hand on small arrays; numpy and torch agree."""
 
 import math
 

@@ -94,7 +94,7 @@ def test_attention_is_counted_and_window_tokens_padded(models):
     assert kinds == {"window", "frame", "global", "refine"}
     glob = [r for r in c.records if r.kind == "global"][0]
     win = [r for r in c.records if r.kind == "window"][0]
-    # 640 x 320 -> 20 x 10 tokens at 1/32, padded to 21 x 14 = 6 windows of 49 (DESIGN §6)
+    # 640 x 320 -> 20 x 10 tokens at 1/32, padded to 21 x 14 = 6 windows of 49 (docs/design.md §6)
     assert (win.batch, win.length) == (4 * 6, 49) and (glob.batch, glob.length) == (1, 24)
     assert c.total("flops") > 0 and c.total("elements") > 0
     assert m.token_grid(320, 640) == {"grid": (10, 20), "padded_grid": (14, 21), "tokens": 200,

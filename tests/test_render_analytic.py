@@ -1,7 +1,7 @@
 """Renderers against analytic scenes: range inside a sphere and a box room, per pixel.
 
 The expected range of every ERP pixel is computed here independently (ray-sphere and ray-plane
-distances from the DESIGN §3 ray formula written out below, not from omnibench.geometry.erp), so
+distances from the docs/design.md §3 ray formula written out below, not from omnibench.geometry.erp), so
 these tests pin the ERP convention, the pose convention and the renderer together.
 """
 
@@ -18,7 +18,7 @@ from omnibench.scenes.base import Scene, SceneMesh
 
 
 def design_rays(H: int) -> np.ndarray:
-    """[H, 2H, 3] unit rays straight from DESIGN §3 (independent of omnibench.geometry.erp)."""
+    """[H, 2H, 3] unit rays straight from docs/design.md §3 (independent of omnibench.geometry.erp)."""
     W = 2 * H
     u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     lam = 2 * math.pi * (u / W - 0.5)

@@ -18,10 +18,10 @@ import pytest
 from omnibench.cli import main as cli
 from omnibench.data import codecs
 from omnibench.data.manifest import load_manifest
-from omnibench.data.pipeline import RenderJob, _groups_for, plan_render, render_dataset
-from omnibench.data.presets import PRESETS
+from omnibench.generate.pipeline import RenderJob, _groups_for, plan_render, render_dataset
+from omnibench.generate.presets import PRESETS
 from omnibench.data.reader import open_dataset
-from omnibench.data.shard_builder import group_seed
+from omnibench.generate.shard_builder import group_seed
 
 SCENES = "demo:0,demo:1"
 BASE = ["--scenes", SCENES, "--groups-per-scene", "3", "--height", "32", "--seed", "5", "--no-progress"]

@@ -18,7 +18,7 @@ from omnibench.methods.registry import build_method
 @pytest.fixture(scope="module")
 def demo_dataset(tmp_path_factory):
     """One demo-test scene, two groups of the demo-test preset (its resolution and level random rig)."""
-    from omnibench.data.pipeline import RenderJob, render_dataset
+    from omnibench.generate.pipeline import RenderJob, render_dataset
 
     out = tmp_path_factory.mktemp("demo_test")
     render_dataset(RenderJob(out=str(out), preset="demo-test", max_scenes=1, groups_per_scene=2))

@@ -12,8 +12,8 @@ import json
 import pytest
 
 from omnibench.errors import InputError
-from omnibench.eval.timings_table import COLUMNS, append_timing, read_timings
-from omnibench.eval.trtexec import (load_trtexec, parse_export_profile, parse_export_times, parse_trtexec_log,
+from omnibench.bench.timings_table import COLUMNS, append_timing, read_timings
+from omnibench.bench.trtexec import (load_trtexec, parse_export_profile, parse_export_times, parse_trtexec_log,
                                     trtexec_to_row)
 
 # Newer trtexec (TensorRT 10.x): every --percentile, no End-to-End line, timestamps + severity.

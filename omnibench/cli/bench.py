@@ -132,8 +132,8 @@ def _print_row(row, path) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from omnibench.eval.timing import BenchConfig, TimingProtocol, run_bench
-    from omnibench.eval.timings_table import append_timing
+    from omnibench.bench.timing import BenchConfig, TimingProtocol, run_bench
+    from omnibench.bench.timings_table import append_timing
 
     protocol = TimingProtocol(warmup=args.warmup, iters=args.iters, min_runs=args.min_runs,
                               min_seconds=args.min_seconds)
@@ -167,8 +167,8 @@ def run(args) -> int:
 
 
 def run_import(args) -> int:
-    from omnibench.eval.timings_table import append_timing
-    from omnibench.eval.trtexec import load_trtexec, trtexec_to_row
+    from omnibench.bench.timings_table import append_timing
+    from omnibench.bench.trtexec import load_trtexec, trtexec_to_row
 
     parsed = load_trtexec(log=args.log, times=args.times, profile=args.profile)
     row = trtexec_to_row(parsed, method=args.method, device=args.device, power_mode=args.power_mode,

@@ -15,7 +15,7 @@ def register(sub) -> None:
                     "protocol, then print the leaderboard and where the tables and figures are. Every step is "
                     "reused on a second run. Target: about 15 minutes on a 2-core CPU.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    from omnibench.eval.demo import DemoConfig
+    from omnibench.workflows.demo import DemoConfig
 
     d = DemoConfig()  # one place for the defaults: the recipe benchmarks/bench_learning.py validated
     p.add_argument("--root", default=d.root, help="where everything goes (git-ignored)")
@@ -36,7 +36,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    from omnibench.eval.demo import DemoConfig, run_demo
+    from omnibench.workflows.demo import DemoConfig, run_demo
     from omnibench.eval.leaderboard import format_table
 
     bars: dict[str, tqdm] = {}

@@ -1,4 +1,4 @@
-"""``omnibench eval``: score methods on a dataset under the paper's protocol (DESIGN §7)."""
+"""``omnibench eval``: score methods on a dataset under the paper's protocol (docs/design.md §7)."""
 
 from __future__ import annotations
 

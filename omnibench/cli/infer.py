@@ -40,7 +40,7 @@ def parse_images(items) -> dict:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from omnibench.eval.inference import infer_rig
+    from omnibench.workflows.inference import infer_rig
 
     with tqdm(total=1, desc="infer", unit="rig") as bar:
         res = infer_rig(args.checkpoint, args.calib, parse_images(args.image), args.out, height=args.height,

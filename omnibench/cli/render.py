@@ -1,4 +1,4 @@
-"""``omnibench render``: render a multi-camera ERP RGB-D dataset to Parquet shards (DESIGN §4)."""
+"""``omnibench render``: render a multi-camera ERP RGB-D dataset to Parquet shards (docs/design.md §4)."""
 
 from __future__ import annotations
 
@@ -57,8 +57,8 @@ def _fmt_seconds(s: float) -> str:
 
 
 def run(args) -> int:
-    from omnibench.data.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
-    from omnibench.data.presets import format_presets
+    from omnibench.generate.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
+    from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
 
     if args.list_presets:

@@ -1,4 +1,4 @@
-"""omnibench.data: the dataset format (DESIGN §4), its reader and torch Dataset, and the render pipeline.
+"""omnibench.data: the dataset format (docs/design.md §4), its reader and torch Dataset, and the render pipeline.
 
 Public names are imported lazily so ``import omnibench.data`` stays light (no torch, no renderer).
 """
@@ -12,10 +12,10 @@ _EXPORTS = {
     "encode_exr": "omnibench.data.codecs", "decode_exr": "omnibench.data.codecs",
     "open_dataset": "omnibench.data.reader", "DatasetReader": "omnibench.data.reader",
     "OmniDataset": "omnibench.data.torch_dataset", "group_to_tensors": "omnibench.data.torch_dataset",
-    "RenderJob": "omnibench.data.pipeline", "RenderSummary": "omnibench.data.pipeline",
-    "render_dataset": "omnibench.data.pipeline", "plan_render": "omnibench.data.pipeline",
-    "group_seed": "omnibench.data.pipeline",
-    "PRESETS": "omnibench.data.presets", "get_preset": "omnibench.data.presets",
+    "RenderJob": "omnibench.generate.pipeline", "RenderSummary": "omnibench.generate.pipeline",
+    "render_dataset": "omnibench.generate.pipeline", "plan_render": "omnibench.generate.pipeline",
+    "group_seed": "omnibench.generate.pipeline",
+    "PRESETS": "omnibench.generate.presets", "get_preset": "omnibench.generate.presets",
     "verify_dataset": "omnibench.data.verify", "summarize_dataset": "omnibench.data.inspect",
 }
 

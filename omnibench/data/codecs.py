@@ -1,4 +1,4 @@
-"""Cell codecs of the shard format (DESIGN §4): PNG for colour, single-channel OpenEXR for depth.
+"""Cell codecs of the shard format (docs/design.md §4): PNG for colour, single-channel OpenEXR for depth.
 
 Every cell is a complete, standard file, so users decode it with PIL/OpenCV (PNG) or OpenEXR
 without omnibench. Depth cells hold ERP *range* in metres (0 = invalid) in one channel named ``Z``.
@@ -13,7 +13,7 @@ The defaults were chosen by ``benchmarks/bench_write.py`` on rendered demo views
   cell a user reads is still a standard PNG. Our stored writer is ~3x faster than OpenCV's stored
   PNG (0.6 vs 2 ms per 640x320 view): one vectorised copy + ``zlib.compress(level=0)`` +
   ``zlib.crc32``. ``encode_png(rgb, level=N)`` with N > 0 writes a deflated PNG (OpenCV).
-* Depth: OpenEXR, one channel ``Z``, ``ZIP`` compression (zlib over 16-scanline blocks, DESIGN §4).
+* Depth: OpenEXR, one channel ``Z``, ``ZIP`` compression (zlib over 16-scanline blocks, docs/design.md §4).
   When the ``isal`` package (Intel ISA-L) is installed, ZIP files are written by :func:`_zip_exr`
   (the OpenEXR layout, header byte-identical to the library's, ISA-L deflate level 1: ~1.3 ms
   and 85 KB per half view against the binding's ~3-4 ms and 67 KB); without it, by the OpenEXR

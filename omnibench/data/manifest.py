@@ -1,5 +1,5 @@
 """``manifest.json``: the exact render config, versions, counts, per-shard sha256 + row counts and
-the failed scenes of a dataset folder (DESIGN §4). Written atomically (temp + rename) every time a
+the failed scenes of a dataset folder (docs/design.md §4). Written atomically (temp + rename) every time a
 shard finishes, so an interrupted render leaves a manifest that describes exactly the finished shards.
 """
 

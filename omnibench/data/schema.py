@@ -1,4 +1,4 @@
-"""The Parquet schema of a shard (DESIGN §4) and the Group <-> row conversion.
+"""The Parquet schema of a shard (docs/design.md §4) and the Group <-> row conversion.
 
 One row per group. ``T_world_cam`` is the S poses flattened row-major (16·S float64, camera frame
 OpenCV, world Z-up, metres); ``fov_deg`` lists the S fields of view in degrees; ``rgb`` and
@@ -84,7 +84,7 @@ def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
 def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
     """One Parquet row (dict of Python values) -> a decoded :class:`Group`.
 
-    The valid mask is ``depth > 0`` (DESIGN §3: 0 means invalid).
+    The valid mask is ``depth > 0`` (docs/design.md §3: 0 means invalid).
     """
     s = int(row["num_views"])
     gid = row.get("group_id", "?")

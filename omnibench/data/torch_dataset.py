@@ -1,6 +1,6 @@
 """``OmniDataset``: a ``torch.utils.data.Dataset`` over an omnibench dataset folder.
 
-Each item is one group as tensors (DESIGN §3 frames and units):
+Each item is one group as tensors (docs/design.md §3 frames and units):
 
 * ``images`` [S, 3, H, W] float32 in [0, 1], sRGB, zero outside each view's FOV mask (network input);
 * ``depth`` [S, H, W] float32 ERP range in metres over the whole sphere, 0 = invalid;

@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, META_CONFIG, META_FORMAT, META_SHARD, \
     SCALAR_COLUMNS, SCHEMA
 
-#: Hard cap on the in-memory size of one row group (DESIGN §4: <= ~128 MB).
+#: Hard cap on the in-memory size of one row group (docs/design.md §4: <= ~128 MB).
 ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
 #: Target size: a random-access read of one group decodes a whole row group's column chunks, so
 #: small row groups (a few 640x320 groups) keep training-time reads cheap; footers stay tiny.

@@ -115,7 +115,7 @@ def _wrapper(model):
 def example_inputs(frames: int, height: int, width: int | None = None, seed: int = 0,
                    fov_deg: float = EXAMPLE_FOV_DEG):
     """Random batch-1 network inputs: ``images`` [1, S, 3, H, W] float32 in [0, 1], zero outside each
-    view's FOV cone of ``fov_deg`` (ERP grid of DESIGN §3), and that ``fov_mask`` [1, S, H, W] bool."""
+    view's FOV cone of ``fov_deg`` (ERP grid of docs/design.md §3), and that ``fov_mask`` [1, S, H, W] bool."""
     import torch
 
     from omnibench.geometry.erp import fov_mask as erp_fov_mask

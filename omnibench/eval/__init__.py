@@ -19,8 +19,8 @@ _EXPORTS = {
     "evaluate": "omnibench.eval.harness", "run_eval": "omnibench.eval.harness", "EvalResult": "omnibench.eval.harness",
     "PredictionWarning": "omnibench.eval.harness",
     "append_rows": "omnibench.eval.leaderboard", "read_leaderboard": "omnibench.eval.leaderboard",
-    "write_tables": "omnibench.eval.tables", "infer_rig": "omnibench.eval.inference",
-    "run_demo": "omnibench.eval.demo", "DemoConfig": "omnibench.eval.demo",
+    "write_tables": "omnibench.eval.tables", "infer_rig": "omnibench.workflows.inference",
+    "run_demo": "omnibench.workflows.demo", "DemoConfig": "omnibench.workflows.demo",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -2,7 +2,7 @@
 
 ``evaluate`` takes any iterable of :class:`omnibench.records.Group` (a ``DatasetReader``'s
 ``iter_groups()``, or groups built in memory) and a dict of built methods, so it is independent of
-where the data comes from. Frames (DESIGN §3, §7): fused scoring carries every view's prediction into
+where the data comes from. Frames (docs/design.md §3, §7): fused scoring carries every view's prediction into
 view 0's camera frame (metres, OpenCV) on view 0's ERP grid; per-view scoring keeps each view in its
 own frame. Depth is range in metres, 0 = not predicted.
 

@@ -1,6 +1,6 @@
 """The CSV leaderboard (``leaderboard/leaderboard.csv``): one summary row per evaluated method and setting.
 
-Columns (DESIGN §7) record everything that changes a number: method, variant, checkpoint sha256,
+Columns (docs/design.md §7) record everything that changes a number: method, variant, checkpoint sha256,
 dataset + split + manifest hash, mode, fusion, mask policy, alignment, averaging, the range cap and
 the other metric settings, group/scene counts, the metrics, and provenance (omnibench version, git
 commit, date). ``source`` is ``measured`` for every row this code writes (the paper's numbers live in

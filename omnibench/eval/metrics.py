@@ -1,6 +1,6 @@
-"""Depth metrics on the ERP grid (DESIGN §7, paper §IV-B) — numpy and torch, one implementation.
+"""Depth metrics on the ERP grid (docs/design.md §7, paper §IV-B) — numpy and torch, one implementation.
 
-All depths are **range** in metres (DESIGN §3) on ERP grids ``[..., H, W]`` (W = 2H when area
+All depths are **range** in metres (docs/design.md §3) on ERP grids ``[..., H, W]`` (W = 2H when area
 weighting is used; the row weights come from :func:`omnibench.geometry.erp.row_weights`).
 
 Masks (the paper's intersection mask ``M = M_gt ∧ M_meth``):
@@ -21,7 +21,7 @@ and E_M the weighted mean over M normalised by Σ_M w:
   method predicts), n_pixels = |M| (an unweighted count).
 
 Prediction clamping (``clamp=(lo, hi)``) applies to predicted pixels only, before scoring; pixels with
-no prediction stay unpredicted. Defaults (DESIGN §7): ε = 1e-6, no cap, no minimum, no clamping, no
+no prediction stay unpredicted. Defaults (docs/design.md §7): ε = 1e-6, no cap, no minimum, no clamping, no
 weighting. An empty M gives NaN metrics (never 0) with ``n_pixels = 0``.
 """
 

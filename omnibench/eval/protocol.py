@@ -1,8 +1,8 @@
-"""The evaluation protocol (DESIGN §7): every choice in one record, masks, frames, alignment, averaging.
+"""The evaluation protocol (docs/design.md §7): every choice in one record, masks, frames, alignment, averaging.
 
 Frames: in ``fused`` mode a method's predictions are carried into **view 0's camera frame** (OpenCV,
 metres) and scored on view 0's ERP grid against view 0's whole-sphere range GT; in ``per-view`` mode
-each view's prediction is scored in its own camera frame against its own GT. Depth is range (DESIGN §3).
+each view's prediction is scored in its own camera frame against its own GT. Depth is range (docs/design.md §3).
 """
 
 from __future__ import annotations

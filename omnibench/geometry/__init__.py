@@ -1,6 +1,6 @@
 """Geometry core: ERP projection, poses, camera models, resampling between projections.
 
-Modules (frames and units per DESIGN §3, docs/conventions.md):
+Modules (frames and units per docs/design.md §3, docs/conventions.md):
 
 * :mod:`~omnibench.geometry.erp` — the one ERP ray grid (W = 2H, pixel centres at +0.5), FOV masks,
   row weights, solid angles (numpy and torch);

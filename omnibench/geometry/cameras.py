@@ -1,7 +1,7 @@
 """Calibrated camera models: pinhole (+radtan), equidistant, Kannala-Brandt KB4, Double Sphere,
 UCM / EUCM and Kalibr's ``omni`` (Mei: unified model + radtan).
 
-Frames and units (DESIGN §3):
+Frames and units (docs/design.md §3):
 
 * Points and rays are in the camera frame, OpenCV axes (+x right, +y down, +z forward), metres for
   points (any scale: projection is scale-invariant), unit length for the rays ``unproject`` returns.
@@ -41,7 +41,7 @@ PIXEL_CENTER_OFFSET = 0.5
 def pixel_centers_opencv_to_erp(pixels):
     """OpenCV/Kalibr pixel coordinates (centres at integers) -> corner convention (centres at +0.5).
 
-    The corner convention is the ERP one (DESIGN §3): pixel (u, v) covers [u, u+1) x [v, v+1).
+    The corner convention is the ERP one (docs/design.md §3): pixel (u, v) covers [u, u+1) x [v, v+1).
     Works on any array (numpy or torch) or scalar.
     """
     return pixels + PIXEL_CENTER_OFFSET

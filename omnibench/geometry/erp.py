@@ -1,6 +1,6 @@
 """Equirectangular (ERP) projection: the one ray grid everything in omnibench uses.
 
-Conventions (DESIGN §3), camera frame OpenCV (+x right, +y down, +z forward):
+Conventions (docs/design.md §3), camera frame OpenCV (+x right, +y down, +z forward):
 
 * W = 2H, origin top-left, pixel (u, v) covers [u, u+1) x [v, v+1); its centre is (u+0.5, v+0.5).
 * A unit ray d = (x, y, z) has longitude lambda = atan2(x, z) in [-pi, pi) and latitude
@@ -76,7 +76,7 @@ def ray_to_angles(d):
     """Rays [..., 3] in the camera frame (any positive length) -> (longitude, latitude). Array-generic.
 
     Longitude is in [-pi, pi]; a ray exactly along -z gets +pi from atan2 and is wrapped to -pi so the
-    result lies in [-pi, pi) as DESIGN §3 states.
+    result lies in [-pi, pi) as docs/design.md §3 states.
     """
     xp = _xp(d)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
@@ -147,7 +147,7 @@ def row_latitudes(height: int) -> np.ndarray:
 
 
 def row_weights(height: int) -> np.ndarray:
-    """ERP area weight cos(phi) of each row, shape [H], float64 (DESIGN §3)."""
+    """ERP area weight cos(phi) of each row, shape [H], float64 (docs/design.md §3)."""
     return np.cos(row_latitudes(height))
 
 
@@ -172,7 +172,7 @@ def angle_to_axis(d):
 
 
 def fov_mask(height: int, fov_deg: float, width: int | None = None) -> np.ndarray:
-    """Boolean [H, W] mask of the pixels a camera with field of view ``fov_deg`` sees (DESIGN §3).
+    """Boolean [H, W] mask of the pixels a camera with field of view ``fov_deg`` sees (docs/design.md §3).
 
     A pixel is inside when the angle between its centre ray and +z is <= fov/2; 360 deg (or more)
     sees the whole sphere.

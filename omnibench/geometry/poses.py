@@ -1,4 +1,4 @@
-"""SE(3) helpers and the world / camera orientation conventions (DESIGN §3).
+"""SE(3) helpers and the world / camera orientation conventions (docs/design.md §3).
 
 * ``T_a_b`` is a 4x4 float64 matrix mapping points in frame b to frame a: ``p_a = T_a_b @ p_b``.
 * World frame: right-handed, metres, +Z up. Camera frame: OpenCV (+x right, +y down, +z forward).
@@ -71,7 +71,7 @@ def transform_points(T: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def to_flat16(T: np.ndarray) -> list[float]:
-    """4x4 -> 16 floats, row-major (the Parquet column layout, DESIGN §4)."""
+    """4x4 -> 16 floats, row-major (the Parquet column layout, docs/design.md §4)."""
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
         raise InputError(f"expected a 4x4 transform, got shape {T.shape}")

@@ -1,6 +1,6 @@
 """Stereo rectification of a camera pair seen through ERP images, and disparity -> ERP range.
 
-Frames and units (DESIGN §3): camera frames are OpenCV (+x right, +y down, +z forward), poses are
+Frames and units (docs/design.md §3): camera frames are OpenCV (+x right, +y down, +z forward), poses are
 ``T_ref_cam`` 4x4 float64 in metres (view 0 = reference), depth is *range* in metres, 0 = none.
 
 A rectified pair has one **rectified frame** ("rect"), a rotation of both cameras chosen so that
@@ -190,7 +190,7 @@ def _rect_basis(x_axis: np.ndarray, forward: np.ndarray) -> np.ndarray:
 
 
 def _sees(R_cam_rect: np.ndarray, rays_rect: np.ndarray, fov_deg: float) -> np.ndarray:
-    """Rays [..., 3] (rect frame) inside a camera's FOV cone (DESIGN §3), directions only."""
+    """Rays [..., 3] (rect frame) inside a camera's FOV cone (docs/design.md §3), directions only."""
     if fov_deg >= 360.0:
         return np.ones(rays_rect.shape[:-1], dtype=bool)
     d = rays_rect @ R_cam_rect.T

@@ -1,6 +1,6 @@
 """Resampling images between projections: calibrated camera <-> ERP, ERP -> ERP, ERP -> pinhole.
 
-Frames and units (DESIGN §3):
+Frames and units (docs/design.md §3):
 
 * Camera images use the OpenCV/Kalibr pixel convention of :mod:`omnibench.geometry.cameras`
   (centres at integers); ERP images use the ERP convention of :mod:`omnibench.geometry.erp`

@@ -1,4 +1,4 @@
-"""The one splatting routine: 3D points -> an ERP image of a target camera (DESIGN §6).
+"""The one splatting routine: 3D points -> an ERP image of a target camera (docs/design.md §6).
 
 Used by ERP fusion (``omnibench.model.fusion``), the baseline adapters (point clouds -> ERP depth)
 and point-cloud export. Frames and units: the points are given in the *target* camera frame

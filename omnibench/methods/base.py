@@ -1,6 +1,6 @@
 """Method adapter contract (robustmvd-style: input adapter -> forward -> output adapter).
 
-A method turns one group into per-view ERP range depth. Frames and units (DESIGN §3, §7):
+A method turns one group into per-view ERP range depth. Frames and units (docs/design.md §3, §7):
 
 * Inputs: ``rgb`` [S, H, W, 3] uint8 ERP images already FOV-masked (0 outside each camera's FOV),
   ``fov_mask`` [S, H, W] bool, ``fov_deg`` per view, ``T_ref_cam`` [S, 4, 4] float64 known rig poses

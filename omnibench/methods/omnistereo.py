@@ -22,7 +22,7 @@ compiled CUDA splatting extension). Three stages:
 3. **output adapter** :meth:`OmniStereoMethod.finish` — OmniStereo's ERP convention
    (``utils/generate_grid.py``): longitude -pi..pi over columns, latitude -pi/2 (row 0) .. pi/2,
    pixel centres at +0.5, ray (sin lon cos lat, sin lat, cos lon cos lat) in its (OpenCV, y-down) rig
-   frame. With lat = -phi that is exactly omnibench's ERP ray of the same pixel (DESIGN §3), so each
+   frame. With lat = -phi that is exactly omnibench's ERP ray of the same pixel (docs/design.md §3), so each
    pixel's range becomes a point in the rig frame, is moved into view 0's frame (T_ref_rig: a
    translation by the rig centroid) and splatted into view 0's ERP at the dataset's height
    (:func:`omnibench.geometry.splat.splat_to_erp`) -> ``fused_depth``.

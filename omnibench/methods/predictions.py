@@ -7,7 +7,7 @@ Layout (the same that ``omnibench eval --save-predictions DIR`` writes for any m
     DIR/<scene_id>/<index>/fused.exr                optional: a prediction already fused into view 0's frame
 
 ``<scene_id>/<index>`` is the dataset's ``group_id``. Each file is a single-channel float32 (or half)
-OpenEXR of ERP **range** in metres (DESIGN §3: OpenCV camera frame, W = 2H, pixel centres at +0.5), of
+OpenEXR of ERP **range** in metres (docs/design.md §3: OpenCV camera frame, W = 2H, pixel centres at +0.5), of
 the dataset's H × W; 0 = not predicted. When ``fused.exr`` exists it is scored in fused mode as is
 (the per-view files are then optional); otherwise the per-view files are fused like any method's.
 

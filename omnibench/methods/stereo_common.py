@@ -22,7 +22,7 @@ a good value with a poor one; pixels with |alpha| > ``alpha_max_deg`` are droppe
 The output ``confidence`` is that cos(alpha) (a geometric quality, not a learned one).
 
 Frames and units: rig poses ``T_ref_cam`` (metres, OpenCV frames, view 0 = reference); output depth
-is range in metres in each view's own frame on its ERP grid, 0 = not predicted (DESIGN §3).
+is range in metres in each view's own frame on its ERP grid, 0 = not predicted (docs/design.md §3).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Stage 3 and stage 4 token blocks: AHA (window + frame + global attention), its ablations, the
-dense ``full`` block and the stage-4 window refinement (paper §III-B, DESIGN §6).
+dense ``full`` block and the stage-4 window refinement (paper §III-B, docs/design.md §6).
 
 Token layouts (D channels, P = Ph*Pw tokens per window, M windows per frame):
 * windowed local tokens ``x``: [B*S, M, P, D]; ``key_mask``: additive [M, 1, 1, P] (-inf on the

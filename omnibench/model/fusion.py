@@ -1,4 +1,4 @@
-"""ERP fusion of a group's per-view depth into view 0's ERP (paper §III-C, DESIGN §6), and PLY export.
+"""ERP fusion of a group's per-view depth into view 0's ERP (paper §III-C, docs/design.md §6), and PLY export.
 
 Frames and units: ``depth[s]`` is range (metres) along the ERP rays of view s's own camera (OpenCV
 frame, ``erp.ray_grid``); ``T_ref_cam[s]`` maps view s's camera frame into the reference (view 0)

@@ -1,4 +1,4 @@
-"""ERP-weighted depth loss (paper §III-D, DESIGN §6).
+"""ERP-weighted depth loss (paper §III-D, docs/design.md §6).
 
 Per view s (range maps in metres on the view's ERP grid, rows weighted by w(v) = cos phi(v) from
 ``erp.row_weights``):

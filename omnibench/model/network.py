@@ -1,4 +1,4 @@
-"""FastViDAR: conv stages -> AHA stage 3 at 1/32 -> stage-4 window refinement -> DPT head (DESIGN §6).
+"""FastViDAR: conv stages -> AHA stage 3 at 1/32 -> stage-4 window refinement -> DPT head (docs/design.md §6).
 
 Input ``images`` [B, S, 3, H, W] ERP (FOV-masked, [0, 1]) and optional ``fov_mask`` [B, S, H, W]
 (an extra input channel when ``config["fov_channel"]``; all-ones when not given). Any S >= 1 and

@@ -1,4 +1,4 @@
-"""FastViDAR size presets and the variants built from one code path (DESIGN §6).
+"""FastViDAR size presets and the variants built from one code path (docs/design.md §6).
 
 The paper does not give the width C, the depth L of stage 3, the head count or the MLP ratio
 (research/methods.md §1); these presets choose them:

@@ -1,4 +1,4 @@
-"""Renderers: ERP RGB + range depth of camera poses in a loaded scene (DESIGN §5).
+"""Renderers: ERP RGB + range depth of camera poses in a loaded scene (docs/design.md §5).
 
 ``make_renderer("mitsuba"|"pyrender", scene)`` returns a :class:`~omnibench.render.base.Renderer`;
 ``renderer.render(T_world_cam_list, RenderConfig(...), seed)`` gives one

@@ -2,7 +2,7 @@
 
 Frames: poses are ``T_world_cam`` (4x4 float64, camera frame OpenCV, world Z-up, metres); each
 view's ERP rays are ``omnibench.geometry.erp.ray_grid`` rotated into the world by R_world_cam.
-Outputs are whole-sphere (DESIGN §3): the FOV only matters for the network input mask.
+Outputs are whole-sphere (docs/design.md §3): the FOV only matters for the network input mask.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Mitsuba 3 used as an ERP ray caster (the default backend, DESIGN §5).
+"""Mitsuba 3 used as an ERP ray caster (the default backend, docs/design.md §5).
 
 Frames and units: poses ``T_world_cam`` map the OpenCV camera frame to the Z-up world (metres).
 Each view's rays are ``omnibench.geometry.erp.ray_grid`` (camera frame, unit length) rotated by

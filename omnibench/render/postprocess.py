@@ -1,6 +1,6 @@
 """Steps every backend applies to its raw ray-cast result: range cap, optional noise, packaging.
 
-Frames/units: ``depth`` is ERP range in metres along each view's rays (DESIGN §3), 0 = no hit.
+Frames/units: ``depth`` is ERP range in metres along each view's rays (docs/design.md §3), 0 = no hit.
 """
 
 from __future__ import annotations

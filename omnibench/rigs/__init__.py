@@ -1,4 +1,4 @@
-"""Rigs: samplers of S-camera rigid rigs and their free-space placement in a scene (DESIGN §5).
+"""Rigs: samplers of S-camera rigid rigs and their free-space placement in a scene (docs/design.md §5).
 
 Frames: rig frame Z-up (metres), cameras OpenCV, ``T_rig_cam`` camera -> rig, ``T_world_rig`` rig ->
 world. ``load_rig(name_or_path)`` gives a :class:`RigSampler`; ``sample_group_poses(scene, sampler,

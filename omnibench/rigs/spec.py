@@ -18,7 +18,7 @@ from omnibench.geometry import poses
 @dataclass
 class RigCamera:
     """One camera of a rig: ``T_rig_cam`` 4x4 float64 (camera OpenCV -> rig Z-up, metres) and its
-    field of view in degrees (DESIGN §3: a cone of full angle ``fov_deg`` around +z)."""
+    field of view in degrees (docs/design.md §3: a cone of full angle ``fov_deg`` around +z)."""
 
     T_rig_cam: np.ndarray
     fov_deg: float

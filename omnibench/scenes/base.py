@@ -1,6 +1,6 @@
 """Scene records shared by every scene source, the rig placement and the renderers.
 
-All geometry is in the omnibench world frame (DESIGN §3): right-handed, metres, +Z up. Loaders of
+All geometry is in the omnibench world frame (docs/design.md §3): right-handed, metres, +Z up. Loaders of
 Y-up sources convert with ``omnibench.geometry.poses.R_ZUP_FROM_YUP`` before building these.
 
 Texture convention (exact; ``omnibench.scenes.textures.sample_texture`` implements it):

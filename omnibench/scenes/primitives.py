@@ -1,6 +1,6 @@
 """Vectorized triangle-mesh primitives for the procedural scenes (boxes, walls, cylinders, spheres).
 
-Frame and units: omnibench world (DESIGN §3), metres, +Z up. Every primitive returns
+Frame and units: omnibench world (docs/design.md §3), metres, +Z up. Every primitive returns
 ``(vertices [N, 3] float64, faces [M, 3] int64, uv_m [N, 2] float64)`` where faces are
 counter-clockwise seen from the side the surface faces (its front), and ``uv_m`` are texture
 coordinates in *metres* laid out so that a texture is upright (v grows with +Z on vertical faces)

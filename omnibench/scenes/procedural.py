@@ -4,7 +4,7 @@ A scene is a pure function of its integer index: ``generate_demo_scene(i)`` seed
 ``numpy.random.default_rng(i)`` and draws everything from it (layout, sizes, furniture, textures),
 so the same index gives the same bytes on every machine and run. Nothing is downloaded.
 
-World frame (DESIGN §3): metres, +Z up, the floor of every room at z = 0.
+World frame (docs/design.md §3): metres, +Z up, the floor of every room at z = 0.
 
 What a scene contains (all axis-aligned in plan):
 * 2-5 rooms of varied size and shape. Room 0 is a hall whose long side is 10.5-16 m, so every

@@ -47,7 +47,7 @@ class SceneRef:
     dataset: ``demo`` | ``mesh`` | ``hm3d`` | ``s2d3ds``.
     scene_id: stable, path-safe id, unique within one parsed spec (group ids are
         ``<scene_id>/<index>``); e.g. ``demo_0003``, ``00800-TEEsavR23oF``, ``s2d3ds_area_1``.
-    split: the split its groups carry (DESIGN §7): ``train`` / ``test`` for demo (by index),
+    split: the split its groups carry (docs/design.md §7): ``train`` / ``test`` for demo (by index),
         ``all`` for mesh, ``train`` / ``val`` / ``test`` / ``minival`` for HM3D, ``test`` for 2D-3D-S.
     source: what is loaded: ``demo:<index>`` or the absolute path of the mesh file.
     up: the source's up axis (``z`` or ``y``) for OBJ/PLY files given with ``mesh:``; glTF/GLB

@@ -1,0 +1,475 @@
+"""The render pipeline behind ``omnibench render``: plan, resume, execute, record (docs/design.md §4).
+
+``render_dataset(RenderJob(...), progress=callback) -> RenderSummary``:
+
+1. **Plan** (:func:`plan_render`): parse the scene spec (cheap, no mesh loading), cut each scene's
+   groups into consecutive shards of ``groups_per_shard`` named ``<scene>-<k>.parquet``.
+2. **Resume**: refuse an output folder rendered with a different config; delete stale temp files;
+   keep a finished shard only when its size, sha256 and row count match the manifest (a shard
+   file the manifest does not list yet — the main process died between rename and manifest
+   update — is adopted when its footer names this config and shard and its row count is right);
+   everything else is rendered again.
+3. **Execute** the missing shards with the chosen executor; each finished shard is renamed into
+   place and the manifest is rewritten atomically. A scene that fails to load, place or render is
+   recorded in the manifest with its error and the others go on.
+
+Group seeds come from (seed, scene id, group index) alone (:func:`group_seed`), so any worker
+count, executor or interruption yields the same decoded data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import pyarrow.parquet as pq
+
+from omnibench import provenance
+from omnibench.data import codecs
+from omnibench.generate.executors import InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
+    ShardFailed
+from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, content_sha256, load_manifest, \
+    save_manifest
+from omnibench.generate.presets import get_preset, resolve_scene_template
+from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
+from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
+from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
+from omnibench.provenance import sha256_file
+from omnibench.errors import InputError
+
+__all__ = ["RenderJob", "RenderPlan", "RenderSummary", "ProgressEvent", "plan_render", "render_dataset",
+           "group_seed", "shard_name", "estimate_plan"]
+
+# Measured on the 2-vCPU dev machine by benchmarks/bench_write.py on demo scenes at 640x320
+# (stored PNG + zstd-1 ~2.0 B/pixel, EXR half ZIP ~0.3 B/pixel, float32 ZIP ~3.6 B/pixel; render +
+# encode ~0.25 core-seconds per megapixel of views; ~0.5 s to build a demo scene): used only by
+# --dry-run to size the paper-scale presets. Photographic textures and big meshes cost more.
+_EST_PNG_BYTES_PER_PIXEL = 2.0
+_EST_EXR_BYTES_PER_PIXEL = {"float32": 3.6, "half": 0.3}
+_EST_CPU_S_PER_MEGAPIXEL = 0.25
+_EST_CPU_S_PER_SCENE = 0.5
+
+
+@dataclass
+class RenderJob:
+    """Everything ``omnibench render`` does. Fields left None take the preset's value, then the default.
+
+    height: ERP height in pixels (width = 2·height); depth_dtype: ``float32`` | ``half``;
+    max_range: range cap in metres; up: the source meshes' up axis (``z`` or ``y``).
+    """
+
+    out: str
+    scenes: str | None = None
+    rig: str | None = None
+    groups_per_scene: int | None = None
+    height: int | None = None
+    seed: int = 0
+    workers: int = 1
+    renderer: str = "mitsuba"
+    depth_dtype: str = "half"
+    groups_per_shard: int = 64
+    preset: str | None = None
+    executor: str = "local"
+    ray_address: str | None = None
+    up: str | None = None
+    max_range: float = 100.0
+    depth_noise: float = 0.0
+    max_scenes: int | None = None
+    placement: dict[str, Any] = field(default_factory=dict)
+    groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
+
+    def resolved(self) -> "RenderJob":
+        """A copy with the preset and defaults filled in and every value checked."""
+        job = dataclasses.replace(self)
+        if job.preset:
+            p = get_preset(job.preset)
+            for k, v in p.fields.items():
+                if getattr(job, k) is None:
+                    setattr(job, k, v)
+            if not job.groups_by_scene_suffix:
+                job.groups_by_scene_suffix = dict(p.groups_by_scene_suffix)
+            job.scenes = resolve_scene_template(job.scenes, job.preset)
+        job.rig = job.rig or "random"
+        job.up = job.up or "z"
+        job.height = 320 if job.height is None else job.height
+        if not job.scenes:
+            raise InputError("no scenes: pass --scenes SPEC (e.g. demo:train) or --preset NAME")
+        if job.groups_per_scene is None:
+            raise InputError("pass --groups-per-scene N (or a --preset)")
+        for name, lo in (("height", 2), ("groups_per_scene", 1), ("groups_per_shard", 1), ("workers", 1)):
+            v = getattr(job, name)
+            if not isinstance(v, int) or v < lo:
+                raise InputError(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {v!r}")
+        if job.seed < 0:
+            raise InputError(f"--seed must be >= 0, got {job.seed}")
+        if job.depth_dtype not in codecs.DEPTH_DTYPES:
+            raise InputError(f"--depth-dtype {job.depth_dtype!r}: choose one of {', '.join(codecs.DEPTH_DTYPES)}")
+        if job.executor not in ("local", "ray"):
+            raise InputError(f"--executor {job.executor!r}: choose local or ray")
+        if job.up not in ("y", "z"):
+            raise InputError(f"--up {job.up!r}: choose y or z")
+        if not job.max_range > 0:
+            raise InputError(f"max_range must be > 0 m, got {job.max_range}")
+        return job
+
+    def data_config(self) -> dict[str, Any]:
+        """The fields that define the data (hashed; a resumed run must match them exactly)."""
+        return {
+            "format_version": FORMAT_VERSION,
+            "scenes": self.scenes, "up": self.up, "max_scenes": self.max_scenes, "rig": self.rig,
+            "groups_per_scene": self.groups_per_scene, "groups_by_scene_suffix": self.groups_by_scene_suffix,
+            "height": self.height, "width": 2 * self.height, "seed": self.seed, "renderer": self.renderer,
+            "depth_dtype": self.depth_dtype, "groups_per_shard": self.groups_per_shard,
+            "max_range": self.max_range, "depth_noise": self.depth_noise, "placement": self.placement,
+            "codecs": {"rgb": f"png zlib level {codecs.PNG_LEVEL}, parquet column zstd level -1",
+                       "depth": f"exr {self.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
+                                f"{codecs.DEPTH_CHANNEL}"},
+        }
+
+
+@dataclass
+class PlannedScene:
+    index: int
+    scene_id: str
+    dataset: str
+    split: str
+    source: str
+    num_groups: int
+    shards: list[str]
+
+
+@dataclass
+class RenderPlan:
+    job: RenderJob
+    scenes: list[PlannedScene]
+    shards: list[ShardTask]
+    config: dict[str, Any]
+    config_sha256: str
+
+    @property
+    def num_groups(self) -> int:
+        return sum(s.num_groups for s in self.scenes)
+
+
+@dataclass
+class ProgressEvent:
+    """Reported to ``progress``: ``kind`` is ``start`` | ``group`` | ``shard`` | ``failed`` | ``end``."""
+
+    kind: str
+    groups_done: int
+    groups_total: int
+    shards_done: int
+    shards_total: int
+    message: str = ""
+
+
+@dataclass
+class RenderSummary:
+    out: str
+    groups_total: int
+    groups_rendered: int
+    groups_reused: int
+    shards_total: int
+    shards_rendered: int
+    shards_reused: int
+    bytes_total: int
+    seconds: float
+    failed_scenes: list[dict[str, Any]]
+    cleared_temps: list[str]
+    rerendered: list[str]
+    manifest_path: str
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed_scenes
+
+    @property
+    def groups_per_second(self) -> float:
+        return self.groups_rendered / self.seconds if self.seconds > 0 else 0.0
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def shard_name(scene_id: str, k: int) -> str:
+    """Deterministic file name of shard ``k`` of a scene; ids with unsafe characters get a hash suffix."""
+    safe = _SAFE.sub("_", scene_id).strip("._") or "scene"
+    if safe != scene_id:
+        safe = f"{safe}~{hashlib.sha256(scene_id.encode()).hexdigest()[:8]}"
+    return f"{safe}-{k:05d}.parquet"
+
+
+def _groups_for(job: RenderJob, scene_id: str) -> int:
+    for suffix, n in job.groups_by_scene_suffix.items():
+        if scene_id.endswith(suffix):
+            return int(n)
+    return int(job.groups_per_scene)
+
+
+def plan_render(job: RenderJob) -> RenderPlan:
+    """Resolve ``job`` and list its scenes and shards (no mesh is loaded, nothing is written)."""
+    from omnibench.scenes.spec import parse_scene_spec
+
+    job = job.resolved()
+    refs = parse_scene_spec(job.scenes, up=job.up)
+    if job.max_scenes is not None:
+        refs = refs[: int(job.max_scenes)]
+    if not refs:
+        raise InputError(f"scene spec {job.scenes!r} lists no scenes")
+    seen = {}
+    scenes, shards = [], []
+    for i, ref in enumerate(refs):
+        if ref.scene_id in seen:
+            raise InputError(f"scene spec {job.scenes!r} lists scene {ref.scene_id!r} twice "
+                             f"(positions {seen[ref.scene_id]} and {i})")
+        seen[ref.scene_id] = i
+        n = _groups_for(job, ref.scene_id)
+        names = []
+        for k, first in enumerate(range(0, n, job.groups_per_shard)):
+            t = ShardTask(name=shard_name(ref.scene_id, k), scene_index=i, scene_id=ref.scene_id,
+                          dataset=ref.dataset, split=ref.split, first=first,
+                          count=min(job.groups_per_shard, n - first))
+            shards.append(t)
+            names.append(t.name)
+        scenes.append(PlannedScene(i, ref.scene_id, ref.dataset, ref.split, str(getattr(ref, "source", "")),
+                                   n, names))
+    config = job.data_config()
+    config["scene_ids"] = [s.scene_id for s in scenes]
+    return RenderPlan(job, scenes, shards, config, config_sha256(config))
+
+
+def estimate_plan(plan: RenderPlan) -> dict[str, float]:
+    """Rough bytes and single-core-equivalent CPU seconds of a plan (for ``--dry-run``)."""
+    from omnibench.rigs import load_rig
+
+    try:
+        views = int(getattr(load_rig(plan.job.rig), "num_cameras", 0) or 4)
+    except Exception:
+        views = 4
+    h = plan.job.height
+    pixels = views * h * 2 * h
+    per_group = pixels * (_EST_PNG_BYTES_PER_PIXEL + _EST_EXR_BYTES_PER_PIXEL[plan.job.depth_dtype])
+    return {"views_per_group": views, "bytes_per_group": per_group, "bytes": per_group * plan.num_groups,
+            "cpu_seconds": plan.num_groups * pixels / 1e6 * _EST_CPU_S_PER_MEGAPIXEL
+            + len(plan.scenes) * _EST_CPU_S_PER_SCENE}
+
+
+# -- resume -----------------------------------------------------------------------------------
+
+def _shard_matches(path: Path, rec: dict) -> bool:
+    try:
+        st = path.stat()
+    except OSError:
+        return False
+    if st.st_size != rec.get("bytes"):
+        return False
+    try:
+        if pq.ParquetFile(path).metadata.num_rows != rec.get("rows"):
+            return False
+    except Exception:
+        return False
+    return sha256_file(path) == rec.get("sha256")
+
+
+def _adopt(path: Path, task: ShardTask, cfg_hash: str) -> ShardInfo | None:
+    """A shard file without a manifest entry: keep it if its footer says it is this very shard."""
+    try:
+        md = pq.ParquetFile(path).metadata
+        kv = md.metadata or {}
+        if kv.get(META_CONFIG, b"").decode() != cfg_hash or kv.get(META_SHARD, b"").decode() != task.name:
+            return None
+        if md.num_rows != task.count:
+            return None
+        ids = pq.read_table(path, columns=["group_id"]).column("group_id").to_pylist()
+        if ids != [f"{task.scene_id}/{i}" for i in task.group_indices]:
+            return None
+    except Exception:
+        return None
+    return ShardInfo(task.name, task.count, path.stat().st_size, sha256_file(path))
+
+
+def _config_diff(old: dict, new: dict) -> list[str]:
+    keys = sorted(set(old) | set(new))
+    return [k for k in keys if old.get(k) != new.get(k)]
+
+
+class _ManifestState:
+    """The manifest being maintained during a run (saved atomically after every change)."""
+
+    def __init__(self, root: Path, plan: RenderPlan, previous: dict | None):
+        self.root = root
+        self.plan = plan
+        now = provenance.utc_now()
+        self.data: dict[str, Any] = {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "config": plan.config,
+            "config_sha256": plan.config_sha256,
+            "created": (previous or {}).get("created", now),
+            "updated": now,
+            "versions": provenance.dependency_versions(),
+            "git_commit": provenance.git_commit(),
+            "machine": provenance.machine_info(),
+            "shards": {},
+            "failed_scenes": [],
+            "complete": False,
+        }
+
+    def add_shard(self, task: ShardTask, info: ShardInfo) -> None:
+        self.data["shards"][task.name] = {"scene_id": task.scene_id, "split": task.split,
+                                          "first_group": task.first, "rows": info.rows,
+                                          "bytes": info.bytes, "sha256": info.sha256}
+
+    def add_failure(self, scene: PlannedScene, error: str, tb: str, shard: str) -> None:
+        self.data["failed_scenes"].append({"scene_id": scene.scene_id, "dataset": scene.dataset,
+                                           "source": scene.source, "shard": shard, "error": error,
+                                           "traceback": tb[-4000:]})
+
+    def save(self) -> None:
+        shards = self.data["shards"]
+        failed = {f["scene_id"] for f in self.data["failed_scenes"]}
+        scenes = []
+        for s in self.plan.scenes:
+            done = sum(1 for n in s.shards if n in shards)
+            status = "failed" if s.scene_id in failed else ("done" if done == len(s.shards) else "pending")
+            scenes.append({"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
+                           "groups": s.num_groups, "shards": s.shards, "status": status})
+        self.data["scenes"] = scenes
+        groups = sum(r["rows"] for r in shards.values())
+        splits: dict[str, int] = {}
+        for r in shards.values():
+            splits[r["split"]] = splits.get(r["split"], 0) + r["rows"]
+        self.data["counts"] = {
+            "scenes_planned": len(self.plan.scenes), "scenes_done": sum(1 for s in scenes if s["status"] == "done"),
+            "scenes_failed": len(failed), "groups_planned": self.plan.num_groups, "groups": groups,
+            "groups_by_split": splits, "shards_planned": len(self.plan.shards), "shards": len(shards),
+            "bytes": sum(r["bytes"] for r in shards.values()),
+        }
+        self.data["complete"] = len(shards) == len(self.plan.shards)
+        self.data["content_sha256"] = content_sha256(self.data)
+        self.data["updated"] = provenance.utc_now()
+        save_manifest(self.root, self.data)
+
+
+def _make_executor(job: RenderJob, settings: WorkerSettings, shards_dir: Path):
+    if job.executor == "ray":
+        return RayExecutor(settings, address=job.ray_address, num_cpus=max(1, job.workers))
+    if job.workers == 1:
+        return InProcessExecutor(settings)
+    return LocalPoolExecutor(settings, job.workers, shards_dir)
+
+
+def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | None = None,
+                   plan: RenderPlan | None = None) -> RenderSummary:
+    """Render (or finish rendering) the dataset described by ``job`` into ``job.out``.
+
+    Returns a summary; scenes that failed are listed in it and in the manifest (the caller decides
+    the exit code). Raises InputError for a bad job or an output folder holding another config.
+    """
+    t0 = time.perf_counter()
+    plan = plan or plan_render(job)
+    job = plan.job
+    root = Path(job.out)
+    shards_dir = root / SHARDS_DIR
+    previous = load_manifest(root) if root.exists() else None
+    if previous is not None and previous.get("config_sha256") != plan.config_sha256:
+        diff = _config_diff(previous.get("config", {}), plan.config)
+        raise InputError(f"{root} holds a dataset rendered with a different config (differs in: "
+                         f"{', '.join(diff) or 'format'}); pick another --out or delete the folder")
+    if previous is None and shards_dir.is_dir() and any(p.suffix == ".parquet" for p in shards_dir.iterdir()):
+        raise InputError(f"{shards_dir} holds shards but {root}/manifest.json is missing; "
+                         f"pick another --out or delete the folder")
+    shards_dir.mkdir(parents=True, exist_ok=True)
+    cleared = clear_stale_temps(shards_dir)
+
+    state = _ManifestState(root, plan, previous)
+    prev_shards = (previous or {}).get("shards", {})
+    todo: list[ShardTask] = []
+    rerendered: list[str] = []
+    reused_groups = 0
+    for task in plan.shards:
+        path = shards_dir / task.name
+        rec = prev_shards.get(task.name)
+        if rec is not None and rec.get("rows") == task.count and _shard_matches(path, rec):
+            state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"]))
+            reused_groups += task.count
+            continue
+        if path.exists():
+            info = _adopt(path, task, plan.config_sha256) if rec is None else None
+            if info is not None:
+                state.add_shard(task, info)
+                reused_groups += task.count
+                continue
+            path.unlink()
+            rerendered.append(task.name)
+        todo.append(task)
+    state.save()
+
+    total_groups = sum(t.count for t in todo)
+    done_groups = 0
+    done_shards = 0
+    rendered_groups = 0
+
+    def emit(kind: str, message: str = "") -> None:
+        if progress is not None:
+            progress(ProgressEvent(kind, done_groups, total_groups, done_shards, len(todo), message))
+
+    emit("start")
+    settings = WorkerSettings(
+        scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
+        depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
+        config_sha256=plan.config_sha256, placement=dict(job.placement),
+        render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
+    scenes_by_id = {s.scene_id: s for s in plan.scenes}
+    failed_ids: set[str] = set()
+    groups_seen: dict[str, int] = {}
+
+    def on_group(name: str) -> None:
+        nonlocal done_groups
+        done_groups += 1
+        groups_seen[name] = groups_seen.get(name, 0) + 1
+        emit("group")
+
+    if todo:
+        executor = _make_executor(job, settings, shards_dir)
+        try:
+            for ev in executor.run(todo, on_group):
+                if isinstance(ev, ShardDone):
+                    final = shards_dir / ev.task.name
+                    if ev.temp_path is not None:
+                        commit_temp(Path(ev.temp_path), final)
+                    else:
+                        atomic_write_bytes(final, ev.data)
+                    state.add_shard(ev.task, ev.info)
+                    state.save()
+                    done_shards += 1
+                    rendered_groups += ev.info.rows
+                    emit("shard", ev.task.name)
+                else:
+                    assert isinstance(ev, ShardFailed)
+                    sid = ev.task.scene_id
+                    # groups of this shard that were reported but are lost with it
+                    done_groups -= groups_seen.pop(ev.task.name, 0)
+                    if sid not in failed_ids:
+                        failed_ids.add(sid)
+                        executor.cancel_scene(sid)
+                        state.add_failure(scenes_by_id[sid], ev.error, ev.traceback, ev.task.name)
+                        state.save()
+                    emit("failed", f"{sid}: {ev.error}")
+        finally:
+            executor.close()
+    state.save()
+    emit("end")
+    m = state.data
+    return RenderSummary(
+        out=str(root), groups_total=plan.num_groups, groups_rendered=rendered_groups,
+        groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
+        shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
+        seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
+        rerendered=rerendered, manifest_path=str(root / "manifest.json"))

@@ -1,0 +1,4 @@
+"""omnibench.workflows: commands that combine stages — :mod:`.demo` (render, train, evaluate,
+report) and :mod:`.inference` (depth from a real calibrated rig). This layer sits above training
+(:mod:`omnibench.train`) and evaluation (:mod:`omnibench.eval`); nothing below imports it.
+"""

@@ -1,0 +1,171 @@
+"""``omnibench demo``: the whole loop on a fresh machine — render, train, evaluate, report.
+
+Steps (each reused when its output is already complete, so a second run only reprints the results):
+
+1. render the ``demo-train`` and ``demo-test`` presets (built-in procedural scenes) with the data
+   engineer's ``render_dataset`` (resumable: finished shards are kept);
+2. train the ``tiny`` FastViDAR (``omnibench.train.train``) with the recipe that
+   ``benchmarks/bench_learning.py`` validated (``benchmarks/RESULTS.md (FastViDAR: complexity, latency, learning)`` §3): 4 epochs x 256
+   steps of batch 4 on the 1024 demo-train groups, AdamW one-cycle peak lr 1e-3, the loss on log
+   range (Huber delta 0.1), mirror + colour augmentation, one torch thread, no validation split
+   (demo-test is the held-out set), at most ``train_minutes`` minutes; a finished run
+   (``demo_train.json``) is reused, an interrupted one is resumed;
+3. evaluate FastViDAR and every registered method that needs no weights (``sgbm``) on ``demo-test``
+   under the paper's protocol (fused, mean fusion, per-method mask, scene averaging), with figures;
+4. write the leaderboard rows, the regenerated tables and the figures under ``root`` (default
+   ``renders/demo/``, git-ignored).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from omnibench.errors import OmnibenchError
+
+#: methods that run offline without weights, evaluated beside FastViDAR when registered
+OFFLINE_BASELINES = ("sgbm",)
+
+
+@dataclass
+class DemoConfig:
+    """Settings of the demo; the defaults target ≤ 15 min on a 2-core CPU."""
+
+    root: str = "renders/demo"
+    train_minutes: float = 8.0
+    epochs: int = 4
+    batch_size: int = 4
+    lr: float = 1e-3
+    loss_space: str = "log"
+    huber_delta: float = 0.1
+    augment: tuple[str, ...] = ("mirror", "color")
+    #: torch threads for training (1 is several times faster than 2 on a loaded 2-core CPU)
+    threads: int = 1
+    seed: int = 0
+    workers: int = 1
+    figures: int = 4
+    baselines: tuple[str, ...] = OFFLINE_BASELINES
+    device: str = "cpu"
+    #: RenderJob fields overriding the presets (e.g. a smaller demo: max_scenes, groups_per_scene, height)
+    render_overrides: dict = field(default_factory=dict)
+    #: stop training after this many steps (None: the time bound and epochs decide)
+    max_steps: int | None = None
+
+
+@dataclass
+class DemoResult:
+    root: Path
+    train_dir: Path
+    test_dir: Path
+    run_dir: Path
+    eval_dir: Path
+    leaderboard: Path
+    tables: list[Path]
+    figures: list[Path]
+    rows: list[dict]
+    reused: dict[str, bool] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+
+#: progress(step, done, total, message) — step in render-train, render-test, train, eval:<method>
+DemoProgress = Callable[[str, int, int | None, str], None]
+
+
+def _render(preset: str, out: Path, cfg: DemoConfig, progress: DemoProgress | None) -> bool:
+    from omnibench.generate.pipeline import RenderJob, render_dataset
+
+    def cb(ev):
+        if progress:
+            progress(f"render {preset}", ev.groups_done, ev.groups_total, ev.kind)
+
+    job = RenderJob(out=str(out), preset=preset, seed=cfg.seed, workers=cfg.workers, **cfg.render_overrides)
+    summary = render_dataset(job, progress=cb)
+    if not summary.ok:
+        raise OmnibenchError(f"demo: rendering {preset} into {out} failed for scenes "
+                             f"{[f.get('scene_id', f) for f in summary.failed_scenes]}; see {summary.manifest_path}")
+    return summary.groups_rendered == 0
+
+
+def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgress | None) -> bool:
+    from omnibench.train import TrainConfig, train
+
+    marker = run_dir / "demo_train.json"
+    settings = {"preset": "tiny", "variant": "aha", "epochs": cfg.epochs, "batch_size": cfg.batch_size,
+                "lr": cfg.lr, "seed": cfg.seed, "max_steps": cfg.max_steps, "loss_space": cfg.loss_space,
+                "huber_delta": cfg.huber_delta, "augment": list(cfg.augment)}
+    if marker.exists():
+        done = json.loads(marker.read_text())
+        if done.get("settings") == settings and (run_dir / "last.safetensors").exists():
+            return True
+        raise OmnibenchError(f"demo: {run_dir} holds a training run with other settings ({done.get('settings')}); "
+                             f"delete it or pass another --root")
+    resume = (run_dir / "last.safetensors").exists() and (run_dir / "train_state.pt").exists()
+    tc = TrainConfig(data=str(train_dir), out=str(run_dir), preset="tiny", variant="aha", epochs=cfg.epochs,
+                     batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, max_minutes=cfg.train_minutes,
+                     resume=resume, device=cfg.device, max_steps=cfg.max_steps, val_fraction=0.0,
+                     loss_space=cfg.loss_space, huber_delta=cfg.huber_delta, augment=tuple(cfg.augment),
+                     num_threads=cfg.threads)
+
+    def cb(ev: dict):
+        if progress and ev.get("event") == "step":
+            progress("train", int(ev["step"]), int(ev["total_steps"]),
+                     f"epoch {ev.get('epoch')} loss {float(ev.get('loss', float('nan'))):.3f}")
+
+    res = train(tc, progress=cb)
+    tmp = marker.with_name(marker.name + ".tmp")
+    tmp.write_text(json.dumps({"settings": settings, "max_minutes": cfg.train_minutes, "steps": res.steps, "total_steps": res.total_steps,
+                               "epochs_done": res.epochs_done, "stopped_early": res.stopped_early,
+                               "best_abs_rel": res.best_abs_rel, "validation": res.validation}, indent=2))
+    os.replace(tmp, marker)
+    return False
+
+
+def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = None) -> DemoResult:
+    """Run (or finish, or just re-report) the demo; see the module docstring."""
+    from omnibench.eval.harness import run_eval
+    from omnibench.eval.leaderboard import read_leaderboard
+    from omnibench.eval.protocol import EvalConfig
+    from omnibench.eval.tables import REFERENCE_PATH, load_reference, load_timings, write_tables
+    from omnibench.methods.registry import available_methods
+
+    root = Path(cfg.root)
+    train_dir, test_dir = root / "demo-train", root / "demo-test"
+    run_dir, eval_dir = root / "run-tiny-aha", root / "eval"
+    lb = root / "leaderboard.csv"
+    reused = {"render-train": _render("demo-train", train_dir, cfg, progress),
+              "render-test": _render("demo-test", test_dir, cfg, progress),
+              "train": _train(train_dir, run_dir, cfg, progress)}
+    known = available_methods()
+    methods = ["fastvidar"] + [b for b in cfg.baselines if b in known]
+    skipped = {b: "not registered" for b in cfg.baselines if b not in known}
+    rows: list[dict] = []
+    figures: list[Path] = []
+    ec = EvalConfig(split="test")  # the paper's protocol: fused, mean fusion, per-method mask, scene averaging
+    for name in methods:
+        def cb(done, total, gid, _n=name):
+            if progress:
+                progress(f"eval {_n}", done, total, gid)
+
+        try:
+            res, r = run_eval([name], test_dir, eval_dir / name, ec,
+                              {"checkpoint": str(run_dir), "device": cfg.device, "fusion": ec.fusion},
+                              leaderboard=lb, figures=cfg.figures, progress=cb)
+        except OmnibenchError as e:
+            if name == "fastvidar":
+                raise
+            skipped[name] = str(e)
+            continue
+        reused[f"eval {name}"] = res.n_groups_computed == 0
+        rows.extend(r)
+        figures.extend(res.figures)
+    ref_path = Path(__file__).resolve().parents[2] / REFERENCE_PATH
+    tables = write_tables(root / "tables", read_leaderboard(lb), load_reference(ref_path) if ref_path.exists() else [],
+                          load_timings(Path(__file__).resolve().parents[2] / "leaderboard" / "timings.csv"))
+    return DemoResult(root, train_dir, test_dir, run_dir, eval_dir, lb, tables, figures, rows, reused, skipped)
+
+
+def demo_config_dict(cfg: DemoConfig) -> dict[str, Any]:
+    return asdict(cfg)

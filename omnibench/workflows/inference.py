@@ -1,0 +1,134 @@
+"""Inference on real photos of a calibrated rig (the paper's Fig. 1 use): fisheye → ERP → FastViDAR →
+per-view range, fused ERP range in the reference camera's frame, and a coloured point cloud.
+
+Frames and units: each photo is resampled to an ERP (H × 2H) in its **own** camera frame (OpenCV,
+centre column = optical axis) by the geometry engineer's ``resample.camera_to_erp`` using the Kalibr
+camchain (``geometry.kalibr.load_camchain``); the FOV mask of a view is the set of ERP pixels the
+photo actually sees. Rig poses ``T_ref_cam`` come from the camchain's ``T_cam0_cam`` chain with the
+reference = cam0 (or, when cam0 is not among the photos, the first photo's camera). The network
+predicts range in metres per view; fusion (``model.fusion``) carries every view into the reference
+frame. Outputs (``out_dir``): ``<cam>_erp.png`` (FOV-masked input), ``<cam>_range.exr`` (float32
+range, metres, 0 = none), ``<cam>_depth.png`` (turbo colour map), ``fused_range.exr``,
+``fused_depth.png`` and ``fused.ply`` (reference frame, metres, coloured), ``info.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from omnibench.errors import InputError
+
+
+@dataclass
+class InferResult:
+    out_dir: Path
+    reference: str
+    files: list[Path] = field(default_factory=list)
+    coverage: float = 0.0
+    median_range: float = float("nan")
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    import cv2
+
+    if not Path(path).is_file():
+        raise InputError(f"{path}: image not found")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"{path}: not a readable image (OpenCV could not decode it)")
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+def photos_to_group_input(calib: str | os.PathLike, images: Mapping[str, str | os.PathLike], height: int):
+    """(GroupInput, camera names, reference name) from photos of a calibrated rig (see the module doc)."""
+    from omnibench.geometry.kalibr import load_camchain
+    from omnibench.geometry.poses import invert
+    from omnibench.geometry.resample import camera_to_erp
+    from omnibench.methods.base import GroupInput
+
+    if height <= 0 or height % 2:
+        raise InputError(f"--height must be a positive even number of ERP rows, got {height}")
+    if not images:
+        raise InputError("infer needs at least one --image CAM=IMG")
+    chain = load_camchain(calib)
+    names = list(images)
+    if "cam0" in names:
+        names.remove("cam0")
+        names.insert(0, "cam0")
+    ref = names[0]
+    T_cam0_ref = chain[ref].T_cam0_cam
+    rgbs, masks, Ts, fovs = [], [], [], []
+    for name in names:
+        cam = chain[name]  # InputError naming the file and the known cameras
+        photo = _read_rgb(Path(images[name]))
+        if photo.shape[:2] != (cam.model.height, cam.model.width):
+            raise InputError(f"{images[name]}: photo is {photo.shape[1]}x{photo.shape[0]} but {name} in {calib} is "
+                             f"calibrated at {cam.model.width}x{cam.model.height}")
+        erp_rgb, valid = camera_to_erp(photo, cam.model, height)
+        erp_rgb = np.where(valid[..., None], erp_rgb, 0).astype(np.uint8)
+        rgbs.append(erp_rgb)
+        masks.append(valid)
+        Ts.append(invert(T_cam0_ref) @ cam.T_cam0_cam)
+        fovs.append(float(cam.fov_deg))
+    gi = GroupInput(group_id="infer/0", scene_id="infer", rgb=np.stack(rgbs), fov_mask=np.stack(masks),
+                    fov_deg=fovs, T_ref_cam=np.stack(Ts))
+    return gi, names, ref
+
+
+def _depth_png(depth: np.ndarray) -> bytes:
+    from omnibench.data.codecs import encode_png
+    from omnibench.eval.figures import colorize_depth, depth_range
+
+    lo, hi = depth_range(depth)
+    return encode_png(colorize_depth(depth, lo, hi))
+
+
+def _atomic(path: Path, data: bytes) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    return path
+
+
+def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_dir, *, height: int = 320,
+              fusion: str = "mean", device: str = "cpu") -> InferResult:
+    """Run FastViDAR on photos of a calibrated rig and write the outputs listed in the module docstring."""
+    from omnibench.data.codecs import encode_png
+    from omnibench.eval.figures import export_fused_ply
+    from omnibench.eval.harness import Fused
+    from omnibench.methods.fastvidar import FastViDARMethod
+    from omnibench.methods.predictions import write_depth_exr
+
+    if fusion == "none":
+        raise InputError("infer fuses the views: --fusion must be mean, nearest or weighted")
+    gi, names, ref = photos_to_group_input(calib, images, height)
+    method = FastViDARMethod(checkpoint, device=device, fusion=fusion)
+    out = method.predict(gi)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = []
+    for k, name in enumerate(names):
+        files.append(_atomic(out_dir / f"{name}_erp.png", encode_png(gi.rgb[k])))
+        write_depth_exr(out_dir / f"{name}_range.exr", out.depth[k])
+        files.append(out_dir / f"{name}_range.exr")
+        files.append(_atomic(out_dir / f"{name}_depth.png", _depth_png(out.depth[k])))
+    write_depth_exr(out_dir / "fused_range.exr", out.fused_depth)
+    files.append(out_dir / "fused_range.exr")
+    files.append(_atomic(out_dir / "fused_depth.png", _depth_png(out.fused_depth)))
+    fused = Fused(out.fused_depth, out.fused_confidence, out.info.get("fused_rgb"))
+    files.append(export_fused_ply(out_dir / "fused.ply", fused, gi))
+    valid = out.fused_depth > 0
+    info = {"checkpoint": str(method.path), "checkpoint_sha256": method.sha256, "calib": str(calib),
+            "images": {k: str(v) for k, v in images.items()}, "order": names, "reference": ref,
+            "erp_height": height, "fusion": fusion, "fov_deg": gi.fov_deg,
+            "T_ref_cam": gi.T_ref_cam.tolist(), "fused_coverage": float(valid.mean()),
+            "frames": "ERP per camera in its own OpenCV frame; fused in the reference camera's frame; range in metres"}
+    files.append(_atomic(out_dir / "info.json", json.dumps(info, indent=2).encode()))
+    med = float(np.median(out.fused_depth[valid])) if valid.any() else float("nan")
+    return InferResult(out_dir, ref, files, float(valid.mean()), med)
