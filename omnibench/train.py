@@ -47,6 +47,7 @@ from typing import Callable
 import numpy as np
 
 from omnibench.errors import InputError
+from omnibench.fs.atomic import atomic_open, atomic_path, atomic_write_text
 
 LOG_FIELDS = ["epoch", "step", "lr", "train_loss", "train_data", "train_grad", "val_abs_rel", "val_rmse",
               "val_delta1", "val_groups", "seconds"]
@@ -404,7 +405,7 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
                     "args": dataclasses.asdict(cfg), "versions": provenance.dependency_versions(),
                     "git_commit": provenance.git_commit(), "date": provenance.utc_now(),
                     "device": str(device), "amp": str(amp_dtype) if use_amp else "off"}
-            (run_dir / "config.json").write_text(json.dumps(info, indent=1, sort_keys=True, default=str) + "\n")
+            atomic_write_text(run_dir / "config.json", json.dumps(info, indent=1, sort_keys=True, default=str) + "\n")
 
         loader_kw = dict(num_workers=cfg.num_workers, pin_memory=device.type == "cuda",
                          persistent_workers=False)
@@ -415,12 +416,12 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
         def save_state(epoch, step_in_epoch):
             save_checkpoint(run_dir / "last.safetensors", model,
                             {"epoch": epoch, "step": step, "total_steps": total_steps, "seed": cfg.seed})
-            torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                        "scaler": scaler.state_dict(), "torch_rng": torch.get_rng_state(),
-                        "epoch": epoch, "step_in_epoch": step_in_epoch, "step": step,
-                        "total_steps": total_steps, "batch_size": cfg.batch_size,
-                        "history": history, "best": best}, str(state_path) + ".tmp")
-            os.replace(str(state_path) + ".tmp", state_path)
+            with atomic_path(state_path) as tmp:
+                torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                            "scaler": scaler.state_dict(), "torch_rng": torch.get_rng_state(),
+                            "epoch": epoch, "step_in_epoch": step_in_epoch, "step": step,
+                            "total_steps": total_steps, "batch_size": cfg.batch_size,
+                            "history": history, "best": best}, str(tmp))
 
         t0 = time.monotonic()
         stopped = False
@@ -514,10 +515,8 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
 
 
 def _write_log(path: Path, history: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
         w.writeheader()
         for row in history:
             w.writerow({k: row.get(k, "") for k in LOG_FIELDS})
-    os.replace(tmp, path)

@@ -29,7 +29,6 @@ import dataclasses
 import io
 import math
 import os
-import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -162,15 +161,9 @@ def append_timing(row: TimingRow, path: str | os.PathLike = DEFAULT_TIMINGS_PATH
             old = ""
     text = (old or _header_line()) + _row_to_line(row)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from omnibench.fs.atomic import atomic_write_text
+
+    atomic_write_text(path, text)
     return path
 
 

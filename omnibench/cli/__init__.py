@@ -3,7 +3,8 @@
 A command module defines ``register(subparsers)`` which adds its parser and sets ``func`` to a
 function ``(args) -> int`` (the exit code). Modules import heavy libraries (torch, mitsuba) inside
 their functions so ``omnibench --help`` stays fast. Library code raises
-:class:`omnibench.errors.OmnibenchError`; this front end prints it as one clear line and exits 2.
+:class:`omnibench.errors.OmnibenchError`; this front end prints it as one clear line and exits 2
+(1 for an OS error: disk full, read-only file system, permissions, a file where a folder belongs).
 """
 
 from __future__ import annotations
@@ -14,7 +15,21 @@ import pkgutil
 import sys
 
 import omnibench
-from omnibench.errors import OmnibenchError
+from omnibench.errors import FileOperationError, OmnibenchError
+
+
+def _os_error_line(e: OSError) -> str:
+    """``cannot <operation> <path>: <reason> (<ERRNO>)``; the operation is the innermost omnibench
+    function the error came through (e.g. ``contact_sheet``), the best name for it there is."""
+    import errno
+    import traceback
+
+    frames = [f for f in traceback.extract_tb(e.__traceback__) if "omnibench" in f.filename]
+    where = f" (in {frames[-1].name})" if frames else ""
+    code = errno.errorcode.get(e.errno or 0, "")
+    paths = " -> ".join(str(p) for p in (e.filename, e.filename2) if p is not None) or "(no path given)"
+    op = "write" if e.errno in (errno.ENOSPC, errno.EROFS, errno.EDQUOT) else "access"
+    return f"cannot {op} {paths}: {e.strerror or e}" + (f" ({code})" if code else "") + where
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,9 +62,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args.command is None else 2
     try:
         return int(args.func(args) or 0)
+    except FileOperationError as e:
+        print(f"omnibench {args.command}: error: {e}", file=sys.stderr)
+        return 1
     except OmnibenchError as e:
         print(f"omnibench {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        # an OS error no library call turned into a FileOperationError: still one line, naming the path
+        print(f"omnibench {args.command}: error: {_os_error_line(e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"omnibench {args.command}: interrupted; finished work is kept, re-run to resume",
               file=sys.stderr)

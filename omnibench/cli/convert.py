@@ -112,8 +112,10 @@ def run(args) -> int:
 def _write(cv2, path: Path, image) -> None:
     from omnibench.errors import InputError
 
-    # write to a temp file and rename so an interrupted run never leaves a truncated PNG
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
-    if not cv2.imwrite(str(tmp), image):
-        raise InputError(f"{path}: cannot write the image (unsupported extension or folder not writable)")
-    tmp.replace(path)
+    from omnibench.fs.atomic import atomic_write_bytes
+
+    # encode in memory, then an atomic write: an interrupted run never leaves a truncated image
+    ok, buf = cv2.imencode(path.suffix, image)
+    if not ok:
+        raise InputError(f"{path}: OpenCV cannot encode an image as {path.suffix!r}")
+    atomic_write_bytes(path, buf.tobytes())

@@ -65,7 +65,9 @@ def run_list(args) -> int:
         from pathlib import Path
         out = Path(args.write_list)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text("".join(f"{r.scene_id}\n" for r in refs), encoding="utf-8")
+        from omnibench.fs.atomic import atomic_write_text
+
+        atomic_write_text(out, "".join(f"{r.scene_id}\n" for r in refs))
         print(f"wrote {len(refs)} scene ids to {out}", file=sys.stderr)
     _print_hm3d_checks(refs)
     if not args.json:

@@ -18,6 +18,7 @@ from typing import Iterator
 import pyarrow.parquet as pq
 
 from omnibench.data.manifest import SHARDS_DIR, content_sha256, load_manifest, manifest_path
+from omnibench.data.names import check_group_id, check_scene_id, regular_file_inside
 from omnibench.data.schema import row_to_group
 from omnibench.errors import InputError
 from omnibench.records import Group
@@ -63,11 +64,14 @@ class DatasetReader:
         locs: list[GroupLocation] = []
         splits: list[str] = []
         scenes: list[str] = []
+        shards_dir = self.root / SHARDS_DIR
         for name in shards:
-            path = self._shard_path(name)
-            if not path.exists():
-                raise InputError(f"{path}: shard listed in the manifest is missing "
-                                 f"(run 'omnibench verify {self.root}' and re-run the render)")
+            path = regular_file_inside(shards_dir, name, "shard listed in the manifest")
+            rec = self.manifest["shards"][name]
+            size = path.stat().st_size
+            if size != rec.get("bytes"):
+                raise InputError(f"{path}: shard is {size} B but the manifest says {rec.get('bytes')} B (changed "
+                                 f"or damaged since it was rendered); {self._advice()}")
             try:
                 pf = pq.ParquetFile(path)
                 for rg in range(pf.metadata.num_row_groups):
@@ -75,6 +79,10 @@ class DatasetReader:
                     for r, (gid, sp, sc) in enumerate(zip(t.column("group_id").to_pylist(),
                                                           t.column("split").to_pylist(),
                                                           t.column("scene_id").to_pylist())):
+                        check_scene_id(sc, path)
+                        check_group_id(gid, path, scene_id=sc)
+                        if not isinstance(sp, str):
+                            raise InputError(f"{path}: group {gid}: split is {sp!r}; {self._advice()}")
                         if split is not None and sp != split:
                             continue
                         ids.append(gid)
@@ -84,7 +92,7 @@ class DatasetReader:
             except InputError:
                 raise
             except Exception as e:  # pyarrow raises ArrowInvalid/OSError on a damaged file
-                raise InputError(f"{path}: unreadable shard ({e}); run 'omnibench verify {self.root}'") from e
+                raise InputError(f"{path}: unreadable shard ({type(e).__name__}: {e}); {self._advice()}") from None
         self.split = split
         self.group_ids: list[str] = ids
         self.group_splits: list[str] = splits
@@ -94,6 +102,30 @@ class DatasetReader:
 
     def _shard_path(self, name: str) -> Path:
         return self.root / SHARDS_DIR / name
+
+    def _advice(self) -> str:
+        return (f"run 'omnibench verify {self.root}', then re-run 'omnibench render' with the same options "
+                f"to repair it")
+
+    def _decode(self, index: int, decode: bool = True):
+        """Group ``index`` as a raw row dict, or decoded when ``decode``; damage is an InputError naming
+        the shard, the row and the group."""
+        loc = self._locs[index]
+        try:
+            table = self._row_group(loc)
+            row = {k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()}
+            return row_to_group(row) if decode else row
+        except Exception as e:  # pyarrow (ArrowInvalid, OSError "ZSTD decompression failed"), codecs, schema
+            self._last_key = self._last_table = None
+            try:
+                md = self._file(loc.shard).metadata
+                row_in_shard = loc.row + sum(md.row_group(i).num_rows for i in range(loc.row_group))
+            except Exception:
+                row_in_shard = loc.row
+            detail = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
+            raise InputError(f"{self._shard_path(loc.shard)}: damaged data in row {row_in_shard} (group "
+                             f"{self.group_ids[index]}, row group {loc.row_group}): {detail}; "
+                             f"{self._advice()}") from None
 
     @property
     def splits(self) -> list[str]:
@@ -145,12 +177,13 @@ class DatasetReader:
         """Raw column values of group ``index`` (cells still encoded)."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"group index {index} out of range for {len(self)} groups")
-        loc = self._locs[index]
-        t = self._row_group(loc)
-        return {k: v[0] for k, v in t.slice(loc.row, 1).to_pydict().items()}
+        return self._decode(index, decode=False)
 
     def __getitem__(self, index: int) -> Group:
-        return row_to_group(self.row(int(index)))
+        index = int(index)
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"group index {index} out of range for {len(self)} groups")
+        return self._decode(index)
 
     def index_of(self, group_id: str) -> int:
         try:
@@ -164,11 +197,10 @@ class DatasetReader:
 
     def iter_groups(self, split: str | None = None) -> Iterator[Group]:
         """Decoded groups in dataset order, optionally one split only; reads each row group once."""
-        for i, loc in enumerate(self._locs):
+        for i in range(len(self._locs)):
             if split is not None and self.group_splits[i] != split:
                 continue
-            table = self._row_group(loc)
-            yield row_to_group({k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()})
+            yield self._decode(i)
 
     def __iter__(self) -> Iterator[Group]:
         return self.iter_groups()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -108,16 +109,25 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
     report.missing = [n for n in planned if n not in recorded]
     on_disk = sorted(p.name for p in shards_dir.iterdir()) if shards_dir.is_dir() else []
     report.extra = [n for n in on_disk if n.endswith(".parquet") and n not in recorded]
-    report.stale_temps = [n for n in on_disk if is_temp_name(n)]
+    report.stale_temps = [n for n in on_disk if is_temp_name(n)] + \
+        [n for n in sorted(p.name for p in root.iterdir()) if is_temp_name(n)]
     for name in sorted(recorded):
         rec = recorded[name]
         if progress is not None:
             progress(name)
         p = shards_dir / name
-        if not p.exists():
+        try:
+            st = p.stat()
+        except FileNotFoundError:
             report.corrupt.append(ShardProblem(name, "file is missing"))
             continue
-        size = p.stat().st_size
+        except OSError as e:
+            report.corrupt.append(ShardProblem(name, f"cannot open: {e.strerror}"))
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            report.corrupt.append(ShardProblem(name, "not a regular file (not read)"))
+            continue
+        size = st.st_size
         problems = []
         if size != rec.get("bytes"):
             problems.append(f"size {size} B, manifest says {rec.get('bytes')} B")

@@ -1,29 +1,28 @@
 """Atomic shard files: Parquet bytes built in memory, written to a temp name, fsynced, renamed.
 
-Temp names start with ``.`` and end with ``.tmp`` — never ``.parquet`` — so no reader, glob or
-re-run ever mistakes a half-written file for a shard; :func:`clear_stale_temps` removes them.
+The writes go through :mod:`omnibench.fs.atomic`: temp names are hidden and end in ``.tmp`` — never
+``.parquet`` — so no reader, glob or re-run ever mistakes a half-written file for a shard;
+:func:`clear_stale_temps` removes them (and nothing else).
 """
 
 from __future__ import annotations
 
 import hashlib
-import os
-import uuid
 from dataclasses import dataclass
-from pathlib import Path
-
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, META_CONFIG, META_FORMAT, META_SHARD, \
     SCALAR_COLUMNS, SCHEMA
+# the one atomic-write implementation; re-exported here for the shard writers' callers
+from omnibench.fs.atomic import TEMP_SUFFIX, atomic_write_bytes, clear_temps, commit_temp, fsync_dir, \
+    is_temp_name, temp_path_for, write_temp  # noqa: F401
 
 #: Hard cap on the in-memory size of one row group (docs/design.md §4: <= ~128 MB).
 ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
 #: Target size: a random-access read of one group decodes a whole row group's column chunks, so
 #: small row groups (a few 640x320 groups) keep training-time reads cheap; footers stay tiny.
 ROW_GROUP_BYTES = 8 * 1024 * 1024
-TEMP_SUFFIX = ".tmp"
 #: Parquet page compression of the blob columns: ``rgb`` cells are stored PNGs (codecs.PNG_LEVEL = 0)
 #: that zstd's fast level -1 shrinks ~35 % at ~1.7 ms per 640x320 view (level 1: same size, slower;
 #: level -5 / lz4: ~10 % larger for ~0.3 ms less; uncompressed: +0.9 MB per group, and no faster
@@ -105,67 +104,9 @@ def table_to_parquet_bytes(table: pa.Table, config_sha256: str, shard_name: str)
     return w.finish()
 
 
-def temp_path_for(final: Path) -> Path:
-    """A unique temp name beside ``final`` (same filesystem, so the rename is atomic)."""
-    return final.with_name(f".{final.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}{TEMP_SUFFIX}")
-
-
-def write_temp(final: Path, data: bytes) -> Path:
-    """Write ``data`` to a fresh temp file beside ``final`` and fsync it; returns the temp path."""
-    tmp = temp_path_for(final)
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-    try:
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)
-            view = view[n:]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    return tmp
-
-
-def fsync_dir(path: Path) -> None:
-    """Make a rename inside ``path`` durable."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def commit_temp(tmp: Path, final: Path) -> None:
-    """Atomically move a finished temp file to its final name."""
-    os.replace(tmp, final)
-    fsync_dir(final.parent)
-
-
-def atomic_write_bytes(final: Path, data: bytes) -> None:
-    """Write ``data`` to ``final`` so that ``final`` is either absent/old or complete."""
-    final = Path(final)
-    commit_temp(write_temp(final, data), final)
-
-
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def is_temp_name(name: str) -> bool:
-    return name.startswith(".") and name.endswith(TEMP_SUFFIX)
-
-
-def clear_stale_temps(directory: Path) -> list[str]:
-    """Delete temp files left by an interrupted run in ``directory``; returns their names."""
-    directory = Path(directory)
-    removed = []
-    if directory.is_dir():
-        for p in sorted(directory.iterdir()):
-            if p.is_file() and is_temp_name(p.name):
-                p.unlink(missing_ok=True)
-                removed.append(p.name)
-    return removed
+#: Clean-up of an interrupted run's temp files (only names :mod:`omnibench.fs.atomic` makes).
+clear_stale_temps = clear_temps

@@ -285,7 +285,10 @@ def convert_to_fp16(src: str | Path, dst: str | Path):
                                      op_block_list=["LayerNormalization", "Resize", "Range", "CumSum", "TopK"])
     _toposort(proto.graph)
     onnx.checker.check_model(proto)
-    onnx.save(proto, str(dst))
+    from omnibench.fs.atomic import atomic_path
+
+    with atomic_path(dst) as tmp:
+        onnx.save(proto, str(tmp))
     return proto
 
 
@@ -304,7 +307,9 @@ def _write_commands(onnx_path: Path, commands: list[str], fp16: bool, frames: in
             "set -e\n"
             "cd \"$(dirname \"$0\")\"\n"
             "TRTEXEC=${TRTEXEC:-trtexec}\n" + "\n".join(c.replace("trtexec ", "$TRTEXEC ", 1) for c in commands) + "\n")
-    path.write_text(text)
+    from omnibench.fs.atomic import atomic_write_text
+
+    atomic_write_text(path, text)
     return path
 
 

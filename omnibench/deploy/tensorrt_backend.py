@@ -83,9 +83,9 @@ def build_engine(onnx_path: str | Path, engine_path: str | Path, precision: str 
         raise OmnibenchError(f"TensorRT {trt.__version__} failed to build an engine from {onnx_path} "
                              "(see the TensorRT warnings above)")
     engine_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = engine_path.with_name(engine_path.name + ".tmp")
-    tmp.write_bytes(bytes(serialized))
-    tmp.replace(engine_path)
+    from omnibench.fs.atomic import atomic_write_bytes
+
+    atomic_write_bytes(engine_path, bytes(serialized))
     return engine_path
 
 

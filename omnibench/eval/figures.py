@@ -132,10 +132,10 @@ def save_group_figure(path: str | os.PathLike, group, gi, outputs: Mapping, fuse
 
     img = group_figure(group, gi, outputs, fused)
     path = Path(path)
+    from omnibench.fs.atomic import atomic_write_bytes
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(encode_png(np.ascontiguousarray(img[..., :3])))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, encode_png(np.ascontiguousarray(img[..., :3])))
     return path
 
 

@@ -100,13 +100,13 @@ def append_rows(path: str | os.PathLike, rows: Iterable[Mapping[str, str]]) -> P
     new = list(rows)
     ids = {r.get("run_id") for r in new}
     kept = [r for r in old if not (r.get("run_id") and r.get("run_id") in ids)]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    from omnibench.fs.atomic import atomic_open
+
+    with atomic_open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=LEADERBOARD_COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in (*kept, *new):
             w.writerow({c: r.get(c, "") for c in LEADERBOARD_COLUMNS})
-    os.replace(tmp, path)
     return path
 
 

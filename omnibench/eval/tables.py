@@ -353,15 +353,15 @@ def write_tables(out_dir: str | os.PathLike, leaderboard: Iterable[Mapping[str, 
                  reference: Iterable[Mapping[str, str]], timings: Iterable[Mapping[str, str]] = (),
                  **filters: Any) -> list[Path]:
     """Write ``<key>.tex`` and ``<key>.md`` for the three tables into ``out_dir``; returns the paths."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from omnibench.fs.atomic import atomic_write_text
+    from omnibench.fs.guard import output_folder
+
+    out_dir = output_folder(out_dir)
     paths = []
     for key, t in build_tables(leaderboard, reference, timings, **filters).items():
         for ext, text in (("tex", render_latex(t)), ("md", render_markdown(t))):
             p = out_dir / f"{key}.{ext}"
-            tmp = p.with_name(p.name + ".tmp")
-            tmp.write_text(text, encoding="utf-8")
-            os.replace(tmp, p)
+            atomic_write_text(p, text)
             paths.append(p)
     return paths
 

@@ -30,7 +30,7 @@ from typing import Callable, Iterator, Sequence
 
 from omnibench.generate.shard_builder import SceneCache, ShardTask, WorkerSettings, build_shard
 from omnibench.data.writer import ShardInfo, write_temp
-from omnibench.errors import DependencyError, InputError
+from omnibench.errors import DependencyError, FileOperationError, InputError
 
 
 @dataclass
@@ -143,6 +143,8 @@ def _worker_main(conn, settings: WorkerSettings, shards_dir: str, parent_pid: in
                 tmp = write_temp(out / task.name, data)
                 del data
                 conn.send(("done", task.name, info, str(tmp)))
+            except FileOperationError as e:  # the output folder, not the scene: stops the whole render
+                conn.send(("fatal", task.name, (e.path, e.operation, e.errno, str(e)), ""))
             except Exception as e:
                 cache.close()
                 conn.send(("failed", task.name, _error_text(e), traceback.format_exc()))
@@ -243,6 +245,9 @@ class LocalPoolExecutor:
                         task, w.task = w.task, None
                         if kind == "done":
                             yield ShardDone(task, msg[2], temp_path=msg[3])
+                        elif kind == "fatal":
+                            path, operation, code, _text = msg[2]
+                            raise FileOperationError(path, operation, OSError(code, os.strerror(code or 0)))
                         else:
                             w.scene_id = None
                             yield ShardFailed(task, msg[2], msg[3])

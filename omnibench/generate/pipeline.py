@@ -41,7 +41,11 @@ from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
 from omnibench.provenance import sha256_file
-from omnibench.errors import InputError
+from omnibench.errors import FileOperationError, InputError
+from omnibench.fs.atomic import fault_point
+from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
+from omnibench.fs.guard import output_folder
+from omnibench.fs.lock import folder_lock
 
 __all__ = ["RenderJob", "RenderPlan", "RenderSummary", "ProgressEvent", "plan_render", "render_dataset",
            "group_seed", "shard_name", "estimate_plan"]
@@ -83,6 +87,8 @@ class RenderJob:
     max_scenes: int | None = None
     placement: dict[str, Any] = field(default_factory=dict)
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
+    #: re-render the scenes whose input files changed since their shards were made (else: an error)
+    force: bool = False
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -365,19 +371,36 @@ def _make_executor(job: RenderJob, settings: WorkerSettings, shards_dir: Path):
     return LocalPoolExecutor(settings, job.workers, shards_dir)
 
 
-def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | None = None,
-                   plan: RenderPlan | None = None) -> RenderSummary:
-    """Render (or finish rendering) the dataset described by ``job`` into ``job.out``.
+def _scene_inputs(plan: RenderPlan, previous: dict | None) -> dict[str, dict[str, dict]]:
+    """Fingerprints of every scene's input files (scene id → path → fingerprint), hashes reused from
+    the previous manifest while a file's size and mtime are unchanged."""
+    from omnibench.scenes.inputs import scene_input_files
 
-    Returns a summary; scenes that failed are listed in it and in the manifest (the caller decides
-    the exit code). Raises InputError for a bad job or an output folder holding another config.
-    """
-    t0 = time.perf_counter()
-    plan = plan or plan_render(job)
+    old = (previous or {}).get("scene_inputs") or {}
+    out = {}
+    for s in plan.scenes:
+        files = {str(p): p for p in scene_input_files(s.dataset, s.source)}
+        prev = old.get(s.scene_id) if isinstance(old.get(s.scene_id), dict) else None
+        out[s.scene_id] = fingerprint_files(files, prev)
+    return out
+
+
+def _changed_scenes(plan: RenderPlan, previous: dict, inputs: dict) -> dict[str, list[str]]:
+    """Scenes with shards in ``previous`` whose input fingerprints differ from ``inputs``."""
+    old = previous.get("scene_inputs")
+    if not isinstance(old, dict):  # a manifest from before fingerprints were recorded: nothing to compare
+        return {}
+    rendered = {rec.get("scene_id") for rec in previous.get("shards", {}).values()}
+    return {s.scene_id: changes for s in plan.scenes
+            if s.scene_id in rendered and s.scene_id in old
+            and (changes := changed_files(old[s.scene_id], inputs[s.scene_id]))}
+
+
+def _resume(plan: RenderPlan, root: Path, previous: dict | None):
+    """Check ``root`` against the plan and decide what to keep: returns (manifest state, shards to
+    render, damaged shard names to re-render, groups reused, temp files cleared)."""
     job = plan.job
-    root = Path(job.out)
     shards_dir = root / SHARDS_DIR
-    previous = load_manifest(root) if root.exists() else None
     if previous is not None and previous.get("config_sha256") != plan.config_sha256:
         diff = _config_diff(previous.get("config", {}), plan.config)
         raise InputError(f"{root} holds a dataset rendered with a different config (differs in: "
@@ -385,10 +408,23 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
     if previous is None and shards_dir.is_dir() and any(p.suffix == ".parquet" for p in shards_dir.iterdir()):
         raise InputError(f"{shards_dir} holds shards but {root}/manifest.json is missing; "
                          f"pick another --out or delete the folder")
-    shards_dir.mkdir(parents=True, exist_ok=True)
-    cleared = clear_stale_temps(shards_dir)
+    inputs = _scene_inputs(plan, previous)
+    changed = _changed_scenes(plan, previous, inputs) if previous is not None else {}
+    if changed and not job.force:
+        sid, changes = next(iter(changed.items()))
+        more = f" (and {len(changed) - 1} more scene(s))" if len(changed) > 1 else ""
+        raise InputError(f"{root}: the input files of scene {sid} changed since its shards were rendered: "
+                         f"{summarize_changes(changes)}{more}; re-run with --force to re-render the scenes "
+                         f"whose inputs changed, or choose a new --out")
+    try:
+        shards_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FileOperationError(shards_dir, "create folder", e) from e
+    # only a folder whose manifest omnibench wrote has temp files of ours to clear
+    cleared = clear_stale_temps(shards_dir) + clear_stale_temps(root) if previous is not None else []
 
     state = _ManifestState(root, plan, previous)
+    state.data["scene_inputs"] = inputs
     prev_shards = (previous or {}).get("shards", {})
     todo: list[ShardTask] = []
     rerendered: list[str] = []
@@ -396,6 +432,13 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
     for task in plan.shards:
         path = shards_dir / task.name
         rec = prev_shards.get(task.name)
+        if task.scene_id in changed:
+            rec = None
+            if path.is_file():
+                path.unlink()
+                rerendered.append(task.name)
+            todo.append(task)
+            continue
         if rec is not None and rec.get("rows") == task.count and _shard_matches(path, rec):
             state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"]))
             reused_groups += task.count
@@ -406,10 +449,43 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
                 state.add_shard(task, info)
                 reused_groups += task.count
                 continue
-            path.unlink()
+            if path.is_file():
+                path.unlink()
             rerendered.append(task.name)
         todo.append(task)
     state.save()
+    return state, todo, rerendered, reused_groups, cleared
+
+
+def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | None = None,
+                   plan: RenderPlan | None = None) -> RenderSummary:
+    """Render (or finish rendering) the dataset described by ``job`` into ``job.out``.
+
+    Returns a summary; scenes that failed are listed in it and in the manifest (the caller decides
+    the exit code). Raises InputError for a bad job, an output folder holding another config or
+    another render in progress (``OUT/.omnibench.lock``), or scene inputs that changed (unless
+    ``job.force``); FileOperationError for an OS error (disk full, read-only), with temp files removed.
+    """
+    t0 = time.perf_counter()
+    plan = plan or plan_render(job)
+    root = output_folder(plan.job.out)
+    with folder_lock(root, "render"):
+        previous = load_manifest(root)
+        try:
+            return _render_locked(plan, root, previous, progress, t0)
+        except BaseException:
+            # our own temp files (the lock makes any omnibench temp here ours or stale): never left behind
+            if previous is not None or (root / "manifest.json").exists():
+                clear_stale_temps(root / SHARDS_DIR)
+                clear_stale_temps(root)
+            raise
+
+
+def _render_locked(plan: RenderPlan, root: Path, previous: dict | None,
+                   progress: Callable[[ProgressEvent], None] | None, t0: float) -> RenderSummary:
+    job = plan.job
+    shards_dir = root / SHARDS_DIR
+    state, todo, rerendered, reused_groups, cleared = _resume(plan, root, previous)
 
     total_groups = sum(t.count for t in todo)
     done_groups = 0
@@ -446,6 +522,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
                         commit_temp(Path(ev.temp_path), final)
                     else:
                         atomic_write_bytes(final, ev.data)
+                    fault_point("shard-renamed")  # tests: a kill here leaves a shard the manifest lacks
                     state.add_shard(ev.task, ev.info)
                     state.save()
                     done_shards += 1

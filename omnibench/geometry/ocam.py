@@ -142,9 +142,9 @@ class OCamCalib(CameraModel):
         ])
 
     def write(self, path: str | os.PathLike) -> Path:
-        p = Path(path)
-        p.write_text(self.to_text())
-        return p
+        from omnibench.fs.atomic import atomic_write_text
+
+        return atomic_write_text(path, self.to_text())
 
     @classmethod
     def read(cls, path: str | os.PathLike, fov_deg: float = 360.0) -> "OCamCalib":

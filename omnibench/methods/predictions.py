@@ -51,10 +51,11 @@ def write_depth_exr(path: Path, depth: np.ndarray) -> None:
     from omnibench.data.codecs import encode_exr
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(encode_exr(np.asarray(depth, dtype=np.float32), "float32"))
-    os.replace(tmp, path)
+    from omnibench.fs.atomic import atomic_write_bytes
+    from omnibench.fs.guard import output_folder
+
+    output_folder(path.parent, "prediction folder")
+    atomic_write_bytes(path, encode_exr(np.asarray(depth, dtype=np.float32), "float32"))
 
 
 def read_depth_exr(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:

@@ -8,10 +8,10 @@ file's metadata, so a checkpoint alone rebuilds its network.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from omnibench.errors import InputError
+from omnibench.fs.atomic import atomic_path
 
 CONFIG_KEY = "omnibench.model_config"
 EXTRA_KEY = "omnibench.extra"
@@ -30,9 +30,8 @@ def save_checkpoint(path, model, extra: dict | None = None) -> Path:
     state = {k: v.detach().contiguous().cpu() for k, v in net.state_dict().items()}
     meta = {CONFIG_KEY: json.dumps(net.config, sort_keys=True), EXTRA_KEY: json.dumps(extra or {}, sort_keys=True)}
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(state, str(tmp), metadata=meta)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(state, str(tmp), metadata=meta)
     return path
 
 

@@ -241,11 +241,9 @@ def write_ply(path, points, colors=None) -> Path:
         header += ["property uchar red", "property uchar green", "property uchar blue"]
     header.append("end_header")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode("ascii"))
-        f.write(arr.tobytes())
-    tmp.replace(path)
+    from omnibench.fs.atomic import atomic_write_bytes
+
+    atomic_write_bytes(path, ("\n".join(header) + "\n").encode("ascii") + arr.tobytes())
     return path
 
 

@@ -10,7 +10,6 @@ their corners only; the geometry is never altered to improve that.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -55,15 +54,9 @@ def export_ply(scene: Scene, path: str | Path) -> dict:
     rgba = np.concatenate([C, np.full((len(C), 1), 255, np.uint8)], axis=1)
     mesh = trimesh.Trimesh(vertices=V, faces=F, vertex_colors=rgba, process=False, validate=False)
     data = trimesh.exchange.ply.export_ply(mesh, encoding="binary", vertex_normal=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp-export")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise InputError(f"cannot write {path}: {e}") from e
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    from omnibench.fs.atomic import atomic_write_bytes
+    from omnibench.fs.guard import output_file
+
+    output_file(path, "--out")
+    atomic_write_bytes(path, data)
     return {"vertices": int(len(V)), "triangles": int(len(F)), "materials": len(scene.meshes), "path": str(path)}

@@ -19,7 +19,6 @@ Steps (each reused when its output is already complete, so a second run only rep
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -115,11 +114,11 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
                      f"epoch {ev.get('epoch')} loss {float(ev.get('loss', float('nan'))):.3f}")
 
     res = train(tc, progress=cb)
-    tmp = marker.with_name(marker.name + ".tmp")
-    tmp.write_text(json.dumps({"settings": settings, "max_minutes": cfg.train_minutes, "steps": res.steps, "total_steps": res.total_steps,
+    from omnibench.fs.atomic import atomic_write_text
+
+    atomic_write_text(marker, json.dumps({"settings": settings, "max_minutes": cfg.train_minutes, "steps": res.steps, "total_steps": res.total_steps,
                                "epochs_done": res.epochs_done, "stopped_early": res.stopped_early,
                                "best_abs_rel": res.best_abs_rel, "validation": res.validation}, indent=2))
-    os.replace(tmp, marker)
     return False
 
 

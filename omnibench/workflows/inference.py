@@ -90,10 +90,9 @@ def _depth_png(depth: np.ndarray) -> bytes:
 
 
 def _atomic(path: Path, data: bytes) -> Path:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return path
+    from omnibench.fs.atomic import atomic_write_bytes
+
+    return atomic_write_bytes(path, data)
 
 
 def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_dir, *, height: int = 320,

@@ -1,0 +1,85 @@
+"""Outputs never land on inputs, and output paths are checked before any work starts.
+
+:func:`refuse_overlap` refuses an output path equal to an input file, or inside an input folder
+(e.g. ``--sheet DS/manifest.json``, ``convert --image b.png --out b.png``, ``--out DS/shards``).
+:func:`output_folder` / :func:`output_file` turn "the output is a file", "the parent is a file" and
+"not writable" into one clear error before hours of work, instead of a traceback after them.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable, Mapping
+
+from omnibench.errors import FileOperationError, InputError
+
+
+def _real(p: str | os.PathLike) -> Path:
+    return Path(os.path.realpath(os.path.abspath(os.fspath(p))))
+
+
+def is_within(path: str | os.PathLike, folder: str | os.PathLike) -> bool:
+    """True when ``path`` is ``folder`` or lies inside it (symlinks resolved)."""
+    p, f = _real(path), _real(folder)
+    return p == f or f in p.parents
+
+
+def refuse_overlap(outputs: Mapping[str, str | os.PathLike | None],
+                   inputs: Mapping[str, str | os.PathLike | None]) -> None:
+    """Refuse any output (label → path) that is an input file or lies inside an input folder
+    (label → path). ``None`` entries are skipped. Paths are compared after resolving symlinks."""
+    for olabel, out in outputs.items():
+        if out is None:
+            continue
+        for ilabel, inp in inputs.items():
+            if inp is None:
+                continue
+            if is_within(out, inp):
+                what = "is" if _real(out) == _real(inp) else "is inside"
+                raise InputError(f"{olabel} {out} {what} the input {ilabel} {inp}; writing there would "
+                                 f"destroy it: choose another output path")
+
+
+def dataset_inputs(dataset: str | os.PathLike) -> dict[str, Path]:
+    """The parts of dataset folder ``dataset`` no output may overwrite: its manifest and shards."""
+    from omnibench.data.manifest import MANIFEST_NAME, SHARDS_DIR
+
+    root = Path(dataset)
+    return {"dataset manifest": root / MANIFEST_NAME, "dataset shards": root / SHARDS_DIR}
+
+
+def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = True) -> Path:
+    """``path`` as an output folder: refused when it (or a parent) is a file; created when ``create``."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{flag} {p}: is a file, not a folder; choose a folder path")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{flag} {p}: {parent} is a file, not a folder")
+            break
+    if create:
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise FileOperationError(p, "create folder", e) from e
+    return p
+
+
+def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | None = None) -> Path:
+    """``path`` as an output file: refused when it is a folder, its parent is a file, or (with
+    ``suffixes``) its extension is not one of them. Creates the parent folder."""
+    p = Path(path)
+    if str(path).endswith(("/", os.sep)) or p.is_dir():
+        raise InputError(f"{flag} {p}: is a folder; give a file path")
+    if suffixes is not None:
+        sfx = tuple(s.lower() for s in suffixes)
+        if p.suffix.lower() not in sfx:
+            raise InputError(f"{flag} {p}: unsupported extension {p.suffix or '(none)'!r}; use "
+                             f"{', '.join(sfx)}")
+    output_folder(p.parent, flag=f"{flag} folder")
+    return p
+
+
+__all__ = ["dataset_inputs", "is_within", "output_file", "output_folder", "refuse_overlap"]
