@@ -89,6 +89,38 @@ class TrainConfig:
     augment: tuple[str, ...] = ("mirror", "color")  # training-batch augmentations (see AUGMENTATIONS)
 
 
+def check_train_config(cfg: TrainConfig) -> None:
+    """Refuse settings that would train nothing or nonsense (``max_steps=0``, ``val_fraction=1.5``), an
+    ``out`` that is a file or lies on the training data, and model overrides of the wrong type."""
+    from omnibench.fs.guard import dataset_inputs, output_folder, refuse_overlap
+    from omnibench.model.presets import resolve_config
+
+    def positive(name, v, kind=int, allow_none=True, zero=False):
+        if v is None and allow_none:
+            return
+        ok = isinstance(v, kind) and not isinstance(v, bool) if kind is int else isinstance(v, (int, float))
+        if not ok or not (v >= 0 if zero else v > 0) or (kind is float and not math.isfinite(v)):
+            raise InputError(f"train: {name} must be a {'non-negative' if zero else 'positive'} "
+                             f"{'integer' if kind is int else 'number'}, got {v!r}")
+
+    positive("max_steps (--max-steps)", cfg.max_steps)
+    positive("max_minutes (--max-minutes)", cfg.max_minutes, float)
+    positive("height (--height)", cfg.height)
+    positive("num_workers (--num-workers)", cfg.num_workers, zero=True)
+    positive("num_threads (--threads)", cfg.num_threads)
+    positive("weight_decay (--weight-decay)", cfg.weight_decay, float, zero=True)
+    positive("grad_weight (--grad-weight)", cfg.grad_weight, float, zero=True)
+    positive("huber_delta (--huber-delta)", cfg.huber_delta, float)
+    if not isinstance(cfg.val_fraction, (int, float)) or not 0.0 <= cfg.val_fraction < 1.0:
+        raise InputError(f"train: val_fraction (--val-fraction) must be in [0, 1), got {cfg.val_fraction!r}")
+    resolve_config(cfg.preset, cfg.variant, **cfg.model_overrides)  # type-checks --override values
+    inputs = dict(dataset_inputs(cfg.data))
+    if cfg.val_data:
+        inputs.update({f"validation {k}": v for k, v in dataset_inputs(cfg.val_data).items()})
+    refuse_overlap({"--out": cfg.out}, inputs)
+    output_folder(cfg.out, "--out", create=False)
+
+
 @dataclass
 class TrainResult:
     run_dir: Path
@@ -302,6 +334,7 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
     from omnibench.model.network import build_model
 
     cfg = config
+    check_train_config(cfg)
     if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
         raise InputError(f"train: epochs ({cfg.epochs}), batch size ({cfg.batch_size}) and lr ({cfg.lr}) "
                          "must be positive")

@@ -78,7 +78,7 @@ def test_verify_ok_then_names_corrupt_and_missing_shards(dataset, tmp_path, caps
     data[len(data) // 2] ^= 0xFF  # one flipped byte inside a cell: same size, different hash
     flipped.write_bytes(bytes(data))
     (ds / "shards" / names[2]).unlink()
-    (ds / "shards" / ".x.parquet.1-ab.tmp").write_bytes(b"partial")
+    (ds / "shards" / ".x.parquet.omnibench-1-0123abcd.tmp").write_bytes(b"partial")
     assert cli(["verify", str(ds)]) == 1
     captured = capsys.readouterr()
     assert f"CORRUPT {names[0]}: " in captured.out and "sha256" in captured.out

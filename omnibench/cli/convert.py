@@ -81,6 +81,7 @@ def run(args) -> int:
     outs = [j[2] for j in jobs] + [j[3] for j in jobs if j[3] is not None]
     if len(set(outs)) != len(outs):
         raise InputError(f"output paths collide: {[str(o) for o in outs]}; use a folder or a {{cam}} template")
+    _check_outputs(args, jobs, multi)
 
     for img_path, calib, out, mask in tqdm(jobs, desc="convert", unit="image", disable=len(jobs) < 2):
         image = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
@@ -107,6 +108,29 @@ def run(args) -> int:
         print(f"{calib.name}: {img_path} -> {out} ({2 * args.height}x{args.height}, "
               f"{100.0 * valid.mean():.1f}% valid){note}" + (f", mask {mask}" if mask else ""))
     return 0
+
+
+#: Image formats the ERP images and masks are written in (OpenCV encoders, lossless or common).
+OUTPUT_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".exr", ".webp")
+
+
+def _check_outputs(args, jobs, multi: bool) -> None:
+    """Before converting anything: no output onto an input (photo, calibration), a known image
+    extension, and folders where folders are meant."""
+    from omnibench.errors import InputError
+    from omnibench.fs.guard import output_file, refuse_overlap
+
+    if multi:
+        for flag, value in (("--out", args.out), ("--mask-out", args.mask_out)):
+            if value and "{cam}" not in value and Path(value).is_file():
+                raise InputError(f"{flag} {value}: is a file, but with {len(jobs)} photos it must be a folder "
+                                 f"or a template containing {{cam}}")
+    inputs = {"--calib": args.calib, **{f"--image {img}": img for img, *_ in jobs}}
+    for img, _calib, out, mask in jobs:
+        refuse_overlap({"--out": out, "--mask-out": mask}, inputs)
+        output_file(out, "--out", suffixes=OUTPUT_SUFFIXES)
+        if mask is not None:
+            output_file(mask, "--mask-out", suffixes=OUTPUT_SUFFIXES)
 
 
 def _write(cv2, path: Path, image) -> None:

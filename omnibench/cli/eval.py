@@ -115,6 +115,9 @@ def register(sub) -> None:
                         "(DIR/<method>/... with several methods), re-scorable with --method predictions")
     p.add_argument("--figures", type=int, default=0, metavar="N", help="PNG panels for the first N groups")
     p.add_argument("--export-ply", action="store_true", help="with --figures: fused coloured point clouds")
+    p.add_argument("--force", action="store_true",
+                   help="recompute instead of stopping when OUT holds rows made with another protocol, dataset "
+                        "content, method settings, checkpoint or prediction files")
     add_method_args(p)
     add_protocol_args(p)
     # --method is required unless --list-methods: checked in run()
@@ -152,7 +155,7 @@ def run(args) -> int:
         res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
                              leaderboard=None if args.no_leaderboard else args.leaderboard,
                              save_predictions=args.save_predictions, figures=args.figures,
-                             export_ply=args.export_ply, progress=progress)
+                             export_ply=args.export_ply, progress=progress, force=args.force)
     finally:
         bar.close()
     from omnibench.eval.leaderboard import format_table

@@ -11,8 +11,9 @@ def register(sub) -> None:
                                    "bytes per group; write a contact-sheet PNG (colour, colour-mapped range, "
                                    "FOV-masked colour per view); with --dump, write loose files per group.")
     p.add_argument("path", help="dataset folder (manifest.json + shards/)")
-    p.add_argument("--sheet", help="contact sheet PNG path (default DIR/contact_sheet.png; 'none' to skip)")
-    p.add_argument("--groups", type=int, default=4, help="groups on the contact sheet / dumped")
+    p.add_argument("--sheet", help="write a contact sheet PNG here (default: none; the dataset folder is "
+                                   "never written unless you name a path in it)")
+    p.add_argument("--groups", type=int, default=4, help="groups on the contact sheet / dumped (>= 1)")
     p.add_argument("--dump", metavar="OUTDIR", help="write loose PNG/EXR/JSON files of groups here")
     p.add_argument("--group", action="append", metavar="ID", help="group id to dump (repeatable)")
     p.add_argument("--sample", type=int, default=32, help="groups decoded for depth statistics (0 = all)")
@@ -26,7 +27,19 @@ def run(args) -> int:
 
     from omnibench.data.inspect import contact_sheet, dump_groups, summarize_dataset
     from omnibench.data.reader import DatasetReader
+    from omnibench.errors import InputError
+    from omnibench.fs.guard import dataset_inputs, output_file, output_folder, refuse_overlap
 
+    if args.groups < 1:
+        raise InputError(f"--groups {args.groups}: must be at least 1")
+    if args.sample < 0:
+        raise InputError(f"--sample {args.sample}: must be >= 0 (0 = every group)")
+    sheet_path = args.sheet if (args.sheet or "").lower() != "none" else None
+    refuse_overlap({"--sheet": sheet_path, "--dump": args.dump}, dataset_inputs(args.path))
+    if sheet_path is not None:
+        output_file(sheet_path, "--sheet", suffixes=(".png",))
+    if args.dump:
+        output_folder(args.dump, "--dump", create=False)
     s = summarize_dataset(args.path, sample=args.sample)
     if args.json:
         print(json.dumps(s, indent=1))
@@ -52,8 +65,8 @@ def run(args) -> int:
     if args.dump:
         folders = dump_groups(reader, args.dump, group_ids=args.group, max_groups=args.groups)
         print(f"dumped {len(folders)} group(s) to {args.dump} (+ contact_sheet.png)")
-    if (args.sheet or "").lower() != "none" and len(reader):
-        sheet = Path(args.sheet) if args.sheet else Path(args.path) / "contact_sheet.png"
+    if sheet_path is not None and len(reader):
+        sheet = Path(sheet_path)
         contact_sheet(reader, sheet, max_groups=args.groups)
         print(f"contact sheet: {sheet}")
     return 0

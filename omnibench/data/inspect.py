@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from omnibench.fs.atomic import atomic_write_bytes, atomic_write_text
 from omnibench.data.reader import DatasetReader
 from omnibench.errors import InputError
 from omnibench.geometry.erp import fov_mask
@@ -162,7 +163,7 @@ def contact_sheet(reader: DatasetReader, out_png: str | os.PathLike, groups: lis
     sheet = np.concatenate(rows[:-1], axis=0)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(encode_png(sheet, PNG_LEVEL_LOOSE))
+    atomic_write_bytes(out, encode_png(sheet, PNG_LEVEL_LOOSE))
     return out
 
 
@@ -187,18 +188,19 @@ def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: li
         d = out / _safe(g.group_id)
         d.mkdir(parents=True, exist_ok=True)
         for k, v in enumerate(g.views):
-            (d / f"view{k}_rgb.png").write_bytes(encode_png(v.rgb, PNG_LEVEL_LOOSE))
-            (d / f"view{k}_depth.exr").write_bytes(row["depth"][k])
-            (d / f"view{k}_depth_vis.png").write_bytes(encode_png(colorize_depth(v.depth), PNG_LEVEL_LOOSE))
+            atomic_write_bytes(d / f"view{k}_rgb.png", encode_png(v.rgb, PNG_LEVEL_LOOSE))
+            atomic_write_bytes(d / f"view{k}_depth.exr", row["depth"][k])
+            atomic_write_bytes(d / f"view{k}_depth_vis.png", encode_png(colorize_depth(v.depth), PNG_LEVEL_LOOSE))
             m = fov_mask(v.height, v.fov_deg).astype(np.uint8) * 255
-            (d / f"view{k}_fov_mask.png").write_bytes(encode_png(np.repeat(m[..., None], 3, axis=2), PNG_LEVEL_LOOSE))
+            atomic_write_bytes(d / f"view{k}_fov_mask.png",
+                               encode_png(np.repeat(m[..., None], 3, axis=2), PNG_LEVEL_LOOSE))
         meta = {"group_id": g.group_id, "dataset": g.dataset, "scene_id": g.scene_id, "split": g.split,
                 "height": g.height, "width": g.width, "num_views": g.num_views, "fov_deg": g.fov_deg,
                 "T_world_cam": g.T_world_cam.tolist(), "T_ref_cam": g.T_ref_cam.tolist(), "rig": g.rig,
                 "seed": g.seed, "renderer": g.renderer,
                 "depth": "range in metres along each ERP ray, 0 = invalid; EXR channel Z",
                 "frames": "OpenCV camera (+x right, +y down, +z forward), world Z-up, T_a_b maps b -> a"}
-        (d / "group.json").write_text(json.dumps(meta, indent=1) + "\n")
+        atomic_write_text(d / "group.json", json.dumps(meta, indent=1) + "\n")
         folders.append(d)
     contact_sheet(reader, out / "contact_sheet.png", groups=indices[:max(max_groups, 1)])
     return folders

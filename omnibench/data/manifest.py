@@ -35,7 +35,7 @@ def content_sha256(manifest: dict) -> str:
     Unlike the file hash it ignores timestamps and versions, so a resumed render and an
     uninterrupted one of the same config get the same value.
     """
-    shards = sorted((n, s["sha256"]) for n, s in manifest.get("shards", {}).items())
+    shards = sorted((n, s.get("sha256", "")) for n, s in manifest.get("shards", {}).items())
     return hashlib.sha256(canonical_json([manifest.get("config_sha256", ""), shards])).hexdigest()
 
 
@@ -92,14 +92,14 @@ def check_manifest(data: dict, path) -> None:
         raise _bad(path, "'shards' is not a mapping")
     for name, rec in shards.items():
         if not valid_shard_name(name):
-            raise _bad(path, f"shard name {name!r} is not of the form <scene>-<NNNNN>.parquet")
+            raise _bad(path, f"shard name {name!r} is not a plain <name>.parquet file name")
         if not isinstance(rec, dict):
             raise _bad(path, f"shard {name}: record is not a mapping")
         for key in ("rows", "bytes"):
-            if not is_int(rec.get(key)):
-                raise _bad(path, f"shard {name}: {key!r} is {rec.get(key)!r}, not a count")
-        if not isinstance(rec.get("sha256"), str):
-            raise _bad(path, f"shard {name}: 'sha256' is missing")
+            if key in rec and not is_int(rec[key]):
+                raise _bad(path, f"shard {name}: {key!r} is {rec[key]!r}, not a count")
+        if not isinstance(rec.get("sha256", ""), str):
+            raise _bad(path, f"shard {name}: 'sha256' is not a string")
         if "scene_id" in rec and not valid_scene_id(rec["scene_id"]):
             raise _bad(path, f"shard {name}: scene id {rec['scene_id']!r} is not path-safe")
         if rec.get("first_group") is not None and not is_int(rec["first_group"]):

@@ -15,8 +15,9 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 
-#: ``<safe stem>[~<8 hex>]-<k:05d>.parquet`` (generate.pipeline.shard_name).
-SHARD_NAME_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,200}(~[0-9a-f]{8})?-[0-9]{5,}\.parquet$")
+#: One file name ending in ``.parquet`` of letters, digits and ``_ . - ~``, not hidden; what
+#: generate.pipeline.shard_name writes (``<safe stem>[~<8 hex>]-<k:05d>.parquet``) is of this form.
+SHARD_NAME_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._~-]{0,240}\.parquet$")
 #: scene ids: letters, digits, ``_ . -``, not starting with ``.`` (scenes.spec.safe_scene_id, HM3D folder names).
 SCENE_ID_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,200}$")
 #: group ids: ``<scene_id>/<index>``.
@@ -39,7 +40,7 @@ def check_shard_name(name, source: str | os.PathLike) -> str:
     """``name`` when it is a shard name omnibench writes; else InputError naming ``source``."""
     if not valid_shard_name(name):
         raise InputError(f"{source}: lists shard {name!r}, which is not an omnibench shard name "
-                         f"(<scene>-<NNNNN>.parquet inside shards/); refusing to open it")
+                         f"(a plain <name>.parquet inside shards/); refusing to open it")
     return name
 
 

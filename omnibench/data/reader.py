@@ -69,7 +69,7 @@ class DatasetReader:
             path = regular_file_inside(shards_dir, name, "shard listed in the manifest")
             rec = self.manifest["shards"][name]
             size = path.stat().st_size
-            if size != rec.get("bytes"):
+            if isinstance(rec.get("bytes"), int) and size != rec["bytes"]:
                 raise InputError(f"{path}: shard is {size} B but the manifest says {rec.get('bytes')} B (changed "
                                  f"or damaged since it was rendered); {self._advice()}")
             try:

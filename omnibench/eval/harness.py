@@ -24,7 +24,11 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
+from omnibench.data.names import check_group_id
 from omnibench.errors import InputError, OmnibenchError
+from omnibench.fs.atomic import atomic_open, atomic_write_text
+from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
+from omnibench.fs.guard import output_folder
 from omnibench.eval.metrics import METRIC_KEYS, compute_metrics
 from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
                                      summarize)
@@ -166,41 +170,77 @@ def read_per_group(path: Path) -> list[dict[str, Any]]:
 
 
 def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(PER_GROUP_COLUMNS)
         for r in rows:
             w.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
-    os.replace(tmp, path)
 
 
-def _check_or_write_config(out_dir: Path, config: EvalConfig, descriptions: dict[str, dict],
-                           dataset: dict[str, Any]) -> None:
-    """Refuse to mix rows of a different protocol, dataset or checkpoint into an existing OUT."""
+def _method_inputs(methods: Mapping[str, Method], old: Mapping[str, Any]) -> dict[str, dict]:
+    """Fingerprints of every method's input files (method → label → fingerprint); hashes reused from
+    the previous record while a file's size and mtime are unchanged."""
+    out = {}
+    for name, m in methods.items():
+        files = m.input_files() if hasattr(m, "input_files") else {}
+        prev = old.get(name) if isinstance(old.get(name), dict) else None
+        out[name] = fingerprint_files({str(k): v for k, v in files.items()}, prev)
+    return out
+
+
+def _resume_record(out_dir: Path, config: EvalConfig, methods: Mapping[str, Method],
+                   descriptions: dict[str, dict], dataset: Mapping[str, Any], force: bool) -> tuple[dict, set[str] | None]:
+    """Compare what ``out_dir`` holds with this run and write the new ``eval_config.json``.
+
+    The resume key is the protocol, the dataset's content hash, each method's settings (checkpoint
+    sha256 included) and the fingerprints of each method's input files (prediction files,
+    checkpoint). Returns (record, methods whose old rows must be dropped; None = drop every row).
+    Without ``force`` any difference is an InputError saying what changed and how to go on."""
     path = out_dir / CONFIG_FILE
     record = {"scoring_key": config.scoring_key(), "config": config.to_dict(),
-              "dataset": {k: dataset.get(k, "") for k in ("dataset", "manifest_sha256")}, "methods": {}}
+              "dataset": {k: dataset.get(k, "") for k in ("dataset", "manifest_sha256")}, "methods": {},
+              "inputs": {}}
+    old: dict = {}
     if path.exists():
         try:
             old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, UnicodeDecodeError, ValueError) as e:
             raise InputError(f"{path}: unreadable ({e}); remove it or choose another --out") from e
+    old_inputs = old.get("inputs") if isinstance(old.get("inputs"), dict) else {}
+    record["inputs"] = _method_inputs(methods, old_inputs)
+    how = "choose another --out, or pass --force to recompute"
+    drop: set[str] | None = set()
+    if old:
+        whole = []
         if old.get("scoring_key") != record["scoring_key"]:
-            raise InputError(f"{out_dir} holds results of another protocol (see {path}); choose another --out "
-                             f"or remove it")
+            whole.append(f"{out_dir} holds results of another protocol (see {path})")
         if old.get("dataset") != record["dataset"]:
-            raise InputError(f"{out_dir} holds results on another dataset ({old.get('dataset')}); choose another --out")
+            whole.append(f"{out_dir} holds results on another dataset or dataset content "
+                         f"({old.get('dataset')} -> {record['dataset']})")
+        per_method: dict[str, str] = {}
         for name, desc in descriptions.items():
-            prev = old.get("methods", {}).get(name)
+            prev = (old.get("methods") or {}).get(name)
             if prev is not None and prev != desc:
-                raise InputError(f"{out_dir} holds rows of method {name!r} with other settings ({prev}); "
-                                 f"choose another --out")
-        record["methods"] = old.get("methods", {})
+                per_method[name] = f"{out_dir} holds rows of method {name!r} with other settings ({prev})"
+            elif prev is not None and name in old_inputs:
+                changes = changed_files(old_inputs[name], record["inputs"][name])
+                if changes:
+                    per_method[name] = (f"the input files of method {name!r} changed since its rows in {out_dir} "
+                                        f"were computed: {summarize_changes(changes)}")
+        problems = whole + list(per_method.values())
+        if problems and not force:
+            raise InputError(f"{problems[0]}; {how}")
+        if whole:
+            drop = None
+        else:
+            drop = set(per_method)
+            record["methods"] = {k: v for k, v in (old.get("methods") or {}).items() if k not in drop}
+            record["inputs"] = {**{k: v for k, v in old_inputs.items() if k not in drop}, **record["inputs"]}
     record["methods"].update(descriptions)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(record, indent=2, sort_keys=True))
+    return record, drop
 
 
 # --------------------------------------------------------------------------- the loop
@@ -220,10 +260,99 @@ def select_groups(groups: Iterable, config: EvalConfig) -> Iterable:
         yield g
 
 
+def _check_methods(methods: Mapping[str, Method], config: EvalConfig) -> None:
+    if not methods:
+        raise InputError("evaluate needs at least one method")
+    if config.mask == "common" and len(methods) < 2:
+        warnings.warn("--mask common with a single method is the same as per-method", PredictionWarning, stacklevel=3)
+    if config.scoring == "per-view":
+        for name, m in methods.items():
+            if m.fused_only:
+                raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); "
+                                 f"use --mode fused with a fusion other than 'none'")
+
+
+def _load_rows(csv_path: Path, drop: set[str] | None) -> dict[tuple[str, str, str], dict]:
+    """The rows already in ``per_group.csv`` (de-duplicated, cut lines dropped, rows of the ``drop``
+    methods — all when None — removed), rewritten in place; the key is (method, group, view)."""
+    existing: dict[tuple[str, str, str], dict] = {}
+    if csv_path.exists() and drop is not None:
+        for r in read_per_group(csv_path):
+            if r["method"] not in drop:
+                existing[(r["method"], r["group_id"], r["view"])] = r  # later lines win
+    _write_rows_atomic(csv_path, list(existing.values()))
+    return existing
+
+
+def _predict(methods: Mapping[str, Method], gi: GroupInput) -> tuple[dict[str, MethodOutput], list[str]]:
+    """Every method's checked output for one group, and the prediction faults met."""
+    outs: dict[str, MethodOutput] = {}
+    msgs: list[str] = []
+    for name, m in methods.items():
+        outs[name], faults = check_output(name, m.predict(gi), gi, m)
+        msgs.extend(faults)
+        msgs.extend(str(w) for w in outs[name].info.get("warnings", []))
+    return outs, msgs
+
+
+def _save_predictions(pred_root: Path, group_id: str, outs: Mapping[str, MethodOutput]) -> None:
+    from omnibench.methods.predictions import save_method_output
+
+    for name, o in outs.items():
+        save_method_output(pred_root if len(outs) == 1 else pred_root / name, group_id, o)
+
+
+def _score(group, gi: GroupInput, outs: Mapping[str, MethodOutput],
+           config: EvalConfig) -> tuple[list[dict[str, Any]], dict[str, Fused | None]]:
+    """per_group rows of one group (every method, every scored view) and the fused predictions."""
+    view_labels, gt = ground_truth(group, config.scoring)
+    preds: dict[str, np.ndarray] = {}
+    fused: dict[str, Fused | None] = {}
+    for name, o in outs.items():
+        p, f = scored_prediction(o, gi, config, name)
+        if config.align == "median":
+            p = np.stack([median_align(p[k], gt[k])[0] for k in range(len(p))])
+        preds[name], fused[name] = p, f
+    common = None
+    if config.mask == "common":
+        common = np.logical_and.reduce([available(p) for p in preds.values()])
+    rows = []
+    for name, p in preds.items():
+        met = compute_metrics(p, gt, mask=common, config=config.metrics, per_item=True)
+        if common is not None:
+            # coverage stays the method's own share of GT-valid pixels; only the scored mask is common
+            own = compute_metrics(p, gt, config=config.metrics, per_item=True)
+            met["coverage"] = own["coverage"]
+        for k, lab in enumerate(view_labels):
+            rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
+                         "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS}})
+    return rows, fused
+
+
+def _figure_stem(group_id: str) -> str:
+    return group_id.replace("/", "__")
+
+
+def _write_figures(fig_dir: Path, group, gi: GroupInput, outs, fused, export_ply: bool) -> tuple[Path, list[Path]]:
+    from omnibench.eval.figures import export_fused_ply, save_group_figure
+
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    fig_path = fig_dir / (_figure_stem(group.group_id) + ".png")
+    save_group_figure(fig_path, group, gi, outs, fused)
+    plys = []
+    if export_ply:
+        for name, f in fused.items():
+            if f is not None:
+                ply = fig_dir / f"{_figure_stem(group.group_id)}_{name}.ply"
+                export_fused_ply(ply, f, gi)
+                plys.append(ply)
+    return fig_path, plys
+
+
 def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig, out_dir: str | os.PathLike, *,
              dataset: Mapping[str, Any] | None = None, total: int | None = None,
              save_predictions: str | os.PathLike | None = None, figures: int = 0, export_ply: bool = False,
-             progress: ProgressFn | None = None) -> EvalResult:
+             progress: ProgressFn | None = None, force: bool = False) -> EvalResult:
     """Evaluate ``methods`` (name → built :class:`Method`) on ``groups`` under ``config``; write
     ``out_dir/per_group.csv`` and return the per-method summaries.
 
@@ -233,30 +362,16 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     ``fused.exr`` for fused-only methods) under ``DIR/<group_id>/`` (one method) or
     ``DIR/<method>/<group_id>/`` (several). ``figures``: PNG panels for the first N groups under
     ``out_dir/figures/``; ``export_ply``: the fused coloured point cloud of those groups (view 0's frame).
+    ``force``: recompute instead of refusing when the protocol, the dataset content, a method's
+    settings or its input files differ from what ``out_dir`` holds.
     """
-    if not methods:
-        raise InputError("evaluate needs at least one method")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _check_methods(methods, config)
+    out_dir = output_folder(out_dir)
     dataset = dict(dataset or {})
     descriptions = {name: {**m.describe(), "fused_only": bool(m.fused_only)} for name, m in methods.items()}
-    _check_or_write_config(out_dir, config, descriptions, dataset)
-    if config.mask == "common" and len(methods) < 2:
-        warnings.warn("--mask common with a single method is the same as per-method", PredictionWarning, stacklevel=2)
-    if config.scoring == "per-view":
-        for name, m in methods.items():
-            if m.fused_only:
-                raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); "
-                                 f"use --mode fused with a fusion other than 'none'")
-
+    _, drop = _resume_record(out_dir, config, methods, descriptions, dataset, force)
     csv_path = out_dir / PER_GROUP_FILE
-    existing: dict[tuple[str, str, str], dict] = {}
-    if csv_path.exists():
-        for r in read_per_group(csv_path):
-            existing[(r["method"], r["group_id"], r["view"])] = r  # later lines win
-        _write_rows_atomic(csv_path, list(existing.values()))  # drop duplicates / cut lines
-    else:
-        _write_rows_atomic(csv_path, [])
+    existing = _load_rows(csv_path, drop)
 
     pred_root = Path(save_predictions) if save_predictions is not None else None
     fig_dir = out_dir / "figures"
@@ -270,12 +385,12 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     with open(csv_path, "a", newline="") as fh:
         writer = csv.writer(fh)
         for idx, group in enumerate(select_groups(groups, config)):
+            check_group_id(group.group_id, dataset.get("path") or "the evaluated groups", scene_id=group.scene_id)
             selected.append(group.group_id)
             labels = ["fused"] if config.scoring == "fused" else [str(k) for k in range(group.num_views)]
             done = all((n, group.group_id, lab) in existing for n in names for lab in labels)
             want_fig = idx < figures
-            fig_path = fig_dir / (group.group_id.replace("/", "__") + ".png")
-            need_fig = want_fig and not fig_path.exists()
+            need_fig = want_fig and not (fig_dir / (_figure_stem(group.group_id) + ".png")).exists()
             need_pred = pred_root is not None and not _predictions_exist(pred_root, names, group)
             if done and not need_fig and not need_pred:
                 reused += 1
@@ -284,41 +399,11 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 continue
 
             gi = make_group_input(group)
-            outs: dict[str, MethodOutput] = {}
-            for name, m in methods.items():
-                raw = m.predict(gi)
-                outs[name], msgs = check_output(name, raw, gi, m)
-                all_msgs.extend(msgs)
-                all_msgs.extend(str(w) for w in outs[name].info.get("warnings", []))
+            outs, msgs = _predict(methods, gi)
+            all_msgs.extend(msgs)
             if pred_root is not None:
-                from omnibench.methods.predictions import save_method_output
-
-                for name, o in outs.items():
-                    root = pred_root if len(names) == 1 else pred_root / name
-                    save_method_output(root, group.group_id, o)
-
-            view_labels, gt = ground_truth(group, config.scoring)
-            preds: dict[str, np.ndarray] = {}
-            fused: dict[str, Fused | None] = {}
-            for name, o in outs.items():
-                p, f = scored_prediction(o, gi, config, name)
-                if config.align == "median":
-                    p = np.stack([median_align(p[k], gt[k])[0] for k in range(len(p))])
-                preds[name], fused[name] = p, f
-            common = None
-            if config.mask == "common":
-                common = np.logical_and.reduce([available(p) for p in preds.values()])
-
-            rows = []
-            for name, p in preds.items():
-                met = compute_metrics(p, gt, mask=common, config=config.metrics, per_item=True)
-                if common is not None:
-                    # coverage stays the method's own share of GT-valid pixels; only the scored mask is common
-                    own = compute_metrics(p, gt, config=config.metrics, per_item=True)
-                    met["coverage"] = own["coverage"]
-                for k, lab in enumerate(view_labels):
-                    rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
-                                 "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS}})
+                _save_predictions(pred_root, group.group_id, outs)
+            rows, fused = _score(group, gi, outs, config)
             if not done:
                 for r in rows:
                     writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
@@ -329,32 +414,20 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
             else:
                 reused += 1
             if want_fig:
-                from omnibench.eval.figures import save_group_figure
-
-                fig_dir.mkdir(parents=True, exist_ok=True)
-                save_group_figure(fig_path, group, gi, outs, fused)
+                fig_path, plys = _write_figures(fig_dir, group, gi, outs, fused, export_ply)
                 fig_paths.append(fig_path)
-                if export_ply:
-                    from omnibench.eval.figures import export_fused_ply
-
-                    for name in names:
-                        if fused.get(name) is not None:
-                            ply = fig_dir / f"{group.group_id.replace('/', '__')}_{name}.ply"
-                            export_fused_ply(ply, fused[name], gi)
-                            ply_paths.append(ply)
+                ply_paths.extend(plys)
             if progress:
                 progress(idx + 1, total, group.group_id)
 
     if not selected:
         raise InputError("no group to evaluate" + (f" in split {config.split!r}" if config.split else "")
                          + (f" (dataset {dataset.get('path', '')})" if dataset.get("path") else ""))
-    sel = set(selected)
-    final_rows = sorted((r for r in existing.values()), key=lambda r: (r["method"], r["group_id"], r["view"]))
+    final_rows = sorted(existing.values(), key=lambda r: (r["method"], r["group_id"], r["view"]))
     _write_rows_atomic(csv_path, final_rows)
-    summaries = {}
-    for name in names:
-        rs = [r for r in final_rows if r["method"] == name and r["group_id"] in sel]
-        summaries[name] = summarize(rs, config.average)
+    sel = set(selected)
+    summaries = {name: summarize([r for r in final_rows if r["method"] == name and r["group_id"] in sel],
+                                 config.average) for name in names}
     return EvalResult(out_dir=out_dir, per_group_csv=csv_path, summaries=summaries, descriptions=descriptions,
                       n_groups_selected=len(selected), n_groups_computed=computed, n_groups_reused=reused,
                       warnings=all_msgs, figures=fig_paths, point_clouds=ply_paths)
@@ -387,19 +460,44 @@ def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
     """Build each registered method once (names must be distinct)."""
     from omnibench.methods.registry import build_method
 
+    from omnibench.methods.options import check_method_options
+
     if len(set(names)) != len(names):
         raise InputError(f"--method given twice: {list(names)}")
-    return {n: build_method(n, **{k: v for k, v in options.items() if v is not None}) for n in names}
+    given = {k: v for k, v in options.items() if v is not None}
+    typed = {n: check_method_options(n, given, names) for n in names}
+    return {n: build_method(n, **typed[n]) for n in names}
+
+
+def _check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Mapping[str, Any]) -> None:
+    """Refuse outputs that would overwrite an input (the dataset's manifest or shards, the checkpoint,
+    the prediction files) and output paths of the wrong kind, before any work is done."""
+    from omnibench.fs.guard import checkpoint_input, dataset_inputs, output_file, refuse_overlap
+
+    inputs: dict[str, Any] = dict(dataset_inputs(data))
+    inputs["--checkpoint"] = checkpoint_input(options.get("checkpoint"))
+    for key in ("pred_dir", "weights"):
+        if options.get(key):
+            inputs[f"--{key.replace('_', '-')}"] = options[key]
+    refuse_overlap({"--out": out_dir, "--save-predictions": save_predictions, "--leaderboard": leaderboard},
+                   inputs)
+    output_folder(out_dir, "--out", create=False)
+    if save_predictions is not None:
+        output_folder(save_predictions, "--save-predictions", create=False)
+    if leaderboard is not None:
+        output_file(leaderboard, "--leaderboard", suffixes=(".csv",))
 
 
 def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,
              leaderboard: str | os.PathLike | None = None, save_predictions=None, figures: int = 0,
-             export_ply: bool = False, progress: ProgressFn | None = None, methods: Mapping[str, Method] | None = None):
+             export_ply: bool = False, progress: ProgressFn | None = None, methods: Mapping[str, Method] | None = None,
+             force: bool = False):
     """Open dataset ``data``, build the methods, :func:`evaluate`, and append one leaderboard row per method
-    (unless ``leaderboard`` is None). Returns (EvalResult, leaderboard rows)."""
+    (unless ``leaderboard`` is None). Returns (EvalResult, leaderboard rows). ``force``: see :func:`evaluate`."""
     from omnibench.data import open_dataset
     from omnibench.eval.leaderboard import append_rows, summary_row
 
+    _check_eval_paths(data, out_dir, leaderboard, save_predictions, options)
     reader = open_dataset(data)
     info = dataset_info(reader, data)
     if config.split is not None and config.split not in set(reader.group_splits):
@@ -410,7 +508,8 @@ def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[s
     built = dict(methods) if methods is not None else build_methods(list(method_names), options)
     try:
         res = evaluate(built, reader.iter_groups(config.split), config, out_dir, dataset=info, total=total,
-                       save_predictions=save_predictions, figures=figures, export_ply=export_ply, progress=progress)
+                       save_predictions=save_predictions, figures=figures, export_ply=export_ply, progress=progress,
+                       force=force)
     finally:
         if methods is None:
             for m in built.values():

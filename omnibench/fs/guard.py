@@ -49,6 +49,23 @@ def dataset_inputs(dataset: str | os.PathLike) -> dict[str, Path]:
     return {"dataset manifest": root / MANIFEST_NAME, "dataset shards": root / SHARDS_DIR}
 
 
+def checkpoint_input(path: str | os.PathLike | None) -> Path | None:
+    """The checkpoint file no output may overwrite: the file itself, or a run directory's best/last
+    checkpoint (writing elsewhere in a run directory is fine)."""
+    if not path:
+        return None
+    p = Path(path)
+    if p.is_dir():
+        from omnibench.errors import OmnibenchError
+        from omnibench.model.checkpoint import resolve_checkpoint
+
+        try:
+            return resolve_checkpoint(p)
+        except OmnibenchError:
+            return None
+    return p
+
+
 def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = True) -> Path:
     """``path`` as an output folder: refused when it (or a parent) is a file; created when ``create``."""
     p = Path(path)
@@ -82,4 +99,4 @@ def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | No
     return p
 
 
-__all__ = ["dataset_inputs", "is_within", "output_file", "output_folder", "refuse_overlap"]
+__all__ = ["checkpoint_input", "dataset_inputs", "is_within", "output_file", "output_folder", "refuse_overlap"]

@@ -69,5 +69,10 @@ class Method(ABC):
         """Fields recorded in every result row: ``variant``, ``checkpoint_sha256``, ``notes``."""
         return {"variant": "", "checkpoint_sha256": "", "notes": ""}
 
+    def input_files(self) -> dict[str, Any]:
+        """The files this method's predictions depend on (label → path: a checkpoint, prediction
+        files). ``omnibench eval`` fingerprints them, so a resumed run notices when they change."""
+        return {}
+
     def close(self) -> None:
         """Release resources (GPU memory, subprocesses)."""

@@ -61,6 +61,9 @@ class FastViDARMethod(Method):
                 result.info["fused_rgb"] = np.clip(np.round(res.rgb.float().cpu().numpy()), 0, 255).astype(np.uint8)
         return result
 
+    def input_files(self) -> dict:
+        return {"checkpoint": self.path}
+
     def describe(self) -> dict:
         cfg = self.config
         return {"variant": str(cfg.get("variant", "")), "checkpoint_sha256": self.sha256,

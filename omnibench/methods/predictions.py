@@ -34,16 +34,25 @@ from omnibench.methods.base import GroupInput, Method, MethodOutput
 from omnibench.methods.registry import register_method
 
 
+def group_dir(root: Path, group_id: str) -> Path:
+    """``root/<scene_id>/<index>``; a group id not of that form (``../x/1``, ``/abs/0``) is refused, so
+    nothing is read or written outside ``root``."""
+    from omnibench.data.names import check_group_id
+
+    check_group_id(group_id, f"predictions under {root}")
+    return Path(root) / group_id
+
+
 def view_path(root: Path, group_id: str, k: int) -> Path:
-    return Path(root) / group_id / f"view{k}.exr"
+    return group_dir(root, group_id) / f"view{k}.exr"
 
 
 def confidence_path(root: Path, group_id: str, k: int) -> Path:
-    return Path(root) / group_id / f"view{k}_confidence.exr"
+    return group_dir(root, group_id) / f"view{k}_confidence.exr"
 
 
 def fused_path(root: Path, group_id: str) -> Path:
-    return Path(root) / group_id / "fused.exr"
+    return group_dir(root, group_id) / "fused.exr"
 
 
 def write_depth_exr(path: Path, depth: np.ndarray) -> None:
@@ -130,7 +139,7 @@ class PredictionsMethod(Method):
         fused = load(fp) if fp.exists() else None
         depth = conf = None
         if fused is None or view_path(self.root, group.group_id, 0).exists():
-            if fused is None and not (self.root / group.group_id).is_dir():
+            if fused is None and not group_dir(self.root, group.group_id).is_dir():
                 raise InputError(f"no predictions for group {group.group_id}: {self.root / group.group_id} "
                                  f"does not exist")
             depth = np.stack([load(view_path(self.root, group.group_id, k)) for k in range(group.num_views)])
@@ -142,6 +151,10 @@ class PredictionsMethod(Method):
     def describe(self) -> dict:
         h = hashlib.sha256(str(self.root.resolve()).encode()).hexdigest()[:12]
         return {"variant": "", "checkpoint_sha256": "", "notes": f"pred_dir={self.root} ({h})"}
+
+    def input_files(self) -> dict[str, Path]:
+        """Every prediction file (``<scene_id>/<index>/<name>.exr`` → path): eval's resume key."""
+        return {p.relative_to(self.root).as_posix(): p for p in sorted(self.root.rglob("*.exr")) if p.is_file()}
 
 
 def _warning_class():

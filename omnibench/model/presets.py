@@ -40,6 +40,32 @@ PRESETS: dict[str, dict] = {
 COMMON = dict(fov_channel=True, init_depth=2.0)
 
 
+def _check_override(key: str, value, default) -> None:
+    """An override must have the kind of value its preset default has: a positive integer for counts
+    and widths, a positive number for ratios and depths, true/false for switches, and for ``window``
+    / ``depth_blocks`` a positive integer or a list of them."""
+    def pos_int(v):
+        return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+    if isinstance(default, bool):
+        ok, want = isinstance(value, bool), "true or false"
+    elif isinstance(default, int):
+        ok, want = pos_int(value), "a positive integer"
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < float("inf")
+        want = "a positive number"
+    elif isinstance(default, tuple):
+        n = len(default)
+        if key == "window" and pos_int(value):
+            return
+        ok = isinstance(value, (list, tuple)) and len(value) == n and all(pos_int(v) for v in value)
+        want = f"a list of {n} positive integers" + (" (or one integer)" if key == "window" else "")
+    else:
+        return
+    if not ok:
+        raise InputError(f"FastViDAR setting {key}={value!r}: expected {want} (preset default {default!r})")
+
+
 def resolve_config(preset: str = "tiny", variant: str = "aha", **overrides) -> dict:
     """The full model config dict for ``preset`` + ``variant`` + ``overrides`` (validated)."""
     if preset not in PRESETS:
@@ -51,6 +77,8 @@ def resolve_config(preset: str = "tiny", variant: str = "aha", **overrides) -> d
     unknown = set(overrides) - set(cfg)
     if unknown:
         raise InputError(f"unknown FastViDAR setting(s) {sorted(unknown)}; known: {sorted(cfg)}")
+    for key, value in overrides.items():
+        _check_override(key, value, cfg[key])
     cfg.update(overrides)
     w = cfg["window"]
     cfg["window"] = (int(w), int(w)) if isinstance(w, (int, float)) else (int(w[0]), int(w[1]))

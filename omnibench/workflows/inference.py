@@ -45,6 +45,11 @@ def _read_rgb(path: Path) -> np.ndarray:
     return np.ascontiguousarray(img[:, :, ::-1])
 
 
+def _names(chain) -> list[str]:
+    names = chain.names
+    return list(names() if callable(names) else names)
+
+
 def photos_to_group_input(calib: str | os.PathLike, images: Mapping[str, str | os.PathLike], height: int):
     """(GroupInput, camera names, reference name) from photos of a calibrated rig (see the module doc)."""
     from omnibench.geometry.kalibr import load_camchain
@@ -57,6 +62,10 @@ def photos_to_group_input(calib: str | os.PathLike, images: Mapping[str, str | o
     if not images:
         raise InputError("infer needs at least one --image CAM=IMG")
     chain = load_camchain(calib)
+    missing = [n for n in _names(chain) if n not in images]
+    if missing:
+        raise InputError(f"{calib} calibrates {len(chain)} cameras but no photo was given for "
+                         f"{', '.join(missing)}: pass one --image CAM=IMG per camera of the rig")
     names = list(images)
     if "cam0" in names:
         names.remove("cam0")
@@ -104,13 +113,17 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
     from omnibench.methods.fastvidar import FastViDARMethod
     from omnibench.methods.predictions import write_depth_exr
 
+    from omnibench.fs.guard import checkpoint_input, output_folder, refuse_overlap
+
     if fusion == "none":
         raise InputError("infer fuses the views: --fusion must be mean, nearest or weighted")
+    refuse_overlap({"--out": out_dir}, {"--checkpoint": checkpoint_input(checkpoint), "--calib": calib,
+                                        **{f"--image {k}": v for k, v in images.items()}})
+    output_folder(out_dir, "--out", create=False)
     gi, names, ref = photos_to_group_input(calib, images, height)
     method = FastViDARMethod(checkpoint, device=device, fusion=fusion)
     out = method.predict(gi)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_folder(out_dir, "--out")
     files = []
     for k, name in enumerate(names):
         files.append(_atomic(out_dir / f"{name}_erp.png", encode_png(gi.rgb[k])))

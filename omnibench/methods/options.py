@@ -1,0 +1,158 @@
+"""Per-method ``--option KEY=VALUE`` settings: their types, checked before a method is built.
+
+``omnibench eval --option sgbm_block_size=abc`` or an unknown key (a typo such as ``sgbm_blocksize``)
+is an error naming the method, the key and the valid keys, instead of a traceback or a setting
+silently ignored. Values arrive as strings from the command line (or as Python values from library
+callers) and leave as the declared type. A plugin method declares its own keys with
+``builder.option_types = {"key": OptionType(...)}`` on its builder; a builder without it (and not
+in :data:`METHOD_OPTIONS`) receives its options unchecked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+from omnibench.errors import InputError
+
+#: Options every method receives from dedicated flags (``--checkpoint``, ``--device`` ...), not ``--option``.
+COMMON_OPTIONS = ("checkpoint", "weights", "repo", "pred_dir", "device", "threads", "fusion", "align")
+
+
+@dataclass(frozen=True)
+class OptionType:
+    """One setting: ``kind`` int | float | bool | str | choice; bounds for numbers; ``choices``; ``check``
+    a predicate with ``rule`` explaining it."""
+
+    kind: str
+    help: str = ""
+    min: float | None = None
+    max: float | None = None
+    choices: tuple[str, ...] = ()
+    check: Callable[[Any], bool] | None = None
+    rule: str = ""
+
+    def describe(self) -> str:
+        if self.kind == "choice":
+            return "|".join(self.choices)
+        bounds = ""
+        if self.min is not None or self.max is not None:
+            bounds = f" in [{'' if self.min is None else f'{self.min:g}'}, {'' if self.max is None else f'{self.max:g}'}]"
+        return self.kind + bounds + (f", {self.rule}" if self.rule else "")
+
+    def parse(self, method: str, key: str, value: Any) -> Any:
+        def bad(why: str) -> InputError:
+            return InputError(f"--option {key}={value!r} for method {method!r}: {why} (expected {self.describe()})")
+
+        if self.kind == "int":
+            if isinstance(value, bool):
+                raise bad("not an integer")
+            try:
+                v: Any = int(value) if not isinstance(value, float) or value.is_integer() else None
+            except (TypeError, ValueError):
+                v = None
+            if v is None:
+                raise bad("not an integer")
+        elif self.kind == "float":
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise bad("not a number") from None
+            if v != v or v in (float("inf"), float("-inf")):
+                raise bad("not a finite number")
+        elif self.kind == "bool":
+            if isinstance(value, bool):
+                v = value
+            else:
+                text = str(value).strip().lower()
+                if text in ("1", "true", "yes", "y", "on"):
+                    v = True
+                elif text in ("0", "false", "no", "n", "off"):
+                    v = False
+                else:
+                    raise bad("not true/false")
+        elif self.kind == "choice":
+            v = str(value)
+            if v not in self.choices:
+                raise bad("not one of the choices")
+        else:
+            v = str(value)
+        if self.min is not None and v < self.min:
+            raise bad("too small")
+        if self.max is not None and v > self.max:
+            raise bad("too large")
+        if self.check is not None and not self.check(v):
+            raise bad(self.rule or "invalid")
+        return v
+
+
+_STEREO = {
+    "rectification": OptionType("choice", "pair rectification", choices=("spherical", "pinhole")),
+    "oversample": OptionType("float", "rectified-image oversampling", min=0.1, max=8.0),
+    "min_range": OptionType("float", "nearest range in metres", min=0.0),
+}
+
+#: The ``--option`` keys of the built-in methods.
+METHOD_OPTIONS: dict[str, dict[str, OptionType]] = {
+    "fastvidar": {},
+    "predictions": {},
+    "sgbm": {
+        **_STEREO,
+        "sgbm_block_size": OptionType("int", "SGBM block size", min=1, max=51, check=lambda v: v % 2 == 1,
+                                      rule="odd"),
+        "alpha_max": OptionType("float", "largest angle from the baseline axis, degrees", min=1.0, max=90.0),
+    },
+    "lightstereo": {
+        **_STEREO,
+        "lightstereo_config": OptionType("str", "OpenStereo config file of the weights"),
+        "finetuned": OptionType("bool", "the weights were fine-tuned on this data"),
+    },
+    "vggt": {
+        "vggt_size": OptionType("int", "VGGT input size in pixels", min=14, max=2048,
+                                check=lambda v: v % 14 == 0, rule="a multiple of 14"),
+        "vggt_points": OptionType("choice", "point head or depth head", choices=("points", "depth")),
+    },
+    "omnistereo": {
+        "fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096),
+    },
+}
+
+
+def option_types(method: str) -> dict[str, OptionType] | None:
+    """The declared ``--option`` keys of ``method`` (None: the method declares none, options pass as given)."""
+    if method in METHOD_OPTIONS:
+        return METHOD_OPTIONS[method]
+    from omnibench.methods.registry import available_methods
+
+    entry = available_methods().get(method)
+    declared = getattr(entry.builder, "option_types", None) if entry is not None else None
+    return dict(declared) if declared is not None else None
+
+
+def check_method_options(method: str, options: Mapping[str, Any], all_methods: Sequence[str] = ()) -> dict[str, Any]:
+    """``options`` for building ``method``: common flags pass through; ``--option`` keys are type-checked
+    against ``method``'s declaration. A key no method of this run (``all_methods``) declares is an
+    error listing the valid keys; a key of another method of the run is left out for this one."""
+    types = option_types(method)
+    if types is None:
+        return dict(options)
+    out: dict[str, Any] = {}
+    others: set[str] = set()
+    undeclared = False
+    for m in all_methods:
+        if m != method:
+            t = option_types(m)
+            undeclared |= t is None
+            others |= set(t or ())
+    for key, value in options.items():
+        if key in COMMON_OPTIONS:
+            out[key] = value
+        elif key in types:
+            out[key] = types[key].parse(method, key, value)
+        elif key not in others and not undeclared:
+            valid = ", ".join(f"{k} ({t.describe()})" for k, t in sorted(types.items())) or "none"
+            raise InputError(f"--option {key}: method {method!r} has no such setting; its settings: {valid}")
+    return out
+
+
+__all__ = ["COMMON_OPTIONS", "METHOD_OPTIONS", "OptionType", "check_method_options", "option_types"]
