@@ -21,6 +21,7 @@ from omnibench.data.manifest import load_manifest
 from omnibench.generate.pipeline import RenderJob, _groups_for, plan_render, render_dataset
 from omnibench.generate.presets import PRESETS
 from omnibench.data.reader import open_dataset
+from omnibench.data.schema import META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import group_seed
 
 SCENES = "demo:0,demo:1"
@@ -142,17 +143,53 @@ def test_kill_minus_9_then_resume_matches_uninterrupted(tmp_path, reference_data
     m = load_manifest(out)
     assert 1 <= len(m["shards"]) < 6 and not m["complete"]
     finished = {p.name for p in (out / "shards").iterdir() if p.name.endswith(".parquet")}
-    assert finished == set(m["shards"])  # no finished-looking file the manifest does not vouch for
-    for name in finished:  # and every one of them is complete
+    assert set(m["shards"]) <= finished
+    # a kill between a shard's rename and the manifest rewrite leaves that one shard unlisted (the
+    # main process commits one shard at a time); it must be complete and this run's, and is adopted
+    adopted = finished - set(m["shards"])
+    assert len(adopted) <= 1
+    for name in finished:  # every finished-looking file is complete
         assert pq.ParquetFile(out / "shards" / name).metadata.num_rows == 1
+    for name in adopted:
+        kv = pq.ParquetFile(out / "shards" / name).schema_arrow.metadata
+        assert kv[META_SHARD].decode() == name and kv[META_CONFIG].decode() == m["config_sha256"]
 
     summary = render_dataset(RenderJob(out=str(out), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
                                        groups_per_shard=1))
-    assert summary.ok and summary.shards_reused == len(m["shards"])
+    assert summary.ok and summary.shards_reused == len(m["shards"]) + len(adopted)
     assert summary.shards_reused + summary.shards_rendered == 6
     assert not [p for p in (out / "shards").iterdir() if not p.name.endswith(".parquet")]  # no stale temps
     assert load_manifest(out)["complete"]
     # identical to the uninterrupted run (which even used another shard size)
+    assert_same_data(decoded(out), reference_data)
+
+
+def test_kill_between_shard_rename_and_manifest_adopts_the_shard(tmp_path, reference_data):
+    """Deterministic: the fault hook parks the render right after a shard's rename and before the
+    manifest lists it; kill -9 there, then resume adopts exactly that shard."""
+    out = tmp_path / "window"
+    marker = tmp_path / "paused"
+    env = {**os.environ, "OMNIBENCH_FAULT": "pause:shard-renamed", "OMNIBENCH_FAULT_MARKER": str(marker)}
+    cmd = [sys.executable, "-m", "omnibench", "render", *BASE, "--out", str(out), "--groups-per-shard", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    try:
+        deadline = time.time() + 120
+        while not marker.exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), f"render never reached the fault point: {proc.stderr.read().decode()[-2000:]}"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stderr.close()
+    m = load_manifest(out)
+    finished = {p.name for p in (out / "shards").iterdir() if p.name.endswith(".parquet")}
+    assert m["shards"] == {} and finished == {"demo_0000-00000.parquet"}  # renamed, not yet listed
+    summary = render_dataset(RenderJob(out=str(out), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
+                                       groups_per_shard=1))
+    assert summary.ok and summary.shards_reused == 1 and summary.shards_rendered == 5
+    assert summary.rerendered == []
     assert_same_data(decoded(out), reference_data)
 
 

@@ -128,6 +128,9 @@ def run(args) -> int:
         print(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
     if s.rerendered:
         print(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
+    if s.outdated:
+        print(f"re-rendered {len(s.outdated)} shard(s) of scenes whose input files changed (--force): "
+              f"{', '.join(s.outdated[:10])}")
     if s.failed_scenes:
         print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")
         for f in s.failed_scenes:

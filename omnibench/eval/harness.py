@@ -25,7 +25,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from omnibench.data.names import check_group_id
-from omnibench.errors import InputError, OmnibenchError
+from omnibench.errors import FileOperationError, InputError, OmnibenchError
 from omnibench.fs.atomic import atomic_open, atomic_write_text
 from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
 from omnibench.fs.guard import output_folder
@@ -382,7 +382,11 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     fig_paths: list[Path] = []
     ply_paths: list[Path] = []
 
-    with open(csv_path, "a", newline="") as fh:
+    try:
+        fh = open(csv_path, "a", newline="")
+    except OSError as e:
+        raise FileOperationError(csv_path, "append to", e) from e
+    with fh:
         writer = csv.writer(fh)
         for idx, group in enumerate(select_groups(groups, config)):
             check_group_id(group.group_id, dataset.get("path") or "the evaluated groups", scene_id=group.scene_id)
@@ -405,11 +409,15 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 _save_predictions(pred_root, group.group_id, outs)
             rows, fused = _score(group, gi, outs, config)
             if not done:
+                try:
+                    for r in rows:
+                        writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                except OSError as e:  # a cut line is dropped on resume (read_per_group)
+                    raise FileOperationError(csv_path, "append to", e) from e
                 for r in rows:
-                    writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
                     existing[(r["method"], r["group_id"], r["view"])] = r
-                fh.flush()
-                os.fsync(fh.fileno())
                 computed += 1
             else:
                 reused += 1

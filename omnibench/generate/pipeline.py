@@ -190,6 +190,8 @@ class RenderSummary:
     cleared_temps: list[str]
     rerendered: list[str]
     manifest_path: str
+    #: shards re-rendered because their scene's input files changed (``force``)
+    outdated: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -398,7 +400,8 @@ def _changed_scenes(plan: RenderPlan, previous: dict, inputs: dict) -> dict[str,
 
 def _resume(plan: RenderPlan, root: Path, previous: dict | None):
     """Check ``root`` against the plan and decide what to keep: returns (manifest state, shards to
-    render, damaged shard names to re-render, groups reused, temp files cleared)."""
+    render, damaged shard names to re-render, groups reused, temp files cleared, shards of changed
+    scenes to re-render)."""
     job = plan.job
     shards_dir = root / SHARDS_DIR
     if previous is not None and previous.get("config_sha256") != plan.config_sha256:
@@ -428,15 +431,15 @@ def _resume(plan: RenderPlan, root: Path, previous: dict | None):
     prev_shards = (previous or {}).get("shards", {})
     todo: list[ShardTask] = []
     rerendered: list[str] = []
+    outdated: list[str] = []
     reused_groups = 0
     for task in plan.shards:
         path = shards_dir / task.name
         rec = prev_shards.get(task.name)
         if task.scene_id in changed:
-            rec = None
             if path.is_file():
                 path.unlink()
-                rerendered.append(task.name)
+            outdated.append(task.name)
             todo.append(task)
             continue
         if rec is not None and rec.get("rows") == task.count and _shard_matches(path, rec):
@@ -454,7 +457,7 @@ def _resume(plan: RenderPlan, root: Path, previous: dict | None):
             rerendered.append(task.name)
         todo.append(task)
     state.save()
-    return state, todo, rerendered, reused_groups, cleared
+    return state, todo, rerendered, reused_groups, cleared, outdated
 
 
 def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | None = None,
@@ -485,7 +488,7 @@ def _render_locked(plan: RenderPlan, root: Path, previous: dict | None,
                    progress: Callable[[ProgressEvent], None] | None, t0: float) -> RenderSummary:
     job = plan.job
     shards_dir = root / SHARDS_DIR
-    state, todo, rerendered, reused_groups, cleared = _resume(plan, root, previous)
+    state, todo, rerendered, reused_groups, cleared, outdated = _resume(plan, root, previous)
 
     total_groups = sum(t.count for t in todo)
     done_groups = 0
@@ -549,4 +552,4 @@ def _render_locked(plan: RenderPlan, root: Path, previous: dict | None,
         groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
-        rerendered=rerendered, manifest_path=str(root / "manifest.json"))
+        rerendered=rerendered, manifest_path=str(root / "manifest.json"), outdated=outdated)
