@@ -407,6 +407,8 @@ def test_out_that_is_a_file(dataset, a_file, tmp_path, capsys):
         ["eval", "--method", "sgbm", "--data", dataset, "--out", a_file, "--no-leaderboard"],
         ["train", "--data", dataset, "--out", a_file, "--epochs", "1", "--batch-size", "1"],
         [*RENDER, "--out", a_file / "sub"],  # ENOTDIR: a parent is a file
+        ["infer", "--checkpoint", tmp_path / "none.safetensors", "--calib", write_camchain(tmp_path / "c.yaml", 1),
+         "--image", f"cam0={tmp_path / 'photo.png'}", "--out", a_file],
     ]
     for argv in cases:
         rc, _, err = run_cli(capsys, *argv)
