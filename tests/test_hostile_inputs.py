@@ -250,6 +250,14 @@ def test_save_predictions_onto_the_prediction_files_is_refused(dataset, predicti
     assert rc == 2 and "--pred-dir" in one_error_line(err)
 
 
+def test_scenes_export_onto_its_own_mesh_is_refused(tmp_path, capsys):
+    room = tmp_path / "room.ply"
+    assert cli(["scenes", "export", "demo:0", "--out", str(room)]) == 0
+    before = room.read_bytes()
+    rc, _, err = run_cli(capsys, "scenes", "export", f"mesh:{room}", "--out", room)
+    assert rc == 2 and "destroy" in one_error_line(err) and room.read_bytes() == before
+
+
 def test_render_without_manifest_keeps_the_users_temp_files(tmp_path, capsys):
     out = tmp_path / "fresh"
     (out / "shards").mkdir(parents=True)

@@ -31,9 +31,15 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
+    from pathlib import Path
+
     from omnibench.cli.eval import config_from_args, method_options
     from omnibench.eval.harness import run_eval
+    from omnibench.fs.atomic import atomic_write_bytes
+    from omnibench.fs.guard import dataset_inputs, output_folder, refuse_overlap
 
+    refuse_overlap({"--out": args.out}, dataset_inputs(args.data))
+    output_folder(args.out, "--out", create=False)
     config = dataclasses.replace(config_from_args(args), limit=args.groups)
     bar = tqdm(desc="figures", unit="group", total=args.groups)
 
@@ -42,21 +48,16 @@ def run(args) -> int:
         bar.refresh()
 
     # the scores go to a scratch folder; only the figures are kept
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory(prefix="omnibench-figures-") as tmp:
         try:
             res, _ = run_eval(args.method, args.data, tmp, config, method_options(args), leaderboard=None,
                               figures=args.groups, export_ply=args.export_ply, progress=progress)
         finally:
             bar.close()
-        import shutil
-        from pathlib import Path
-
-        dst = Path(args.out) / "figures"
-        dst.mkdir(parents=True, exist_ok=True)
+        dst = output_folder(Path(args.out) / "figures", "--out")
         written = []
         for f in [*res.figures, *res.point_clouds]:
-            shutil.copy2(f, dst / f.name)
-            written.append(dst / f.name)
+            written.append(atomic_write_bytes(dst / f.name, f.read_bytes()))
     for f in written:
         print(f)
     return 0

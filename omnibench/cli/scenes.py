@@ -136,7 +136,9 @@ def run_export(args) -> int:
 
     from omnibench.errors import InputError, OmnibenchError
     from omnibench.scenes import parse_scene_spec
+    from omnibench.fs.guard import refuse_overlap
     from omnibench.scenes.export import export_ply
+    from omnibench.scenes.inputs import scene_input_files
 
     refs = parse_scene_spec(args.spec, up=args.up)
     out = Path(args.out)
@@ -150,6 +152,7 @@ def run_export(args) -> int:
             bar.update(1)
             print(f"{ref.scene_id}: {target} exists, kept", file=sys.stderr)
             continue
+        refuse_overlap({"--out": target}, {f"scene file {p.name}": p for p in scene_input_files(ref.dataset, ref.source)})
         try:
             stats = export_ply(ref.load(), target)
         except OmnibenchError as e:
