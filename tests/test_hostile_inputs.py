@@ -244,6 +244,12 @@ def test_eval_outputs_onto_the_dataset_are_refused(ds, capsys, flag):
     assert rc == 2 and "destroy" in one_error_line(err) and tree(ds) == before
 
 
+def test_figures_out_into_the_shards_is_refused(ds, capsys):
+    before = tree(ds)
+    rc, _, err = run_cli(capsys, "figures", "--method", "sgbm", "--data", ds, "--out", ds / "shards")
+    assert rc == 2 and "destroy" in one_error_line(err) and tree(ds) == before
+
+
 def test_save_predictions_onto_the_prediction_files_is_refused(dataset, predictions, tmp_path, capsys):
     rc, _, err = run_cli(capsys, "eval", "--method", "predictions", "--pred-dir", predictions, "--data", dataset,
                          "--out", tmp_path / "ev", "--no-leaderboard", "--save-predictions", predictions)
