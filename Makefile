@@ -21,7 +21,7 @@ test: setup
 setup: system-deps $(STAMP)
 
 # Debian packages: libLLVM >= 17 for Mitsuba's CPU backend (a new machine has 14/15, with which
-# Dr.Jit aborts the process; research/generators.md §1.2); OSMesa/EGL for the pyrender backend.
+# Dr.Jit aborts the process; docs/rendering.md "LLVM"); OSMesa/EGL for the pyrender backend.
 system-deps:
 	@if ! /sbin/ldconfig -p | grep -q 'libLLVM[.-]so\.19\|libLLVM-19' \
 	   || ! /sbin/ldconfig -p | grep -q 'libOSMesa\.so\.8'; then \

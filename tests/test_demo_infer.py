@@ -1,6 +1,6 @@
 """``omnibench infer`` on synthetic fisheye photos of a calibrated 2-camera rig, and the demo's reuse logic.
 
-The photos are rendered from the analytic box room's ERP through the geometry engineer's
+The photos are rendered from the analytic box room's ERP through
 ``erp_to_camera`` (equidistant fisheye, 220°), the camchain is a Kalibr YAML; the network has random
 weights (this tests the pipeline's frames, files and shapes, not accuracy).
 """

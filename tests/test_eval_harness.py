@@ -1,4 +1,4 @@
-"""The evaluation harness on a real dataset on disk (written through the data engineer's shard writer).
+"""The evaluation harness on a real dataset on disk (written through the shard writer).
 
 The scene is analytic: an axis-aligned box room, so every view's range GT is exact (ray-box
 intersection) and the views of a group are geometrically consistent. The rig is the 4 x 220° ring;
@@ -52,7 +52,7 @@ def make_group(scene, idx, H=16, radius=0.0, offset=(0.0, 0.0, 0.0), split="test
 
 
 def write_dataset(root, groups):
-    """Write ``groups`` as an omnibench dataset folder (one shard) with the data engineer's writer."""
+    """Write ``groups`` as an omnibench dataset folder (one shard) with the shard writer."""
     from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, save_manifest
     from omnibench.data.schema import group_to_row, rows_to_table
     from omnibench.data.writer import atomic_write_bytes, sha256_bytes, table_to_parquet_bytes

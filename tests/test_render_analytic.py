@@ -209,7 +209,7 @@ def test_edge_miss_recast_restores_isolated_holes():
         c2[s, v, u] = 0
     hit[0, 0, 7] = False          # a miss in the top row is not "isolated": it has no row above
     assert sorted(zip(*[a.tolist() for a in isolated_misses(hit)])) == sorted(holes)
-    renderer._fill_edge_misses(T, H, hit, d2, c2, 100.0)
+    renderer._recast(T, H, isolated_misses(hit), d2, c2, 100.0)
     rays = design_rays(H)
     for s, v, u in holes:
         expect = box_range(T[s, :3, 3], rays[v, u] @ T[s, :3, :3].T, lo, hi)

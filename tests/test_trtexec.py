@@ -2,7 +2,7 @@
 
 The sample inputs are written here from the documented formats (NVIDIA/TensorRT
 samples/common/sampleReporting.cpp: printProlog/printEpilog/exportJSONTrace/exportJSONProfile;
-research/harness.md §3.2), with numbers chosen so the expected values are known by hand.
+NVIDIA/TensorRT samples/common/sampleReporting.cpp), with numbers chosen so the expected values are known by hand.
 """
 
 from __future__ import annotations

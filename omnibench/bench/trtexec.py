@@ -1,7 +1,7 @@
 """Parse TensorRT ``trtexec`` results (log summary, ``--exportTimes`` JSON, ``--exportProfile`` JSON)
 into timings-table rows.
 
-Formats (NVIDIA/TensorRT ``samples/common/sampleReporting.cpp``; research/harness.md §3.2):
+Formats (NVIDIA/TensorRT ``samples/common/sampleReporting.cpp``; docs/deploy.md):
 
 * **Summary lines** after ``=== Performance summary ===``, each optionally prefixed by a timestamp
   ``[MM/DD/YYYY-HH:MM:SS]`` and a severity ``[I]``::

@@ -12,7 +12,7 @@ What the exported graph is:
   (opset 23; TensorRT 10.3 predates IAttention) can appear, and attention on >4-D tensors (windows
   as a batch dimension) exports at all — the exporter's own SDPA translation accepts 4-D only.
 * **Opset 18 by default** (>= 17 keeps ``LayerNormalization`` a single node, which TensorRT maps to
-  its normalisation layer — the fp16 overflow advice of research/harness.md §3.4; <= 20 is what
+  its normalisation layer — the fp16 overflow advice in docs/deploy.md; <= 20 is what
   TensorRT 10.x imports). The torch.export-based exporter is used (``dynamo=True``, torch's default
   since 2.9); its native opset is 18, lower ones go through the ONNX version converter.
 * ``fp16=True``: the fp32 graph is converted with onnxruntime's float16 converter, keeping the I/O

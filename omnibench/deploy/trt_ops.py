@@ -14,7 +14,7 @@ only of these operators, at opset 9..20, is expected to import into TensorRT 10.
 restrictions below are the ones that matrix states and that can be checked statically on a graph.
 Operators the matrix lists as unsupported (``N``) are in :data:`TRT_UNSUPPORTED_OPS` so the report
 can say "listed as unsupported" rather than "unknown". The opset-23 ``Attention`` operator is not
-in the 10.x matrix at all (TensorRT 10.3 predates IAttention; research/harness.md §3.4), which is
+in the 10.x matrix at all (TensorRT 10.3 predates IAttention; docs/deploy.md), which is
 why the exporter decomposes attention into MatMul/Softmax/MatMul.
 """
 

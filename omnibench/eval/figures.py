@@ -141,7 +141,7 @@ def save_group_figure(path: str | os.PathLike, group, gi, outputs: Mapping, fuse
 
 def export_fused_ply(path: str | os.PathLike, fused, gi) -> Path:
     """Write the fused coloured point cloud (view 0's camera frame, OpenCV, metres) as binary PLY through
-    the model engineer's ``omnibench.model.fusion.fused_points``/``write_ply``; colours are the fused
+    ``omnibench.model.fusion.fused_points``/``write_ply``; colours are the fused
     colours, else view 0's FOV-masked input."""
     try:
         from omnibench.model.fusion import fused_points, write_ply

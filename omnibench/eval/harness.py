@@ -104,7 +104,7 @@ class Fused:
 
 def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str) -> Fused:
     """View 0's fused depth of a method output: its own ``fused_depth`` when it gives one (colours from
-    ``info["fused_rgb"]`` if set), else the model engineer's ERP fusion
+    ``info["fused_rgb"]`` if set), else the ERP fusion of :mod:`omnibench.model.fusion`
     (``omnibench.model.fusion.fuse_views``) of its per-view depths with ``strategy``
     (``mean``/``nearest``/``weighted``), carrying FOV masks, confidences and colours along."""
     if out.fused_depth is not None:
@@ -373,7 +373,7 @@ def _predictions_exist(root: Path, names: list[str], group) -> bool:
 def dataset_info(reader, path) -> dict[str, Any]:
     """What is recorded about a dataset: its name, its hash and its path.
 
-    The hash is the data engineer's content hash of the manifest (render config + every shard's
+    The hash is the content hash of the manifest (render config + every shard's
     sha256, ``omnibench.data.manifest.content_sha256``): unlike the manifest file's bytes it does not
     change when a finished render is re-run (timestamps), so results stay tied to the data itself."""
     m = reader.manifest

@@ -8,7 +8,7 @@ Weighted, Mean). Each is written as LaTeX (booktabs, best in bold) and Markdown.
 Rules: every paper row comes from ``leaderboard/paper_reference.csv`` and is labelled *reported*; every
 measured row comes from ``leaderboard/leaderboard.csv`` (``source = measured``; the latest matching row
 wins) and a table row with no measured result reads *missing* — a number is never copied across. The
-Time column of measured rows comes from ``leaderboard/timings.csv`` (the timing engineer's file; model-only
+Time column of measured rows comes from ``leaderboard/timings.csv`` (written by ``omnibench bench``; model-only
 median ms), with the device and backend of each timing used named in the caption; the paper's times are
 the paper's (RTX 4090) and labelled reported. Best values are bolded within the reported rows and within
 the measured rows separately (the two are on different data and hardware).

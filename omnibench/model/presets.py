@@ -1,7 +1,7 @@
 """FastViDAR size presets and the variants built from one code path (docs/design.md §6).
 
 The paper does not give the width C, the depth L of stage 3, the head count or the MLP ratio
-(research/methods.md §1); these presets choose them:
+(docs/design.md §6); these presets choose them:
 
 * ``tiny``: C = 16 (1/32 width 128), L = 1 AHA block, 4 heads of 32, MLP ratio 2, one conv block per
   stage. About 0.9 M parameters; trains on a 2-core CPU in minutes at 64 x 128 ERP.

@@ -3,7 +3,7 @@
 Dr.Jit 1.5 (the Mitsuba ``llvm_*`` variants) loads libLLVM at the first JIT use. With LLVM 14/15/16
 (what a fresh Debian 12 machine has) the process *aborts* at the first ray cast
 (``LLVM ERROR: Cannot select: ... fminimum``) -- no Python exception. :func:`check_llvm` repeats
-Dr.Jit's search (research/generators.md §1.2, drjit-core ``jitc_find_library``) *before* Mitsuba is
+Dr.Jit's search (drjit-core ``jitc_find_library``, see docs/rendering.md) *before* Mitsuba is
 imported and raises :class:`~omnibench.errors.DependencyError` naming the fix instead.
 
 Search order (as Dr.Jit):

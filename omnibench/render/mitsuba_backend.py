@@ -32,7 +32,7 @@ equivalent of Mitsuba's ``raw=True``). Meshes without texture use their vertex c
 (barycentric blend) or their base colour. Misses are black with depth 0.
 
 Embree edge misses (mitsuba3 #1149): a pixel that missed while its four neighbours hit is re-cast
-with its ray nudged by 1e-4 pixel (see ``_fill_edge_misses``); if it misses again it stays invalid.
+with its ray nudged by 1e-4 pixel (see ``_recast``); if it misses again it stays invalid.
 """
 
 from __future__ import annotations
@@ -372,16 +372,10 @@ class MitsubaRenderer:
             valid[s, v, u] = depth[s, v, u] > 0
         return finish_views(depth, rgb, config, seed, capped=True, valid=valid)
 
-    def _fill_edge_misses(self, T: np.ndarray, H: int, hit: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
-                          max_range: float) -> None:
-        """Re-cast isolated single-pixel misses of ``hit`` [S,H,W] (Embree edge misses) with a ray
-        nudged by 1e-4 px. Modifies ``depth`` [S,H,W] / ``rgb`` [S,H,W,3] in place; a pixel that
-        misses again stays invalid."""
-        self._recast(T, H, isolated_misses(hit), depth, rgb, max_range)
-
     def _recast(self, T: np.ndarray, H: int, holes, depth: np.ndarray, rgb: np.ndarray, max_range: float) -> None:
-        """Re-cast the pixels ``holes`` = (s, v, u) index arrays with rays nudged by 1e-4 px (see
-        :meth:`_fill_edge_misses`), writing their range and colour into ``depth``/``rgb``."""
+        """Re-cast the pixels ``holes`` = (s, v, u) index arrays (Embree edge misses) with rays
+        nudged by 1e-4 px, writing their range and colour into ``depth``/``rgb`` in place; a pixel
+        that misses again stays invalid."""
         s, v, u = holes
         if len(s) == 0:
             return

@@ -404,11 +404,34 @@ _FREE_ITEMS = (_table, _table, _round_table, _chair, _chair, _barrel, _lamp, _pl
 _WALL_ITEMS = (_shelf, _shelf, _cabinet, _cabinet, _sofa, _bed)
 
 
-def _furnish(rng: np.random.Generator, room: _Room, t_wall: float) -> list[_Item]:
-    """Place furniture in a room without overlaps and keeping the space in front of doors clear."""
+class _FloorPlan:
+    """The floor area of one room being furnished: what is placed so far and where nothing may go.
+
+    Frames and units: world frame (Z up, metres); footprints are axis-aligned boxes in x, y.
+    """
+
+    def __init__(self, room: _Room):
+        self.room = room
+        self.items: list[_Item] = []
+        self.keep_out = _door_keep_out(room)
+
+    def fits(self, lo: np.ndarray, hi: np.ndarray, margin: float) -> bool:
+        """True when the box [lo, hi] is inside the room, below the ceiling, clear of the door
+        zones and at least ``margin`` metres (in x, y) from every item placed so far."""
+        (x0, y0), (x1, y1) = self.room.lo, self.room.hi
+        if lo[0] < x0 + 0.01 or lo[1] < y0 + 0.01 or hi[0] > x1 - 0.01 or hi[1] > y1 - 0.01:
+            return False
+        if hi[2] > self.room.height - 0.02:
+            return False
+        if any(_overlap(lo[:2], hi[:2], a, b, 0.0) for a, b in self.keep_out):
+            return False
+        return not any(_overlap(lo[:2], hi[:2], it.lo[:2], it.hi[:2], margin) for it in self.items)
+
+
+def _door_keep_out(room: _Room) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Floor boxes (x, y lo/hi, metres) in front of each opening, 1.1 m deep, that stay empty so
+    every door can be walked through."""
     (x0, y0), (x1, y1) = room.lo, room.hi
-    h = room.height
-    area = float(np.prod(room.size))
     keep_out: list[tuple[np.ndarray, np.ndarray]] = []
     for side, ops in room.openings.items():
         for a, b, _ in ops:
@@ -420,108 +443,141 @@ def _furnish(rng: np.random.Generator, room: _Room, t_wall: float) -> list[_Item
                 keep_out.append((np.array([a - 0.2, y0]), np.array([b + 0.2, y0 + 1.1])))
             else:
                 keep_out.append((np.array([a - 0.2, y1 - 1.1]), np.array([b + 0.2, y1])))
-    items: list[_Item] = []
-    used = 0.0
+    return keep_out
+
+
+def _place_pillars(rng: np.random.Generator, plan: _FloorPlan, area: float) -> None:
+    """Floor-to-ceiling pillars (round or square) in large rooms, away from the walls."""
+    room = plan.room
+    (x0, y0), (x1, y1) = room.lo, room.hi
+    h = room.height
+    if not (area > 30 and rng.random() < 0.6):
+        return
+    for _ in range(int(rng.integers(1, 4))):
+        x, y = _uniform(rng, x0 + 1.2, x1 - 1.2), _uniform(rng, y0 + 1.2, y1 - 1.2)
+        if rng.random() < 0.5:
+            r = rng.uniform(0.15, 0.35)
+            parts = [("stone", P.frustum((x, y), 0, h, r, r, segments=24, caps=False), None)]
+        else:
+            s = rng.uniform(0.25, 0.6)
+            parts = [("paint", P.boxes([x - s / 2, y - s / 2, 0], [x + s / 2, y + s / 2, h]), None)]
+        lo, hi = _aabb(parts)
+        hi = np.minimum(hi, [np.inf, np.inf, h - 0.03])
+        if plan.fits(lo, hi, 0.6):
+            plan.items.append(_Item(parts, lo, np.array([hi[0], hi[1], h])))
+
+
+def _place_partition(rng: np.random.Generator, plan: _FloorPlan, area: float) -> None:
+    """A free-standing partition wall (a long thin box) in large rooms, away from the walls."""
+    room = plan.room
+    (x0, y0), (x1, y1) = room.lo, room.hi
+    if not (area > 25 and rng.random() < 0.4):
+        return
+    along = int(rng.integers(2))
+    L = _uniform(rng, 1.5, 0.5 * room.size[along])
+    th = rng.uniform(0.08, 0.15)
+    ph = _uniform(rng, 1.5, min(2.4, room.height - 0.1))
+    c = [_uniform(rng, x0 + 1.0 + (L / 2 if along == 0 else 0), x1 - 1.0 - (L / 2 if along == 0 else 0)),
+         _uniform(rng, y0 + 1.0 + (L / 2 if along == 1 else 0), y1 - 1.0 - (L / 2 if along == 1 else 0))]
+    half = np.array([L / 2, th / 2]) if along == 0 else np.array([th / 2, L / 2])
+    lo = np.array([c[0] - half[0], c[1] - half[1], 0.0])
+    hi = np.array([c[0] + half[0], c[1] + half[1], ph])
+    if np.all(hi[:2] > lo[:2]) and plan.fits(lo, hi, 0.8):
+        plan.items.append(_Item([("partition", P.boxes(lo, hi, skip_bottom=True), None)], lo, hi))
+
+
+def _ceiling_beams(rng: np.random.Generator, room: _Room) -> list[_Item]:
+    """One or two wooden beams under a high ceiling, spanning the room along x or y."""
+    (x0, y0), (x1, y1) = room.lo, room.hi
+    h = room.height
+    beams: list[_Item] = []
+    if not (h > 3.0 and rng.random() < 0.5):
+        return beams
+    along = int(rng.integers(2))
+    for _ in range(int(rng.integers(1, 3))):
+        bw, bd = rng.uniform(0.15, 0.35), rng.uniform(0.2, 0.45)
+        if along == 0:
+            yc = rng.uniform(y0 + 0.5, y1 - 0.5)
+            lo, hi = np.array([x0, yc - bw / 2, h - bd]), np.array([x1, yc + bw / 2, h])
+        else:
+            xc = rng.uniform(x0 + 0.5, x1 - 0.5)
+            lo, hi = np.array([xc - bw / 2, y0, h - bd]), np.array([xc + bw / 2, y1, h])
+        beams.append(_Item([("wood", P.boxes(lo, hi), None)], lo, hi))
+    return beams
+
+
+def _against_wall(rng: np.random.Generator, room: _Room, local: list) -> list:
+    """``local`` (an item in its own frame, back at local +y) turned and moved so its back touches
+    a random wall of ``room`` (world frame, metres)."""
+    (x0, y0), (x1, y1) = room.lo, room.hi
+    side = str(rng.choice(["W", "E", "S", "N"]))
+    yaw = {"N": 0.0, "S": np.pi, "W": np.pi / 2, "E": -np.pi / 2}[side]
+    rotated = [(m, P.transform(p, yaw), c) for m, p, c in local]
+    rlo, rhi = _aabb(rotated)
+    gap = 0.01
+    if side == "N":
+        ty = y1 - gap - rhi[1]
+        tx = _uniform(rng, x0 - rlo[0] + 0.02, x1 - rhi[0] - 0.02)
+    elif side == "S":
+        ty = y0 + gap - rlo[1]
+        tx = _uniform(rng, x0 - rlo[0] + 0.02, x1 - rhi[0] - 0.02)
+    elif side == "W":
+        tx = x0 + gap - rlo[0]
+        ty = _uniform(rng, y0 - rlo[1] + 0.02, y1 - rhi[1] - 0.02)
+    else:
+        tx = x1 - gap - rhi[0]
+        ty = _uniform(rng, y0 - rlo[1] + 0.02, y1 - rhi[1] - 0.02)
+    return [(m, P.transform(p, 0.0, (tx, ty, 0.0)), c) for m, p, c in rotated]
+
+
+def _free_standing(rng: np.random.Generator, room: _Room, local: list) -> list | None:
+    """``local`` turned by a random (often axis-aligned) yaw and moved to a random spot of the
+    floor of ``room`` (world frame, metres); None when the item is wider than the room."""
+    (x0, y0), (x1, y1) = room.lo, room.hi
+    yaw = float(rng.uniform(0, 2 * np.pi)) if rng.random() < 0.6 else float(rng.integers(4)) * np.pi / 2
+    rotated = [(m, P.transform(p, yaw), c) for m, p, c in local]
+    rlo, rhi = _aabb(rotated)
+    tx = rng.uniform(x0 + 0.05 - rlo[0], x1 - 0.05 - rhi[0]) if x1 - x0 > rhi[0] - rlo[0] + 0.1 else np.nan
+    ty = rng.uniform(y0 + 0.05 - rlo[1], y1 - 0.05 - rhi[1]) if y1 - y0 > rhi[1] - rlo[1] + 0.1 else np.nan
+    if not (np.isfinite(tx) and np.isfinite(ty)):
+        return None
+    return [(m, P.transform(p, 0.0, (tx, ty, 0.0)), c) for m, p, c in rotated]
+
+
+def _furnish(rng: np.random.Generator, room: _Room, t_wall: float) -> list[_Item]:
+    """Place furniture in a room without overlaps and keeping the space in front of doors clear:
+    structural elements first (pillars, a partition, ceiling beams), then up to a target count of
+    items against the walls or free-standing, until 35 % of the floor is covered or 40 tries."""
+    area = float(np.prod(room.size))
+    plan = _FloorPlan(room)
     n_target = int(rng.integers(2, 5) + area / 12.0)
     budget = 0.35 * area
-
-    def fits(lo, hi, margin) -> bool:
-        if lo[0] < x0 + 0.01 or lo[1] < y0 + 0.01 or hi[0] > x1 - 0.01 or hi[1] > y1 - 0.01:
-            return False
-        if hi[2] > h - 0.02:
-            return False
-        if any(_overlap(lo[:2], hi[:2], a, b, 0.0) for a, b in keep_out):
-            return False
-        return not any(_overlap(lo[:2], hi[:2], it.lo[:2], it.hi[:2], margin) for it in items)
-
-    # structural elements first: pillars, beams, a partition in large rooms
-    if area > 30 and rng.random() < 0.6:
-        for _ in range(int(rng.integers(1, 4))):
-            x, y = _uniform(rng, x0 + 1.2, x1 - 1.2), _uniform(rng, y0 + 1.2, y1 - 1.2)
-            if rng.random() < 0.5:
-                r = rng.uniform(0.15, 0.35)
-                parts = [("stone", P.frustum((x, y), 0, h, r, r, segments=24, caps=False), None)]
-            else:
-                s = rng.uniform(0.25, 0.6)
-                parts = [("paint", P.boxes([x - s / 2, y - s / 2, 0], [x + s / 2, y + s / 2, h]), None)]
-            lo, hi = _aabb(parts)
-            hi = np.minimum(hi, [np.inf, np.inf, h - 0.03])
-            if fits(lo, hi, 0.6):
-                items.append(_Item(parts, lo, np.array([hi[0], hi[1], h])))
-    if area > 25 and rng.random() < 0.4:
-        # free-standing partition wall (a long thin box), away from the walls
-        along = int(rng.integers(2))
-        L = _uniform(rng, 1.5, 0.5 * room.size[along])
-        th = rng.uniform(0.08, 0.15)
-        ph = _uniform(rng, 1.5, min(2.4, h - 0.1))
-        c = [_uniform(rng, x0 + 1.0 + (L / 2 if along == 0 else 0), x1 - 1.0 - (L / 2 if along == 0 else 0)),
-             _uniform(rng, y0 + 1.0 + (L / 2 if along == 1 else 0), y1 - 1.0 - (L / 2 if along == 1 else 0))]
-        half = np.array([L / 2, th / 2]) if along == 0 else np.array([th / 2, L / 2])
-        lo = np.array([c[0] - half[0], c[1] - half[1], 0.0])
-        hi = np.array([c[0] + half[0], c[1] + half[1], ph])
-        if np.all(hi[:2] > lo[:2]) and fits(lo, hi, 0.8):
-            items.append(_Item([("partition", P.boxes(lo, hi, skip_bottom=True), None)], lo, hi))
-    beams: list[_Item] = []
-    if h > 3.0 and rng.random() < 0.5:
-        along = int(rng.integers(2))
-        for k in range(int(rng.integers(1, 3))):
-            bw, bd = rng.uniform(0.15, 0.35), rng.uniform(0.2, 0.45)
-            if along == 0:
-                yc = rng.uniform(y0 + 0.5, y1 - 0.5)
-                lo, hi = np.array([x0, yc - bw / 2, h - bd]), np.array([x1, yc + bw / 2, h])
-            else:
-                xc = rng.uniform(x0 + 0.5, x1 - 0.5)
-                lo, hi = np.array([xc - bw / 2, y0, h - bd]), np.array([xc + bw / 2, y1, h])
-            beams.append(_Item([("wood", P.boxes(lo, hi), None)], lo, hi))
-
+    _place_pillars(rng, plan, area)
+    _place_partition(rng, plan, area)
+    beams = _ceiling_beams(rng, room)
+    used = 0.0
     tries = 0
-    while len(items) < n_target and tries < 40 and used < budget:
+    while len(plan.items) < n_target and tries < 40 and used < budget:
         tries += 1
         against_wall = rng.random() < 0.5
         maker = _WALL_ITEMS[rng.integers(len(_WALL_ITEMS))] if against_wall else \
             _FREE_ITEMS[rng.integers(len(_FREE_ITEMS))]
-        local = maker(rng, h)
-        llo, lhi = _aabb(local)
+        local = maker(rng, room.height)
         if against_wall:
-            # local frame: the item's back is at local +y; rotate so the back touches a wall
-            side = str(rng.choice(["W", "E", "S", "N"]))
-            yaw = {"N": 0.0, "S": np.pi, "W": np.pi / 2, "E": -np.pi / 2}[side]
-            rotated = [(m, P.transform(p, yaw), c) for m, p, c in local]
-            rlo, rhi = _aabb(rotated)
-            gap = 0.01
-            if side == "N":
-                ty = y1 - gap - rhi[1]
-                tx = _uniform(rng, x0 - rlo[0] + 0.02, x1 - rhi[0] - 0.02)
-            elif side == "S":
-                ty = y0 + gap - rlo[1]
-                tx = _uniform(rng, x0 - rlo[0] + 0.02, x1 - rhi[0] - 0.02)
-            elif side == "W":
-                tx = x0 + gap - rlo[0]
-                ty = _uniform(rng, y0 - rlo[1] + 0.02, y1 - rhi[1] - 0.02)
-            else:
-                tx = x1 - gap - rhi[0]
-                ty = _uniform(rng, y0 - rlo[1] + 0.02, y1 - rhi[1] - 0.02)
-            placed = [(m, P.transform(p, 0.0, (tx, ty, 0.0)), c) for m, p, c in rotated]
-            margin = 0.05
+            placed, margin = _against_wall(rng, room, local), 0.05
         else:
-            yaw = float(rng.uniform(0, 2 * np.pi)) if rng.random() < 0.6 else float(rng.integers(4)) * np.pi / 2
-            rotated = [(m, P.transform(p, yaw), c) for m, p, c in local]
-            rlo, rhi = _aabb(rotated)
-            tx = rng.uniform(x0 + 0.05 - rlo[0], x1 - 0.05 - rhi[0]) if x1 - x0 > rhi[0] - rlo[0] + 0.1 else np.nan
-            ty = rng.uniform(y0 + 0.05 - rlo[1], y1 - 0.05 - rhi[1]) if y1 - y0 > rhi[1] - rlo[1] + 0.1 else np.nan
-            if not (np.isfinite(tx) and np.isfinite(ty)):
+            placed, margin = _free_standing(rng, room, local), 0.35
+            if placed is None:
                 continue
-            placed = [(m, P.transform(p, 0.0, (tx, ty, 0.0)), c) for m, p, c in rotated]
-            margin = 0.35
         lo, hi = _aabb(placed)
-        if not fits(lo, hi, margin):
+        if not plan.fits(lo, hi, margin):
             continue
         # beams cut through the upper space; keep tall items below them
         if any(_overlap(lo, hi, b.lo, b.hi, 0.02) for b in beams):
             continue
-        items.append(_Item(placed, lo, hi))
+        plan.items.append(_Item(placed, lo, hi))
         used += float(np.prod(hi[:2] - lo[:2]))
-    return items + beams
+    return plan.items + beams
 
 
 def _solid_intervals(length: float, openings: list[tuple[float, float]]) -> list[tuple[float, float]]:

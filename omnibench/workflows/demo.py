@@ -2,8 +2,8 @@
 
 Steps (each reused when its output is already complete, so a second run only reprints the results):
 
-1. render the ``demo-train`` and ``demo-test`` presets (built-in procedural scenes) with the data
-   engineer's ``render_dataset`` (resumable: finished shards are kept);
+1. render the ``demo-train`` and ``demo-test`` presets (built-in procedural scenes) with
+   ``render_dataset`` (resumable: finished shards are kept);
 2. train the ``tiny`` FastViDAR (``omnibench.train.train``) with the recipe that
    ``benchmarks/bench_learning.py`` validated (``benchmarks/RESULTS.md (FastViDAR: complexity, latency, learning)`` §3): 4 epochs x 256
    steps of batch 4 on the 1024 demo-train groups, AdamW one-cycle peak lr 1e-3, the loss on log

@@ -2,7 +2,7 @@
 per-view range, fused ERP range in the reference camera's frame, and a coloured point cloud.
 
 Frames and units: each photo is resampled to an ERP (H × 2H) in its **own** camera frame (OpenCV,
-centre column = optical axis) by the geometry engineer's ``resample.camera_to_erp`` using the Kalibr
+centre column = optical axis) by ``omnibench.geometry.resample.camera_to_erp`` using the Kalibr
 camchain (``geometry.kalibr.load_camchain``); the FOV mask of a view is the set of ERP pixels the
 photo actually sees. Rig poses ``T_ref_cam`` come from the camchain's ``T_cam0_cam`` chain with the
 reference = cam0 (or, when cam0 is not among the photos, the first photo's camera). The network
