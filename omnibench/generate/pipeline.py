@@ -4,8 +4,11 @@
 
 1. **Plan** (:func:`plan_render`): parse the scene spec (cheap, no mesh loading), cut each scene's
    groups into consecutive shards of ``groups_per_shard`` named ``<scene>-<k>.parquet``.
-2. **Resume**: refuse an output folder rendered with a different config; delete stale temp files;
-   keep a finished shard only when its size, sha256 and row count match the manifest (a shard
+2. **Resume** (under an advisory lock on the output folder, ``OUT/.omnibench.lock``): refuse an
+   output folder rendered with a different config, or one whose scenes' input files (mesh, MTL,
+   textures: fingerprinted in the manifest's ``scene_inputs``) changed unless ``force`` re-renders
+   those scenes; delete omnibench's own stale temp files (only in a folder with a manifest); keep a
+   finished shard only when its size, sha256 and row count match the manifest (a shard
    file the manifest does not list yet — the main process died between rename and manifest
    update — is adopted when its footer names this config and shard and its row count is right);
    everything else is rendered again.
