@@ -313,6 +313,24 @@ def test_render_resume_notices_a_changed_mesh(tmp_path, capsys):
     assert verify_dataset(out).ok
 
 
+def test_render_refuses_to_force_a_scene_whose_files_are_gone(tmp_path, capsys, monkeypatch):
+    import omnibench.scenes.inputs as inputs
+
+    room, texture = tmp_path / "room.ply", tmp_path / "wall.png"
+    assert cli(["scenes", "export", "demo:0", "--out", str(room)]) == 0
+    texture.write_bytes(b"texture")
+    real = inputs.scene_input_files
+    monkeypatch.setattr(inputs, "scene_input_files", lambda d, s: real(d, s) + ([texture] if texture.exists() else []))
+    base = ["render", "--scenes", f"mesh:{room}", "--groups-per-scene", "2", "--height", "16", "--no-progress",
+            "--out", tmp_path / "ds"]
+    assert run_cli(capsys, *base)[0] == 0
+    texture.unlink()  # a missing input is never "forced": the finished shards stay
+    before = tree(tmp_path / "ds")
+    rc, _, err = run_cli(capsys, *base, "--force")
+    line = one_error_line(err)
+    assert rc == 2 and "no longer there" in line and "wall.png" in line and tree(tmp_path / "ds") == before
+
+
 def test_render_fingerprint_reuses_the_hash_while_size_and_mtime_match(tmp_path, monkeypatch):
     from omnibench.fs import fingerprint
 

@@ -416,6 +416,12 @@ def _resume(plan: RenderPlan, root: Path, previous: dict | None):
                          f"pick another --out or delete the folder")
     inputs = _scene_inputs(plan, previous)
     changed = _changed_scenes(plan, previous, inputs) if previous is not None else {}
+    gone = {sid: [c for c in ch if c.endswith(" is gone")] for sid, ch in changed.items()}
+    gone = {sid: g for sid, g in gone.items() if g}
+    if gone:  # --force would delete finished shards of a scene that can no longer be rendered
+        sid, missing = next(iter(gone.items()))
+        raise InputError(f"{root}: scene {sid} was rendered from files that are no longer there: "
+                         f"{summarize_changes(missing)}; restore them, or render into a new --out")
     if changed and not job.force:
         sid, changes = next(iter(changed.items()))
         more = f" (and {len(changed) - 1} more scene(s))" if len(changed) > 1 else ""
