@@ -30,7 +30,6 @@ import contextlib
 import io
 import logging
 import math
-import os
 import shlex
 import time
 import warnings
@@ -327,9 +326,9 @@ def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320
     """
     _require_onnx()
     import onnx
-    import torch
 
     from omnibench.deploy.trt_ops import TRT_MAX_OPSET, check_tensorrt_compat
+    from omnibench.fs.atomic import commit_temp, temp_path_for
 
     if not 17 <= int(opset) <= TRT_MAX_OPSET:
         raise InputError(f"--opset must be in 17..{TRT_MAX_OPSET} (LayerNormalization needs >= 17, "
@@ -343,7 +342,40 @@ def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320
     model = model.float().cpu().eval()
     net = _wrapper(model)
     images, fov_mask = example_inputs(frames, height, width, seed=seed)
-    fp32_path = onnx_path if not fp16 else onnx_path.with_name(onnx_path.stem + ".fp32.tmp.onnx")
+    # the exporter writes a temp file (omnibench's naming) that becomes onnx_path only when complete
+    fp32_path = temp_path_for(onnx_path)
+    try:
+        _export_fp32(net, images, fov_mask, fp32_path, onnx_path, opset)
+        if fp16:
+            proto = convert_to_fp16(fp32_path, onnx_path)
+        else:
+            proto = onnx.load(str(fp32_path))
+            onnx.checker.check_model(proto)
+            commit_temp(fp32_path, onnx_path)
+    finally:
+        fp32_path.unlink(missing_ok=True)
+    trt = check_tensorrt_compat(proto)
+    parity = None
+    if check:
+        d_atol, d_rtol = FP16_TOLERANCE if fp16 else FP32_TOLERANCE
+        parity = parity_check(onnx_path, model, images, fov_mask, atol if atol is not None else d_atol,
+                              rtol if rtol is not None else d_rtol, threads=threads)
+    commands = trtexec_commands(onnx_path, engine_precision)
+    cmd_path = _write_commands(onnx_path, commands, fp16, frames, height, width, engine_precision)
+    result = ExportResult(onnx_path=onnx_path, opset=int(next(i.version for i in proto.opset_import
+                                                               if i.domain in ("", "ai.onnx"))),
+                          fp16=fp16, frames=frames, height=height, width=width,
+                          seconds=time.perf_counter() - t0, parity=parity, trt=trt,
+                          trtexec_commands=commands, commands_path=cmd_path)
+    if parity is not None and not parity.ok:
+        raise OmnibenchError(f"{onnx_path}: {parity.summary()}")
+    return result
+
+
+def _export_fp32(net, images, fov_mask, fp32_path: Path, onnx_path: Path, opset: int) -> None:
+    """torch.onnx.export of ``net`` to ``fp32_path``; the exporter's failure as one OmnibenchError."""
+    import torch
+
     log = io.StringIO()
     onnx_logger = logging.getLogger("torch.onnx")
     level = onnx_logger.level
@@ -363,25 +395,3 @@ def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320
                              + (("\n" + "\n".join(tail)) if tail else "")) from None
     finally:
         onnx_logger.setLevel(level)
-    if fp16:
-        proto = convert_to_fp16(fp32_path, onnx_path)
-        os.unlink(fp32_path)
-    else:
-        proto = onnx.load(str(fp32_path))
-        onnx.checker.check_model(proto)
-    trt = check_tensorrt_compat(proto)
-    parity = None
-    if check:
-        d_atol, d_rtol = FP16_TOLERANCE if fp16 else FP32_TOLERANCE
-        parity = parity_check(onnx_path, model, images, fov_mask, atol if atol is not None else d_atol,
-                              rtol if rtol is not None else d_rtol, threads=threads)
-    commands = trtexec_commands(onnx_path, engine_precision)
-    cmd_path = _write_commands(onnx_path, commands, fp16, frames, height, width, engine_precision)
-    result = ExportResult(onnx_path=onnx_path, opset=int(next(i.version for i in proto.opset_import
-                                                               if i.domain in ("", "ai.onnx"))),
-                          fp16=fp16, frames=frames, height=height, width=width,
-                          seconds=time.perf_counter() - t0, parity=parity, trt=trt,
-                          trtexec_commands=commands, commands_path=cmd_path)
-    if parity is not None and not parity.ok:
-        raise OmnibenchError(f"{onnx_path}: {parity.summary()}")
-    return result
