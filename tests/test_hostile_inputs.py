@@ -678,18 +678,21 @@ def test_interrupted_atomic_write_leaves_old_file_and_no_temp(tmp_path, monkeypa
 # ------------------------------------------------------------------------------ interruptions, locks
 
 def test_ctrl_c_with_two_workers_leaves_no_temp(tmp_path):
+    """Ctrl-C while the pool's workers hold finished temp shards: the main process is parked by the
+    fault hook right after its first shard's rename (so the interrupt lands at a known point, with
+    the other worker's shard in flight or done as a temp file)."""
     out = tmp_path / "ds"
+    marker = tmp_path / "paused"
+    env = {**os.environ, "OMNIBENCH_FAULT": "pause:shard-renamed", "OMNIBENCH_FAULT_MARKER": str(marker)}
     cmd = [sys.executable, "-m", "omnibench", *RENDER, "--out", str(out), "--workers", "2",
            "--groups-per-scene", "3"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     try:
         deadline = time.time() + 120
-        while time.time() < deadline and proc.poll() is None:
-            m = load_manifest(out) if (out / "manifest.json").exists() else None
-            if m and m["shards"]:
-                break
+        while time.time() < deadline and proc.poll() is None and not marker.exists():
             time.sleep(0.05)
-        assert proc.poll() is None, "render finished before it could be interrupted"
+        assert marker.exists() and proc.poll() is None, "render never reached the fault point"
+        time.sleep(1.0)  # let the other worker finish its shard into a temp file
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(60)
         err = proc.stderr.read().decode()
