@@ -61,6 +61,19 @@ def pad_right_top(x, multiple: int = PAD_MULTIPLE):
     return x, pt, pr
 
 
+def torchvision_fix() -> str:
+    """The command that installs the torchvision built for the importable torch (CPU or CUDA)."""
+    import torch
+
+    base = torch.__version__.split("+")[0]
+    major, minor = (int(x) for x in base.split(".")[:2])
+    # torchvision 0.(N + 15) pairs with torch 2.N (0.15 <-> 2.0 ... 0.28 <-> 2.13)
+    tv = f"0.{minor + 15}.*" if major == 2 else "the torchvision release paired with your torch"
+    flavour = (torch.version.cuda and f"cu{torch.version.cuda.replace('.', '')}") or "cpu"
+    return (f"pip install --no-deps 'torchvision=={tv}' --index-url https://download.pytorch.org/whl/{flavour} "
+            f"(torch {torch.__version__})")
+
+
 class LightStereoMatcher:
     """Stereo matcher around a LightStereo-like network (see the module docstring).
 
@@ -124,16 +137,36 @@ def _register_package(name: str, path: Path) -> None:
         setattr(sys.modules[parent], child, mod)
 
 
+def _restore_act1(model):
+    """Give a timm ``features_only`` EfficientNet/MobileNet the separate ``act1`` that LightStereo's
+    backbone reads (``self.act1 = model.act1``; forward ``act1(bn1(conv_stem(x)))``).
+
+    timm < 0.6 builds the stem as ``bn1`` (BatchNorm2d) then ``act1`` (ReLU6 for MobileNetV2); timm >= 0.6
+    folds the activation into ``bn1`` (``BatchNormAct2d``) and drops ``act1``. With the activation
+    already inside ``bn1``, an identity ``act1`` gives the same function and the same state-dict keys
+    (``bn1.weight`` / ``bn1.bias`` / ``bn1.running_*``), so checkpoints of either timm load unchanged."""
+    import torch.nn as nn
+
+    if hasattr(model, "bn1") and not hasattr(model, "act1"):
+        if not isinstance(getattr(model.bn1, "act", None), nn.Module):
+            raise DependencyError(f"lightstereo: this timm's {type(model).__name__} has neither 'act1' nor an "
+                                  f"activation inside 'bn1'; install a timm whose stem is bn1 + act1 "
+                                  f"(< 0.6) or BatchNormAct2d (>= 0.6)")
+        model.act1 = nn.Identity()
+    return model
+
+
 @contextlib.contextmanager
-def _timm_without_downloads():
-    """timm.create_model with pretrained=False (the checkpoint supplies the backbone weights)."""
+def _timm_for_lightstereo():
+    """timm.create_model with pretrained=False (the checkpoint supplies the backbone weights, nothing
+    is downloaded) and, on timm >= 0.6, the ``act1`` LightStereo expects (:func:`_restore_act1`)."""
     import timm
 
     original = timm.create_model
 
     def create_model(*args, **kwargs):
         kwargs["pretrained"] = False
-        return original(*args, **kwargs)
+        return _restore_act1(original(*args, **kwargs))
 
     timm.create_model = create_model
     try:
@@ -146,9 +179,16 @@ def import_lightstereo(repo: Path):
     """The ``LightStereo`` class from an OpenStereo checkout, bypassing the failing package inits."""
     try:
         import timm  # noqa: F401
-    except ImportError:
-        raise DependencyError("lightstereo needs the 'timm' package (OpenStereo's backbone): "
-                              "pip install timm; see baselines/README.md") from None
+    except ImportError as e:
+        raise DependencyError(f"lightstereo needs the 'timm' package (OpenStereo's backbone; {e}): "
+                              f"pip install --no-deps timm, with a torchvision built for this torch "
+                              f"({torchvision_fix()}); see baselines/README.md") from None
+    except RuntimeError as e:  # PyPI's CUDA torchvision on a CPU torch: its C++ ops fail to register
+        if "torchvision" not in str(e):
+            raise
+        raise DependencyError(f"lightstereo: importing timm failed in torchvision ({e}): this torchvision "
+                              f"was not built for the installed torch; {torchvision_fix()}; "
+                              f"see baselines/README.md") from None
     prepend_sys_path(repo)
     _register_package("stereo", repo / "stereo")
     _register_package("stereo.modeling", repo / "stereo" / "modeling")
@@ -199,7 +239,7 @@ def build_lightstereo_model(repo: Path, weights: Path | None, config: str | None
     """LightStereo from the checkout; ``weights`` None leaves random weights (shape tests, timing)."""
     LightStereo = import_lightstereo(repo)
     cfg = lightstereo_config(repo, config)
-    with _timm_without_downloads():
+    with _timm_for_lightstereo():
         model = LightStereo(cfg)
     if weights is not None:
         state = load_state(weights)
