@@ -1,7 +1,7 @@
 """Run the baseline adapters against a user's upstream checkouts with random weights and tiny inputs.
 
     python scripts/check_baselines.py lightstereo --repo OpenStereo [--save-reference ref.pt | --compare-reference ref.pt]
-    python scripts/check_baselines.py vggt --repo vggt [--weights model.pt] [--config full|small] [--make-weights model.pt]
+    python scripts/check_baselines.py vggt --repo vggt [--weights model.pt] [--config full|no-track] [--make-weights model.pt]
     python scripts/check_baselines.py omnistereo --repo OmniStereo
 
 Each prints what ran (upstream file, package versions, shapes) and exits non-zero on a failure.
@@ -113,10 +113,14 @@ def check_lightstereo(args) -> int:
     return 0
 
 
+#: VGGT-1B as published, and the same without its track head (the adapter never queries tracks).
+VGGT_CONFIGS = {"full": {}, "no-track": {"enable_track": False}}
+
+
 def check_vggt(args) -> int:
     import torch
 
-    from omnibench.methods.vggt import VGGT_CONFIGS, VGGTMethod, VGGTNetwork, import_vggt, load_vggt_model
+    from omnibench.methods.vggt import VGGTMethod, VGGTNetwork, import_vggt, load_vggt_model
 
     VGGT = import_vggt(args.repo)
     print(f"vggt: {sys.modules['vggt.models.vggt'].__file__}; {versions()}")
@@ -131,7 +135,12 @@ def check_vggt(args) -> int:
         return 0
     before = rss_mb()
     t0 = time.perf_counter()
-    model, report = load_vggt_model(VGGT, args.weights, model_kwargs=kwargs)
+    if args.eager_load:  # the plain way, for comparison: random model, then a full in-memory state dict
+        model = VGGT(**kwargs)
+        model.load_state_dict(torch.load(args.weights, map_location="cpu", weights_only=True))
+        report = "eager: VGGT() then torch.load + load_state_dict"
+    else:
+        model, report = load_vggt_model(VGGT, args.weights, model_kwargs=kwargs)
     size = Path(args.weights).stat().st_size
     print(f"  loaded {args.weights} ({size / 2**20:.0f} MiB) in {time.perf_counter() - t0:.1f} s: {report}; "
           f"peak RSS {rss_mb():.0f} MiB (before loading {before:.0f} MiB) = "
@@ -177,10 +186,11 @@ def main(argv=None) -> int:
     vg.add_argument("--repo")
     vg.add_argument("--weights")
     vg.add_argument("--make-weights")
-    vg.add_argument("--config", choices=("full", "small"), default="small")
+    vg.add_argument("--config", choices=tuple(VGGT_CONFIGS), default="full")
     vg.add_argument("--size", type=int, default=70)
     vg.add_argument("--points", choices=("points", "depth"), default="depth")
     vg.add_argument("--load-only", action="store_true")
+    vg.add_argument("--eager-load", action="store_true", help="load the plain way, for comparison")
     om = sub.add_parser("omnistereo")
     om.add_argument("--repo", required=True)
     args = p.parse_args(argv)

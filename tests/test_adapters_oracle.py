@@ -171,8 +171,9 @@ def vggt_oracle(T, scale=1.0):
             t_kw = R_ref_pin.T @ (T[0][:3, 3] - T[s][:3, 3]) * scale
             extr.append(np.concatenate([R_kw, t_kw[:, None]], axis=1))
             intr.append(np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1.0]]))
-        return VGGTPrediction(np.stack(pts), np.ones((n, h, w), np.float32), np.stack(depth), np.stack(extr),
-                              np.stack(intr))
+        # the two heads' confidences differ (2 for points, 5 for depth) so the adapter's choice shows
+        return VGGTPrediction(np.stack(pts), np.full((n, h, w), 2, np.float32), np.stack(depth), np.stack(extr),
+                              np.stack(intr), depth_conf=np.full((n, h, w), 5, np.float32))
 
     return forward
 
@@ -213,6 +214,8 @@ def test_vggt_oracle_matches_ground_truth(points_from):
     assert 0.4 < expect.mean() < 0.95  # 8 x 100 deg views leave the poles uncovered
     assert abs(cov.mean() - expect.mean()) < 0.02 * expect.mean()
     assert (cov & ~dilate(expect)).mean() < 0.001
+    # depth-derived points carry the depth head's confidence, point-head points the point head's
+    assert np.all(out.fused_confidence[cov] == (5 if points_from == "depth" else 2))
 
 
 def test_vggt_scale_is_passed_through_for_alignment():

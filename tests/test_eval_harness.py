@@ -144,7 +144,11 @@ def test_per_view_mode_and_fusion_none(dataset, tmp_path):
     # fusion none = the paper's "No-fusion (per-frame)": the same rows as per-view mode
     res2, rows2 = run_eval(None, dataset, tmp_path / "o2", EvalConfig(fusion="none"), {},
                            methods={"oracle": GTOracle(r, scale=1.1)})
-    assert read_per_group(res2.per_group_csv) == per
+    def timeless(rows):
+        return [{k: v for k, v in x.items() if k != "runtime_s"} for x in rows]
+
+    assert timeless(read_per_group(res2.per_group_csv)) == timeless(per)
+    assert all(p["runtime_s"] >= 0 and p["scale"] == "metric" for p in per)
     assert rows2[0]["mode"] == "per-view" and rows2[0]["fusion"] == "none"
 
 
@@ -170,7 +174,9 @@ def test_common_mask_changes_scores_only_through_the_mask(dataset, tmp_path):
                 assert got[key] == pytest.approx(expect[key], rel=1e-9)
             assert got["n_pixels"] < permeth[("a", g.group_id, str(k))]["n_pixels"]
             assert got["coverage"] == 1.0  # coverage stays the method's own
-            assert common[("b", g.group_id, str(k))] == permeth[("b", g.group_id, str(k))]
+            b_common, b_own = (dict(d[("b", g.group_id, str(k))]) for d in (common, permeth))
+            assert b_common.pop("runtime_s") >= 0 and b_own.pop("runtime_s") >= 0
+            assert b_common == b_own
 
 
 def test_resume_does_not_double_count(dataset, tmp_path):

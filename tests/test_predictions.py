@@ -37,7 +37,7 @@ def test_round_trip_gives_identical_rows(dataset, tmp_path, cfg):
                       save_predictions=pred)
     assert view_path(pred, "a/0", 3).exists() and (pred / "a/0" / "view0_confidence.exr").exists()
     res2, _ = run_eval(["predictions"], dataset, tmp_path / "o2", cfg, {"pred_dir": str(pred), "fusion": cfg.fusion})
-    strip = lambda rows: [{k: v for k, v in x.items() if k != "method"} for x in rows]  # noqa: E731
+    strip = lambda rows: [{k: v for k, v in x.items() if k not in ("method", "runtime_s")} for x in rows]  # noqa: E731
     assert strip(read_per_group(res.per_group_csv)) == strip(read_per_group(res2.per_group_csv))
     assert res.summaries["noisy"] == res2.summaries["predictions"]
 
@@ -124,5 +124,5 @@ def test_fastvidar_round_trip_through_predictions(dataset, tmp_path):
                          save_predictions=pred)
     assert rows[0]["variant"] == "aha" and len(rows[0]["checkpoint_sha256"]) == 64
     res2, _ = run_eval(["predictions"], dataset, tmp_path / "o2", EvalConfig(), {"pred_dir": str(pred)})
-    strip = lambda rs: [{k: v for k, v in x.items() if k != "method"} for x in rs]  # noqa: E731
+    strip = lambda rs: [{k: v for k, v in x.items() if k not in ("method", "runtime_s")} for x in rs]  # noqa: E731
     assert strip(read_per_group(res.per_group_csv)) == strip(read_per_group(res2.per_group_csv))

@@ -163,7 +163,7 @@ def run(args) -> int:
     if not args.no_leaderboard:
         print(f"leaderboard: {args.leaderboard}")
     if res.warnings:
-        print(f"{len(res.warnings)} prediction warning(s) (values treated as not predicted):")
+        print(f"{len(res.warnings)} warning(s):")
         for w in res.warnings[:10]:
             print(f"  {w}")
         if len(res.warnings) > 10:

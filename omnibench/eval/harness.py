@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,12 @@ from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_g
                                      summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
-PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS)
+#: ``runtime_s``: wall seconds of the method's ``predict`` on the whole group (every view row of a
+#: group repeats it; input adapters included, fusion and metrics not). ``scale``: ``metric``,
+#: ``median-aligned`` (``--align median``) or ``scale-free-unaligned`` (an up-to-scale method scored raw).
+PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS, "runtime_s", "scale")
+#: The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "").
+LEGACY_PER_GROUP_COLUMNS = PER_GROUP_COLUMNS[:-2]
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
 
@@ -148,17 +154,23 @@ def _fmt(v) -> str:
 
 
 def read_per_group(path: Path) -> list[dict[str, Any]]:
-    """Rows of a per_group.csv as dicts with float metrics (``n_pixels`` int)."""
+    """Rows of a per_group.csv as dicts with float metrics and ``runtime_s`` (``n_pixels`` int)."""
     rows = []
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames is None or tuple(reader.fieldnames) != PER_GROUP_COLUMNS:
+        fields = tuple(reader.fieldnames or ())
+        if fields not in (PER_GROUP_COLUMNS, LEGACY_PER_GROUP_COLUMNS):
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
+        legacy = fields == LEGACY_PER_GROUP_COLUMNS
         for r in reader:
             try:
                 d: dict[str, Any] = {k: r[k] for k in ("method", "group_id", "scene_id", "view")}
                 for k in METRIC_KEYS:
                     d[k] = int(r[k]) if k == "n_pixels" else float(r[k])
+                d["runtime_s"] = float("nan") if legacy else float(r["runtime_s"])
+                d["scale"] = "" if legacy else r["scale"]
+                if d["scale"] is None:
+                    raise ValueError
             except (TypeError, ValueError):
                 continue  # a line cut by an interrupted write: that group is recomputed
             rows.append(d)
@@ -178,9 +190,14 @@ def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
 def _check_or_write_config(out_dir: Path, config: EvalConfig, descriptions: dict[str, dict],
                            dataset: dict[str, Any]) -> None:
     """Refuse to mix rows of a different protocol, dataset or checkpoint into an existing OUT."""
+    import omnibench
+    from omnibench.provenance import git_commit, utc_now
+
     path = out_dir / CONFIG_FILE
+    run = {"omnibench_version": omnibench.__version__, "git_commit": git_commit(), "date": utc_now()}
     record = {"scoring_key": config.scoring_key(), "config": config.to_dict(),
-              "dataset": {k: dataset.get(k, "") for k in ("dataset", "manifest_sha256")}, "methods": {}}
+              "dataset": {k: dataset.get(k, "") for k in ("dataset", "manifest_sha256")}, "methods": {},
+              "created": run, "last_run": run}
     if path.exists():
         try:
             old = json.loads(path.read_text())
@@ -197,6 +214,7 @@ def _check_or_write_config(out_dir: Path, config: EvalConfig, descriptions: dict
                 raise InputError(f"{out_dir} holds rows of method {name!r} with other settings ({prev}); "
                                  f"choose another --out")
         record["methods"] = old.get("methods", {})
+        record["created"] = old.get("created", run)
     record["methods"].update(descriptions)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
@@ -240,6 +258,8 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     out_dir.mkdir(parents=True, exist_ok=True)
     dataset = dict(dataset or {})
     descriptions = {name: {**m.describe(), "fused_only": bool(m.fused_only)} for name, m in methods.items()}
+    scale_free = {name for name, m in methods.items() if getattr(m, "scale_free", False)}
+    early_msgs = [_scale_free_warning(name, descriptions[name]) for name in scale_free if config.align == "none"]
     _check_or_write_config(out_dir, config, descriptions, dataset)
     if config.mask == "common" and len(methods) < 2:
         warnings.warn("--mask common with a single method is the same as per-method", PredictionWarning, stacklevel=2)
@@ -263,7 +283,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     names = list(methods)
     selected: list[str] = []
     computed = reused = 0
-    all_msgs: list[str] = []
+    all_msgs: list[str] = list(early_msgs)
     fig_paths: list[Path] = []
     ply_paths: list[Path] = []
 
@@ -285,8 +305,15 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
 
             gi = make_group_input(group)
             outs: dict[str, MethodOutput] = {}
+            runtime: dict[str, float] = {}
             for name, m in methods.items():
+                t0 = time.perf_counter()
                 raw = m.predict(gi)
+                runtime[name] = time.perf_counter() - t0
+                if raw.info.get("scale_free") and name not in scale_free:
+                    scale_free.add(name)  # declared by the output only
+                    if config.align == "none":
+                        all_msgs.append(_scale_free_warning(name, None))
                 outs[name], msgs = check_output(name, raw, gi, m)
                 all_msgs.extend(msgs)
                 all_msgs.extend(str(w) for w in outs[name].info.get("warnings", []))
@@ -316,9 +343,12 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                     # coverage stays the method's own share of GT-valid pixels; only the scored mask is common
                     own = compute_metrics(p, gt, config=config.metrics, per_item=True)
                     met["coverage"] = own["coverage"]
+                scale = ("median-aligned" if config.align == "median"
+                         else "scale-free-unaligned" if name in scale_free else "metric")
                 for k, lab in enumerate(view_labels):
                     rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
-                                 "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS}})
+                                 "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS},
+                                 "runtime_s": runtime[name], "scale": scale})
             if not done:
                 for r in rows:
                     writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
@@ -358,6 +388,19 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     return EvalResult(out_dir=out_dir, per_group_csv=csv_path, summaries=summaries, descriptions=descriptions,
                       n_groups_selected=len(selected), n_groups_computed=computed, n_groups_reused=reused,
                       warnings=all_msgs, figures=fig_paths, point_clouds=ply_paths)
+
+
+def _scale_free_warning(name: str, description: dict | None) -> str:
+    """Warn (and return the text) that an up-to-scale method is scored without alignment; its
+    description's notes (hence its leaderboard row) say so too."""
+    msg = (f"method {name!r} predicts up-to-scale (scale-free) depth and --align none scores it raw against "
+           f"metric ground truth; use --align median for scale-aligned rows (its rows say "
+           f"scale=scale-free-unaligned)")
+    if description is not None:
+        description["notes"] = "; ".join(x for x in (description.get("notes", ""),
+                                                     "scale-free depth scored unaligned (--align none)") if x)
+    warnings.warn(msg, PredictionWarning, stacklevel=3)
+    return msg
 
 
 def _predictions_exist(root: Path, names: list[str], group) -> bool:

@@ -60,6 +60,9 @@ class Method(ABC):
     name: str = ""
     #: True when ``predict`` returns only ``fused_depth`` (no per-view depth).
     fused_only: bool = False
+    #: True when the depth is known only up to a global scale (e.g. VGGT): ``--align none`` then warns
+    #: and marks the rows ``scale=scale-free-unaligned``.
+    scale_free: bool = False
 
     @abstractmethod
     def predict(self, group: GroupInput) -> MethodOutput:

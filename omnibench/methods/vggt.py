@@ -30,6 +30,7 @@ numbers), ``--align median`` lets the harness rescale it per group. Only fused d
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -88,9 +89,10 @@ class VGGTPrediction:
     """VGGT's outputs for the N pinhole images (batch dimension removed).
 
     world_points: [N, h, w, 3] in the OpenCV camera frame of image 0 (VGGT's scale).
-    world_points_conf: [N, h, w] (>= 1 in VGGT) or None.
+    world_points_conf: [N, h, w] (>= 1 in VGGT) or None: the point head's confidence.
     depth: [N, h, w] z-depth or None; extrinsic: [N, 3, 4] camera-from-world or None;
     intrinsic: [N, 3, 3] (VGGT convention: pixel index coordinates, principal point at (w/2, h/2)) or None.
+    depth_conf: [N, h, w] the depth head's confidence (>= 1) or None: the confidence of depth-derived points.
     """
 
     world_points: np.ndarray | None
@@ -98,6 +100,7 @@ class VGGTPrediction:
     depth: np.ndarray | None = None
     extrinsic: np.ndarray | None = None
     intrinsic: np.ndarray | None = None
+    depth_conf: np.ndarray | None = None
 
 
 def unproject_depth(depth: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray) -> np.ndarray:
@@ -122,6 +125,7 @@ class VGGTMethod(Method):
 
     name = "vggt"
     fused_only = True
+    scale_free = True
 
     def __init__(self, network: Callable[[VGGTInput], VGGTPrediction], image_size: int = VGGT_TARGET_SIZE,
                  mode: str = "crop", points_from: str = "points", description: dict[str, Any] | None = None):
@@ -173,17 +177,19 @@ class VGGTMethod(Method):
             if pred.world_points is None:
                 raise InputError("vggt: the network gave no world_points (point head disabled?)")
             pts = np.asarray(pred.world_points, dtype=np.float64)
+            conf_src = pred.world_points_conf
         else:
             if pred.depth is None or pred.extrinsic is None or pred.intrinsic is None:
                 raise InputError("vggt: points_from='depth' needs depth, extrinsic and intrinsic predictions")
             pts = unproject_depth(np.asarray(pred.depth), np.asarray(pred.extrinsic, dtype=np.float64),
                                   np.asarray(pred.intrinsic, dtype=np.float64))
+            conf_src = pred.depth_conf  # the depth head's own confidence, not the point head's
         if pts.shape != (n, h, w, 3):
             raise InputError(f"vggt: predicted points have shape {pts.shape}, expected {(n, h, w, 3)}")
         # VGGT's world = pinhole 0's camera frame; pinhole 0 shares view 0's centre, so its known
         # rotation carries the points into view 0's ERP frame (the group's reference frame).
         p_ref = pts.reshape(-1, 3) @ inp.R_erp_pin[0].T
-        conf = None if pred.world_points_conf is None else np.asarray(pred.world_points_conf, np.float32).reshape(-1)
+        conf = None if conf_src is None else np.asarray(conf_src, np.float32).reshape(-1)
         keep = inp.valid.reshape(-1) & np.all(np.isfinite(p_ref), axis=-1)
         H = group.height
         from omnibench.geometry.splat import splat_to_erp
@@ -235,6 +241,7 @@ class VGGTNetwork:
         return VGGTPrediction(world_points=np_(pred.get("world_points")),
                               world_points_conf=np_(pred.get("world_points_conf")),
                               depth=None if depth is None else depth[..., 0],
+                              depth_conf=np_(pred.get("depth_conf")),
                               extrinsic=np_(extr), intrinsic=np_(intr))
 
 
@@ -252,8 +259,7 @@ def import_vggt(repo: str | None = None):
     return VGGT
 
 
-def load_vggt_state(weights_path) -> dict:
-    """State dict from ``model.pt`` (torch) or a safetensors file / folder (``model.safetensors``)."""
+def _resolve_weights_file(weights_path) -> "Path":
     from pathlib import Path
 
     p = Path(weights_path)
@@ -262,14 +268,72 @@ def load_vggt_state(weights_path) -> dict:
         if not cands:
             raise DependencyError(f"vggt: {p} holds no model.safetensors or model.pt; see baselines/README.md")
         p = cands[0]
+    return p
+
+
+def load_vggt_state(weights_path) -> dict:
+    """State dict from ``model.pt`` (torch) or a safetensors file / folder (``model.safetensors``).
+
+    ``model.pt`` is memory-mapped (``torch.load(mmap=True)``): its tensors stay backed by the file, so
+    loading them with ``assign=True`` into a model built without parameter storage
+    (:func:`parameters_on_meta`) keeps one copy of the weights in memory, not two."""
+    p = _resolve_weights_file(weights_path)
     if p.suffix == ".safetensors":
         from safetensors.torch import load_file
 
         return load_file(str(p))
     import torch
 
-    state = torch.load(str(p), map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(str(p), map_location="cpu", weights_only=True, mmap=True)
+    except RuntimeError:  # a legacy (non-zip) torch file cannot be memory-mapped
+        state = torch.load(str(p), map_location="cpu", weights_only=True)
     return state.get("model", state) if isinstance(state, dict) else state
+
+
+@contextlib.contextmanager
+def parameters_on_meta():
+    """While active, every parameter a module registers is replaced by an empty ``meta`` tensor of the
+    same shape (buffers stay real: VGGT's non-persistent ImageNet mean/std are not in its checkpoint).
+    Construction then allocates no weight memory and its random initialisation is a no-op; the
+    checkpoint's tensors are attached afterwards with ``load_state_dict(assign=True)``."""
+    import torch
+    import torch.nn as nn
+
+    original = nn.Module.register_parameter
+
+    def register_parameter(module, name, param):
+        original(module, name, param)
+        p = module._parameters.get(name)
+        if p is not None and p.device.type != "meta":
+            module._parameters[name] = nn.Parameter(p.to("meta"), requires_grad=p.requires_grad)
+
+    nn.Module.register_parameter = register_parameter
+    try:
+        with torch.no_grad():
+            yield
+    finally:
+        nn.Module.register_parameter = original
+
+
+def load_vggt_model(VGGT, weights_path, model_kwargs: dict | None = None):
+    """``VGGT(**model_kwargs)`` with the weights of ``weights_path`` and no second copy of them: the
+    model is built with meta parameters (:func:`parameters_on_meta`), the state dict is memory-mapped
+    (:func:`load_vggt_state`) and attached with ``assign=True``. Returns (model, note)."""
+    p = _resolve_weights_file(weights_path)
+    with parameters_on_meta():
+        model = VGGT(**(model_kwargs or {}))
+    state = load_vggt_state(p)
+    missing, unexpected = model.load_state_dict(state, strict=False, assign=True)
+    still_meta = [n for n, t in list(model.named_parameters()) + list(model.named_buffers()) if t.is_meta]
+    if missing or still_meta:
+        names = list(missing) or still_meta
+        raise InputError(f"vggt: {p} does not fit the VGGT model: {len(names)} missing keys "
+                         f"(e.g. {names[:3]}); is it the VGGT-1B checkpoint?")
+    note = "memory-mapped, assigned" if p.suffix != ".safetensors" else "safetensors, assigned"
+    if unexpected:
+        note += f"; {len(unexpected)} unused keys"
+    return model, note
 
 
 @register_method("vggt", help="VGGT on 8 x 100-degree pinhole views, points splatted to view 0's ERP")
@@ -290,15 +354,9 @@ def build_vggt(**options) -> VGGTMethod:
     if problems:
         raise DependencyError(" | ".join(problems))
     device = torch_device(options.get("device"), "vggt")
-    model = VGGT()
-    state = load_vggt_state(checked.path)
-    missing, unexpected = model.load_state_dict(state, strict=False)
-    if missing:
-        raise InputError(f"vggt: {checked.path} does not fit the VGGT model: {len(missing)} missing keys "
-                         f"(e.g. {missing[:3]}); is it the VGGT-1B checkpoint?")
+    model, load_note = load_vggt_model(VGGT, checked.path)
     model.eval().to(device)
-    desc = {"variant": "VGGT-1B", "checkpoint_sha256": checked.sha256,
-            "notes": f"{checked.note()}; {len(unexpected)} unused keys" if unexpected else checked.note()}
+    desc = {"variant": "VGGT-1B", "checkpoint_sha256": checked.sha256, "notes": f"{checked.note()}; {load_note}"}
     return VGGTMethod(VGGTNetwork(model, device), image_size=int(options.get("vggt_size") or VGGT_TARGET_SIZE),
                       points_from=options.get("vggt_points") or "points", description=desc)
 
