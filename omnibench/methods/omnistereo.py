@@ -122,7 +122,8 @@ class OmniStereoMethod(Method):
     def describe(self) -> dict[str, Any]:
         d = dict(self._description)
         geo = (f"equidistant fisheyes {self.fisheye_size}x{self.fisheye_size} rendered from the ERP views, "
-               f"OCamCalib fitted, rig origin at the camera centroid; pred_refine splatted to view 0's ERP")
+               f"OCamCalib fitted, one FOV for all cameras (floor of the smallest; wider cameras cropped), "
+               f"rig origin at the camera centroid; pred_refine splatted to view 0's ERP")
         d["notes"] = "; ".join(x for x in (d.get("notes", ""), geo) if x)
         return d
 
@@ -168,7 +169,7 @@ class OmniStereoMethod(Method):
         # an OmniStereo pixel spans H / h of ours: scale the footprint's reference range by that
         res = splat_to_erp(P_ref, H, footprint="auto", reference_range=d[ok] * (H / h))
         return MethodOutput(fused_depth=np.asarray(res.range, dtype=np.float32),
-                            info={"frame": "view0", "omnistereo_erp": [h, 2 * h],
+                            info={"frame": "view0", "omnistereo_erp": [h, 2 * h], "fov_deg": inp.fov_deg,
                                   "ocam_fit_px": [float(e) for e in inp.ocam_errors_px]})
 
     def predict(self, group: GroupInput) -> MethodOutput:
@@ -224,13 +225,66 @@ class OmniStereoNetwork:
 
 def _check_checkpoint(path: Path) -> None:
     if not path.is_file():
-        raise DependencyError(f"omnistereo: checkpoint {path} not found (the repository commits it as "
-                              f"{DEFAULT_CHECKPOINT}; pass --weights PATH). See baselines/README.md.")
+        raise DependencyError(f"omnistereo: checkpoint {path} not found (the repository commits it as a plain "
+                              f"git file, {DEFAULT_CHECKPOINT}: a full 'git clone' has it; or pass --weights "
+                              f"PATH). See baselines/README.md.")
     if path.stat().st_size < 1 << 20:
         head = path.read_bytes()[:200]
-        if b"git-lfs" in head:
-            raise DependencyError(f"omnistereo: {path} is a Git LFS pointer, not the checkpoint: run "
-                                  f"'git lfs pull' in the OmniStereo checkout. See baselines/README.md.")
+        what = "a Git LFS pointer" if b"git-lfs" in head else f"only {path.stat().st_size} bytes"
+        raise DependencyError(f"omnistereo: {path} is {what}, not the checkpoint (the repository commits it "
+                              f"as a plain git file, no Git LFS): clone the repository again without "
+                              f"--filter/sparse options, or pass --weights PATH. See baselines/README.md.")
+
+
+#: What to do when a module OmniStereo's code imports is missing (the module's name as Python reports it).
+MODULE_FIXES = {
+    "iter_pixels_cuda": "build its CUDA z-buffer extension (needs nvcc): cd utils/iter_pixels_cuda && "
+                        "python setup.py install",
+    "ocamcamera": "clone https://github.com/matsuren/ocamcalib_undistort and 'pip install -e .' it",
+    "scipy": "pip install scipy",
+    "cv2": "pip install opencv-python-headless",
+}
+
+
+def _module_fix(name: str) -> str:
+    if name == "torchvision":
+        from omnibench.methods.lightstereo import torchvision_fix
+
+        return torchvision_fix()
+    return MODULE_FIXES.get(name, f"pip install {name}")
+
+
+def import_omnistereo(repo: Path):
+    """OmniStereo's ``models.omnistereo`` module from the checkout ``repo``. A missing module is named
+    with its fix (torchvision, scipy, ocamcamera or the compiled ``iter_pixels_cuda`` — whichever is
+    actually missing); the checkout's half-imported modules are dropped again."""
+    import sys
+
+    repo = Path(repo).resolve()
+    prepend_sys_path(repo)
+    try:
+        return importlib.import_module("models.omnistereo")
+    except ImportError as e:
+        inside = str(repo) + "/"
+        for mod_name, mod in list(sys.modules.items()):
+            path = getattr(mod, "__path__", None)
+            places = [str(getattr(mod, "__file__", None) or "")]
+            if isinstance(path, list) or type(path).__name__ == "_NamespacePath":
+                places += [str(x) for x in path]
+            if any(x.startswith(inside) for x in places):
+                sys.modules.pop(mod_name, None)
+        missing = getattr(e, "name", None)
+        if isinstance(e, ModuleNotFoundError) and missing:
+            top = missing.split(".")[0]
+            raise DependencyError(f"omnistereo: its code at {repo} imports '{missing}', which is not installed "
+                                  f"here: {_module_fix(top)}. See baselines/README.md.") from None
+        raise DependencyError(f"omnistereo: importing models.omnistereo from {repo} failed: {e}. "
+                              f"See baselines/README.md.") from None
+    except RuntimeError as e:  # a torchvision built for another torch fails while registering its ops
+        if "torchvision" not in str(e):
+            raise
+        raise DependencyError(f"omnistereo: torchvision failed to import ({e}): {_module_fix('torchvision')}. "
+                              f"See baselines/README.md.") from None
 
 
 @register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)")
@@ -252,23 +306,17 @@ def build_omnistereo(**options) -> OmniStereoMethod:
         except DependencyError as e:
             problems.append(str(e))
     try:
-        importlib.import_module("ocamcamera")
-    except ImportError:
-        problems.append("omnistereo needs the 'ocamcamera' package it reads cameras with: clone "
-                        "https://github.com/matsuren/ocamcalib_undistort and 'pip install -e .' it")
-    try:
         device = torch_device(options.get("device") or "cuda", "omnistereo", need_cuda=True)
     except DependencyError as e:
         problems.append(str(e))
         device = "cuda"
+    if repo is not None:
+        try:
+            import_omnistereo(repo)
+        except DependencyError as e:
+            problems.append(str(e))
     if problems:
         raise DependencyError(" | ".join(problems))
-    prepend_sys_path(repo)
-    try:
-        importlib.import_module("models.omnistereo")
-    except ImportError as e:
-        raise DependencyError(f"omnistereo: importing models.omnistereo from {repo} failed ({e}); build its "
-                              f"CUDA extension: cd utils/iter_pixels_cuda && python setup.py install") from None
     checked = check_weights(ckpt, "omnistereo")
     desc = {"variant": "OmniStereo", "checkpoint_sha256": checked.sha256,
             "notes": f"checkpoint {ckpt.name} (pre-trained, no adaptation); {checked.note()}"}
