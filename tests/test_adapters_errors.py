@@ -67,7 +67,7 @@ def test_omnistereo_states_its_gpu_and_checkout_limits(tmp_path, monkeypatch):
     ck = tmp_path / "checkpoints" / "finetune"
     ck.mkdir(parents=True)
     (ck / "epoch29.tar").write_text("version https://git-lfs.github.com/spec/v1\noid sha256:0\n")
-    with pytest.raises(DependencyError, match="git lfs pull"):
+    with pytest.raises(DependencyError, match="Git LFS pointer, not the checkpoint .*plain git file"):
         build_method("omnistereo", repo=str(tmp_path), device="cuda")
 
 
