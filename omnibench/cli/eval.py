@@ -115,6 +115,8 @@ def register(sub) -> None:
                         "(DIR/<method>/... with several methods), re-scorable with --method predictions")
     p.add_argument("--figures", type=int, default=0, metavar="N", help="PNG panels for the first N groups")
     p.add_argument("--export-ply", action="store_true", help="with --figures: fused coloured point clouds")
+    p.add_argument("--ply-gt", action="store_true",
+                   help="with --export-ply: also view 0's ground-truth cloud (GROUP_gt.ply, same frame and units)")
     add_method_args(p)
     add_protocol_args(p)
     # --method is required unless --list-methods: checked in run()
@@ -152,7 +154,7 @@ def run(args) -> int:
         res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
                              leaderboard=None if args.no_leaderboard else args.leaderboard,
                              save_predictions=args.save_predictions, figures=args.figures,
-                             export_ply=args.export_ply, progress=progress)
+                             export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=progress)
     finally:
         bar.close()
     from omnibench.eval.leaderboard import format_table

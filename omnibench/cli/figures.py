@@ -20,6 +20,8 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output folder (PNG/PLY go to OUT/figures/)")
     p.add_argument("--groups", type=int, default=4, metavar="N", help="number of groups")
     p.add_argument("--export-ply", action="store_true", help="also write the fused coloured point clouds")
+    p.add_argument("--ply-gt", action="store_true",
+                   help="with --export-ply: also view 0's ground-truth cloud (GROUP_gt.ply, same frame and units)")
     add_method_args(p)
     add_protocol_args(p)
     p.set_defaults(func=run)
@@ -45,7 +47,7 @@ def run(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         try:
             res, _ = run_eval(args.method, args.data, tmp, config, method_options(args), leaderboard=None,
-                              figures=args.groups, export_ply=args.export_ply, progress=progress)
+                              figures=args.groups, export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=progress)
         finally:
             bar.close()
         import shutil

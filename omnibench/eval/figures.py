@@ -35,16 +35,22 @@ def depth_range(gt: np.ndarray) -> tuple[float, float]:
 
 def colorize_depth(depth: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
     """[H, W] range (metres) → [H, W, 3] uint8 RGB, turbo colour map (near = blue… far = red),
-    black where depth is 0 / not finite."""
-    import cv2
+    black where depth is 0 / not finite (:func:`omnibench.viz.colorize_depth`, linear scale)."""
+    from omnibench.viz import colorize_depth as _colorize
 
-    d = np.asarray(depth, dtype=np.float32)
-    valid = np.isfinite(d) & (d > 0)
-    x = np.clip((np.where(valid, d, vmin) - vmin) / max(vmax - vmin, 1e-6), 0, 1)
-    bgr = cv2.applyColorMap((x * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
-    rgb = bgr[..., ::-1].copy()
-    rgb[~valid] = 0
-    return rgb
+    return _colorize(depth, vmin, vmax)
+
+
+def panel_scores(pred: np.ndarray, gt: np.ndarray, metrics_config=None) -> str:
+    """``AbsRel a  d1 b`` of one panel (range maps in metres), on the pixels where both are valid
+    (:func:`omnibench.eval.metrics.compute_metrics` under the run's metric settings); "no overlap" when
+    there are none. ``d1`` is δ<1.25 (the label font has no Greek letters)."""
+    from omnibench.eval.metrics import compute_metrics
+
+    m = compute_metrics(np.asarray(pred, np.float32), np.asarray(gt, np.float32), config=metrics_config)
+    if not m["n_pixels"]:
+        return "no overlap"
+    return f"AbsRel {m['abs_rel']:.3f}  d1 {m['delta1']:.3f}"
 
 
 def error_map(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -78,19 +84,26 @@ def _tile(img: np.ndarray, width: int = TILE_WIDTH) -> np.ndarray:
     return cv2.resize(img, (width, nh), interpolation=cv2.INTER_NEAREST)
 
 
-def _labelled_grid(rows: list[tuple[str, list[tuple[str, np.ndarray]]]], title: str) -> np.ndarray:
-    """Compose labelled tiles: ``rows`` = [(row label, [(tile label, RGB image)])]."""
+def _labelled_grid(rows: list[tuple[str, list[tuple[str, np.ndarray]]]], title: str,
+                   header: list[np.ndarray] | None = None) -> np.ndarray:
+    """Compose labelled tiles: ``rows`` = [(row label, [(tile label, RGB image)])]; ``header``: images
+    (colour bars) stacked under the title."""
     from PIL import Image, ImageDraw
 
     label_w, pad, text_h = 150, 4, 14
     ncol = max(len(tiles) for _, tiles in rows)
     th = max(_tile(t[1]).shape[0] for _, tiles in rows for t in tiles)
     W = label_w + ncol * (TILE_WIDTH + pad) + pad
-    H = 24 + len(rows) * (th + text_h + pad) + pad
+    header = header or []
+    top = 24 + sum(h.shape[0] + pad for h in header)
+    H = top + len(rows) * (th + text_h + pad) + pad
     canvas = Image.new("RGB", (W, H), (255, 255, 255))
     draw = ImageDraw.Draw(canvas)
     draw.text((pad, 5), title, fill=(0, 0, 0))
     y = 24
+    for h in header:
+        canvas.paste(Image.fromarray(h[:, :W]), (pad, y))
+        y += h.shape[0] + pad
     for label, tiles in rows:
         draw.text((pad, y + text_h + th // 2 - 6), label[:24], fill=(0, 0, 0))
         for j, (tl, img) in enumerate(tiles):
@@ -101,9 +114,39 @@ def _labelled_grid(rows: list[tuple[str, list[tuple[str, np.ndarray]]]], title: 
     return np.asarray(canvas)
 
 
-def group_figure(group, gi, outputs: Mapping, fused: Mapping) -> np.ndarray:
+def error_legend(width: int) -> np.ndarray:
+    """The error-map key as a strip [h, width, 3]: dark blue = δ<1.25, then AbsRel 0.25 → 1 yellow → red,
+    grey = not predicted, black = no ground truth."""
+    from PIL import Image, ImageDraw
+
+    h = 14
+    canvas = Image.new("RGB", (width, h + 4), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    draw.text((4, 3), "error", fill=(0, 0, 0))
+    x = 48
+    swatches = [(tuple(int(c) for c in DARK_BLUE), "d<1.25"), ("ramp", "AbsRel 0.25 -> 1"),
+                (tuple(int(c) for c in NO_PRED_GREY), "not predicted"), ((0, 0, 0), "no GT")]
+    for colour, text in swatches:
+        if colour == "ramp":
+            ramp = error_map(np.repeat(np.linspace(1.26, 2.0, 64)[None], h, 0), np.ones((h, 64)))
+            canvas.paste(Image.fromarray(ramp), (x, 2))
+            x += 64
+        else:
+            draw.rectangle([x, 2, x + h, 2 + h], fill=colour)
+            x += h
+        draw.text((x + 4, 3), text, fill=(0, 0, 0))
+        x += 16 + 6 * len(text)
+    return np.asarray(canvas)
+
+
+def group_figure(group, gi, outputs: Mapping, fused: Mapping, metrics_config=None) -> np.ndarray:
     """The panel image (RGB uint8) of one group; see the module docstring. ``outputs``: method name →
-    sanitised :class:`~omnibench.methods.base.MethodOutput`; ``fused``: name → fused result or None."""
+    sanitised :class:`~omnibench.methods.base.MethodOutput`; ``fused``: name → fused result or None.
+    Every prediction panel is labelled with its AbsRel and δ1 (:func:`panel_scores`, ``metrics_config``:
+    the run's :class:`~omnibench.eval.metrics.MetricConfig`); a colour bar in metres and the error key
+    sit under the title."""
+    from omnibench.viz import colour_bar
+
     S = group.num_views
     gts = [np.where(v.valid, v.depth, 0).astype(np.float32) for v in group.views]
     vmin, vmax = depth_range(np.stack(gts))
@@ -111,26 +154,32 @@ def group_figure(group, gi, outputs: Mapping, fused: Mapping) -> np.ndarray:
             ("ground truth", [(f"view {k}", colorize_depth(gts[k], vmin, vmax)) for k in range(S)])]
     for name, o in outputs.items():
         if o.depth is not None:
-            rows.append((f"{name}", [(f"view {k} prediction", colorize_depth(o.depth[k], vmin, vmax))
+            scores = [panel_scores(o.depth[k], gts[k], metrics_config) for k in range(S)]
+            rows.append((f"{name}", [(f"view {k}  {scores[k]}", colorize_depth(o.depth[k], vmin, vmax))
                                      for k in range(S)]))
-            rows.append((f"{name} error", [(f"view {k} error (blue: d<1.25)", error_map(o.depth[k], gts[k]))
+            rows.append((f"{name} error", [(f"view {k} error", error_map(o.depth[k], gts[k]))
                                            for k in range(S)]))
     fused_tiles = [("view 0 GT", colorize_depth(gts[0], vmin, vmax))]
     for name, f in fused.items():
         if f is not None:
-            fused_tiles.append((f"{name} fused", colorize_depth(f.depth, vmin, vmax)))
+            fused_tiles.append((f"{name} fused  {panel_scores(f.depth, gts[0], metrics_config)}",
+                                colorize_depth(f.depth, vmin, vmax)))
             fused_tiles.append((f"{name} fused error", error_map(f.depth, gts[0])))
     if len(fused_tiles) > 1:
         rows.append(("fused (view 0 frame)", fused_tiles))
-    title = f"{group.group_id}  range {vmin:.2f}-{vmax:.2f} m (turbo: near blue, far red)"
-    return _labelled_grid(rows, title)
+    ncol = max(len(t) for _, t in rows)
+    width = 150 + ncol * (TILE_WIDTH + 4)
+    bar_w = min(width - 8, 150 + 3 * (TILE_WIDTH + 4))
+    title = f"{group.group_id}  range colour scale {vmin:.2f}-{vmax:.2f} m (2nd-98th GT percentile, clipped)"
+    return _labelled_grid(rows, title, header=[colour_bar(bar_w, vmin, vmax), error_legend(bar_w)])
 
 
-def save_group_figure(path: str | os.PathLike, group, gi, outputs: Mapping, fused: Mapping) -> Path:
+def save_group_figure(path: str | os.PathLike, group, gi, outputs: Mapping, fused: Mapping,
+                      metrics_config=None) -> Path:
     """Write :func:`group_figure` as PNG (atomic)."""
     from omnibench.data.codecs import encode_png
 
-    img = group_figure(group, gi, outputs, fused)
+    img = group_figure(group, gi, outputs, fused, metrics_config)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -139,15 +188,39 @@ def save_group_figure(path: str | os.PathLike, group, gi, outputs: Mapping, fuse
     return path
 
 
-def export_fused_ply(path: str | os.PathLike, fused, gi) -> Path:
+#: Header comments of every exported cloud: the frame and units of its coordinates.
+PLY_FRAME_COMMENTS = ("frame: view 0 camera frame, OpenCV axes (+x right, +y down, +z forward)",
+                      "units: metres; points = ERP range x unit ray of view 0's pixel")
+
+
+def _ply_comments(kind: str, group_id: str, extra: tuple[str, ...] = ()) -> list[str]:
+    import omnibench
+
+    return [f"omnibench {omnibench.__version__} {kind}", f"group: {group_id}", *PLY_FRAME_COMMENTS, *extra]
+
+
+def export_fused_ply(path: str | os.PathLike, fused, gi, method: str = "") -> Path:
     """Write the fused coloured point cloud (view 0's camera frame, OpenCV, metres) as binary PLY through
-    the model engineer's ``omnibench.model.fusion.fused_points``/``write_ply``; colours are the fused
-    colours, else view 0's FOV-masked input."""
+    ``omnibench.model.fusion.fused_points``/``write_ply``, with header comments naming the frame, units,
+    group and method; colours are the fused colours, else view 0's FOV-masked input."""
     try:
         from omnibench.model.fusion import fused_points, write_ply
     except ImportError as e:
         raise DependencyError(f"--export-ply needs omnibench.model.fusion.write_ply: {e}") from e
     rgb = fused.rgb if fused.rgb is not None else gi.rgb[0]
     pts, cols = fused_points(fused.depth, rgb)
-    write_ply(Path(path), pts, cols)
+    extra = (f"method: {method}",) if method else ()
+    write_ply(Path(path), pts, cols, comments=_ply_comments("fused prediction", gi.group_id, extra))
+    return Path(path)
+
+
+def export_ground_truth_ply(path: str | os.PathLike, group) -> Path:
+    """Write view 0's ground-truth range (whole sphere, GT-valid pixels) as a PLY in the same frame and
+    units as :func:`export_fused_ply`, coloured with view 0's unmasked ERP colour, so the two clouds
+    overlay directly in a viewer."""
+    from omnibench.model.fusion import fused_points, write_ply
+
+    v = group.views[0]
+    pts, cols = fused_points(np.where(v.valid, v.depth, 0).astype(np.float32), v.rgb)
+    write_ply(Path(path), pts, cols, comments=_ply_comments("ground truth", group.group_id))
     return Path(path)

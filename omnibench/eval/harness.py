@@ -241,7 +241,7 @@ def select_groups(groups: Iterable, config: EvalConfig) -> Iterable:
 def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig, out_dir: str | os.PathLike, *,
              dataset: Mapping[str, Any] | None = None, total: int | None = None,
              save_predictions: str | os.PathLike | None = None, figures: int = 0, export_ply: bool = False,
-             progress: ProgressFn | None = None) -> EvalResult:
+             ply_ground_truth: bool = False, progress: ProgressFn | None = None) -> EvalResult:
     """Evaluate ``methods`` (name → built :class:`Method`) on ``groups`` under ``config``; write
     ``out_dir/per_group.csv`` and return the per-method summaries.
 
@@ -250,7 +250,9 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     write every method's per-view range (``view<k>.exr``, confidence ``view<k>_confidence.exr``, or
     ``fused.exr`` for fused-only methods) under ``DIR/<group_id>/`` (one method) or
     ``DIR/<method>/<group_id>/`` (several). ``figures``: PNG panels for the first N groups under
-    ``out_dir/figures/``; ``export_ply``: the fused coloured point cloud of those groups (view 0's frame).
+    ``out_dir/figures/``; ``export_ply``: the fused coloured point cloud of those groups (view 0's frame,
+    metres, stated in the PLY header), and with ``ply_ground_truth`` view 0's ground-truth cloud
+    ``<group>_gt.ply`` in the same frame.
     """
     if not methods:
         raise InputError("evaluate needs at least one method")
@@ -362,16 +364,19 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 from omnibench.eval.figures import save_group_figure
 
                 fig_dir.mkdir(parents=True, exist_ok=True)
-                save_group_figure(fig_path, group, gi, outs, fused)
+                save_group_figure(fig_path, group, gi, outs, fused, config.metrics)
                 fig_paths.append(fig_path)
                 if export_ply:
-                    from omnibench.eval.figures import export_fused_ply
+                    from omnibench.eval.figures import export_fused_ply, export_ground_truth_ply
 
+                    stem = group.group_id.replace('/', '__')
                     for name in names:
                         if fused.get(name) is not None:
-                            ply = fig_dir / f"{group.group_id.replace('/', '__')}_{name}.ply"
-                            export_fused_ply(ply, fused[name], gi)
+                            ply = fig_dir / f"{stem}_{name}.ply"
+                            export_fused_ply(ply, fused[name], gi, method=name)
                             ply_paths.append(ply)
+                    if ply_ground_truth:
+                        ply_paths.append(export_ground_truth_ply(fig_dir / f"{stem}_gt.ply", group))
             if progress:
                 progress(idx + 1, total, group.group_id)
 
@@ -437,7 +442,8 @@ def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
 
 def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,
              leaderboard: str | os.PathLike | None = None, save_predictions=None, figures: int = 0,
-             export_ply: bool = False, progress: ProgressFn | None = None, methods: Mapping[str, Method] | None = None):
+             export_ply: bool = False, ply_ground_truth: bool = False, progress: ProgressFn | None = None,
+             methods: Mapping[str, Method] | None = None):
     """Open dataset ``data``, build the methods, :func:`evaluate`, and append one leaderboard row per method
     (unless ``leaderboard`` is None). Returns (EvalResult, leaderboard rows)."""
     from omnibench.data import open_dataset
@@ -453,7 +459,8 @@ def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[s
     built = dict(methods) if methods is not None else build_methods(list(method_names), options)
     try:
         res = evaluate(built, reader.iter_groups(config.split), config, out_dir, dataset=info, total=total,
-                       save_predictions=save_predictions, figures=figures, export_ply=export_ply, progress=progress)
+                       save_predictions=save_predictions, figures=figures, export_ply=export_ply,
+                       ply_ground_truth=ply_ground_truth, progress=progress)
     finally:
         if methods is None:
             for m in built.values():

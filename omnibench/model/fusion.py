@@ -218,9 +218,10 @@ def fused_points(fused_depth, rgb=None):
     return pts, cols
 
 
-def write_ply(path, points, colors=None) -> Path:
+def write_ply(path, points, colors=None, comments=()) -> Path:
     """Write a binary little-endian PLY point cloud. points [N, 3] (metres, any frame: the caller's),
-    colors [N, 3] uint8, or float in [0, 1]. Written atomically (temp file + rename)."""
+    colors [N, 3] uint8, or float in [0, 1]; ``comments``: header ``comment`` lines (e.g. the frame and
+    units; one line each, no newlines). Written atomically (temp file + rename)."""
     path = Path(path)
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
@@ -234,8 +235,11 @@ def write_ply(path, points, colors=None) -> Path:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     arr = np.empty(pts.shape[0], dtype=fields)
     arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {pts.shape[0]}",
-              "property float x", "property float y", "property float z"]
+    header = ["ply", "format binary_little_endian 1.0"]
+    for c in comments:
+        text = " ".join(str(c).split())  # one header line, ASCII
+        header.append(f"comment {text.encode('ascii', 'replace').decode('ascii')}")
+    header += [f"element vertex {pts.shape[0]}", "property float x", "property float y", "property float z"]
     if colors is not None:
         arr["red"], arr["green"], arr["blue"] = col[:, 0], col[:, 1], col[:, 2]
         header += ["property uchar red", "property uchar green", "property uchar blue"]
