@@ -41,6 +41,8 @@ def test_summary_matches_an_independent_pandas_count(dataset):
 
 
 def test_inspect_cli_sheet_and_dump(dataset, tmp_path, capsys):
+    from omnibench.geometry.erp import fov_mask
+
     sheet = tmp_path / "sheet.png"
     dump = tmp_path / "dump"
     assert cli(["inspect", str(dataset), "--sheet", str(sheet), "--groups", "2", "--dump", str(dump),
@@ -48,8 +50,14 @@ def test_inspect_cli_sheet_and_dump(dataset, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "2 scenes, 4 groups, 16 views" in text and "histogram" in text and "KB/group" in text
     img = np.asarray(Image.open(sheet))
-    # 2 groups x 4 views rows of 160 px (+ 4 px separators); 3 tiles of 320 px per row
-    assert img.shape == (2 * 4 * 160 + 4, 3 * 320, 3)
+    # a colour bar, then 2 groups x 4 views rows of 160 px (+ 4 px separators); 3 tiles of 320 px per row
+    from omnibench.data.inspect import shared_depth_scale
+    from omnibench.viz import colour_bar
+
+    lo, hi = shared_depth_scale([open_dataset(dataset)[i] for i in (0, 3)])
+    bar = colour_bar(3 * 320, lo, hi, log=True, label="range (m, log)")
+    assert img.shape == (bar.shape[0] + 2 * 4 * 160 + 4, 3 * 320, 3)
+    np.testing.assert_array_equal(img[:bar.shape[0]], bar)
     g = open_dataset(dataset).get("demo_0003/1")
     folder = dump / "demo_0003_1"
     meta = json.loads((folder / "group.json").read_text())
@@ -59,8 +67,14 @@ def test_inspect_cli_sheet_and_dump(dataset, tmp_path, capsys):
         exr = OpenEXR.File(str(folder / f"view{k}_depth.exr"), separate_channels=True).channels()["Z"].pixels
         np.testing.assert_array_equal(exr.astype(np.float32), v.depth)
         np.testing.assert_array_equal(np.asarray(Image.open(folder / f"view{k}_rgb.png").convert("RGB")), v.rgb)
-        mask = np.asarray(Image.open(folder / f"view{k}_fov_mask.png").convert("L")) > 127
-        assert mask.shape == (32, 64)
+        mask_png = Image.open(folder / f"view{k}_fov_mask.png")
+        assert mask_png.mode == "L"  # single channel
+        mask = np.asarray(mask_png) > 127
+        np.testing.assert_array_equal(mask, fov_mask(32, v.fov_deg))
+        valid = np.asarray(Image.open(folder / f"view{k}_valid_mask.png"))
+        assert valid.ndim == 2 and set(np.unique(valid)) <= {0, 255}
+        np.testing.assert_array_equal(valid == 255, v.valid)
+    assert meta["depth_vis"]["scale"] == "log" and meta["depth_vis"]["range_m"][0] > 0
     assert (dump / "contact_sheet.png").exists()
 
 

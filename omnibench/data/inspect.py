@@ -3,9 +3,11 @@
 * :func:`summarize_dataset` — scenes, groups, views, splits, FOV histogram, depth range, bytes per
   group (cell sizes from the Parquet footers, depth range from a sample of decoded groups).
 * :func:`contact_sheet` — one PNG: for each of a few groups, per view the colour, the colour-mapped
-  depth (log range, invalid black) and the FOV mask.
+  depth (one log range scale for the whole sheet, shown as a colour bar in metres; invalid black) and
+  the FOV mask.
 * :func:`dump_groups` — per group a folder with ``view<k>_rgb.png``, ``view<k>_depth.exr`` (the cell
-  itself), ``view<k>_depth_vis.png``, ``view<k>_fov_mask.png`` and ``group.json`` (poses, FOVs, rig).
+  itself), ``view<k>_depth_vis.png`` (the dump's shared scale), single-channel ``view<k>_fov_mask.png``
+  and ``view<k>_valid_mask.png``, and ``group.json`` (poses, FOVs, rig, the colour scale).
 """
 
 from __future__ import annotations
@@ -95,20 +97,28 @@ def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
 
 
 def colorize_depth(depth: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
-    """Range map [H, W] (metres, 0 = invalid) -> [H, W, 3] uint8 RGB: log scale, turbo, invalid black."""
-    import cv2
+    """Range map [H, W] (metres, 0 = invalid) -> [H, W, 3] uint8 RGB: log scale from ``lo`` to ``hi``
+    metres (default: this map's own min and max), turbo, invalid black (:func:`omnibench.viz.colorize_depth`)."""
+    from omnibench.viz import colorize_depth as _colorize
 
-    valid = depth > 0
-    out = np.zeros(depth.shape + (3,), np.uint8)
+    valid = np.isfinite(depth) & (depth > 0)
     if not valid.any():
-        return out
-    d = np.log(np.where(valid, depth, 1.0))
-    lo = np.log(lo) if lo else float(d[valid].min())
-    hi = np.log(hi) if hi else float(d[valid].max())
-    t = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
-    bgr = cv2.applyColorMap((t * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
-    out[valid] = bgr[valid][:, ::-1]
-    return out
+        return np.zeros(depth.shape + (3,), np.uint8)
+    lo = lo if lo else float(depth[valid].min())
+    hi = hi if hi else float(depth[valid].max())
+    return _colorize(depth, lo, max(hi, lo * (1 + 1e-6)), log=True)
+
+
+def shared_depth_scale(groups: list[Group]) -> tuple[float, float]:
+    """One log colour scale (metres) for every view of ``groups``: the 1st and 99th percentiles of
+    their valid range, so a colour means the same distance in every tile."""
+    vals = np.concatenate([v.depth[v.valid & (v.depth > 0)].ravel() for g in groups for v in g.views] or
+                          [np.zeros(0, np.float32)])
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return 0.1, 10.0
+    lo, hi = np.percentile(vals, [1, 99])
+    return float(lo), float(max(hi, lo * 1.001))
 
 
 def _label(img: np.ndarray, text: str) -> np.ndarray:
@@ -121,8 +131,9 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return img
 
 
-def _tiles(group: Group, tile_h: int) -> list[np.ndarray]:
-    """One row per view: colour | colour-mapped range | colour with the FOV mask applied (black outside)."""
+def _tiles(group: Group, tile_h: int, lo: float, hi: float) -> list[np.ndarray]:
+    """One row per view: colour | range on the shared log scale [lo, hi] m | colour with the FOV mask
+    applied (black outside)."""
     import cv2
 
     def fit(img, nearest=False):
@@ -137,7 +148,7 @@ def _tiles(group: Group, tile_h: int) -> list[np.ndarray]:
         mask = fov_mask(v.height, v.fov_deg)
         masked = (v.rgb * mask[..., None]).astype(np.uint8)
         tiles = [_label(fit(v.rgb), f"{group.group_id} view {k}"),
-                 _label(fit(colorize_depth(v.depth), nearest=True), "range (log)"),
+                 _label(fit(colorize_depth(v.depth, lo, hi), nearest=True), "range (shared log scale)"),
                  _label(fit(masked), f"FOV mask {v.fov_deg:.0f} deg")]
         rows.append(np.concatenate(tiles, axis=1))
     return rows
@@ -145,25 +156,46 @@ def _tiles(group: Group, tile_h: int) -> list[np.ndarray]:
 
 def contact_sheet(reader: DatasetReader, out_png: str | os.PathLike, groups: list[int] | None = None,
                   max_groups: int = 4, tile_height: int = 160) -> Path:
-    """Write a contact sheet PNG of ``groups`` (indices; default: ``max_groups`` evenly spaced)."""
+    """Write a contact sheet PNG of ``groups`` (indices; default: ``max_groups`` evenly spaced). Every
+    depth tile uses one log colour scale (:func:`shared_depth_scale`), drawn as a colour bar in metres
+    at the top."""
     from omnibench.data.codecs import PNG_LEVEL_LOOSE, encode_png
+    from omnibench.viz import colour_bar
 
     n = len(reader)
     if n == 0:
         raise InputError(f"{reader.root}: no groups to show")
     if groups is None:
         groups = sorted(set(np.linspace(0, n - 1, min(max_groups, n)).round().astype(int).tolist()))
+    shown = [reader[int(i)] for i in groups]
+    lo, hi = shared_depth_scale(shown)
     rows = []
-    for i in groups:
-        rows += _tiles(reader[int(i)], tile_height)
+    for g in shown:
+        rows += _tiles(g, tile_height, lo, hi)
         rows.append(np.full((4, rows[-1].shape[1], 3), 40, np.uint8))
     width = max(r.shape[1] for r in rows)
+    bar = colour_bar(width, lo, hi, log=True, label="range (m, log)")
+    rows = [bar, *rows[:-1]]
     rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
-    sheet = np.concatenate(rows[:-1], axis=0)
+    sheet = np.concatenate(rows, axis=0)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(encode_png(sheet, PNG_LEVEL_LOOSE))
     return out
+
+
+def encode_mask_png(mask: np.ndarray) -> bytes:
+    """A bool / uint8 mask [H, W] as a single-channel 8-bit PNG (255 = inside, 0 = outside)."""
+    import cv2
+
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise InputError(f"a mask PNG needs an [H, W] array, got shape {m.shape}")
+    img = np.where(m.astype(bool), 255, 0).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise InputError(f"OpenCV failed to encode a {m.shape} mask as PNG")
+    return buf.tobytes()
 
 
 def _safe(gid: str) -> str:
@@ -181,6 +213,7 @@ def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: li
     out.mkdir(parents=True, exist_ok=True)
     indices = [reader.index_of(g) for g in group_ids] if group_ids else list(range(min(max_groups, len(reader))))
     folders = []
+    lo, hi = shared_depth_scale([reader[i] for i in indices])
     for i in indices:
         row = reader.row(i)
         g = reader[i]
@@ -189,14 +222,16 @@ def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: li
         for k, v in enumerate(g.views):
             (d / f"view{k}_rgb.png").write_bytes(encode_png(v.rgb, PNG_LEVEL_LOOSE))
             (d / f"view{k}_depth.exr").write_bytes(row["depth"][k])
-            (d / f"view{k}_depth_vis.png").write_bytes(encode_png(colorize_depth(v.depth), PNG_LEVEL_LOOSE))
-            m = fov_mask(v.height, v.fov_deg).astype(np.uint8) * 255
-            (d / f"view{k}_fov_mask.png").write_bytes(encode_png(np.repeat(m[..., None], 3, axis=2), PNG_LEVEL_LOOSE))
+            (d / f"view{k}_depth_vis.png").write_bytes(encode_png(colorize_depth(v.depth, lo, hi), PNG_LEVEL_LOOSE))
+            (d / f"view{k}_fov_mask.png").write_bytes(encode_mask_png(fov_mask(v.height, v.fov_deg)))
+            (d / f"view{k}_valid_mask.png").write_bytes(encode_mask_png(v.valid))
         meta = {"group_id": g.group_id, "dataset": g.dataset, "scene_id": g.scene_id, "split": g.split,
                 "height": g.height, "width": g.width, "num_views": g.num_views, "fov_deg": g.fov_deg,
                 "T_world_cam": g.T_world_cam.tolist(), "T_ref_cam": g.T_ref_cam.tolist(), "rig": g.rig,
                 "seed": g.seed, "renderer": g.renderer,
                 "depth": "range in metres along each ERP ray, 0 = invalid; EXR channel Z",
+                "depth_vis": {"scale": "log", "range_m": [lo, hi], "shared_by": "every view of this dump"},
+                "masks": "view<k>_fov_mask.png: camera FOV, view<k>_valid_mask.png: GT valid; 8-bit grey, 255 = in",
                 "frames": "OpenCV camera (+x right, +y down, +z forward), world Z-up, T_a_b maps b -> a"}
         (d / "group.json").write_text(json.dumps(meta, indent=1) + "\n")
         folders.append(d)
