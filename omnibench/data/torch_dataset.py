@@ -6,7 +6,15 @@ Each item is one group as tensors (docs/design.md §3 frames and units):
 * ``depth`` [S, H, W] float32 ERP range in metres over the whole sphere, 0 = invalid;
 * ``valid`` [S, H, W] bool (depth > 0); ``fov_mask`` [S, H, W] bool from each view's ``fov_deg``;
 * ``T_ref_cam`` [S, 4, 4] float32 camera poses in view 0's camera frame (OpenCV), view 0 = identity;
-* ``fov_deg`` [S] float32; ``group_id``, ``scene_id``, ``split`` strings.
+* ``fov_deg`` [S] float32; ``group_id``, ``scene_id``, ``split`` strings;
+* on request (``OmniDataset(world_poses=True)``): ``T_world_cam`` [S, 4, 4] float64, each camera's pose
+  in the scene's world frame (Z up, metres; float64 because world coordinates can be far from 0);
+* on request (``unmasked_rgb=True``): ``images_unmasked`` [S, 3, H, W] float32 in [0, 1], the whole-sphere
+  colour before the FOV mask (for visualisation and losses that need it; never a network input).
+
+``OmniDataset(transform=f)`` applies ``f(item) -> item`` to each item after it is built (in the worker
+process with ``num_workers > 0``), e.g. augmentation or extra targets; ``f`` must be picklable to be
+sent to workers.
 
 Safe with ``num_workers > 0``: the reader opens Parquet files lazily in each worker process.
 """
@@ -60,8 +68,9 @@ def resize_view(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> tu
     return rgb_r, depth_r
 
 
-def group_to_tensors(group: Group, resize=None) -> dict:
-    """A decoded :class:`Group` -> the item dict documented in the module docstring."""
+def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmasked_rgb: bool = False) -> dict:
+    """A decoded :class:`Group` -> the item dict documented in the module docstring (with
+    ``T_world_cam`` / ``images_unmasked`` when asked)."""
     size = _target_size(resize, group.height)
     imgs, depths, fovs = [], [], []
     for v in group.views:
@@ -74,12 +83,12 @@ def group_to_tensors(group: Group, resize=None) -> dict:
     rgb = np.stack(imgs)                                        # [S, H, W, 3] uint8
     depth = np.stack(depths).astype(np.float32)                 # [S, H, W]
     fov = np.stack(fovs)                                        # [S, H, W]
-    images = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
+    full = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
     fov_t = torch.from_numpy(fov.copy())
-    images = images * fov_t[:, None].to(images.dtype)          # zero outside each camera's FOV
+    images = full * fov_t[:, None].to(full.dtype)              # zero outside each camera's FOV
     T = group.T_ref_cam.astype(np.float32)
     T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
-    return {
+    item = {
         "images": images.contiguous(),
         "depth": torch.from_numpy(depth),
         "valid": torch.from_numpy(depth > 0),
@@ -90,19 +99,32 @@ def group_to_tensors(group: Group, resize=None) -> dict:
         "scene_id": group.scene_id,
         "split": group.split,
     }
+    if world_poses:
+        item["T_world_cam"] = torch.from_numpy(np.ascontiguousarray(group.T_world_cam, dtype=np.float64))
+    if unmasked_rgb:
+        item["images_unmasked"] = full.contiguous()
+    return item
 
 
 class OmniDataset(torch.utils.data.Dataset):
     """Torch Dataset over ``path`` (a dataset folder), optionally one ``split`` and resized.
 
     ``resize``: None (as stored), an ERP height ``h`` (-> h x 2h), or ``(H, W)`` with W = 2H.
+    ``transform``: a callable ``item -> item`` applied to every item; ``world_poses`` /
+    ``unmasked_rgb``: add ``T_world_cam`` / ``images_unmasked`` to the items.
     Items are documented in this module's docstring; use the default collate to batch them
     (all groups of a dataset share S, H and W when rendered by one command).
     """
 
-    def __init__(self, path: str | os.PathLike, split: str | None = None, resize=None):
+    def __init__(self, path: str | os.PathLike, split: str | None = None, resize=None, transform=None,
+                 world_poses: bool = False, unmasked_rgb: bool = False):
+        if transform is not None and not callable(transform):
+            raise InputError(f"OmniDataset transform must be callable (item -> item), got {type(transform).__name__}")
         self.reader = DatasetReader(path, split=split)
         self.resize = resize
+        self.transform = transform
+        self.world_poses = bool(world_poses)
+        self.unmasked_rgb = bool(unmasked_rgb)
         if len(self.reader) == 0:
             raise InputError(f"{path}: no groups" + (f" in split {split!r} (splits: {self.reader.splits})"
                                                      if split else ""))
@@ -113,7 +135,8 @@ class OmniDataset(torch.utils.data.Dataset):
         return len(self.reader)
 
     def __getitem__(self, index: int) -> dict:
-        return group_to_tensors(self.reader[int(index)], self.resize)
+        item = group_to_tensors(self.reader[int(index)], self.resize, self.world_poses, self.unmasked_rgb)
+        return item if self.transform is None else self.transform(item)
 
     @property
     def group_ids(self) -> list[str]:
