@@ -36,9 +36,12 @@ def _forget(*prefixes: str) -> None:
 
 @pytest.fixture
 def clean_modules():
+    """Stand-ins leave neither modules nor their folders on sys.path (the adapters prepend checkouts)."""
+    saved = list(sys.path)
     _forget("timm", "stereo", "vggt", "models", "utils")
     yield
     _forget("timm", "stereo", "vggt", "models", "utils")
+    sys.path[:] = saved
 
 
 # =============================================================================== LightStereo + timm
