@@ -5,8 +5,11 @@ and per method its per-view prediction and error map, then the fused row (view 0
 method fused prediction and error). Depth panels share one colour range per group (turbo colour map on
 range in metres, 2nd–98th GT percentile; black = invalid / not predicted). Error maps show
 |D̂ − D| / D: pixels with δ < 1.25 are pure dark blue (as in the paper's Fig. 6), larger errors run
-yellow → red up to AbsRel 1, grey = GT valid but not predicted, black = no GT.
-Colour maps come from OpenCV (no plotting library needed); labels are drawn with PIL.
+yellow → red up to AbsRel 1, grey = GT valid but not predicted, black = no GT. Under the title: a
+colour bar with ticks in metres for the depth scale and the error-map key; each prediction panel's
+label carries its AbsRel and δ1 against the panel's GT (:func:`panel_scores`).
+PLY clouds are in view 0's camera frame (OpenCV axes), metres, stated in their header comments.
+Colour maps come from OpenCV via :mod:`omnibench.viz` (no plotting library needed); labels are drawn with PIL.
 """
 
 from __future__ import annotations
