@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +35,12 @@ from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_g
                                      summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
-PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS)
+#: ``runtime_s``: wall seconds of the method's ``predict`` on the whole group (every view row of a
+#: group repeats it; input adapters included, fusion and metrics not). ``scale``: ``metric``,
+#: ``median-aligned`` (``--align median``) or ``scale-free-unaligned`` (an up-to-scale method scored raw).
+PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS, "runtime_s", "scale")
+#: The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "").
+LEGACY_PER_GROUP_COLUMNS = PER_GROUP_COLUMNS[:-2]
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
 
@@ -152,17 +158,23 @@ def _fmt(v) -> str:
 
 
 def read_per_group(path: Path) -> list[dict[str, Any]]:
-    """Rows of a per_group.csv as dicts with float metrics (``n_pixels`` int)."""
+    """Rows of a per_group.csv as dicts with float metrics and ``runtime_s`` (``n_pixels`` int)."""
     rows = []
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames is None or tuple(reader.fieldnames) != PER_GROUP_COLUMNS:
+        fields = tuple(reader.fieldnames or ())
+        if fields not in (PER_GROUP_COLUMNS, LEGACY_PER_GROUP_COLUMNS):
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
+        legacy = fields == LEGACY_PER_GROUP_COLUMNS
         for r in reader:
             try:
                 d: dict[str, Any] = {k: r[k] for k in ("method", "group_id", "scene_id", "view")}
                 for k in METRIC_KEYS:
                     d[k] = int(r[k]) if k == "n_pixels" else float(r[k])
+                d["runtime_s"] = float("nan") if legacy else float(r["runtime_s"])
+                d["scale"] = "" if legacy else r["scale"]
+                if d["scale"] is None:
+                    raise ValueError
             except (TypeError, ValueError):
                 continue  # a line cut by an interrupted write: that group is recomputed
             rows.append(d)
@@ -196,10 +208,14 @@ def _resume_record(out_dir: Path, config: EvalConfig, methods: Mapping[str, Meth
     sha256 included) and the fingerprints of each method's input files (prediction files,
     checkpoint). Returns (record, methods whose old rows must be dropped; None = drop every row).
     Without ``force`` any difference is an InputError saying what changed and how to go on."""
+    import omnibench
+    from omnibench.provenance import git_commit, utc_now
+
     path = out_dir / CONFIG_FILE
+    run = {"omnibench_version": omnibench.__version__, "git_commit": git_commit(), "date": utc_now()}
     record = {"scoring_key": config.scoring_key(), "config": config.to_dict(),
               "dataset": {k: dataset.get(k, "") for k in ("dataset", "manifest_sha256")}, "methods": {},
-              "inputs": {}}
+              "inputs": {}, "created": run, "last_run": run}
     old: dict = {}
     if path.exists():
         try:
@@ -238,6 +254,7 @@ def _resume_record(out_dir: Path, config: EvalConfig, methods: Mapping[str, Meth
             drop = set(per_method)
             record["methods"] = {k: v for k, v in (old.get("methods") or {}).items() if k not in drop}
             record["inputs"] = {**{k: v for k, v in old_inputs.items() if k not in drop}, **record["inputs"]}
+            record["created"] = old.get("created", run)
     record["methods"].update(descriptions)
     atomic_write_text(path, json.dumps(record, indent=2, sort_keys=True))
     return record, drop
@@ -284,15 +301,25 @@ def _load_rows(csv_path: Path, drop: set[str] | None) -> dict[tuple[str, str, st
     return existing
 
 
-def _predict(methods: Mapping[str, Method], gi: GroupInput) -> tuple[dict[str, MethodOutput], list[str]]:
-    """Every method's checked output for one group, and the prediction faults met."""
+def _predict(methods: Mapping[str, Method], gi: GroupInput, config: EvalConfig,
+             scale_free: set[str]) -> tuple[dict[str, MethodOutput], dict[str, float], list[str]]:
+    """Every method's checked output for one group, its ``predict`` wall seconds, and the prediction
+    faults met. A method whose output declares ``info["scale_free"]`` joins ``scale_free``."""
     outs: dict[str, MethodOutput] = {}
+    runtime: dict[str, float] = {}
     msgs: list[str] = []
     for name, m in methods.items():
-        outs[name], faults = check_output(name, m.predict(gi), gi, m)
+        t0 = time.perf_counter()
+        raw = m.predict(gi)
+        runtime[name] = time.perf_counter() - t0
+        if raw.info.get("scale_free") and name not in scale_free:
+            scale_free.add(name)  # declared by the output only
+            if config.align == "none":
+                msgs.append(_scale_free_warning(name, None))
+        outs[name], faults = check_output(name, raw, gi, m)
         msgs.extend(faults)
         msgs.extend(str(w) for w in outs[name].info.get("warnings", []))
-    return outs, msgs
+    return outs, runtime, msgs
 
 
 def _save_predictions(pred_root: Path, group_id: str, outs: Mapping[str, MethodOutput]) -> None:
@@ -302,8 +329,8 @@ def _save_predictions(pred_root: Path, group_id: str, outs: Mapping[str, MethodO
         save_method_output(pred_root if len(outs) == 1 else pred_root / name, group_id, o)
 
 
-def _score(group, gi: GroupInput, outs: Mapping[str, MethodOutput],
-           config: EvalConfig) -> tuple[list[dict[str, Any]], dict[str, Fused | None]]:
+def _score(group, gi: GroupInput, outs: Mapping[str, MethodOutput], config: EvalConfig,
+           runtime: Mapping[str, float], scale_free: set[str]) -> tuple[list[dict[str, Any]], dict[str, Fused | None]]:
     """per_group rows of one group (every method, every scored view) and the fused predictions."""
     view_labels, gt = ground_truth(group, config.scoring)
     preds: dict[str, np.ndarray] = {}
@@ -323,9 +350,12 @@ def _score(group, gi: GroupInput, outs: Mapping[str, MethodOutput],
             # coverage stays the method's own share of GT-valid pixels; only the scored mask is common
             own = compute_metrics(p, gt, config=config.metrics, per_item=True)
             met["coverage"] = own["coverage"]
+        scale = ("median-aligned" if config.align == "median"
+                 else "scale-free-unaligned" if name in scale_free else "metric")
         for k, lab in enumerate(view_labels):
             rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
-                         "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS}})
+                         "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS},
+                         "runtime_s": runtime[name], "scale": scale})
     return rows, fused
 
 
@@ -333,26 +363,30 @@ def _figure_stem(group_id: str) -> str:
     return group_id.replace("/", "__")
 
 
-def _write_figures(fig_dir: Path, group, gi: GroupInput, outs, fused, export_ply: bool) -> tuple[Path, list[Path]]:
-    from omnibench.eval.figures import export_fused_ply, save_group_figure
+def _write_figures(fig_dir: Path, group, gi: GroupInput, outs, fused, config: EvalConfig, export_ply: bool,
+                   ply_ground_truth: bool) -> tuple[Path, list[Path]]:
+    from omnibench.eval.figures import export_fused_ply, export_ground_truth_ply, save_group_figure
 
     fig_dir.mkdir(parents=True, exist_ok=True)
-    fig_path = fig_dir / (_figure_stem(group.group_id) + ".png")
-    save_group_figure(fig_path, group, gi, outs, fused)
+    stem = _figure_stem(group.group_id)
+    fig_path = fig_dir / (stem + ".png")
+    save_group_figure(fig_path, group, gi, outs, fused, config.metrics)
     plys = []
     if export_ply:
         for name, f in fused.items():
             if f is not None:
-                ply = fig_dir / f"{_figure_stem(group.group_id)}_{name}.ply"
-                export_fused_ply(ply, f, gi)
+                ply = fig_dir / f"{stem}_{name}.ply"
+                export_fused_ply(ply, f, gi, method=name)
                 plys.append(ply)
+        if ply_ground_truth:
+            plys.append(export_ground_truth_ply(fig_dir / f"{stem}_gt.ply", group))
     return fig_path, plys
 
 
 def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig, out_dir: str | os.PathLike, *,
              dataset: Mapping[str, Any] | None = None, total: int | None = None,
              save_predictions: str | os.PathLike | None = None, figures: int = 0, export_ply: bool = False,
-             progress: ProgressFn | None = None, force: bool = False) -> EvalResult:
+             ply_ground_truth: bool = False, progress: ProgressFn | None = None, force: bool = False) -> EvalResult:
     """Evaluate ``methods`` (name → built :class:`Method`) on ``groups`` under ``config``; write
     ``out_dir/per_group.csv`` and return the per-method summaries.
 
@@ -361,14 +395,17 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     write every method's per-view range (``view<k>.exr``, confidence ``view<k>_confidence.exr``, or
     ``fused.exr`` for fused-only methods) under ``DIR/<group_id>/`` (one method) or
     ``DIR/<method>/<group_id>/`` (several). ``figures``: PNG panels for the first N groups under
-    ``out_dir/figures/``; ``export_ply``: the fused coloured point cloud of those groups (view 0's frame).
-    ``force``: recompute instead of refusing when the protocol, the dataset content, a method's
-    settings or its input files differ from what ``out_dir`` holds.
+    ``out_dir/figures/``; ``export_ply``: the fused coloured point cloud of those groups (view 0's frame,
+    metres, stated in the PLY header), and with ``ply_ground_truth`` view 0's ground-truth cloud
+    ``<group>_gt.ply`` in the same frame. ``force``: recompute instead of refusing when the protocol,
+    the dataset content, a method's settings or its input files differ from what ``out_dir`` holds.
     """
     _check_methods(methods, config)
     out_dir = output_folder(out_dir)
     dataset = dict(dataset or {})
     descriptions = {name: {**m.describe(), "fused_only": bool(m.fused_only)} for name, m in methods.items()}
+    scale_free = {name for name, m in methods.items() if getattr(m, "scale_free", False)}
+    early_msgs = [_scale_free_warning(name, descriptions[name]) for name in scale_free if config.align == "none"]
     _, drop = _resume_record(out_dir, config, methods, descriptions, dataset, force)
     csv_path = out_dir / PER_GROUP_FILE
     existing = _load_rows(csv_path, drop)
@@ -378,7 +415,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     names = list(methods)
     selected: list[str] = []
     computed = reused = 0
-    all_msgs: list[str] = []
+    all_msgs: list[str] = list(early_msgs)
     fig_paths: list[Path] = []
     ply_paths: list[Path] = []
 
@@ -403,11 +440,11 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 continue
 
             gi = make_group_input(group)
-            outs, msgs = _predict(methods, gi)
+            outs, runtime, msgs = _predict(methods, gi, config, scale_free)
             all_msgs.extend(msgs)
             if pred_root is not None:
                 _save_predictions(pred_root, group.group_id, outs)
-            rows, fused = _score(group, gi, outs, config)
+            rows, fused = _score(group, gi, outs, config, runtime, scale_free)
             if not done:
                 try:
                     for r in rows:
@@ -422,7 +459,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
             else:
                 reused += 1
             if want_fig:
-                fig_path, plys = _write_figures(fig_dir, group, gi, outs, fused, export_ply)
+                fig_path, plys = _write_figures(fig_dir, group, gi, outs, fused, config, export_ply, ply_ground_truth)
                 fig_paths.append(fig_path)
                 ply_paths.extend(plys)
             if progress:
@@ -439,6 +476,19 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     return EvalResult(out_dir=out_dir, per_group_csv=csv_path, summaries=summaries, descriptions=descriptions,
                       n_groups_selected=len(selected), n_groups_computed=computed, n_groups_reused=reused,
                       warnings=all_msgs, figures=fig_paths, point_clouds=ply_paths)
+
+
+def _scale_free_warning(name: str, description: dict | None) -> str:
+    """Warn (and return the text) that an up-to-scale method is scored without alignment; its
+    description's notes (hence its leaderboard row) say so too."""
+    msg = (f"method {name!r} predicts up-to-scale (scale-free) depth and --align none scores it raw against "
+           f"metric ground truth; use --align median for scale-aligned rows (its rows say "
+           f"scale=scale-free-unaligned)")
+    if description is not None:
+        description["notes"] = "; ".join(x for x in (description.get("notes", ""),
+                                                     "scale-free depth scored unaligned (--align none)") if x)
+    warnings.warn(msg, PredictionWarning, stacklevel=3)
+    return msg
 
 
 def _predictions_exist(root: Path, names: list[str], group) -> bool:
@@ -498,8 +548,8 @@ def _check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Map
 
 def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,
              leaderboard: str | os.PathLike | None = None, save_predictions=None, figures: int = 0,
-             export_ply: bool = False, progress: ProgressFn | None = None, methods: Mapping[str, Method] | None = None,
-             force: bool = False):
+             export_ply: bool = False, ply_ground_truth: bool = False, progress: ProgressFn | None = None,
+             methods: Mapping[str, Method] | None = None, force: bool = False):
     """Open dataset ``data``, build the methods, :func:`evaluate`, and append one leaderboard row per method
     (unless ``leaderboard`` is None). Returns (EvalResult, leaderboard rows). ``force``: see :func:`evaluate`."""
     from omnibench.data import open_dataset
@@ -516,8 +566,8 @@ def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[s
     built = dict(methods) if methods is not None else build_methods(list(method_names), options)
     try:
         res = evaluate(built, reader.iter_groups(config.split), config, out_dir, dataset=info, total=total,
-                       save_predictions=save_predictions, figures=figures, export_ply=export_ply, progress=progress,
-                       force=force)
+                       save_predictions=save_predictions, figures=figures, export_ply=export_ply,
+                       ply_ground_truth=ply_ground_truth, progress=progress, force=force)
     finally:
         if methods is None:
             for m in built.values():
