@@ -82,7 +82,11 @@ def test_verify_ok_then_names_corrupt_and_missing_shards(dataset, tmp_path, caps
     assert cli(["verify", str(ds)]) == 1
     captured = capsys.readouterr()
     assert f"CORRUPT {names[0]}: " in captured.out and "sha256" in captured.out
-    assert f"CORRUPT {names[2]}: file is missing" in captured.out
+    assert f"MISSING {names[2]}" in captured.out and f"CORRUPT {names[2]}" not in captured.out
+    assert "FAILED: 1 corrupt, 1 missing shard(s)" in captured.out
+    assert cli(["verify", "--data", str(ds), "--json", "--no-progress"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert not report["ok"] and report["missing"] == [names[2]] and [c["shard"] for c in report["corrupt"]] == [names[0]]
     assert names[1] not in captured.out and names[3] not in captured.out
     assert "stale temp file" in captured.err
     # render repairs exactly what verify found

@@ -14,18 +14,33 @@ import pkgutil
 import sys
 
 import omnibench
+from omnibench.cli._style import Parser
 from omnibench.errors import OmnibenchError
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the package version and, in a git checkout, its commit (looked up only when asked)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from omnibench.provenance import git_commit
+
+        commit = git_commit()
+        print(f"omnibench {omnibench.__version__}" + (f" (commit {commit})" if commit else ""))
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="omnibench",
         description="Omnidirectional multi-fisheye depth: render RGB-D datasets, train and evaluate "
                     "FastViDAR and baselines, time and export models.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Run 'omnibench COMMAND --help' for a command's options.",
+        epilog="Run 'omnibench COMMAND --help' for a command's options; 'omnibench doctor' says what works "
+               "on this machine.",
     )
-    parser.add_argument("--version", action="version", version=f"omnibench {omnibench.__version__}")
+    parser.add_argument("--version", action=_VersionAction, help="print the version (and git commit) and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = []
     for info in pkgutil.iter_modules(__path__):

@@ -3,6 +3,8 @@ out of the sub-command discovery)."""
 
 from __future__ import annotations
 
+import argparse
+
 from omnibench.errors import InputError
 
 
@@ -19,3 +21,19 @@ def key_values(items, flag: str, form: str = "KEY=VALUE") -> dict[str, str]:
             raise InputError(f"{flag}: {key} given twice")
         out[key] = value
     return out
+
+
+def add_dataset_option(parser: argparse.ArgumentParser, help: str = "dataset folder (manifest.json + shards/)") -> None:
+    """``--data DIR``, the dataset option of every command; the older positional ``DIR`` stays
+    accepted (hidden from the help)."""
+    parser.add_argument("--data", metavar="DIR", help=f"{help} (required)")
+    parser.add_argument("path", nargs="?", help=argparse.SUPPRESS)
+
+
+def dataset_path(args) -> str:
+    """The dataset folder given as ``--data DIR`` or as the positional ``DIR``."""
+    if args.data and args.path and args.data != args.path:
+        raise InputError(f"two datasets given: --data {args.data} and {args.path}; give one")
+    if not (args.data or args.path):
+        raise InputError("pass --data DIR (the dataset folder)")
+    return args.data or args.path

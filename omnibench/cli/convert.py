@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from omnibench.cli._style import add_output_options, info, show_progress
 
 ORDER = 60
 
@@ -24,7 +25,7 @@ A whole rig: omnibench convert --calib camchain.yaml --image a.png --cam cam0 --
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "convert", help="convert calibrated fisheye photos (Kalibr camchain) to ERP images",
-        description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=_DESCRIPTION)
     p.add_argument("--calib", required=True, metavar="CAMCHAIN.yaml", help="Kalibr camchain YAML")
     p.add_argument("--image", required=True, action="append", metavar="IMG",
                    help="input photo (repeat for several cameras)")
@@ -40,6 +41,7 @@ def register(subparsers) -> None:
                    help="ERP orientation: each camera's own frame (default) or cam0's (rig) orientation")
     p.add_argument("--interp", choices=("bilinear", "nearest"), default="bilinear",
                    help="sampling (bilinear for photos, nearest for label/depth images)")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -82,7 +84,8 @@ def run(args) -> int:
     if len(set(outs)) != len(outs):
         raise InputError(f"output paths collide: {[str(o) for o in outs]}; use a folder or a {{cam}} template")
 
-    for img_path, calib, out, mask in tqdm(jobs, desc="convert", unit="image", disable=len(jobs) < 2):
+    for img_path, calib, out, mask in tqdm(jobs, desc="convert", unit="image",
+                                           disable=len(jobs) < 2 or not show_progress(args)):
         image = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise InputError(f"{img_path}: cannot read the image (not a format OpenCV decodes)")
@@ -104,7 +107,7 @@ def run(args) -> int:
         _write(cv2, out, erp_img)
         if mask is not None:
             _write(cv2, mask, valid.astype("uint8") * 255)
-        print(f"{calib.name}: {img_path} -> {out} ({2 * args.height}x{args.height}, "
+        info(args, f"{calib.name}: {img_path} -> {out} ({2 * args.height}x{args.height}, "
               f"{100.0 * valid.mean():.1f}% valid){note}" + (f", mask {mask}" if mask else ""))
     return 0
 

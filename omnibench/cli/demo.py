@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
+from omnibench.cli._style import add_output_options, info, show_progress
 
 ORDER = 5
 
@@ -13,21 +13,22 @@ def register(sub) -> None:
         description="Render the demo-train/demo-test presets (procedural scenes), train the tiny FastViDAR for a "
                     "bounded time, evaluate it and the offline baselines (sgbm) on demo-test under the paper's "
                     "protocol, then print the leaderboard and where the tables and figures are. Every step is "
-                    "reused on a second run. Target: about 15 minutes on a 2-core CPU.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "reused on a second run. Target: about 15 minutes on a 2-core CPU.")
     from omnibench.workflows.demo import DemoConfig
 
     d = DemoConfig()  # one place for the defaults: the recipe benchmarks/bench_learning.py validated
-    p.add_argument("--root", default=d.root, help="where everything goes (git-ignored)")
+    p.add_argument("--root", default=d.root, help="where everything goes (relative to the current folder)")
     p.add_argument("--train-minutes", type=float, default=d.train_minutes, help="training time bound")
     p.add_argument("--epochs", type=int, default=d.epochs,
                    help="epochs of the one-cycle schedule (time bound may stop earlier)")
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="training batch size (groups per step)")
     p.add_argument("--lr", type=float, default=d.lr, help="peak learning rate")
     p.add_argument("--workers", type=int, default=d.workers, help="render worker processes")
-    p.add_argument("--figures", type=int, default=d.figures, help="figure panels per method")
-    p.add_argument("--device", default=d.device)
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--figures", type=int, default=d.figures, metavar="N",
+                   help="PNG panels for the first N test groups, per method")
+    p.add_argument("--device", default=d.device, help="torch device for training and evaluation (cpu, cuda[:N])")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of rendering, training and evaluation")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -42,6 +43,8 @@ def run(args) -> int:
     bars: dict[str, tqdm] = {}
 
     def progress(step, done, total, msg):
+        if not show_progress(args):
+            return
         bar = bars.get(step)
         if bar is None:
             for b in bars.values():
@@ -66,7 +69,7 @@ def run(args) -> int:
     print(format_table(res.rows))
     print()
     for step, was in res.reused.items():
-        print(f"{step:14s} {'reused' if was else 'done'}")
+        info(args, f"{step:14s} {'reused' if was else 'done'}")
     for name, why in res.skipped.items():
         print(f"{name:14s} skipped: {why}")
     print(f"\ndata:        {res.train_dir}, {res.test_dir}")
@@ -75,5 +78,5 @@ def run(args) -> int:
     print(f"tables:      {res.tables[0].parent if res.tables else '-'}")
     for d in sorted({f.parent for f in res.figures}):
         print(f"figures:     {d} ({sum(1 for f in res.figures if f.parent == d)} PNG)")
-    print(f"total time:  {time.monotonic() - t0:.0f} s")
+    info(args, f"total time:  {time.monotonic() - t0:.0f} s")
     return 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from omnibench.cli._style import add_output_options, hidden_alias, info, print_json, show_progress
+
 ORDER = 40
 
 
@@ -12,28 +14,30 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default=None, help="only groups of this split (default: every group)")
     p.add_argument("--mode", choices=("fused", "per-view"), default="fused",
                    help="fused: all views' predictions in view 0's frame vs view 0's whole-sphere GT (the "
-                        "paper's tables); per-view: each view in its own frame (default: fused)")
+                        "paper's tables); per-view: each view in its own frame")
     p.add_argument("--fusion", choices=("mean", "nearest", "weighted", "none"), default="mean",
-                   help="how per-view predictions are fused into view 0 (default: mean, the paper's); none = "
+                   help="how per-view predictions are fused into view 0 (mean is the paper's); none = "
                         "no fusion, each view scored in its own frame (the paper's No-fusion row)")
     p.add_argument("--mask", choices=("per-method", "common"), default="per-method",
                    help="per-method: M = GT-valid ∧ method-available; common: one M for all --method values "
                         "per group (the paper's 'same M for all methods')")
     p.add_argument("--align", choices=("none", "median"), default="none",
-                   help="none (metric, default) or median scale per item (scale-free methods, e.g. VGGT)")
+                   help="none (metric) or median scale per item (scale-free methods, e.g. VGGT)")
     p.add_argument("--average", choices=("scene", "group"), default="scene",
-                   help="scene: mean over each scene's groups, then over scenes (default, the paper's); "
+                   help="scene: mean over each scene's groups, then over scenes (the paper's); "
                         "group: mean over groups")
-    p.add_argument("--max-depth", type=float, default=None, metavar="M",
+    p.add_argument("--max-range", type=float, default=None, metavar="M",
                    help="GT range cap in metres: pixels with GT > M are not scored (default: none)")
-    p.add_argument("--min-depth", type=float, default=None, metavar="M",
-                   help="pixels with GT < M are not scored (default: none)")
+    p.add_argument("--min-range", type=float, default=None, metavar="M",
+                   help="pixels with GT range < M metres are not scored (default: none)")
+    hidden_alias(p, "--max-range", "--max-depth")
+    hidden_alias(p, "--min-range", "--min-depth")
     p.add_argument("--clamp", default=None, metavar="LO:HI",
                    help="clamp predictions to [LO, HI] metres before scoring, e.g. 0.1:10 (either side may be "
                         "empty; default: no clamping)")
     p.add_argument("--area-weighting", action="store_true",
                    help="weight pixels by cos(latitude), normalised by the sum of weights (default: off)")
-    p.add_argument("--eps", type=float, default=1e-6, help="ε in AbsRel's denominator (default 1e-6)")
+    p.add_argument("--eps", type=float, default=1e-6, help="ε in AbsRel's denominator")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate at most N groups")
 
 
@@ -73,7 +77,7 @@ def config_from_args(args):
 
     lo, hi = parse_clamp(args.clamp)
     try:
-        mc = MetricConfig(eps=args.eps, min_depth=args.min_depth, max_depth=args.max_depth, clamp_min=lo,
+        mc = MetricConfig(eps=args.eps, min_depth=args.min_range, max_depth=args.max_range, clamp_min=lo,
                           clamp_max=hi, area_weighting=args.area_weighting)
     except ValueError as e:
         raise InputError(str(e)) from None
@@ -103,25 +107,40 @@ def register(sub) -> None:
         description="Score one or more methods on an omnibench dataset under the paper's protocol "
                     "(metrics on the ERP grid under M = GT-valid ∧ method-available). Writes OUT/per_group.csv "
                     "(one row per method, group and view), appends one summary row per method to the "
-                    "leaderboard, and resumes an interrupted run without counting anything twice.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "leaderboard, and resumes an interrupted run without counting anything twice.")
     p.add_argument("--list-methods", action="store_true", help="list the registered methods and exit")
-    p.add_argument("--data", help="dataset folder (manifest.json + shards/)")
-    p.add_argument("--out", help="output folder (per_group.csv, eval_config.json, figures/)")
-    p.add_argument("--leaderboard", default="leaderboard/leaderboard.csv", help="leaderboard CSV to append to")
+    p.add_argument("--data", help="dataset folder (manifest.json + shards/) (required unless --list-methods)")
+    p.add_argument("--out", help="output folder (per_group.csv, eval_config.json, figures/) "
+                                 "(required unless --list-methods)")
+    p.add_argument("--leaderboard", default=None, metavar="CSV",
+                   help="leaderboard CSV to append to (default: OUT/leaderboard.csv; give one shared file to "
+                        "gather several runs for 'omnibench tables')")
     p.add_argument("--no-leaderboard", action="store_true", help="do not write leaderboard rows")
     p.add_argument("--save-predictions", default=None, metavar="DIR",
                    help="write each method's predictions as DIR/<scene_id>/<index>/view<k>.exr "
                         "(DIR/<method>/... with several methods), re-scorable with --method predictions")
     p.add_argument("--figures", type=int, default=0, metavar="N", help="PNG panels for the first N groups")
+    p.add_argument("--json", action="store_true", help="print the summary rows and run facts as JSON")
     p.add_argument("--export-ply", action="store_true", help="with --figures: fused coloured point clouds")
     add_method_args(p)
     add_protocol_args(p)
+    add_output_options(p)
     # --method is required unless --list-methods: checked in run()
     for a in p._actions:
         if a.dest == "method":
             a.required = False
+            a.help += " (required unless --list-methods)"
     p.set_defaults(func=run)
+
+
+def leaderboard_path(args):
+    """The leaderboard CSV ``eval`` appends to: --leaderboard, else OUT/leaderboard.csv; None with
+    --no-leaderboard."""
+    from pathlib import Path
+
+    if args.no_leaderboard:
+        return None
+    return Path(args.leaderboard) if args.leaderboard else Path(args.out) / "leaderboard.csv"
 
 
 def run(args) -> int:
@@ -129,6 +148,9 @@ def run(args) -> int:
     from omnibench.methods.registry import available_methods
 
     if args.list_methods:
+        if args.json:
+            print_json({name: entry.help for name, entry in available_methods().items()})
+            return 0
         for name, entry in available_methods().items():
             print(f"{name:14s} {entry.help}")
         return 0
@@ -139,7 +161,8 @@ def run(args) -> int:
     from omnibench.eval.harness import run_eval
 
     config = config_from_args(args)
-    bar = tqdm(desc="eval", unit="group", dynamic_ncols=True)
+    leaderboard = leaderboard_path(args)
+    bar = tqdm(desc="eval", unit="group", dynamic_ncols=True, disable=not show_progress(args))
 
     def progress(done, total, group_id):
         if total is not None and bar.total != total:
@@ -150,26 +173,34 @@ def run(args) -> int:
 
     try:
         res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
-                             leaderboard=None if args.no_leaderboard else args.leaderboard,
+                             leaderboard=leaderboard,
                              save_predictions=args.save_predictions, figures=args.figures,
                              export_ply=args.export_ply, progress=progress)
     finally:
         bar.close()
     from omnibench.eval.leaderboard import format_table
 
+    if args.json:
+        print_json({"rows": rows, "groups": res.n_groups_selected, "groups_computed": res.n_groups_computed,
+                    "groups_reused": res.n_groups_reused, "per_group_csv": res.per_group_csv,
+                    "leaderboard": leaderboard, "warnings": res.warnings, "figures": res.figures,
+                    "point_clouds": res.point_clouds})
+        return 0
     print(format_table(rows))
-    print(f"\n{res.n_groups_selected} groups ({res.n_groups_computed} computed, {res.n_groups_reused} reused "
-          f"from {res.per_group_csv})")
-    if not args.no_leaderboard:
-        print(f"leaderboard: {args.leaderboard}")
+    info(f"\n{res.n_groups_selected} groups ({res.n_groups_computed} computed, {res.n_groups_reused} reused "
+         f"from {res.per_group_csv})")
+    if leaderboard is not None:
+        info(f"leaderboard: {leaderboard}")
     if res.warnings:
-        print(f"{len(res.warnings)} prediction warning(s) (values treated as not predicted):")
+        import sys
+
+        print(f"{len(res.warnings)} prediction warning(s) (values treated as not predicted):", file=sys.stderr)
         for w in res.warnings[:10]:
-            print(f"  {w}")
+            print(f"  {w}", file=sys.stderr)
         if len(res.warnings) > 10:
-            print(f"  ... and {len(res.warnings) - 10} more")
+            print(f"  ... and {len(res.warnings) - 10} more", file=sys.stderr)
     if res.figures:
-        print(f"figures: {res.figures[0].parent} ({len(res.figures)} PNG)")
+        info(f"figures: {res.figures[0].parent} ({len(res.figures)} PNG)")
     if res.point_clouds:
-        print(f"point clouds: {len(res.point_clouds)} PLY in {res.point_clouds[0].parent}")
+        info(f"point clouds: {len(res.point_clouds)} PLY in {res.point_clouds[0].parent}")
     return 0

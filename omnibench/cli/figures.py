@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
+from omnibench.cli._style import add_output_options, hidden_alias, show_progress
 
 ORDER = 61
 
@@ -14,14 +14,15 @@ def register(sub) -> None:
         "figures", help="error-map figures like the paper's Fig. 2/6 (PNG) and fused point clouds (PLY)",
         description="Run the methods on the first N groups of a dataset and write one PNG per group: the "
                     "FOV-masked input ERP per view, GT, each method's prediction and error map (δ<1.25 pixels "
-                    "dark blue) and the fused depth in view 0's frame. Scores are not written (use 'eval').",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "dark blue) and the fused depth in view 0's frame. Scores are not written (use 'eval').")
     p.add_argument("--data", required=True, help="dataset folder")
     p.add_argument("--out", required=True, help="output folder (PNG/PLY go to OUT/figures/)")
-    p.add_argument("--groups", type=int, default=4, metavar="N", help="number of groups")
+    p.add_argument("--figures", type=int, default=4, metavar="N", help="PNG panels for the first N groups")
+    hidden_alias(p, "--figures", "--groups")
     p.add_argument("--export-ply", action="store_true", help="also write the fused coloured point clouds")
     add_method_args(p)
     add_protocol_args(p)
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -34,8 +35,8 @@ def run(args) -> int:
     from omnibench.cli.eval import config_from_args, method_options
     from omnibench.eval.harness import run_eval
 
-    config = dataclasses.replace(config_from_args(args), limit=args.groups)
-    bar = tqdm(desc="figures", unit="group", total=args.groups)
+    config = dataclasses.replace(config_from_args(args), limit=args.figures)
+    bar = tqdm(desc="figures", unit="group", total=args.figures, disable=not show_progress(args))
 
     def progress(done, total, gid):
         bar.n = done
@@ -45,7 +46,7 @@ def run(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         try:
             res, _ = run_eval(args.method, args.data, tmp, config, method_options(args), leaderboard=None,
-                              figures=args.groups, export_ply=args.export_ply, progress=progress)
+                              figures=args.figures, export_ply=args.export_ply, progress=progress)
         finally:
             bar.close()
         import shutil

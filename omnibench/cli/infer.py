@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
+from omnibench.cli._style import add_output_options, show_progress
 
 ORDER = 45
 
@@ -19,15 +19,16 @@ and fused_range.exr, fused_depth.png, fused.ply (cam0 frame, metres) and info.js
 
 def register(sub) -> None:
     p = sub.add_parser("infer", help="depth from real fisheye photos of a calibrated rig (FastViDAR)",
-                       description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=_DESCRIPTION)
     p.add_argument("--checkpoint", required=True, help="run directory or .safetensors checkpoint")
     p.add_argument("--calib", required=True, metavar="CAMCHAIN.yaml", help="Kalibr camchain of the rig")
     p.add_argument("--image", required=True, action="append", metavar="CAM=IMG",
                    help="a photo and its camchain camera, e.g. cam0=front.png (repeat per camera)")
-    p.add_argument("--height", type=int, default=320, help="ERP height (width = 2H; default 320, the paper's)")
+    p.add_argument("--height", type=int, default=320, help="ERP height (width = 2H; 320 is the paper's)")
     p.add_argument("--fusion", choices=("mean", "nearest", "weighted"), default="mean", help="fusion strategy")
     p.add_argument("--device", default="cpu", help="torch device")
     p.add_argument("--out", required=True, help="output folder")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -42,7 +43,7 @@ def run(args) -> int:
 
     from omnibench.workflows.inference import infer_rig
 
-    with tqdm(total=1, desc="infer", unit="rig") as bar:
+    with tqdm(total=1, desc="infer", unit="rig", disable=not show_progress(args)) as bar:
         res = infer_rig(args.checkpoint, args.calib, parse_images(args.image), args.out, height=args.height,
                         fusion=args.fusion, device=args.device)
         bar.update(1)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from omnibench.cli._args import add_dataset_option, dataset_path
+from omnibench.cli._style import add_output_options, info
+
 ORDER = 11
 
 
@@ -10,13 +13,14 @@ def register(sub) -> None:
                        description="Print a dataset's scenes, groups, views, FOV histogram, depth range and "
                                    "bytes per group; write a contact-sheet PNG (colour, colour-mapped range, "
                                    "FOV-masked colour per view); with --dump, write loose files per group.")
-    p.add_argument("path", help="dataset folder (manifest.json + shards/)")
+    add_dataset_option(p)
     p.add_argument("--sheet", help="contact sheet PNG path (default DIR/contact_sheet.png; 'none' to skip)")
     p.add_argument("--groups", type=int, default=4, help="groups on the contact sheet / dumped")
     p.add_argument("--dump", metavar="OUTDIR", help="write loose PNG/EXR/JSON files of groups here")
     p.add_argument("--group", action="append", metavar="ID", help="group id to dump (repeatable)")
     p.add_argument("--sample", type=int, default=32, help="groups decoded for depth statistics (0 = all)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_output_options(p, progress=False)
     p.set_defaults(func=run)
 
 
@@ -27,7 +31,8 @@ def run(args) -> int:
     from omnibench.data.inspect import contact_sheet, dump_groups, summarize_dataset
     from omnibench.data.reader import DatasetReader
 
-    s = summarize_dataset(args.path, sample=args.sample)
+    path = dataset_path(args)
+    s = summarize_dataset(path, sample=args.sample)
     if args.json:
         print(json.dumps(s, indent=1))
     else:
@@ -48,12 +53,12 @@ def run(args) -> int:
                   f"valid {100 * s['valid_fraction']:.1f}% of pixels ({s['depth_sampled_groups']} groups sampled)")
         print(f"  {s['bytes'] / 1e6:.2f} MB on disk, {s['bytes_per_group'] / 1e3:.1f} KB/group "
               f"(PNG {s['rgb_bytes_per_group'] / 1e3:.1f} KB, EXR {s['depth_bytes_per_group'] / 1e3:.1f} KB)")
-    reader = DatasetReader(args.path)
+    reader = DatasetReader(path)
     if args.dump:
         folders = dump_groups(reader, args.dump, group_ids=args.group, max_groups=args.groups)
-        print(f"dumped {len(folders)} group(s) to {args.dump} (+ contact_sheet.png)")
+        info(args, f"dumped {len(folders)} group(s) to {args.dump} (+ contact_sheet.png)")
     if (args.sheet or "").lower() != "none" and len(reader):
-        sheet = Path(args.sheet) if args.sheet else Path(args.path) / "contact_sheet.png"
+        sheet = Path(args.sheet) if args.sheet else Path(path) / "contact_sheet.png"
         contact_sheet(reader, sheet, max_groups=args.groups)
-        print(f"contact sheet: {sheet}")
+        info(args, f"contact sheet: {sheet}")
     return 0

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+
+from omnibench.cli._style import add_output_options, info, print_json, show_progress
 
 ORDER = 10
 
@@ -13,13 +15,12 @@ def register(sub) -> None:
         description="Render groups of S ERP views (whole-sphere RGB + range depth) of randomly placed "
                     "rigs in scenes, into DIR/manifest.json + DIR/shards/*.parquet. Deterministic "
                     "(seeds from --seed, scene id and group index), resumable (re-run the same command "
-                    "after an interruption) and parallel (--workers, --executor ray).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "after an interruption) and parallel (--workers, --executor ray).")
     p.add_argument("--scenes", help="scene spec: demo, demo:train, demo:test, demo:N, mesh:PATH, "
                                     "hm3d:ROOT:val, s2d3ds:ROOT:area_1, comma lists, @FILE")
     p.add_argument("--rig", help="rig preset name (rigs/*.yaml), YAML path or Kalibr camchain (default random)")
     p.add_argument("--groups-per-scene", type=int, help="groups (rig placements) per scene")
-    p.add_argument("--out", help="output dataset folder")
+    p.add_argument("--out", help="output dataset folder (required unless --list-presets)")
     p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
     p.add_argument("--seed", type=int, default=0, help="global seed")
     p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
@@ -35,10 +36,12 @@ def register(sub) -> None:
     p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
     p.add_argument("--dry-run", action="store_true",
                    help="print scenes, groups, shards, estimated bytes and CPU time; render nothing")
+    p.add_argument("--json", action="store_true",
+                   help="print the --dry-run plan, the --list-presets table or the render summary as JSON")
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
     p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -56,13 +59,24 @@ def _fmt_seconds(s: float) -> str:
     return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
 
 
+def plan_json(plan, estimate: dict) -> dict:
+    """The render plan (job, config, scenes, shards) and its estimate as JSON-ready data."""
+    return {**dataclasses.asdict(plan), "num_groups": plan.num_groups, "estimate": estimate}
+
+
 def run(args) -> int:
     from omnibench.generate.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
 
     if args.list_presets:
-        print(format_presets())
+        if args.json:
+            from omnibench.generate.presets import PRESETS
+
+            print_json({name: {"description": p.description, "fields": p.fields,
+                               "expected_groups": p.expected_groups} for name, p in PRESETS.items()})
+        else:
+            print(format_presets())
         return 0
     if not args.out:
         raise InputError("pass --out DIR (the dataset folder to write)")
@@ -75,6 +89,9 @@ def run(args) -> int:
     j = plan.job
     if args.dry_run:
         est = estimate_plan(plan)
+        if args.json:
+            print_json(plan_json(plan, est))
+            return 0
         print(f"dry run: {len(plan.scenes)} scenes, {plan.num_groups} groups, {len(plan.shards)} shards "
               f"-> {j.out}")
         print(f"  rig={j.rig} views/group={est['views_per_group']} height={j.height} width={2 * j.height} "
@@ -91,7 +108,7 @@ def run(args) -> int:
         return 0
 
     bar = None
-    if not args.no_progress:
+    if show_progress(args):
         from tqdm import tqdm
 
         def progress(ev):
@@ -117,14 +134,17 @@ def run(args) -> int:
         if bar is not None:
             bar.close()
     s = summary
-    print(f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
+    if args.json:
+        print_json(dataclasses.asdict(s))
+        return 1 if s.failed_scenes else 0
+    info(f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
           f"({s.groups_per_second:.2f} groups/s); reused {s.groups_reused} groups in {s.shards_reused} shards")
-    print(f"dataset: {s.out}: {s.groups_total} groups planned, "
+    info(f"dataset: {s.out}: {s.groups_total} groups planned, "
           f"{s.shards_total} shards planned, {_fmt_bytes(s.bytes_total)} on disk")
     if s.cleared_temps:
-        print(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
+        info(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
     if s.rerendered:
-        print(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
+        info(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
     if s.failed_scenes:
         print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")
         for f in s.failed_scenes:

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
+
+from omnibench.cli._style import add_output_options, show_progress
 
 ORDER = 20
 
@@ -17,7 +18,6 @@ def register(subparsers) -> None:
         "scenes", help="list scene sources and export scene meshes",
         description="Inspect what a scene spec resolves to (ids, splits, triangles, bounds, materials) "
                     "and export the exact world-frame geometry (metres, +Z up) with vertex colours.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  omnibench scenes list demo:0-4\n  omnibench scenes list hm3d:/data/hm3d:val --no-load\n"
                "  omnibench scenes list hm3d:/data/hm3d:train --no-load --write-list scenes/hm3d/train.txt\n"
                "  omnibench scenes export demo:3 --out demo3.ply\n  omnibench scenes export mesh:room.obj --up y --out room.ply")
@@ -33,6 +33,7 @@ def register(subparsers) -> None:
     ls.add_argument("--json", action="store_true", help="print one JSON object per scene")
     ls.add_argument("--write-list", metavar="FILE",
                     help="write the resolved scene ids, one per line (e.g. an HM3D split list)")
+    add_output_options(ls)
     ls.set_defaults(func=run_list)
 
     ex = sub.add_parser("export", help="write scene geometry with vertex colours as binary PLY",
@@ -44,13 +45,14 @@ def register(subparsers) -> None:
     ex.add_argument("--out", required=True, help="output .ply file (one scene) or folder (several)")
     ex.add_argument("--up", choices=("z", "y"), default="z",
                     help="up axis of OBJ/PLY sources given with mesh: (default z)")
+    add_output_options(ex)
     ex.set_defaults(func=run_export)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
-def _progress(total: int, desc: str):
+def _progress(args, total: int, desc: str):
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="scene", file=sys.stderr, disable=total <= 1)
+    return tqdm(total=total, desc=desc, unit="scene", file=sys.stderr, disable=total <= 1 or not show_progress(args))
 
 
 def run_list(args) -> int:
@@ -75,7 +77,7 @@ def run_list(args) -> int:
         else:
             head += "  source"
         print(head)
-    bar = _progress(0 if args.no_load else len(refs), "loading")
+    bar = _progress(args, 0 if args.no_load else len(refs), "loading")
     for ref in refs:
         row = ref.to_dict()
         if not args.no_load:
@@ -104,7 +106,8 @@ def run_list(args) -> int:
                   f"{row['materials']:>9} {row['textured']:>8}  "
                   f"({lo[0]:.2f}, {lo[1]:.2f}, {lo[2]:.2f}) -> ({hi[0]:.2f}, {hi[1]:.2f}, {hi[2]:.2f})")
     bar.close()
-    print(f"{len(refs)} scene(s)" + (f", {failures} failed to load" if failures else ""), file=sys.stderr)
+    if not args.quiet:
+        print(f"{len(refs)} scene(s)" + (f", {failures} failed to load" if failures else ""), file=sys.stderr)
     return 1 if failures else 0
 
 
@@ -141,7 +144,7 @@ def run_export(args) -> int:
     if len(refs) > 1 and out.suffix.lower() == ".ply":
         raise InputError(f"--out {out}: the spec names {len(refs)} scenes; give a folder for <scene_id>.ply files")
     failures = 0
-    bar = _progress(len(refs), "exporting")
+    bar = _progress(args, len(refs), "exporting")
     for ref in refs:
         target = out if len(refs) == 1 and out.suffix.lower() == ".ply" else out / f"{ref.scene_id}.ply"
         if target.exists() and len(refs) > 1:

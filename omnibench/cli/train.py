@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 import json
+
+from omnibench.cli._style import add_output_options, hidden_alias, info, show_progress
 
 ORDER = 30
 
@@ -11,32 +12,33 @@ ORDER = 30
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "train", help="train FastViDAR (AHA) on a rendered dataset",
-        description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10%% warm-up, "
+        description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10% warm-up, "
                     "cosine), AMP on CUDA, gradient clipping, per-epoch CSV log and checkpoints in --out "
                     "(last.safetensors, best.safetensors when validated, config.json, log.csv). Under torchrun "
-                    "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).")
     p.add_argument("--data", required=True, help="training dataset folder (manifest.json + shards/)")
     p.add_argument("--val-data", default=None, help="validation dataset folder; without it a share of the "
                                                     "training scenes is held out (--val-fraction), or validation "
                                                     "is skipped when there is a single scene")
     p.add_argument("--out", required=True, help="run directory for checkpoints and logs")
-    p.add_argument("--preset", default="tiny", choices=["tiny", "small", "base"])
-    p.add_argument("--variant", default="aha", choices=["aha", "no-global", "window", "full"])
-    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--model-size", default="tiny", choices=["tiny", "small", "base"],
+                   help="FastViDAR size (widths and depths of docs/model.md)")
+    p.add_argument("--variant", default="aha", choices=["aha", "no-global", "window", "full"],
+                   help="attention variant: aha (the paper's), no-global, window or full")
+    p.add_argument("--epochs", type=int, default=20, help="epochs of the one-cycle schedule")
     p.add_argument("--batch-size", type=int, default=20, help="global batch size (groups per step, all processes)")
     p.add_argument("--lr", type=float, default=1e-4, help="peak learning rate of the one-cycle schedule")
-    p.add_argument("--weight-decay", type=float, default=0.05)
+    p.add_argument("--weight-decay", type=float, default=0.05, help="AdamW weight decay")
     p.add_argument("--height", type=int, default=None, help="resize groups to this ERP height (default: as stored)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of training scenes held out without --val-data")
     p.add_argument("--grad-weight", type=float, default=0.5, help="lambda of the multi-scale gradient loss term")
     p.add_argument("--no-confidence-loss", action="store_true", help="do not weight the loss by the predicted "
                                                                      "confidence (and drop its -alpha log C term)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentations")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this many minutes")
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
-    p.add_argument("--num-workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0: load in the main process)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
@@ -49,6 +51,9 @@ def register(subparsers) -> None:
                    help="training-batch augmentations, comma-separated (mirror, color), or 'none'")
     p.add_argument("--override", action="append", default=[], metavar="KEY=JSON",
                    help="model setting override, e.g. --override channels=24 (repeatable)")
+    add_output_options(p)
+    hidden_alias(p, "--model-size", "--preset")
+    hidden_alias(p, "--workers", "--num-workers")
     p.set_defaults(func=run)
 
 
@@ -68,12 +73,12 @@ def config_from_args(args):
     """The TrainConfig the parsed command line asks for."""
     from omnibench.train import TrainConfig
 
-    return TrainConfig(data=args.data, val_data=args.val_data, out=args.out, preset=args.preset,
+    return TrainConfig(data=args.data, val_data=args.val_data, out=args.out, preset=args.model_size,
                       variant=args.variant, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       weight_decay=args.weight_decay, height=args.height, val_fraction=args.val_fraction,
                       grad_weight=args.grad_weight, confidence_loss=not args.no_confidence_loss,
                       resume=args.resume, seed=args.seed, max_minutes=args.max_minutes, max_steps=args.max_steps,
-                      num_workers=args.num_workers, num_threads=args.threads, device=args.device, amp=not args.no_amp,
+                      num_workers=args.workers, num_threads=args.threads, device=args.device, amp=not args.no_amp,
                       model_overrides=_overrides(args.override), loss_space=args.loss_space,
                       huber_delta=(args.huber_delta if args.huber_delta is not None
                                    else (0.1 if args.loss_space == "log" else 1.0)),
@@ -89,7 +94,7 @@ def run(args) -> int:
 
     cfg = config_from_args(args)
     main = int(os.environ.get("RANK", "0")) == 0
-    bar = tqdm(total=None, unit="step", disable=not main, dynamic_ncols=True)
+    bar = tqdm(total=None, unit="step", disable=not (main and show_progress(args)), dynamic_ncols=True)
 
     def progress(ev):
         if ev["event"] == "step":
@@ -99,17 +104,19 @@ def run(args) -> int:
             bar.refresh()
         elif ev["event"] == "epoch":
             va = ev.get("val_abs_rel")
-            bar.write(f"epoch {ev['epoch']}: loss {ev['train_loss']:.4f}"
-                      + (f", val AbsRel {va:.4f} RMSE {ev['val_rmse']:.3f} d1 {ev['val_delta1']:.3f}"
-                         if va not in ("", None) else ""))
+            if main and not args.quiet:
+                bar.write(f"epoch {ev['epoch']}: loss {ev['train_loss']:.4f}"
+                          + (f", val AbsRel {va:.4f} RMSE {ev['val_rmse']:.3f} d1 {ev['val_delta1']:.3f}"
+                             if va not in ("", None) else ""))
 
     res = train(cfg, progress=progress)
     bar.close()
-    if main:
+    if main and not args.quiet:
         print(f"validation: {res.validation}")
         state = "stopped early (resume with --resume)" if res.stopped_early else "finished"
         print(f"{state}: {res.steps}/{res.total_steps} steps, {res.epochs_done} epochs logged in {res.run_dir}/log.csv")
         if res.best_abs_rel is not None:
             print(f"best val AbsRel {res.best_abs_rel:.4f} -> {res.best_checkpoint}")
+    if main:
         print(f"last checkpoint: {res.last_checkpoint}")
     return 0

@@ -2,28 +2,44 @@
 
 from __future__ import annotations
 
+from omnibench.cli._args import add_dataset_option, dataset_path
+from omnibench.cli._style import add_output_options, print_json, show_progress
+
 ORDER = 12
 
 
 def register(sub) -> None:
     p = sub.add_parser("verify", help="check a dataset's shards against its manifest; decode every cell",
                        description="Check every shard (size, sha256, rows, schema, group ids) against "
-                                   "manifest.json and decode every PNG/EXR cell. Names corrupt and missing "
-                                   "shards; exits 1 when any is found (re-run 'omnibench render' with the "
+                                   "manifest.json and decode every PNG/EXR cell. Prints CORRUPT NAME: WHY for a "
+                                   "damaged shard and MISSING NAME for a shard that is planned or recorded but "
+                                   "not on disk; exits 1 when any is found (re-run 'omnibench render' with the "
                                    "same options to repair).")
-    p.add_argument("path", help="dataset folder")
+    add_dataset_option(p)
     p.add_argument("--no-decode", action="store_true", help="skip decoding cells (hashes and structure only)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON (exit code as without it)")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import sys
 
+    from tqdm import tqdm
+
     from omnibench.data.verify import verify_dataset
 
-    r = verify_dataset(args.path, decode=not args.no_decode)
-    print(f"checked {r.shards_checked} shards, {r.groups_checked} groups, {r.cells_checked} cells, "
-          f"{r.bytes_checked / 1e6:.1f} MB")
+    with tqdm(desc="verify", unit="shard", disable=not show_progress(args), file=sys.stderr) as bar:
+        r = verify_dataset(dataset_path(args), decode=not args.no_decode, progress=lambda name: bar.update(1))
+    if args.json:
+        print_json({"ok": r.ok, "root": r.root, "shards_checked": r.shards_checked, "groups_checked": r.groups_checked,
+                    "cells_checked": r.cells_checked, "bytes_checked": r.bytes_checked,
+                    "corrupt": [{"shard": p.shard, "problem": p.problem} for p in r.corrupt], "missing": r.missing,
+                    "failed_scenes": r.failed_scenes, "extra": r.extra, "stale_temps": r.stale_temps})
+        return 0 if r.ok else 1
+    if not args.quiet:
+        print(f"checked {r.shards_checked} shards, {r.groups_checked} groups, {r.cells_checked} cells, "
+              f"{r.bytes_checked / 1e6:.1f} MB")
     for p in r.corrupt:
         print(f"CORRUPT {p.shard}: {p.problem}")
     for n in r.missing:

@@ -4,7 +4,8 @@ Per shard listed in the manifest: the file exists, its size, sha256 and row coun
 schema is the shard schema, its footer names it, its group ids are the expected consecutive
 ``<scene_id>/<index>``, and every PNG / EXR cell decodes to the stated size with finite, non-negative
 depth. Shards the plan lists but the manifest does not (interrupted or failed scenes) are reported
-as missing; ``*.parquet`` files the manifest does not know and stale temp files are reported too.
+as missing, and so are recorded shards whose file is gone (MISSING, not CORRUPT); ``*.parquet`` files
+the manifest does not know and stale temp files are reported too.
 """
 
 from __future__ import annotations
@@ -115,7 +116,7 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
             progress(name)
         p = shards_dir / name
         if not p.exists():
-            report.corrupt.append(ShardProblem(name, "file is missing"))
+            report.missing.append(name)
             continue
         size = p.stat().st_size
         problems = []
