@@ -24,9 +24,11 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from omnibench.errors import InputError
+from omnibench.resources import asset_path
 
-REFERENCE_PATH = Path("leaderboard") / "paper_reference.csv"
-TIMINGS_PATH = Path("leaderboard") / "timings.csv"
+#: The paper's reported numbers, shipped with the package (the source tree's
+#: leaderboard/paper_reference.csv is the user-facing copy).
+REFERENCE_PATH = asset_path("leaderboard", "paper_reference.csv")
 
 METRICS = (("abs_rel", "AbsRel", True), ("rmse", "RMSE", True), ("log10", "Log10", True),
            ("delta1", "δ<1.25", False))
@@ -109,7 +111,7 @@ def load_reference(path: str | os.PathLike = REFERENCE_PATH) -> list[dict[str, s
     """The paper's rows; every one must be labelled ``reported``."""
     path = Path(path)
     if not path.exists():
-        raise InputError(f"paper reference table {path} not found (it ships with omnibench in leaderboard/)")
+        raise InputError(f"paper reference table {path} not found")
     rows = _read_csv(path)
     for r in rows:
         if r.get("source") != "reported":
@@ -366,6 +368,6 @@ def write_tables(out_dir: str | os.PathLike, leaderboard: Iterable[Mapping[str, 
     return paths
 
 
-def load_timings(path: str | os.PathLike = TIMINGS_PATH) -> list[dict[str, str]]:
+def load_timings(path: str | os.PathLike) -> list[dict[str, str]]:
     """Rows of ``leaderboard/timings.csv`` ([] when absent)."""
     return _read_csv(Path(path))

@@ -37,6 +37,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from omnibench.errors import DependencyError, InputError
+from omnibench.resources import asset_path
 from omnibench.geometry.rectify import (RectifiedPair, erp_alpha, range_to_left_erp, range_to_right_erp,
                                         rectify_images, rectify_pair, right_match_valid)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
@@ -191,8 +192,9 @@ class StereoMethod(Method):
 
 # =============================================================================== weights manifest
 
-#: Where the manifest lives in a source checkout; ``OMNIBENCH_WEIGHTS_MANIFEST`` overrides it.
-DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "baselines" / "weights.sha256"
+#: The manifest shipped with the package (the source tree's ``baselines/weights.sha256`` is its
+#: user-facing copy); ``OMNIBENCH_WEIGHTS_MANIFEST`` overrides it.
+DEFAULT_MANIFEST = asset_path("baselines", "weights.sha256")
 
 
 def read_manifest(path: str | os.PathLike | None = None) -> dict[str, str]:

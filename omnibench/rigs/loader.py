@@ -22,15 +22,17 @@ from pathlib import Path
 import numpy as np
 
 from omnibench.errors import InputError
+from omnibench.resources import asset_path
 from omnibench.rigs.samplers import (FixedRigSampler, RandomRigSampler, RingRigSampler, camera_from_yaml,
                                      kalibr_rig)
 from omnibench.rigs.spec import RigSampler
 
-#: Where presets live: the repository's ``rigs/`` folder, or ``$OMNIBENCH_RIGS_DIR``.
-PRESET_DIR = Path(__file__).resolve().parents[2] / "rigs"
+#: Where the shipped presets live (package data; the source tree's ``rigs/`` is the user-facing copy).
+PRESET_DIR = asset_path("rigs")
 
 
 def preset_dirs() -> list[Path]:
+    """``$OMNIBENCH_RIGS_DIR`` (when set, searched first), then the shipped presets."""
     env = os.environ.get("OMNIBENCH_RIGS_DIR")
     return ([Path(env)] if env else []) + [PRESET_DIR]
 
@@ -107,17 +109,20 @@ def load_rig(name_or_path: str) -> RigSampler:
     if not name_or_path:
         raise InputError("no rig given; use a preset name (" + ", ".join(list_presets()) + ") or a YAML path")
     path = Path(name_or_path).expanduser()
-    if not path.is_file():
+    # a bare name is a preset first: a file of that name in the working folder must not shadow it
+    bare = os.sep not in name_or_path and not name_or_path.endswith((".yaml", ".yml"))
+    if bare or not path.is_file():
         for d in preset_dirs():
             cand = d / f"{name_or_path}.yaml"
             if cand.is_file():
                 path = cand
                 break
         else:
-            if name_or_path.endswith((".yaml", ".yml")) or os.sep in name_or_path:
-                raise InputError(f"rig file {name_or_path} does not exist")
-            raise InputError(f"unknown rig {name_or_path!r}: not a file and not a preset "
-                             f"(presets: {', '.join(list_presets()) or 'none found in ' + str(PRESET_DIR)})")
+            if not path.is_file():
+                if not bare:
+                    raise InputError(f"rig file {name_or_path} does not exist")
+                raise InputError(f"unknown rig {name_or_path!r}: not a file and not a preset "
+                                 f"(presets: {', '.join(list_presets()) or 'none found in ' + str(PRESET_DIR)})")
     data = _read_yaml(path)
     if _is_camchain(data):
         return kalibr_rig(str(path))

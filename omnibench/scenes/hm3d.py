@@ -37,11 +37,14 @@ VAL_AS_TEST_NOTE = ("HM3D v0.2 test GLBs are withheld; the 100 val scenes serve 
 
 
 def lists_dir() -> Path:
-    """Folder of the HM3D scene lists: $OMNIBENCH_SCENE_LISTS/hm3d or the repository's scenes/hm3d."""
+    """Folder of the HM3D scene lists: $OMNIBENCH_SCENE_LISTS/hm3d, else the lists shipped with the
+    package (the source tree's scenes/hm3d is their user-facing copy)."""
+    from omnibench.resources import asset_path
+
     env = os.environ.get("OMNIBENCH_SCENE_LISTS")
     if env:
         return Path(env) / "hm3d"
-    return Path(__file__).resolve().parents[2] / "scenes" / "hm3d"
+    return asset_path("scenes", "hm3d")
 
 
 def read_list(split: str) -> list[str] | None:

@@ -128,7 +128,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
     from omnibench.eval.harness import run_eval
     from omnibench.eval.leaderboard import read_leaderboard
     from omnibench.eval.protocol import EvalConfig
-    from omnibench.eval.tables import REFERENCE_PATH, load_reference, load_timings, write_tables
+    from omnibench.eval.tables import REFERENCE_PATH, load_reference, write_tables
     from omnibench.methods.registry import available_methods
 
     root = Path(cfg.root)
@@ -161,9 +161,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
         reused[f"eval {name}"] = res.n_groups_computed == 0
         rows.extend(r)
         figures.extend(res.figures)
-    ref_path = Path(__file__).resolve().parents[2] / REFERENCE_PATH
-    tables = write_tables(root / "tables", read_leaderboard(lb), load_reference(ref_path) if ref_path.exists() else [],
-                          load_timings(Path(__file__).resolve().parents[2] / "leaderboard" / "timings.csv"))
+    # the demo's tables hold what this run measured beside the paper's numbers; no timings were taken
+    tables = write_tables(root / "tables", read_leaderboard(lb), load_reference(REFERENCE_PATH), [])
     return DemoResult(root, train_dir, test_dir, run_dir, eval_dir, lb, tables, figures, rows, reused, skipped)
 
 
