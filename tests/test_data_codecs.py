@@ -44,7 +44,7 @@ def test_shard_cells_are_stored_pngs_and_loose_files_are_deflated(rgb):
 
     g = Group("s/0", "demo", "s", "train", [View(np.zeros_like(rgb), np.ones(rgb.shape[:2], np.float32), None,
                                                  200.0, np.eye(4))])
-    assert len(group_to_row(g)["rgb"][0]) >= rgb.nbytes  # PNG_LEVEL 0: Parquet compresses the column
+    assert len(group_to_row(g)["rgb"][0]["bytes"]) >= rgb.nbytes  # PNG_LEVEL 0: Parquet compresses the column
     assert len(codecs.encode_png(np.zeros_like(rgb))) < rgb.nbytes // 10  # default: deflated
     # level 0 = stored: the file is at least the raw pixel bytes; level 6 compresses the red band
     assert len(codecs.encode_png(rgb, 0)) >= rgb.nbytes

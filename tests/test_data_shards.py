@@ -58,7 +58,9 @@ def test_schema_is_design_section_4(dataset):
     t = pq.read_table(dataset / "shards" / "a-00000.parquet")
     assert t.schema.names == ["group_id", "dataset", "scene_id", "split", "num_views", "height", "width",
                               "fov_deg", "T_world_cam", "rgb", "depth", "rig", "seed", "renderer"]
-    assert t.schema.field("rgb").type == pa.list_(pa.large_binary())
+    # an rgb cell is datasets' Image storage {bytes: PNG, path: null}; depth cells are EXR bytes
+    assert t.schema.field("rgb").type == pa.list_(pa.struct([("bytes", pa.binary()), ("path", pa.string())]))
+    assert b"huggingface" in t.schema.metadata
     assert t.schema.field("depth").type == pa.list_(pa.large_binary())
     assert t.schema.field("T_world_cam").type == pa.list_(pa.float64())
     row = t.slice(1, 1).to_pylist()[0]
@@ -87,7 +89,7 @@ def test_blob_columns_have_no_dictionary_even_for_identical_blobs(tmp_path):
 
 def test_row_groups_stay_below_their_byte_target():
     rows = [group_to_row(make_group("r", i), "float32") for i in range(7)]
-    cells = sum(len(c) for c in rows[0]["rgb"] + rows[0]["depth"])
+    cells = sum(len(c["bytes"]) for c in rows[0]["rgb"]) + sum(len(c) for c in rows[0]["depth"])
     w = ShardWriter("cfg", "r-00000.parquet", row_group_bytes=int(2.5 * cells))
     for row in rows:
         w.add_row(row)
@@ -104,7 +106,7 @@ def test_pandas_and_duckdb_read_shards(dataset):
     assert len(df) == 5 and set(df["scene_id"]) == {"a", "b"}
     cell = df.set_index("group_id").loc["b/1", "depth"][2]
     np.testing.assert_array_equal(codecs.decode_exr(cell), make_group("b", 1).views[2].depth)
-    rows = duckdb.sql(f"SELECT group_id, len(rgb) AS n, rgb[1] AS png FROM "
+    rows = duckdb.sql(f"SELECT group_id, len(rgb) AS n, rgb[1].bytes AS png FROM "
                       f"read_parquet('{dataset}/shards/*.parquet') ORDER BY group_id").fetchall()
     assert [r[0] for r in rows] == ["a/0", "a/1", "a/2", "b/0", "b/1"] and all(r[1] == S for r in rows)
     np.testing.assert_array_equal(codecs.decode_png(rows[3][2]), make_group("b", 0).views[0].rgb)

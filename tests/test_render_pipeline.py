@@ -234,7 +234,7 @@ def test_depth_cells_equal_the_renderers_arrays(tmp_path):
                     assert px.dtype == np.float16
                     err = np.abs(px.astype(np.float32) - v.depth)
                     assert np.all(err <= codecs.half_quantization_bound(v.depth) + 1e-12)
-                np.testing.assert_array_equal(codecs.decode_png(row["rgb"][k]), v.rgb)
+                np.testing.assert_array_equal(codecs.decode_png(row["rgb"][k]["bytes"]), v.rgb)
     renderer.close()
 
 

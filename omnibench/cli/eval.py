@@ -187,10 +187,10 @@ def run(args) -> int:
                     "point_clouds": res.point_clouds})
         return 0
     print(format_table(rows))
-    info(f"\n{res.n_groups_selected} groups ({res.n_groups_computed} computed, {res.n_groups_reused} reused "
+    info(args, f"\n{res.n_groups_selected} groups ({res.n_groups_computed} computed, {res.n_groups_reused} reused "
          f"from {res.per_group_csv})")
     if leaderboard is not None:
-        info(f"leaderboard: {leaderboard}")
+        info(args, f"leaderboard: {leaderboard}")
     if res.warnings:
         import sys
 
@@ -200,7 +200,7 @@ def run(args) -> int:
         if len(res.warnings) > 10:
             print(f"  ... and {len(res.warnings) - 10} more", file=sys.stderr)
     if res.figures:
-        info(f"figures: {res.figures[0].parent} ({len(res.figures)} PNG)")
+        info(args, f"figures: {res.figures[0].parent} ({len(res.figures)} PNG)")
     if res.point_clouds:
-        info(f"point clouds: {len(res.point_clouds)} PLY in {res.point_clouds[0].parent}")
+        info(args, f"point clouds: {len(res.point_clouds)} PLY in {res.point_clouds[0].parent}")
     return 0

@@ -137,14 +137,14 @@ def run(args) -> int:
     if args.json:
         print_json(dataclasses.asdict(s))
         return 1 if s.failed_scenes else 0
-    info(f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
+    info(args, f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
           f"({s.groups_per_second:.2f} groups/s); reused {s.groups_reused} groups in {s.shards_reused} shards")
-    info(f"dataset: {s.out}: {s.groups_total} groups planned, "
+    info(args, f"dataset: {s.out}: {s.groups_total} groups planned, "
           f"{s.shards_total} shards planned, {_fmt_bytes(s.bytes_total)} on disk")
     if s.cleared_temps:
-        info(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
+        info(args, f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
     if s.rerendered:
-        info(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
+        info(args, f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
     if s.failed_scenes:
         print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")
         for f in s.failed_scenes:

@@ -3,6 +3,11 @@
 One row per group. ``T_world_cam`` is the S poses flattened row-major (16·S float64, camera frame
 OpenCV, world Z-up, metres); ``fov_deg`` lists the S fields of view in degrees; ``rgb`` and
 ``depth`` list S complete PNG / single-channel EXR files (range in metres, 0 = invalid).
+
+An ``rgb`` cell is a struct ``{bytes: PNG file, path: null}``, the storage of the Hugging Face
+``datasets`` ``Image`` feature, and every shard's schema carries the ``huggingface`` metadata naming
+it, so ``datasets.load_dataset("parquet", data_files=...)`` decodes colour as images; ``depth``
+cells stay plain EXR bytes. Format 1 shards (``rgb`` as plain PNG bytes) are still read.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from omnibench.errors import InputError
 from omnibench.records import Group, View
 
 #: Bumped when the on-disk layout changes incompatibly.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: Key-value metadata keys stored in every shard's Parquet footer.
 META_FORMAT = b"omnibench.format_version"
 META_CONFIG = b"omnibench.config_sha256"
@@ -34,13 +39,33 @@ SCHEMA = pa.schema([
     pa.field("width", pa.int32(), nullable=False),
     pa.field("fov_deg", pa.list_(pa.float64()), nullable=False),
     pa.field("T_world_cam", pa.list_(pa.float64()), nullable=False),
+    # nullable, binary (not large_binary) and this struct: exactly the Arrow type of datasets'
+    # List(Image()), which it requires before it applies the feature; row groups stay far below
+    # binary's 2 GiB offset limit (writer.ROW_GROUP_MAX_BYTES).
+    pa.field("rgb", pa.list_(pa.struct([pa.field("bytes", pa.binary()), pa.field("path", pa.string())]))),
     # large_binary: 64-bit offsets, so a row group of big cells never hits binary's 2 GiB limit.
-    pa.field("rgb", pa.list_(pa.large_binary()), nullable=False),
     pa.field("depth", pa.list_(pa.large_binary()), nullable=False),
     pa.field("rig", pa.string(), nullable=False),
     pa.field("seed", pa.int64(), nullable=False),
     pa.field("renderer", pa.string(), nullable=False),
 ])
+
+#: The format 1 schema (``rgb`` cells as plain PNG bytes); its shards are still read and verified.
+SCHEMA_V1 = SCHEMA.set(SCHEMA.get_field_index("rgb"), pa.field("rgb", pa.list_(pa.large_binary()), nullable=False))
+SCHEMAS = (SCHEMA, SCHEMA_V1)
+
+#: The ``huggingface`` schema metadata of every shard: the features ``datasets`` applies to the
+#: columns. ``Sequence`` (not ``List``) so that datasets 2.x/3.x read it too; 4.x maps it to List.
+HF_FEATURES = {"rgb": {"feature": {"_type": "Image"}, "_type": "Sequence"},
+               "depth": {"feature": {"dtype": "large_binary", "_type": "Value"}, "_type": "Sequence"}}
+META_HUGGINGFACE = b"huggingface"
+HF_METADATA = {META_HUGGINGFACE: json.dumps({"info": {"features": HF_FEATURES}}, sort_keys=True).encode()}
+
+
+def cell_bytes(cell) -> bytes:
+    """The file bytes of an ``rgb`` or ``depth`` cell (an rgb cell is ``{bytes, path}`` from format 2)."""
+    return cell["bytes"] if isinstance(cell, dict) else cell
+
 
 #: Columns holding encoded image files: no dictionary encoding (identical blobs would otherwise
 #: collapse and fake tiny shards); their Parquet compression is ``writer.BLOB_COMPRESSION``.
@@ -68,7 +93,7 @@ def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
         "width": w,
         "fov_deg": [float(f) for f in group.fov_deg],
         "T_world_cam": [float(x) for x in T.reshape(-1)],
-        "rgb": [codecs.encode_png(v.rgb, codecs.PNG_LEVEL) for v in group.views],
+        "rgb": [{"bytes": codecs.encode_png(v.rgb, codecs.PNG_LEVEL), "path": None} for v in group.views],
         "depth": [codecs.encode_exr(v.depth, depth_dtype) for v in group.views],
         "rig": json.dumps(group.rig, sort_keys=True, separators=(",", ":")),
         "seed": int(group.seed),
@@ -95,7 +120,7 @@ def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
     views = []
     for i in range(s):
         try:
-            rgb = codecs.decode_png(row["rgb"][i])
+            rgb = codecs.decode_png(cell_bytes(row["rgb"][i]))
             depth = codecs.decode_exr(row["depth"][i])
         except InputError as e:
             raise InputError(f"group {gid!r} view {i}: {e}") from e

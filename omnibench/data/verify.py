@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
-from omnibench.data.schema import META_SHARD, SCHEMA
+from omnibench.data.schema import META_SHARD, SCHEMAS, cell_bytes
 from omnibench.data.writer import is_temp_name
 from omnibench.provenance import sha256_file
 from omnibench.errors import InputError
@@ -77,7 +77,7 @@ def _check_rows(table, name: str, rec: dict, decode: bool, report: VerifyReport)
             continue
         for k in range(s):
             try:
-                rgb = codecs.decode_png(d["rgb"][r][k])
+                rgb = codecs.decode_png(cell_bytes(d["rgb"][r][k]))
                 if rgb.shape != (h, w, 3):
                     problems.append(f"{gid} view {k}: PNG is {rgb.shape}, expected {(h, w, 3)}")
                 depth = codecs.decode_exr(d["depth"][r][k])
@@ -129,7 +129,7 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
             pf = pq.ParquetFile(p)
             if pf.metadata.num_rows != rec.get("rows"):
                 problems.append(f"{pf.metadata.num_rows} rows, manifest says {rec.get('rows')}")
-            if not pf.schema_arrow.remove_metadata().equals(SCHEMA):
+            if not any(pf.schema_arrow.remove_metadata().equals(s) for s in SCHEMAS):
                 problems.append("schema differs from the omnibench shard schema")
             kv = pf.schema_arrow.metadata or {}
             if kv.get(META_SHARD, name.encode()).decode() != name:

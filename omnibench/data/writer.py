@@ -15,8 +15,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, META_CONFIG, META_FORMAT, META_SHARD, \
-    SCALAR_COLUMNS, SCHEMA
+from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, HF_METADATA, META_CONFIG, META_FORMAT, \
+    META_SHARD, SCALAR_COLUMNS, SCHEMA, cell_bytes
 
 #: Hard cap on the in-memory size of one row group (docs/design.md §4: <= ~128 MB).
 ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
@@ -42,8 +42,16 @@ class ShardInfo:
     sha256: str
 
 
-def _leaf(name: str) -> str:
-    return f"{name}.list.element" if pa.types.is_list(SCHEMA.field(name).type) else name
+def _leaves(name: str) -> list[str]:
+    """Parquet leaf column paths of column ``name`` (a list's values live in "<name>.list.element",
+    a struct's in "<...>.<child>")."""
+    t = SCHEMA.field(name).type
+    if not pa.types.is_list(t):
+        return [name]
+    v = t.value_type
+    if pa.types.is_struct(v):
+        return [f"{name}.list.element.{v.field(i).name}" for i in range(v.num_fields)]
+    return [f"{name}.list.element"]
 
 
 class ShardWriter:
@@ -58,17 +66,18 @@ class ShardWriter:
 
     def __init__(self, config_sha256: str, shard_name: str, row_group_bytes: int = ROW_GROUP_BYTES):
         meta = {META_FORMAT: str(FORMAT_VERSION).encode(), META_CONFIG: config_sha256.encode(),
-                META_SHARD: shard_name.encode()}
+                META_SHARD: shard_name.encode(), **HF_METADATA}
         self.schema = SCHEMA.with_metadata(meta)
         self.row_group_bytes = min(row_group_bytes, ROW_GROUP_MAX_BYTES)
         self._sink = pa.BufferOutputStream()
-        # keys are leaf column paths: a list column's values live in "<name>.list.element"
-        compression = {_leaf(c): "zstd" for c in SCALAR_COLUMNS}
-        level = {_leaf(c): 1 for c in SCALAR_COLUMNS}
+        # keys are leaf column paths (_leaves)
+        compression = {leaf: "zstd" for c in SCALAR_COLUMNS for leaf in _leaves(c)}
+        level = {leaf: 1 for c in SCALAR_COLUMNS for leaf in _leaves(c)}
         for c, (codec, lvl) in BLOB_COMPRESSION.items():
-            compression[_leaf(c)] = codec
-            if lvl is not None:
-                level[_leaf(c)] = lvl
+            for leaf in _leaves(c):
+                compression[leaf] = codec
+                if lvl is not None:
+                    level[leaf] = lvl
         self._writer = pq.ParquetWriter(self._sink, self.schema, use_dictionary=list(SCALAR_COLUMNS),
                                         compression=compression, compression_level=level,
                                         write_statistics=list(SCALAR_COLUMNS))
@@ -78,7 +87,7 @@ class ShardWriter:
 
     def add_row(self, row: dict) -> None:
         self._pending.append(row)
-        self._pending_bytes += sum(len(c) for c in row["rgb"]) + sum(len(c) for c in row["depth"])
+        self._pending_bytes += sum(len(cell_bytes(c)) for c in row["rgb"]) + sum(len(c) for c in row["depth"])
         self.rows += 1
         if self._pending_bytes >= self.row_group_bytes:
             self._flush()

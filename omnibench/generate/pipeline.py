@@ -37,6 +37,7 @@ from omnibench.generate.executors import InProcessExecutor, LocalPoolExecutor, R
 from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, content_sha256, load_manifest, \
     save_manifest
 from omnibench.generate.presets import get_preset, resolve_scene_template
+from omnibench.data.card import write_dataset_card
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
@@ -465,6 +466,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         finally:
             executor.close()
     state.save()
+    write_dataset_card(root, state.data)
     emit("end")
     m = state.data
     return RenderSummary(
