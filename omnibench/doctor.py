@@ -1,0 +1,273 @@
+"""``run_checks``: what works on this machine and what is missing, each missing thing with its exact fix.
+
+Probes that can abort the process (Dr.Jit picking a variant with a bad libLLVM, an OpenGL context
+with a broken driver) run in a child Python process with a timeout, so a failed probe is a finding,
+never a crash of the caller.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import importlib.util
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import omnibench
+from omnibench import provenance
+
+#: a probe subprocess gets this long (the first LLVM JIT compile of a variant takes a few seconds)
+PROBE_TIMEOUT_S = 120
+
+
+@dataclass
+class Check:
+    """One finding: ``ok`` or not, what was found (``detail``) and, when not ok, the ``fix``.
+    ``required``: omnibench's default path (render with Mitsuba on the CPU) needs it."""
+
+    group: str
+    name: str
+    ok: bool
+    detail: str
+    fix: str = ""
+    required: bool = False
+    facts: dict = field(default_factory=dict)
+
+
+def _probe(code: str, env: dict | None = None, timeout: float = PROBE_TIMEOUT_S) -> tuple[bool, str]:
+    """Run ``code`` in a fresh interpreter; (succeeded, last line of output or the failure)."""
+    try:
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout,
+                           env={**os.environ, **(env or {})})
+    except subprocess.TimeoutExpired:
+        return False, f"no answer within {timeout:.0f} s"
+    out = (r.stdout.strip().splitlines() or [""])[-1]
+    if r.returncode == 0:
+        return True, out
+    err = [ln for ln in (r.stderr.strip().splitlines() or []) if ln.strip()]
+    how = f"exit code {r.returncode}" if r.returncode > 0 else f"killed by signal {-r.returncode} (aborted)"
+    return False, f"{how}: {err[-1] if err else out}"[:400]
+
+
+def _version(dist: str) -> str | None:
+    return provenance.package_version(dist)
+
+
+def check_python() -> list[Check]:
+    v = sys.version_info
+    ok = v >= (3, 11)
+    loc = Path(omnibench.__file__).resolve().parent
+    commit = provenance.git_commit()
+    return [
+        Check("python", "python", ok, f"Python {platform.python_version()} at {sys.executable}",
+              "" if ok else "install Python >= 3.11 and a virtual environment with it", required=True),
+        Check("python", "omnibench", True, f"omnibench {omnibench.__version__} from {loc}"
+              + (f", commit {commit}" if commit else " (not a git checkout)"),
+              facts={"version": omnibench.__version__, "commit": commit, "location": str(loc)}),
+    ]
+
+
+_MITSUBA_PROBE = """
+import mitsuba as mi, drjit as dr
+mi.set_variant({variant!r})
+scene = mi.load_dict({{"type": "scene", "s": {{"type": "sphere"}}}})
+ray = mi.Ray3f(mi.Point3f(0, 0, -5), mi.Vector3f(0, 0, 1))
+t = scene.ray_intersect(ray).t
+dr.eval(t)
+print(f"hit at t={{t}}")
+"""
+
+
+def check_mitsuba() -> list[Check]:
+    from omnibench.errors import DependencyError
+    from omnibench.render.llvm import FIX, MIN_LLVM_MAJOR, check_llvm
+
+    out = []
+    llvm_ok = False
+    try:
+        lib = check_llvm()
+        llvm_ok = True
+        out.append(Check("renderer", "libLLVM", True, f"{lib.path} (version {'.'.join(map(str, lib.version or ()))}, "
+                                                      f"found via {lib.source})", required=True))
+    except DependencyError as e:
+        out.append(Check("renderer", "libLLVM", False, str(e), FIX.format(min=MIN_LLVM_MAJOR), required=True))
+    mi_version = _version("mitsuba")
+    if mi_version is None:
+        out.append(Check("renderer", "mitsuba", False, "mitsuba is not installed",
+                         "pip install mitsuba==3.9.1 drjit==1.5.0", required=True))
+        return out
+    for variant, required in (("llvm_ad_rgb", True), ("cuda_ad_rgb", False)):
+        if variant.startswith("llvm") and not llvm_ok:
+            out.append(Check("renderer", f"mitsuba {variant}", False, "not probed: no usable libLLVM (above)",
+                             FIX.format(min=MIN_LLVM_MAJOR), required=True))
+            continue
+        if variant.startswith("cuda") and ctypes.util.find_library("cuda") is None:
+            out.append(Check("renderer", f"mitsuba {variant}", False, "no CUDA driver (libcuda) on this machine",
+                             "only on a machine with an NVIDIA GPU and its driver; the llvm variant renders on the CPU"))
+            continue
+        ok, msg = _probe(_MITSUBA_PROBE.format(variant=variant))
+        out.append(Check("renderer", f"mitsuba {variant}", ok,
+                         f"mitsuba {mi_version}: {'traced a ray, ' + msg if ok else msg}",
+                         "" if ok else (f"OMNIBENCH_MITSUBA_VARIANT=llvm_ad_rgb renders on the CPU; for {variant} check "
+                                        "the NVIDIA driver (nvidia-smi)" if variant.startswith("cuda") else
+                                        FIX.format(min=MIN_LLVM_MAJOR)),
+                         required=required))
+    return out
+
+
+_PYRENDER_PROBE = """
+import pyrender
+r = pyrender.OffscreenRenderer(8, 8)
+r.delete()
+print("offscreen context ok")
+"""
+
+
+def check_pyrender() -> list[Check]:
+    out = []
+    have = _version("pyrender")
+    for platform_name, lib, fix in (
+            ("osmesa", "OSMesa", "apt-get install libosmesa6 (and pip install 'PyOpenGL>=3.1.5')"),
+            ("egl", "EGL", "apt-get install libegl1 libgl1-mesa-dri (EGL needs a GPU driver or Mesa's software EGL)")):
+        found = ctypes.util.find_library(lib)
+        if not found:
+            out.append(Check("renderer", f"pyrender {platform_name}", False, f"lib{lib} not found", fix))
+            continue
+        if have is None:
+            out.append(Check("renderer", f"pyrender {platform_name}", False, f"lib{lib} found ({found}); pyrender "
+                             "is not installed", "pip install pyrender==0.1.45 --no-deps && pip install -e '.[pyrender]'"))
+            continue
+        ok, msg = _probe(_PYRENDER_PROBE, env={"PYOPENGL_PLATFORM": platform_name}, timeout=60)
+        out.append(Check("renderer", f"pyrender {platform_name}", ok, f"lib{lib} ({found}), pyrender {have}: {msg}",
+                         "" if ok else f"{fix}; then PYOPENGL_PLATFORM={platform_name} omnibench render --renderer pyrender"))
+    return out
+
+
+def check_torch() -> list[Check]:
+    try:
+        import torch
+    except ImportError as e:
+        return [Check("compute", "torch", False, f"not importable ({e})",
+                      "pip install torch==2.13.0 (CPU build; a CUDA build from pytorch.org on a GPU machine)",
+                      required=True)]
+    out = [Check("compute", "torch", True, f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads",
+                 required=True)]
+    if torch.cuda.is_available():
+        devs = [f"cuda:{i} {torch.cuda.get_device_name(i)} "
+                f"({torch.cuda.get_device_properties(i).total_memory / 2 ** 30:.0f} GiB)"
+                for i in range(torch.cuda.device_count())]
+        out.append(Check("compute", "CUDA devices", True, "; ".join(devs), facts={"devices": devs}))
+    else:
+        why = "CPU build of torch" if torch.version.cuda is None else f"torch built for CUDA {torch.version.cuda}, no device"
+        out.append(Check("compute", "CUDA devices", False, f"none ({why})",
+                         "on a machine with an NVIDIA GPU install a CUDA torch build (https://pytorch.org/get-started); "
+                         "everything except omnistereo and TensorRT runs on the CPU"))
+    return out
+
+
+def check_deploy() -> list[Check]:
+    out = []
+    ort = _version("onnxruntime")
+    if ort is None:
+        out.append(Check("deploy", "onnxruntime", False, "not installed", "pip install -e '.[onnx]'"))
+    else:
+        import onnxruntime
+
+        out.append(Check("deploy", "onnxruntime", True,
+                         f"onnxruntime {ort}, providers {', '.join(onnxruntime.get_available_providers())}"))
+    trt = importlib.util.find_spec("tensorrt") is not None
+    trtexec = shutil.which("trtexec")
+    if trt or trtexec:
+        out.append(Check("deploy", "TensorRT", True, f"python module {'found' if trt else 'absent'}; trtexec "
+                                                     f"{trtexec or 'not on PATH'}"))
+    else:
+        out.append(Check("deploy", "TensorRT", False, "neither the tensorrt module nor trtexec found",
+                         "on a CUDA machine: pip install tensorrt (or NVIDIA's TensorRT packages / JetPack on a Jetson); "
+                         "'omnibench export' writes the trtexec commands without it"))
+    ray = _version("ray")
+    out.append(Check("deploy", "ray", ray is not None, f"ray {ray}" if ray else "not installed",
+                     "" if ray else "pip install -e '.[ray]' (only for render --executor ray)"))
+    return out
+
+
+def _weights(folder: Path, patterns) -> list[Path]:
+    return sorted(p for pat in patterns for p in folder.glob(pat)) if folder.is_dir() else []
+
+
+def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
+    from omnibench.methods.lightstereo import LIGHTSTEREO_FILE
+    from omnibench.methods.omnistereo import DEFAULT_CHECKPOINT
+
+    out = []
+    try:
+        import torch
+
+        cuda = torch.cuda.is_available()
+    except ImportError:
+        cuda = False
+
+    # vggt: the installed package, or a clone under checkouts_dir
+    clone = checkouts_dir / "vggt"
+    spec = importlib.util.find_spec("vggt")
+    if spec is None and (clone / "vggt").is_dir():
+        ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", env={"PYTHONPATH": str(clone)}, timeout=60)
+        where = f"clone {clone} (pass --repo {clone})"
+    elif spec is not None:
+        ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", timeout=60)
+        where = "installed package"
+    else:
+        ok, msg, where = False, "the 'vggt' package is not importable", ""
+    out.append(Check("baselines", "vggt code", ok, f"{where}: {msg}" if where else msg,
+                     "" if ok else "git clone https://github.com/facebookresearch/vggt && pip install -e vggt "
+                                   "(see baselines/README.md)"))
+    w = _weights(weights_dir / "vggt", ("*.pt", "*.safetensors"))
+    out.append(Check("baselines", "vggt weights", bool(w), ", ".join(map(str, w)) or f"none in {weights_dir / 'vggt'}",
+                     "" if w else f"download VGGT-1B model.pt to {weights_dir / 'vggt'}/model.pt (non-commercial "
+                                  "licence) and pass --weights"))
+    out.append(Check("baselines", "vggt GPU", True, "CPU or CUDA" + (" (CUDA available)" if cuda else
+                                                                    " (CPU here: minutes per group)")))
+
+    # lightstereo: an OpenStereo v2 checkout and timm
+    repo = Path(os.environ.get("OMNIBENCH_OPENSTEREO_REPO") or checkouts_dir / "OpenStereo")
+    has = (repo / LIGHTSTEREO_FILE).is_file()
+    timm = _version("timm")
+    ok = has and timm is not None
+    out.append(Check("baselines", "lightstereo code", ok,
+                     f"OpenStereo checkout {repo}: {'found' if has else 'missing'}; timm {timm or 'not installed'}",
+                     "" if ok else ("git clone -b v2 https://github.com/XiandaGuo/OpenStereo "
+                                    f"{checkouts_dir / 'OpenStereo'} (or set OMNIBENCH_OPENSTEREO_REPO)" if not has
+                                    else "pip install timm --no-deps (keeps the installed torch/torchvision)")))
+    w = _weights(weights_dir / "lightstereo", ("*.ckpt", "*.pth", "*.pt", "*.tar"))
+    out.append(Check("baselines", "lightstereo weights", bool(w),
+                     ", ".join(map(str, w)) or f"none in {weights_dir / 'lightstereo'}",
+                     "" if w else f"put LightStereo-M-SceneFlow.ckpt (or your fine-tune) in {weights_dir / 'lightstereo'} "
+                                  "and pass --weights"))
+    out.append(Check("baselines", "lightstereo GPU", True, "CPU or CUDA"))
+
+    # omnistereo: its checkout (which holds the checkpoint) and a CUDA GPU
+    repo = Path(os.environ.get("OMNIBENCH_OMNISTEREO_REPO") or checkouts_dir / "OmniStereo")
+    has = (repo / "models" / "omnistereo.py").is_file()
+    out.append(Check("baselines", "omnistereo code", has, f"checkout {repo}: {'found' if has else 'missing'}",
+                     "" if has else f"git clone https://github.com/DengJiaxi1/OmniStereo {checkouts_dir / 'OmniStereo'} "
+                                    "(or set OMNIBENCH_OMNISTEREO_REPO); then build its CUDA extension: "
+                                    "cd utils/iter_pixels_cuda && python setup.py install"))
+    ckpt = repo / DEFAULT_CHECKPOINT
+    out.append(Check("baselines", "omnistereo weights", ckpt.is_file(), str(ckpt) + ("" if ckpt.is_file() else " missing"),
+                     "" if ckpt.is_file() else f"the checkpoint comes with the checkout ({DEFAULT_CHECKPOINT}); "
+                                               "or pass --weights PATH"))
+    out.append(Check("baselines", "omnistereo GPU", cuda, "CUDA available" if cuda else "needs a CUDA GPU; none here",
+                     "" if cuda else "run omnistereo on a machine with an NVIDIA GPU and a CUDA torch build"))
+    return out
+
+
+def run_checks(weights_dir: str | os.PathLike = "baselines/weights",
+               checkouts_dir: str | os.PathLike = "baselines/checkouts") -> list[Check]:
+    """Every check, in report order. ``weights_dir``/``checkouts_dir``: where baselines/README.md
+    puts the baselines' weights and clones."""
+    weights_dir, checkouts_dir = Path(weights_dir).expanduser(), Path(checkouts_dir).expanduser()
+    return (check_python() + check_mitsuba() + check_pyrender() + check_torch() + check_deploy()
+            + check_baselines(weights_dir, checkouts_dir))
