@@ -194,6 +194,11 @@ def check_deploy() -> list[Check]:
     return out
 
 
+def _with_path(folder: Path) -> dict:
+    """Environment for a probe that imports from ``folder`` first (and still finds omnibench)."""
+    return {"PYTHONPATH": os.pathsep.join(p for p in (str(folder), os.environ.get("PYTHONPATH", "")) if p)}
+
+
 def _weights(folder: Path, patterns) -> list[Path]:
     return sorted(p for pat in patterns for p in folder.glob(pat)) if folder.is_dir() else []
 
@@ -214,7 +219,7 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
     clone = checkouts_dir / "vggt"
     spec = importlib.util.find_spec("vggt")
     if spec is None and (clone / "vggt").is_dir():
-        ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", env={"PYTHONPATH": str(clone)}, timeout=60)
+        ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", env=_with_path(clone), timeout=60)
         where = f"clone {clone} (pass --repo {clone})"
     elif spec is not None:
         ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", timeout=60)
@@ -231,16 +236,23 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
     out.append(Check("baselines", "vggt GPU", True, "CPU or CUDA" + (" (CUDA available)" if cuda else
                                                                     " (CPU here: minutes per group)")))
 
-    # lightstereo: an OpenStereo v2 checkout and timm
+    # lightstereo: an OpenStereo v2 checkout and timm, imported the way the adapter imports it
     repo = Path(os.environ.get("OMNIBENCH_OPENSTEREO_REPO") or checkouts_dir / "OpenStereo")
     has = (repo / LIGHTSTEREO_FILE).is_file()
     timm = _version("timm")
-    ok = has and timm is not None
-    out.append(Check("baselines", "lightstereo code", ok,
-                     f"OpenStereo checkout {repo}: {'found' if has else 'missing'}; timm {timm or 'not installed'}",
-                     "" if ok else ("git clone -b v2 https://github.com/XiandaGuo/OpenStereo "
-                                    f"{checkouts_dir / 'OpenStereo'} (or set OMNIBENCH_OPENSTEREO_REPO)" if not has
-                                    else "pip install timm --no-deps (keeps the installed torch/torchvision)")))
+    if not has:
+        ok, detail = False, f"OpenStereo checkout {repo}: missing"
+        fix = (f"git clone -b v2 https://github.com/XiandaGuo/OpenStereo {checkouts_dir / 'OpenStereo'} "
+               "(or set OMNIBENCH_OPENSTEREO_REPO)")
+    elif timm is None:
+        ok, detail = False, f"OpenStereo checkout {repo}: found; timm not installed"
+        fix = "pip install timm --no-deps (keeps the installed torch/torchvision; see baselines/README.md)"
+    else:
+        ok, msg = _probe("from pathlib import Path; from omnibench.methods.lightstereo import import_lightstereo; "
+                         f"print(import_lightstereo(Path({str(repo)!r})).__module__)", timeout=60)
+        detail = f"OpenStereo checkout {repo}, timm {timm}: {'imports ' + msg if ok else msg}"
+        fix = "" if ok else "see the error above and baselines/README.md (timm and torchvision versions)"
+    out.append(Check("baselines", "lightstereo code", ok, detail, fix))
     w = _weights(weights_dir / "lightstereo", ("*.ckpt", "*.pth", "*.pt", "*.tar"))
     out.append(Check("baselines", "lightstereo weights", bool(w),
                      ", ".join(map(str, w)) or f"none in {weights_dir / 'lightstereo'}",
@@ -251,10 +263,17 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
     # omnistereo: its checkout (which holds the checkpoint) and a CUDA GPU
     repo = Path(os.environ.get("OMNIBENCH_OMNISTEREO_REPO") or checkouts_dir / "OmniStereo")
     has = (repo / "models" / "omnistereo.py").is_file()
-    out.append(Check("baselines", "omnistereo code", has, f"checkout {repo}: {'found' if has else 'missing'}",
-                     "" if has else f"git clone https://github.com/DengJiaxi1/OmniStereo {checkouts_dir / 'OmniStereo'} "
-                                    "(or set OMNIBENCH_OMNISTEREO_REPO); then build its CUDA extension: "
-                                    "cd utils/iter_pixels_cuda && python setup.py install"))
+    if not has:
+        ok, detail = False, f"checkout {repo}: missing"
+        fix = (f"git clone https://github.com/DengJiaxi1/OmniStereo {checkouts_dir / 'OmniStereo'} (or set "
+               "OMNIBENCH_OMNISTEREO_REPO); then build its CUDA extension: cd utils/iter_pixels_cuda && "
+               "python setup.py install")
+    else:
+        ok, msg = _probe("import models.omnistereo as m; print(m.__file__)", env=_with_path(repo), timeout=60)
+        detail = f"checkout {repo}: {'imports ' + msg if ok else msg}"
+        fix = "" if ok else ("install what the error names (its code also needs torchvision, scipy and ocamcamera); "
+                             "build its CUDA extension: cd utils/iter_pixels_cuda && python setup.py install")
+    out.append(Check("baselines", "omnistereo code", ok, detail, fix))
     ckpt = repo / DEFAULT_CHECKPOINT
     out.append(Check("baselines", "omnistereo weights", ckpt.is_file(), str(ckpt) + ("" if ckpt.is_file() else " missing"),
                      "" if ckpt.is_file() else f"the checkpoint comes with the checkout ({DEFAULT_CHECKPOINT}); "

@@ -31,6 +31,17 @@ def _expanded_help(parser, action) -> str:
     return formatter._expand_help(action)
 
 
+def test_top_level_help_lists_every_command(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for path in COMMANDS:
+        if len(path) == 1:
+            assert path[0] in text
+    assert "--version" in text
+
+
 @pytest.mark.parametrize("path", COMMANDS, ids=" ".join)
 def test_help_runs_and_has_one_style(path, capsys):
     with pytest.raises(SystemExit) as e:
@@ -67,8 +78,9 @@ def test_one_visible_name_per_concept():
             assert "--preset" not in names and "--sweep-preset" not in names, path
         if path == ("figures",):
             assert "--groups" not in names
-    for path in (("inspect",), ("verify",)):
-        assert "--data" in visible[path]
+    for path, option in ((("inspect",), "--data"), (("verify",), "--data"), (("scenes", "list"), "--scenes"),
+                         (("scenes", "export"), "--scenes")):
+        assert option in visible[path]
         assert all(a.help is argparse.SUPPRESS for a in PARSERS[path]._actions if not a.option_strings
                    and a.dest != "help")
 
@@ -109,6 +121,7 @@ def test_json_flag(path):
     (["figures", "--data", "d", "--out", "o", "--method", "sgbm", "--groups", "2"], "figures", 2),
     (["verify", "ds"], "path", "ds"),
     (["inspect", "ds"], "path", "ds"),
+    (["scenes", "list", "demo:0"], "spec", "demo:0"),
 ])
 def test_old_spellings_still_parse(argv, dest, value):
     args = build_parser().parse_args(argv)

@@ -36,8 +36,14 @@ def test_baselines_found_where_the_readme_puts_them(tmp_path, monkeypatch):
     ckpt.write_bytes(b"x")
     (checkouts / "OmniStereo" / "models").mkdir()
     (checkouts / "OmniStereo" / "models" / "omnistereo.py").write_text("")
+    (checkouts / "OmniStereo" / "models" / "__init__.py").write_text("")
     found = {c.name: c for c in check_baselines(weights, checkouts)}
     assert found["vggt weights"].ok and found["omnistereo code"].ok and found["omnistereo weights"].ok
+    assert str(checkouts / "OmniStereo" / "models" / "omnistereo.py") in found["omnistereo code"].detail
+    # a checkout whose code does not import is reported with the import error
+    (checkouts / "OmniStereo" / "models" / "omnistereo.py").write_text("import no_such_module_here\n")
+    broken = {c.name: c for c in check_baselines(weights, checkouts)}["omnistereo code"]
+    assert not broken.ok and "no_such_module_here" in broken.detail and broken.fix
 
 
 def test_doctor_cli_text_and_json(capsys):

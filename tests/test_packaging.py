@@ -83,3 +83,6 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     assert "reported" in r.stdout.lower() or "FastViDAR" in r.stdout
     assert (elsewhere / "tables" / "main.md").is_file()
     assert sorted(p.name for p in elsewhere.iterdir()) == ["ds", "tables"]  # nothing else written here
+    # the console script the wheel declares
+    r = _run([str(site / "bin" / "omnibench"), "--version"], cwd=elsewhere, env=env)
+    assert r.stdout.startswith("omnibench ")

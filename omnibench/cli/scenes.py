@@ -18,15 +18,17 @@ def register(subparsers) -> None:
         "scenes", help="list scene sources and export scene meshes",
         description="Inspect what a scene spec resolves to (ids, splits, triangles, bounds, materials) "
                     "and export the exact world-frame geometry (metres, +Z up) with vertex colours.",
-        epilog="examples:\n  omnibench scenes list demo:0-4\n  omnibench scenes list hm3d:/data/hm3d:val --no-load\n"
-               "  omnibench scenes list hm3d:/data/hm3d:train --no-load --write-list scenes/hm3d/train.txt\n"
-               "  omnibench scenes export demo:3 --out demo3.ply\n  omnibench scenes export mesh:room.obj --up y --out room.ply")
+        epilog="examples:\n  omnibench scenes list --scenes demo:0-4\n"
+               "  omnibench scenes list --scenes hm3d:/data/hm3d:val --no-load\n"
+               "  omnibench scenes list --scenes hm3d:/data/hm3d:train --no-load --write-list lists/hm3d/train.txt\n"
+               "  omnibench scenes export --scenes demo:3 --out demo3.ply\n"
+               "  omnibench scenes export --scenes mesh:room.obj --up y --out room.ply")
     sub = p.add_subparsers(dest="scenes_command", metavar="ACTION")
 
     ls = sub.add_parser("list", help="list scenes: id, split, triangles, bounds, materials",
                         description="Resolve SPEC and load each scene (unless --no-load) to report its id, "
                                     "dataset, split, triangle count, world bounds (m) and materials.")
-    ls.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    _add_spec(ls)
     ls.add_argument("--up", choices=("z", "y"), default="z",
                     help="up axis of OBJ/PLY sources given with mesh: (default z; glTF is always Y-up)")
     ls.add_argument("--no-load", action="store_true", help="only resolve the spec (fast; no triangle counts)")
@@ -41,13 +43,31 @@ def register(subparsers) -> None:
                                     "colours (vertex colour, else texture sampled at the vertex uv, else base "
                                     "colour). One scene: --out is the file; several: --out is a folder "
                                     "receiving <scene_id>.ply.")
-    ex.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    _add_spec(ex)
     ex.add_argument("--out", required=True, help="output .ply file (one scene) or folder (several)")
     ex.add_argument("--up", choices=("z", "y"), default="z",
                     help="up axis of OBJ/PLY sources given with mesh: (default z)")
     add_output_options(ex)
     ex.set_defaults(func=run_export)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _add_spec(p) -> None:
+    """``--scenes SPEC`` as in ``render``; the older positional ``SPEC`` stays accepted (hidden)."""
+    import argparse
+
+    p.add_argument("--scenes", metavar="SPEC", help=SPEC_HELP + " (required)")
+    p.add_argument("spec", nargs="?", help=argparse.SUPPRESS)
+
+
+def _spec(args) -> str:
+    from omnibench.errors import InputError
+
+    if args.scenes and args.spec and args.scenes != args.spec:
+        raise InputError(f"two scene specs given: --scenes {args.scenes} and {args.spec}; give one")
+    if not (args.scenes or args.spec):
+        raise InputError("pass --scenes SPEC (e.g. demo:0-4, mesh:room.glb, hm3d:ROOT:val)")
+    return args.scenes or args.spec
 
 
 def _progress(args, total: int, desc: str):
@@ -61,7 +81,7 @@ def run_list(args) -> int:
     from omnibench.errors import OmnibenchError
     from omnibench.scenes import parse_scene_spec
 
-    refs = parse_scene_spec(args.spec, up=args.up)
+    refs = parse_scene_spec(_spec(args), up=args.up)
     failures = 0
     if args.write_list:
         from pathlib import Path
@@ -139,7 +159,7 @@ def run_export(args) -> int:
     from omnibench.scenes import parse_scene_spec
     from omnibench.scenes.export import export_ply
 
-    refs = parse_scene_spec(args.spec, up=args.up)
+    refs = parse_scene_spec(_spec(args), up=args.up)
     out = Path(args.out)
     if len(refs) > 1 and out.suffix.lower() == ".ply":
         raise InputError(f"--out {out}: the spec names {len(refs)} scenes; give a folder for <scene_id>.ply files")

@@ -48,9 +48,15 @@ def lists_dir() -> Path:
 
 
 def read_list(split: str) -> list[str] | None:
-    """Scene folder names listed for ``split`` (``train`` / ``val`` / ``minival``), or None."""
-    f = lists_dir() / f"{split}.txt"
-    if not f.is_file():
+    """Scene folder names listed for ``split`` (``train`` / ``val`` / ``minival``), or None.
+    A list in $OMNIBENCH_SCENE_LISTS/hm3d wins over the shipped one of the same split."""
+    from omnibench.resources import asset_path
+
+    for d in dict.fromkeys((lists_dir(), asset_path("scenes", "hm3d"))):
+        f = d / f"{split}.txt"
+        if f.is_file():
+            break
+    else:
         return None
     names = []
     for line in f.read_text(encoding="utf-8").splitlines():
