@@ -35,9 +35,6 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 
-#: Default location, relative to the current directory (the repository root when run from it).
-DEFAULT_TIMINGS_PATH = Path("leaderboard") / "timings.csv"
-
 SOURCES = ("measured", "trtexec")
 
 
@@ -138,7 +135,7 @@ def _header_line() -> str:
     return ",".join(COLUMNS) + "\n"
 
 
-def append_timing(row: TimingRow, path: str | os.PathLike = DEFAULT_TIMINGS_PATH) -> Path:
+def append_timing(row: TimingRow, path: str | os.PathLike) -> Path:
     """Append ``row`` to the timings CSV at ``path`` (created with its header if missing).
 
     An existing file whose header differs from :data:`COLUMNS` is refused (InputError) rather than
@@ -174,7 +171,7 @@ def append_timing(row: TimingRow, path: str | os.PathLike = DEFAULT_TIMINGS_PATH
     return path
 
 
-def read_timings(path: str | os.PathLike = DEFAULT_TIMINGS_PATH) -> list[TimingRow]:
+def read_timings(path: str | os.PathLike) -> list[TimingRow]:
     """Read every row of the timings CSV; a missing file gives []; a malformed one an InputError."""
     path = Path(path)
     if not path.exists():
