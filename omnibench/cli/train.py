@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from omnibench.cli._style import add_output_options, hidden_alias, info, show_progress
+from omnibench.cli._style import add_output_options, hidden_alias, show_progress
 
 ORDER = 30
 
