@@ -44,3 +44,16 @@ def test_eval_json_and_leaderboard_under_out(dataset, tmp_path, capsys, monkeypa
 def test_tables_names_a_missing_leaderboard(tmp_path, capsys):
     assert main(["tables", "--leaderboard", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "t")]) == 2
     assert "nope.csv: file not found" in capsys.readouterr().err
+
+
+def test_tables_refuses_a_file_as_out_folder(tmp_path, capsys):
+    f = tmp_path / "lb.csv"
+    f.write_text("keep me\n")
+    assert main(["tables", "--out", str(f)]) == 2
+    assert "not a folder" in capsys.readouterr().err and f.read_text() == "keep me\n"
+
+
+def test_verify_without_a_dataset_says_so(capsys):
+    assert main(["verify"]) == 2
+    captured = capsys.readouterr()
+    assert "pass --data DIR" in captured.err and "shard" not in captured.err.split("error")[0]

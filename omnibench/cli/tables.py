@@ -39,9 +39,13 @@ def run(args) -> int:
     from omnibench.eval.leaderboard import read_leaderboard
     from omnibench.eval.tables import load_reference, load_timings, write_tables
 
+    from pathlib import Path
+
     for flag, path in (("--leaderboard", args.leaderboard), ("--timings", args.timings)):
-        if path is not None and not __import__("pathlib").Path(path).is_file():
+        if path is not None and not Path(path).is_file():
             raise InputError(f"{flag} {path}: file not found")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise InputError(f"--out {args.out}: exists and is not a folder (the tables are written into a folder)")
     measured = read_leaderboard(args.leaderboard) if args.leaderboard else []
     timings = load_timings(args.timings) if args.timings else []
     reference = load_reference(args.reference) if args.reference else load_reference()

@@ -29,8 +29,9 @@ def run(args) -> int:
 
     from omnibench.data.verify import verify_dataset
 
+    path = dataset_path(args)
     with tqdm(desc="verify", unit="shard", disable=not show_progress(args), file=sys.stderr) as bar:
-        r = verify_dataset(dataset_path(args), decode=not args.no_decode, progress=lambda name: bar.update(1))
+        r = verify_dataset(path, decode=not args.no_decode, progress=lambda name: bar.update(1))
     if args.json:
         print_json({"ok": r.ok, "root": r.root, "shards_checked": r.shards_checked, "groups_checked": r.groups_checked,
                     "cells_checked": r.cells_checked, "bytes_checked": r.bytes_checked,
