@@ -59,3 +59,21 @@ def test_dataset_card_maps_splits_to_shards(dataset, tmp_path):
     assert sorted(ds) == ["test", "train"]
     assert {r["split"] for r in ds["test"]} == {"test"} and {r["split"] for r in ds["train"]} == {"train"}
     assert ds["test"][0]["rgb"][0].size == (32, 16)
+
+
+def test_a_foreign_readme_is_never_overwritten(tmp_path, capsys):
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / "README.md").write_text("my notes\n")
+    assert cli(["render", "--scenes", "demo:0", "--groups-per-scene", "1", "--height", "16", "--out", str(out),
+                "--quiet"]) == 0
+    assert (out / "README.md").read_text() == "my notes\n"
+    assert "was kept" in capsys.readouterr().err
+    (out / "README.md").unlink()
+    assert cli(["render", "--scenes", "demo:0", "--groups-per-scene", "1", "--height", "16", "--out", str(out),
+                "--quiet"]) == 0  # everything reused; the card is written now, and replaced on the next run
+    first = (out / "README.md").read_text()
+    assert first.startswith("---\nconfigs:")
+    assert cli(["render", "--scenes", "demo:0", "--groups-per-scene", "1", "--height", "16", "--out", str(out),
+                "--quiet"]) == 0
+    assert (out / "README.md").read_text().startswith("---\nconfigs:")

@@ -141,6 +141,11 @@ def run(args) -> int:
           f"({s.groups_per_second:.2f} groups/s); reused {s.groups_reused} groups in {s.shards_reused} shards")
     info(args, f"dataset: {s.out}: {s.groups_total} groups planned, "
           f"{s.shards_total} shards planned, {_fmt_bytes(s.bytes_total)} on disk")
+    if s.card_path is None:
+        import sys
+
+        print(f"note: {s.out}/README.md was not written by omnibench and was kept; no dataset card written "
+              "(move it away and re-run to get one)", file=sys.stderr)
     if s.cleared_temps:
         info(args, f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
     if s.rerendered:

@@ -14,6 +14,8 @@ from omnibench.data.manifest import SHARDS_DIR
 from omnibench.data.writer import atomic_write_bytes
 
 CARD_NAME = "README.md"
+#: The line that marks a card as omnibench's: only such a README.md is ever replaced.
+CARD_MARKER = "<!-- omnibench dataset card: written by 'omnibench render' from manifest.json; a re-render replaces it -->"
 
 #: What may be done with renders of each scene source. omnibench renders are derived works of the
 #: scenes they show, so the scenes' own terms apply.
@@ -66,6 +68,8 @@ def card_text(manifest: dict, folder_name: str) -> str:
     versions = manifest.get("versions", {})
     h, w = config.get("height"), config.get("width")
     body = [
+        CARD_MARKER,
+        "",
         f"# {folder_name}",
         "",
         f"An omnibench dataset: {counts.get('groups', 0)} groups of multi-camera ERP RGB-D views "
@@ -123,9 +127,17 @@ def card_text(manifest: dict, folder_name: str) -> str:
     return "\n".join(head + body) + "\n"
 
 
-def write_dataset_card(root: str | Path, manifest: dict) -> Path:
-    """Write ``root/README.md`` from ``manifest`` atomically; returns its path."""
+def write_dataset_card(root: str | Path, manifest: dict) -> Path | None:
+    """Write ``root/README.md`` from ``manifest`` atomically; returns its path. A README.md that
+    omnibench did not write (no :data:`CARD_MARKER`) is kept untouched and None is returned."""
     root = Path(root)
     path = root / CARD_NAME
+    if path.exists():
+        try:
+            ours = CARD_MARKER in path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            ours = False
+        if not ours:
+            return None
     atomic_write_bytes(path, card_text(manifest, root.resolve().name).encode())
     return path

@@ -185,6 +185,8 @@ class RenderSummary:
     cleared_temps: list[str]
     rerendered: list[str]
     manifest_path: str
+    #: the dataset card written (None: a README.md not written by omnibench was kept)
+    card_path: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -466,7 +468,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         finally:
             executor.close()
     state.save()
-    write_dataset_card(root, state.data)
+    card = write_dataset_card(root, state.data)
     emit("end")
     m = state.data
     return RenderSummary(
@@ -474,4 +476,5 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
-        rerendered=rerendered, manifest_path=str(root / "manifest.json"))
+        rerendered=rerendered, manifest_path=str(root / "manifest.json"),
+        card_path=None if card is None else str(card))
