@@ -122,6 +122,8 @@ def register(sub) -> None:
     p.add_argument("--figures", type=int, default=0, metavar="N", help="PNG panels for the first N groups")
     p.add_argument("--json", action="store_true", help="print the summary rows and run facts as JSON")
     p.add_argument("--export-ply", action="store_true", help="with --figures: fused coloured point clouds")
+    p.add_argument("--ply-gt", action="store_true",
+                   help="with --export-ply: also view 0's ground-truth cloud (GROUP_gt.ply, same frame and units)")
     add_method_args(p)
     add_protocol_args(p)
     add_output_options(p)
@@ -175,7 +177,7 @@ def run(args) -> int:
         res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
                              leaderboard=leaderboard,
                              save_predictions=args.save_predictions, figures=args.figures,
-                             export_ply=args.export_ply, progress=progress)
+                             export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=progress)
     finally:
         bar.close()
     from omnibench.eval.leaderboard import format_table
@@ -194,7 +196,7 @@ def run(args) -> int:
     if res.warnings:
         import sys
 
-        print(f"{len(res.warnings)} prediction warning(s) (values treated as not predicted):", file=sys.stderr)
+        print(f"{len(res.warnings)} warning(s):", file=sys.stderr)
         for w in res.warnings[:10]:
             print(f"  {w}", file=sys.stderr)
         if len(res.warnings) > 10:
