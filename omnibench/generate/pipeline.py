@@ -83,6 +83,8 @@ class RenderJob:
     max_scenes: int | None = None
     placement: dict[str, Any] = field(default_factory=dict)
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
+    #: a scene spec appended to the preset's or ``scenes`` (e.g. the user's own glTF exports)
+    extra_scenes: str | None = None
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -95,6 +97,8 @@ class RenderJob:
             if not job.groups_by_scene_suffix:
                 job.groups_by_scene_suffix = dict(p.groups_by_scene_suffix)
             job.scenes = resolve_scene_template(job.scenes, job.preset)
+        if job.extra_scenes:
+            job.scenes = f"{job.scenes},{job.extra_scenes}" if job.scenes else job.extra_scenes
         job.rig = job.rig or "random"
         job.up = job.up or "z"
         job.height = 320 if job.height is None else job.height

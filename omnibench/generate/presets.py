@@ -13,6 +13,13 @@ Numbers:
   scenes at the paper's density, 262 per scene = 26,200 groups — half the paper's test set. The
   spec ``hm3d:ROOT:test`` reads ``ROOT/val/`` and labels the groups ``test`` (so ``eval --split
   test`` selects them); the scene refs record that val stands in for test.
+* ``hm3d-zeroshot-train``: the closest public approximation of the training set of the paper's
+  zero-shot model (Table III: "the complete HM3D dataset with 1,000 scenes plus 200 publicly
+  available Blend scenes"): every public HM3D v0.2 scene, 800 train + 100 val = 900, at the
+  ``hm3d-train`` density (526 groups per scene; the paper does not give this set's size). The 200
+  Blender scenes are not public as a set: export your own to glTF and add them with
+  ``--extra-scenes mesh:PATH`` (any scene spec; they must not include 2D-3D-S). A model trained on
+  it has seen the val scenes, so evaluate it on 2D-3D-S only, never on ``hm3d-test``.
 * ``s2d3ds-zeroshot``: the 220 deg ring, 1000 groups for each of the 6 areas = 6000; the
   2D-3D-S release splits area 5 into meshes 5a and 5b, which share area 5's thousand (500 each).
 * ``demo-train`` / ``demo-test``: built-in procedural scenes for ``omnibench demo``, which must
@@ -55,6 +62,13 @@ PRESETS: dict[str, Preset] = {p.name: p for p in [
            {"scenes": "hm3d:{HM3D_ROOT}:test", "rig": "random", "groups_per_scene": 262, "height": 320,
             "up": "z"},
            expected_groups="100 val scenes x 262 = 26,200 (paper: 200 test scenes, 52,484)"),
+    Preset("hm3d-zeroshot-train", "paper §IV zero-shot training set, public approximation: all 900 public "
+                                  "HM3D scenes (800 train + 100 val), 526 groups/scene; add your own Blender "
+                                  "glTF exports with --extra-scenes mesh:PATH",
+           {"scenes": "hm3d:{HM3D_ROOT}:train,hm3d:{HM3D_ROOT}:val", "rig": "random", "groups_per_scene": 526,
+            "height": 320, "up": "z"},
+           expected_groups="900 scenes x 526 = 473,400 + 526 per --extra-scenes scene "
+                           "(paper: 1,000 HM3D + 200 Blender scenes)"),
     Preset("s2d3ds-zeroshot", "paper §IV-A 2D-3D-S zero-shot set: 4 x 220 deg ring (20 mm radius), "
                               "1000 groups per area, areas 5a + 5b share area 5's 1000",
            {"scenes": "s2d3ds:{S2D3DS_ROOT}:area_1,area_2,area_3,area_4,area_5a,area_5b,area_6",

@@ -10,11 +10,12 @@ Steps (vectorized torch over views and pixels; CPU or CUDA):
 1. points p = R_s (D_s d) + t_s in view 0's frame; each point carries its view's FOV-mask bit, its
    confidence and colour;
 2. all views are splatted in one pass by ``omnibench.geometry.splat.splat_to_erp`` (one z-buffer per
-   view; distance-aware k x k footprint with each point's source range as reference, so k grows
-   where a view's pixel is magnified in view 0's ERP). Our addition (``surface_aware``): each point
-   also carries its surface normal from its view's range map, so a footprint sample's range is that
-   of the local tangent plane along the target pixel's ray, not the point's own range (nearest-sample
-   splatting errs by a fraction of a pixel's range slope: ~1 % at 96 x 192 on slanted walls);
+   view) under ``splat``: ``"footprint"`` (the default; k x k footprint from each point's source
+   range as reference, so k grows where a view's pixel is magnified in view 0's ERP; and, with
+   ``surface_aware``, each point carries its surface normal from its view's range map, so a
+   footprint sample's range is that of the local tangent plane along the target pixel's ray, not
+   the point's own range) or ``"paper"`` (the paper's rule: k from the distance to view 0 only,
+   bare ``amin`` depth, sum/count values, no normals);
 3. light hole filling per view: an empty pixel with >= 4 of its 8 neighbours hit takes their mean
    (one pass, longitude wraps);
 4. a view *covers* a target pixel where its reprojected FOV mask (the splatted mask bits, majority
@@ -36,7 +37,7 @@ import numpy as np
 
 from omnibench.errors import InputError
 from omnibench.geometry import erp
-from omnibench.geometry.splat import splat_to_erp
+from omnibench.geometry.splat import SPLAT_RULES, splat_to_erp
 
 STRATEGIES = ("mean", "nearest", "weighted")
 
@@ -123,19 +124,24 @@ def _fill_holes(values, hit, min_neighbors: int = 4):
 
 def fuse_views(depth, T_ref_cam, fov_mask, confidence=None, rgb=None, strategy: str = "mean",
                fill_holes: bool = True, footprint="auto", max_footprint: int = 7,
-               uncovered: str = "drop", surface_aware: bool = True) -> FusionResult:
+               uncovered: str = "drop", surface_aware: bool = True, splat: str = "footprint",
+               paper_ranges_m=None) -> FusionResult:
     """Fuse S per-view range maps into view 0's ERP (see the module docstring for frames and steps).
 
     depth [S, H, W] range (m, 0 = invalid); T_ref_cam [S, 4, 4] (view s -> view 0); fov_mask
     [S, H, W] bool (each view's own FOV on its own ERP grid); confidence [S, H, W] (> 0) or None
     (= 1); rgb [S, H, W, 3] or None; strategy "mean" | "nearest" | "weighted".
     surface_aware: pass each point's surface normal (from its view's range map, ``view_normals``) to
-    the splat so footprint samples get the range of the local tangent plane (sub-pixel accurate).
+    the splat so footprint samples get the range of the local tangent plane (sub-pixel accurate);
+    footprint rule only. splat: ``"footprint"`` | ``"paper"`` (``omnibench.geometry.splat.SPLAT_RULES``);
+    paper_ranges_m: the paper rule's distance thresholds (default ``splat.PAPER_RANGES_M``).
     """
     import torch
 
     if strategy not in STRATEGIES:
         raise InputError(f"fuse_views: unknown strategy {strategy!r}; choose one of {list(STRATEGIES)}")
+    if splat not in SPLAT_RULES:
+        raise InputError(f"fuse_views: unknown splat rule {splat!r}; choose one of {list(SPLAT_RULES)}")
     if uncovered not in ("drop", "all"):
         raise InputError(f"fuse_views: uncovered must be 'drop' or 'all', got {uncovered!r}")
     is_numpy = not isinstance(depth, torch.Tensor)
@@ -165,11 +171,11 @@ def fuse_views(depth, T_ref_cam, fov_mask, confidence=None, rgb=None, strategy: 
     pmap = view_points(D, T)
     pts = pmap.reshape(-1, 3)
     valid = (D > 0) & torch.isfinite(D)
-    normals = view_normals(pmap).reshape(-1, 3) if surface_aware else None
+    normals = view_normals(pmap).reshape(-1, 3) if (surface_aware and splat == "footprint") else None
     layer = torch.arange(s, device=dev).repeat_interleave(h * w)
     sp = splat_to_erp(pts, h, values=vals, valid=valid.reshape(-1), footprint=footprint,
                       max_footprint=max_footprint, reference_range=D.reshape(-1), layer=layer, num_layers=s,
-                      normals=normals)
+                      normals=normals, rule=splat, paper_ranges_m=paper_ranges_m)
     rng = sp.range  # [S, H, W]
     chan = torch.cat([rng[:, None], sp.values.permute(0, 3, 1, 2)], 1)  # [S, 1 + C, H, W]
     hit = sp.hit

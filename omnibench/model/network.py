@@ -7,6 +7,13 @@ multiple of the window (padding tokens are masked out of every attention and eve
 the outputs are cropped back. Output range depth (metres along each ERP ray of the view's own
 camera) [B, S, H, W] > 0 and confidence [B, S, H, W] >= 1.
 
+Positional bias on the stage-3 (1/32) feature map (``config["pos_bias"]``, paper §III-B "learnable
+positional bias"): ``"learned"`` (the paper's: a learnable [D, h0, w0] bias on the token grid,
+``h0 x w0 = config["pos_grid"]``, default 10 x 20 = the 1/32 grid of the paper's 640 x 320 input,
+resized bilinearly - antialiased when shrinking - to any other grid, so absolute latitude and
+longitude are encoded) or ``"conv"`` (omnibench's earlier choice: a depthwise 3 x 3 convolution of
+the features, added to them; resolution-agnostic but relative only, no absolute latitude).
+
 Camera embedding: a learnable table of ``max_views`` rows indexed by view position in the group;
 views with index >= max_views share the last row (so any S runs; their identity then comes from
 content alone). Every variant uses the same table.
@@ -42,8 +49,13 @@ class FastViDAR(nn.Module):
         self.stage1 = conv_stage(c, 2 * c, nb[1])                 # 1/8, 2C
         self.stage2 = conv_stage(2 * c, 4 * c, nb[2])             # 1/16, 4C
         self.down3 = conv_stage(4 * c, dim, 0)                    # 1/32, 8C
-        # learnable positional bias on the stage-3 feature map: a depthwise conv (resolution-agnostic)
-        self.pos = nn.Conv2d(dim, dim, 3, 1, 1, groups=dim)
+        self.pos_bias = str(config.get("pos_bias", "conv"))
+        if self.pos_bias == "learned":
+            gh, gw = (int(g) for g in config["pos_grid"])
+            self.pos_table = nn.Parameter(torch.zeros(1, dim, gh, gw))
+            nn.init.trunc_normal_(self.pos_table, std=0.02)
+        else:
+            self.pos = nn.Conv2d(dim, dim, 3, 1, 1, groups=dim)
         self.cam_embed = nn.Parameter(torch.zeros(int(config["max_views"]), dim))
         nn.init.trunc_normal_(self.cam_embed, std=0.02)
         L = int(config["aha_blocks"])
@@ -87,12 +99,23 @@ class FastViDAR(nn.Module):
         f2 = self.stage1(f1)
         f3 = self.stage2(f2)
         f4 = self.down3(f3)
-        f4 = f4 + self.pos(f4)
+        f4 = f4 + self.positional_bias(f4)
         f4 = self._stage3_4(f4, b, s)
         depth, conf = self.head((f1, f2, f3, f4), (hp, wp))
         depth = depth[:, :h, :w].reshape(b, s, h, w)
         conf = conf[:, :h, :w].reshape(b, s, h, w)
         return {"depth": depth, "confidence": conf}
+
+    def positional_bias(self, f4: torch.Tensor) -> torch.Tensor:
+        """The bias added to the stage-3 map f4 [N, D, h, w] (see the module docstring), [N or 1, D, h, w]."""
+        if self.pos_bias != "learned":
+            return self.pos(f4)
+        h, w = f4.shape[-2:]
+        table = self.pos_table
+        if tuple(table.shape[-2:]) != (h, w):
+            shrink = h < table.shape[-2] or w < table.shape[-1]
+            table = F.interpolate(table, size=(h, w), mode="bilinear", align_corners=False, antialias=shrink)
+        return table.to(f4.dtype)
 
     def token_grid(self, height: int, width: int) -> dict:
         """Token counts of the 1/32 grid for an H x W input: unpadded (h, w), padded (Hp, Wp), windows."""

@@ -37,7 +37,10 @@ PRESETS: dict[str, dict] = {
 }
 
 #: Settings every preset shares (overridable through ``build_model(**overrides)``).
-COMMON = dict(fov_channel=True, init_depth=2.0)
+COMMON = dict(fov_channel=True, init_depth=2.0, pos_bias="conv", pos_grid=(10, 20))
+
+#: positional-bias kinds (``pos_bias=``; ``omnibench.model.network`` docstring)
+POS_BIASES = ("learned", "conv")
 
 
 def resolve_config(preset: str = "tiny", variant: str = "aha", **overrides) -> dict:
@@ -55,6 +58,12 @@ def resolve_config(preset: str = "tiny", variant: str = "aha", **overrides) -> d
     w = cfg["window"]
     cfg["window"] = (int(w), int(w)) if isinstance(w, (int, float)) else (int(w[0]), int(w[1]))
     cfg["depth_blocks"] = tuple(int(b) for b in cfg["depth_blocks"])
+    if cfg["pos_bias"] not in POS_BIASES:
+        raise InputError(f"FastViDAR: pos_bias must be one of {list(POS_BIASES)}, got {cfg['pos_bias']!r}")
+    g = cfg["pos_grid"]
+    cfg["pos_grid"] = (int(g), int(g)) if isinstance(g, (int, float)) else (int(g[0]), int(g[1]))
+    if min(cfg["pos_grid"]) < 1:
+        raise InputError(f"FastViDAR: pos_grid must be >= 1 token per side, got {cfg['pos_grid']}")
     width = 8 * int(cfg["channels"])
     if width % int(cfg["heads"]):
         raise InputError(f"FastViDAR: width 8*channels = {width} is not divisible by heads = {cfg['heads']}")
