@@ -20,8 +20,9 @@
   with ``T_ref_cam`` conjugated by diag(-1, 1, 1, 1) so the group stays a consistent rig
   (:func:`mirror_group`); ``color`` scales each group's brightness by U[0.8, 1.2] and each channel
   by U[0.9, 1.1] (clipped to [0, 1], still zero outside the FOV) (:func:`jitter_colors`).
-* Validation: ``val_data``; else a held-out share of the training *scenes* (``val_fraction``, by
-  scene id, seeded); else (one scene only, or ``val_fraction = 0``) skipped. The log says which.
+* Validation: ``val_data``; else, only when asked, a held-out share of the training *scenes*
+  (``val_fraction`` > 0, by scene id, seeded); else (``val_fraction = 0``, the default, or one
+  scene only) skipped: nothing is held out silently. The log says which.
   Metrics per view on the whole-sphere GT (``omnibench.eval.metrics.compute_metrics``), averaged
   over views.
 * Files (rank 0) at the top of ``out``: ``last.safetensors`` (every epoch and on a time-limit stop),
@@ -74,7 +75,7 @@ class TrainConfig:
     confidence_loss: bool = True   # weight the loss by the predicted confidence (+ -alpha log C)
     conf_alpha: float = 0.2
     height: int | None = None      # resize groups to this ERP height (None: as stored)
-    val_fraction: float = 0.2      # held-out share of training scenes when val_data is None
+    val_fraction: float = 0.0      # held-out share of training scenes when val_data is None (0: none)
     val_max_groups: int | None = None
     resume: bool = False
     seed: int = 0
@@ -288,6 +289,262 @@ def _manifest_hash(path) -> str | None:
         return None
 
 
+def _check_config(cfg: TrainConfig) -> None:
+    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
+        raise InputError(f"train: epochs ({cfg.epochs}), batch size ({cfg.batch_size}) and lr ({cfg.lr}) "
+                         "must be positive")
+    if cfg.loss_space not in ("metric", "log"):
+        raise InputError(f"train: loss_space must be 'metric' or 'log', got {cfg.loss_space!r}")
+    if not 0.0 <= cfg.val_fraction < 1.0:
+        raise InputError(f"train: val_fraction must lie in [0, 1), got {cfg.val_fraction}")
+    unknown_aug = [a for a in (cfg.augment or ()) if a not in AUGMENTATIONS]
+    if unknown_aug:
+        raise InputError(f"train: unknown augmentation(s) {unknown_aug}; choose from {list(AUGMENTATIONS)}")
+
+
+@dataclass
+class _Processes:
+    """Where this process trains: device, torchrun world / rank, and whether it owns the process group."""
+
+    device: object
+    world: int
+    rank: int
+    per_rank: int
+    own_process_group: bool
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def _setup_processes(cfg: TrainConfig) -> _Processes:
+    import torch
+    import torch.distributed as dist
+
+    world, rank, local_rank = _dist_info()
+    if cfg.num_threads:
+        torch.set_num_threads(int(cfg.num_threads))
+    if cfg.batch_size % world:
+        raise InputError(f"train: global batch size {cfg.batch_size} is not divisible by the {world} processes")
+    if cfg.device == "auto":
+        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    else:
+        device = torch.device(cfg.device)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    own = False
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        own = True
+    return _Processes(device, world, rank, cfg.batch_size // world, own)
+
+
+def _datasets(cfg: TrainConfig, datasets):
+    """(train set, val set | None, what validation is, training manifest hash | None)."""
+    import torch
+
+    if datasets is not None:
+        train_set, val_set = datasets
+        return (train_set, val_set, "given dataset" if val_set is not None else
+                "skipped (no validation dataset given)", None)
+    from omnibench.data import OmniDataset
+
+    full = OmniDataset(cfg.data, resize=cfg.height)
+    if cfg.val_data:
+        return full, OmniDataset(cfg.val_data, resize=cfg.height), f"--val-data {cfg.val_data}", \
+            full.reader.manifest_sha256
+    tr, va, validation = _split_by_scene(full.reader, cfg.val_fraction, cfg.seed)
+    return (torch.utils.data.Subset(full, tr), torch.utils.data.Subset(full, va) if va else None, validation,
+            full.reader.manifest_sha256)
+
+
+@dataclass
+class _Optimisation:
+    """Optimiser, schedule, gradient scaler and autocast of a run."""
+
+    opt: object
+    sched: object
+    scaler: object
+    use_amp: bool
+    amp_dtype: object
+
+    def autocast(self):
+        import torch
+
+        return torch.autocast("cuda", dtype=self.amp_dtype, enabled=self.use_amp)
+
+
+def _optimisation(cfg: TrainConfig, model, total_steps: int, device) -> _Optimisation:
+    import torch
+
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=total_steps,
+                                                pct_start=cfg.warmup_pct, anneal_strategy="cos")
+    use_amp = cfg.amp and device.type == "cuda"
+    amp_dtype = torch.bfloat16 if (use_amp and torch.cuda.is_bf16_supported()) else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    return _Optimisation(opt, sched, scaler, use_amp, amp_dtype)
+
+
+@dataclass
+class _Position:
+    """Where the schedule stands: the next epoch and step in it, steps done, logged epochs, best AbsRel."""
+
+    epoch: int = 0
+    step_in_epoch: int = 0
+    step: int = 0
+    history: list = field(default_factory=list)
+    best: float | None = None
+
+
+def _restore(cfg: TrainConfig, run_dir: Path, model, o: _Optimisation, total_steps: int) -> _Position:
+    """The saved position of ``run_dir`` for ``resume`` (weights and optimiser state loaded), else the
+    start; refuses to overwrite a finished run or to resume a different schedule."""
+    import torch
+
+    from omnibench.model.checkpoint import load_weights_into
+
+    state_path = run_dir / "train_state.pt"
+    if not cfg.resume:
+        if (run_dir / "last.safetensors").exists():
+            raise InputError(f"train: {run_dir} already holds a run (last.safetensors); pass --resume or a new --out")
+        return _Position()
+    if not state_path.is_file() or not (run_dir / "last.safetensors").is_file():
+        raise InputError(f"train --resume: {run_dir} has no last.safetensors + train_state.pt to resume from")
+    st = torch.load(state_path, map_location="cpu", weights_only=False)
+    if st["total_steps"] != total_steps or st["batch_size"] != cfg.batch_size:
+        raise InputError(f"train --resume: {run_dir} was a {st['total_steps']}-step schedule at batch "
+                         f"{st['batch_size']}; this run asks for {total_steps} steps at batch "
+                         f"{cfg.batch_size} (same epochs, batch size and data needed; use a new --out)")
+    load_weights_into(model, run_dir / "last.safetensors")
+    o.opt.load_state_dict(st["optimizer"])
+    o.sched.load_state_dict(st["scheduler"])
+    o.scaler.load_state_dict(st["scaler"])
+    torch.set_rng_state(st["torch_rng"])
+    return _Position(st["epoch"], st["step_in_epoch"], st["step"], st["history"], st["best"])
+
+
+def _write_run_config(run_dir: Path, cfg: TrainConfig, model, procs: _Processes, o: _Optimisation, validation: str,
+                      data_hash, n_train: int, steps_per_epoch: int, total_steps: int) -> None:
+    from omnibench import provenance
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    info = {"preset": cfg.preset, "variant": cfg.variant, "model": model.config,
+            "data": cfg.data, "data_manifest_sha256": data_hash,
+            "val_data": cfg.val_data, "val_manifest_sha256": _manifest_hash(cfg.val_data) if cfg.val_data
+            else None, "validation": validation, "train_groups": n_train,
+            "steps_per_epoch": steps_per_epoch, "total_steps": total_steps, "world_size": procs.world,
+            "args": dataclasses.asdict(cfg), "versions": provenance.dependency_versions(),
+            "git_commit": provenance.git_commit(), "date": provenance.utc_now(),
+            "device": str(procs.device), "amp": str(o.amp_dtype) if o.use_amp else "off"}
+    (run_dir / "config.json").write_text(json.dumps(info, indent=1, sort_keys=True, default=str) + "\n")
+
+
+def _save_state(run_dir: Path, model, o: _Optimisation, pos: _Position, total_steps: int, cfg: TrainConfig,
+                epoch: int, step_in_epoch: int) -> None:
+    """``last.safetensors`` + ``train_state.pt`` (written to a temp file, then renamed) at a position."""
+    import torch
+
+    from omnibench.model.checkpoint import save_checkpoint
+
+    state_path = run_dir / "train_state.pt"
+    save_checkpoint(run_dir / "last.safetensors", model,
+                    {"epoch": epoch, "step": pos.step, "total_steps": total_steps, "seed": cfg.seed})
+    torch.save({"optimizer": o.opt.state_dict(), "scheduler": o.sched.state_dict(),
+                "scaler": o.scaler.state_dict(), "torch_rng": torch.get_rng_state(),
+                "epoch": epoch, "step_in_epoch": step_in_epoch, "step": pos.step,
+                "total_steps": total_steps, "batch_size": cfg.batch_size,
+                "history": pos.history, "best": pos.best}, str(state_path) + ".tmp")
+    os.replace(str(state_path) + ".tmp", state_path)
+
+
+def _train_step(ddp, model, batch, cfg: TrainConfig, o: _Optimisation, procs: _Processes, step: int):
+    """One optimiser step on a batch; returns (losses [total, data, grad] averaged over ranks, the LR used)."""
+    import torch
+    import torch.distributed as dist
+
+    batch = augment_batch(batch, cfg.augment, cfg.seed, step, procs.rank, procs.world)
+    batch = _to_device(batch, procs.device)
+    with o.autocast():
+        out = ddp(batch["images"], batch["fov_mask"])
+    terms = _compute_loss(out, batch, cfg)
+    o.opt.zero_grad(set_to_none=True)
+    o.scaler.scale(terms.total).backward()
+    o.scaler.unscale_(o.opt)
+    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+    o.scaler.step(o.opt)
+    o.scaler.update()
+    lr = o.sched.get_last_lr()[0]  # the LR this step used
+    o.sched.step()
+    vals = torch.stack([terms.total.detach(), terms.data.detach(), terms.grad.detach()]).double().cpu()
+    if procs.world > 1:
+        dist.all_reduce(vals)
+        vals /= procs.world
+    return vals, lr
+
+
+def _limit_reached(cfg: TrainConfig, step: int, t0: float, procs: _Processes) -> bool:
+    """The time or step limit, agreed over every rank."""
+    import torch
+    import torch.distributed as dist
+
+    hit = (cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes) or \
+        (cfg.max_steps is not None and step >= cfg.max_steps)
+    if procs.world > 1:
+        flag = torch.tensor([1.0 if hit else 0.0])
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        hit = bool(flag.item() > 0)
+    return hit
+
+
+def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, cfg: TrainConfig, o: _Optimisation,
+               procs: _Processes, pos: _Position, n_train: int, steps_per_epoch: int, total_steps: int, t0: float,
+               progress) -> tuple[dict, int, bool]:
+    """Train one epoch from its step ``first``: (its log row, the step reached in it, stopped by a limit)."""
+    import torch
+
+    idx = epoch_indices(n_train, cfg.batch_size, cfg.seed, epoch, procs.rank, procs.world, first)
+    loader = torch.utils.data.DataLoader(train_set, batch_size=procs.per_rank, sampler=_ListSampler(idx),
+                                         drop_last=True, **loader_kw)
+    ddp.train()
+    sums = torch.zeros(3, dtype=torch.float64)
+    n_steps = 0
+    step_in_epoch = first
+    last_lr = o.sched.get_last_lr()[0]
+    ep_t = time.monotonic()
+    stopped = False
+    for batch in loader:
+        vals, last_lr = _train_step(ddp, model, batch, cfg, o, procs, pos.step)
+        sums += vals
+        n_steps += 1
+        pos.step += 1
+        step_in_epoch += 1
+        if progress and procs.is_main:
+            progress({"event": "step", "step": pos.step, "total_steps": total_steps, "epoch": epoch + 1,
+                      "loss": float(vals[0]), "lr": last_lr})
+        if _limit_reached(cfg, pos.step, t0, procs) and step_in_epoch < steps_per_epoch:
+            stopped = True
+            break
+    row = {"epoch": epoch + 1, "step": pos.step, "lr": last_lr,
+           "train_loss": float(sums[0] / max(1, n_steps)), "train_data": float(sums[1] / max(1, n_steps)),
+           "train_grad": float(sums[2] / max(1, n_steps)), "val_abs_rel": "", "val_rmse": "",
+           "val_delta1": "", "val_groups": 0, "seconds": round(time.monotonic() - ep_t, 2)}
+    return row, step_in_epoch, stopped
+
+
+def _validate(row: dict, model, val_loader, run_dir: Path, cfg: TrainConfig, o: _Optimisation, procs: _Processes,
+              pos: _Position) -> None:
+    """Fill ``row``'s validation metrics and save ``best.safetensors`` on a new best AbsRel."""
+    from omnibench.model.checkpoint import save_checkpoint
+
+    vm = evaluate_views(model, val_loader, procs.device, o.autocast if o.use_amp else None, cfg.val_max_groups)
+    row.update(val_abs_rel=vm["abs_rel"], val_rmse=vm["rmse"], val_delta1=vm["delta1"], val_groups=vm["groups"])
+    if math.isfinite(vm["abs_rel"]) and (pos.best is None or vm["abs_rel"] < pos.best):
+        pos.best = vm["abs_rel"]
+        save_checkpoint(run_dir / "best.safetensors", model,
+                        {"epoch": row["epoch"], "step": pos.step, "val_abs_rel": pos.best, "seed": cfg.seed})
+
+
 def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, datasets=None) -> TrainResult:
     """Train FastViDAR per ``config`` (see the module docstring). ``progress`` gets a dict per step
     (``step``, ``total_steps``, ``epoch``, ``loss``, ``lr``) and per epoch (``event="epoch"``).
@@ -296,220 +553,69 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
     import torch
     import torch.distributed as dist
 
-    from omnibench import provenance
-    from omnibench.model.checkpoint import load_weights_into, save_checkpoint
     from omnibench.model.network import build_model
 
     cfg = config
-    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
-        raise InputError(f"train: epochs ({cfg.epochs}), batch size ({cfg.batch_size}) and lr ({cfg.lr}) "
-                         "must be positive")
-    if cfg.loss_space not in ("metric", "log"):
-        raise InputError(f"train: loss_space must be 'metric' or 'log', got {cfg.loss_space!r}")
-    unknown_aug = [a for a in (cfg.augment or ()) if a not in AUGMENTATIONS]
-    if unknown_aug:
-        raise InputError(f"train: unknown augmentation(s) {unknown_aug}; choose from {list(AUGMENTATIONS)}")
-    world, rank, local_rank = _dist_info()
-    if cfg.num_threads:
-        torch.set_num_threads(int(cfg.num_threads))
-    if cfg.batch_size % world:
-        raise InputError(f"train: global batch size {cfg.batch_size} is not divisible by the {world} processes")
-    per_rank = cfg.batch_size // world
-    if cfg.device == "auto":
-        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    else:
-        device = torch.device(cfg.device)
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    own_pg = False
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        own_pg = True
-    is_main = rank == 0
+    _check_config(cfg)
+    procs = _setup_processes(cfg)
     run_dir = Path(cfg.out)
-
     try:
-        # ---------------- data
-        if datasets is not None:
-            train_set, val_set = datasets
-            validation = "given dataset" if val_set is not None else "skipped (no validation dataset given)"
-            data_hash = None
-        else:
-            from omnibench.data import OmniDataset
-
-            full = OmniDataset(cfg.data, resize=cfg.height)
-            data_hash = full.reader.manifest_sha256
-            if cfg.val_data:
-                val_set = OmniDataset(cfg.val_data, resize=cfg.height)
-                train_set = full
-                validation = f"--val-data {cfg.val_data}"
-            else:
-                tr, va, validation = _split_by_scene(full.reader, cfg.val_fraction, cfg.seed)
-                train_set = torch.utils.data.Subset(full, tr)
-                val_set = torch.utils.data.Subset(full, va) if va else None
+        train_set, val_set, validation, data_hash = _datasets(cfg, datasets)
         n_train = len(train_set)
         steps_per_epoch = n_train // cfg.batch_size
         if steps_per_epoch < 1:
             raise InputError(f"train: {n_train} training groups are fewer than the batch size {cfg.batch_size}")
         total_steps = steps_per_epoch * cfg.epochs
 
-        # ---------------- model, optimiser, schedule
         _seed_everything(cfg.seed)
-        model = build_model(cfg.preset, cfg.variant, **cfg.model_overrides).to(device)
-        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=total_steps,
-                                                    pct_start=cfg.warmup_pct, anneal_strategy="cos")
-        use_amp = cfg.amp and device.type == "cuda"
-        amp_dtype = torch.bfloat16 if (use_amp and torch.cuda.is_bf16_supported()) else torch.float16
-        scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
-
-        def amp_ctx():
-            return torch.autocast("cuda", dtype=amp_dtype, enabled=use_amp)
-
-        start_epoch, start_step_in_epoch, step = 0, 0, 0
-        history: list[dict] = []
-        best = None
-        state_path = run_dir / "train_state.pt"
-        if cfg.resume:
-            if not state_path.is_file() or not (run_dir / "last.safetensors").is_file():
-                raise InputError(f"train --resume: {run_dir} has no last.safetensors + train_state.pt to resume from")
-            st = torch.load(state_path, map_location="cpu", weights_only=False)
-            if st["total_steps"] != total_steps or st["batch_size"] != cfg.batch_size:
-                raise InputError(f"train --resume: {run_dir} was a {st['total_steps']}-step schedule at batch "
-                                 f"{st['batch_size']}; this run asks for {total_steps} steps at batch "
-                                 f"{cfg.batch_size} (same epochs, batch size and data needed; use a new --out)")
-            load_weights_into(model, run_dir / "last.safetensors")
-            opt.load_state_dict(st["optimizer"])
-            sched.load_state_dict(st["scheduler"])
-            scaler.load_state_dict(st["scaler"])
-            torch.set_rng_state(st["torch_rng"])
-            start_epoch, start_step_in_epoch, step = st["epoch"], st["step_in_epoch"], st["step"]
-            history, best = st["history"], st["best"]
-        elif (run_dir / "last.safetensors").exists():
-            raise InputError(f"train: {run_dir} already holds a run (last.safetensors); pass --resume or a new --out")
-
-        if world > 1:
-            ddp = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda"
-                                                            else None)
-        else:
-            ddp = model
-
-        if is_main:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            info = {"preset": cfg.preset, "variant": cfg.variant, "model": model.config,
-                    "data": cfg.data, "data_manifest_sha256": data_hash,
-                    "val_data": cfg.val_data, "val_manifest_sha256": _manifest_hash(cfg.val_data) if cfg.val_data
-                    else None, "validation": validation, "train_groups": n_train,
-                    "steps_per_epoch": steps_per_epoch, "total_steps": total_steps, "world_size": world,
-                    "args": dataclasses.asdict(cfg), "versions": provenance.dependency_versions(),
-                    "git_commit": provenance.git_commit(), "date": provenance.utc_now(),
-                    "device": str(device), "amp": str(amp_dtype) if use_amp else "off"}
-            (run_dir / "config.json").write_text(json.dumps(info, indent=1, sort_keys=True, default=str) + "\n")
-
-        loader_kw = dict(num_workers=cfg.num_workers, pin_memory=device.type == "cuda",
+        model = build_model(cfg.preset, cfg.variant, **cfg.model_overrides).to(procs.device)
+        o = _optimisation(cfg, model, total_steps, procs.device)
+        pos = _restore(cfg, run_dir, model, o, total_steps)
+        ddp = model if procs.world == 1 else torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[procs.device.index] if procs.device.type == "cuda" else None)
+        if procs.is_main:
+            _write_run_config(run_dir, cfg, model, procs, o, validation, data_hash, n_train, steps_per_epoch,
+                              total_steps)
+        loader_kw = dict(num_workers=cfg.num_workers, pin_memory=procs.device.type == "cuda",
                          persistent_workers=False)
         val_loader = None
-        if val_set is not None and is_main:
-            val_loader = torch.utils.data.DataLoader(val_set, batch_size=per_rank, shuffle=False, **loader_kw)
-
-        def save_state(epoch, step_in_epoch):
-            save_checkpoint(run_dir / "last.safetensors", model,
-                            {"epoch": epoch, "step": step, "total_steps": total_steps, "seed": cfg.seed})
-            torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                        "scaler": scaler.state_dict(), "torch_rng": torch.get_rng_state(),
-                        "epoch": epoch, "step_in_epoch": step_in_epoch, "step": step,
-                        "total_steps": total_steps, "batch_size": cfg.batch_size,
-                        "history": history, "best": best}, str(state_path) + ".tmp")
-            os.replace(str(state_path) + ".tmp", state_path)
+        if val_set is not None and procs.is_main:
+            val_loader = torch.utils.data.DataLoader(val_set, batch_size=procs.per_rank, shuffle=False, **loader_kw)
 
         t0 = time.monotonic()
         stopped = False
-        epoch = start_epoch
+        start_epoch, start_step_in_epoch = pos.epoch, pos.step_in_epoch
         for epoch in range(start_epoch, cfg.epochs):
             first = start_step_in_epoch if epoch == start_epoch else 0
-            idx = epoch_indices(n_train, cfg.batch_size, cfg.seed, epoch, rank, world, first)
-            loader = torch.utils.data.DataLoader(train_set, batch_size=per_rank, sampler=_ListSampler(idx),
-                                                 drop_last=True, **loader_kw)
-            ddp.train()
-            sums = torch.zeros(3, dtype=torch.float64)
-            n_steps = 0
-            step_in_epoch = first
-            last_lr = sched.get_last_lr()[0]
-            ep_t = time.monotonic()
-            for batch in loader:
-                batch = augment_batch(batch, cfg.augment, cfg.seed, step, rank, world)
-                batch = _to_device(batch, device)
-                with amp_ctx():
-                    out = ddp(batch["images"], batch["fov_mask"])
-                terms = _compute_loss(out, batch, cfg)
-                opt.zero_grad(set_to_none=True)
-                scaler.scale(terms.total).backward()
-                scaler.unscale_(opt)
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                scaler.step(opt)
-                scaler.update()
-                lr = last_lr = sched.get_last_lr()[0]  # the LR this step used
-                sched.step()
-                vals = torch.stack([terms.total.detach(), terms.data.detach(), terms.grad.detach()]).double().cpu()
-                if world > 1:
-                    dist.all_reduce(vals)
-                    vals /= world
-                sums += vals
-                n_steps += 1
-                step += 1
-                step_in_epoch += 1
-                if progress and is_main:
-                    progress({"event": "step", "step": step, "total_steps": total_steps, "epoch": epoch + 1,
-                              "loss": float(vals[0]), "lr": lr})
-                out_of_time = cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes
-                out_of_steps = cfg.max_steps is not None and step >= cfg.max_steps
-                if world > 1:
-                    flag = torch.tensor([1.0 if (out_of_time or out_of_steps) else 0.0])
-                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                    out_of_time = bool(flag.item() > 0)
-                if (out_of_time or out_of_steps) and step_in_epoch < steps_per_epoch:
-                    stopped = True
-                    break
-            row = {"epoch": epoch + 1, "step": step, "lr": last_lr,
-                   "train_loss": float(sums[0] / max(1, n_steps)), "train_data": float(sums[1] / max(1, n_steps)),
-                   "train_grad": float(sums[2] / max(1, n_steps)), "val_abs_rel": "", "val_rmse": "",
-                   "val_delta1": "", "val_groups": 0, "seconds": round(time.monotonic() - ep_t, 2)}
+            row, step_in_epoch, stopped = _run_epoch(epoch, first, train_set, loader_kw, ddp, model, cfg, o, procs,
+                                                     pos, n_train, steps_per_epoch, total_steps, t0, progress)
             if stopped:
-                if is_main:
-                    save_state(epoch, step_in_epoch)
+                if procs.is_main:
+                    _save_state(run_dir, model, o, pos, total_steps, cfg, epoch, step_in_epoch)
                 break
-            if is_main:
+            if procs.is_main:
                 if val_loader is not None:
-                    vm = evaluate_views(model, val_loader, device, amp_ctx if use_amp else None, cfg.val_max_groups)
-                    row.update(val_abs_rel=vm["abs_rel"], val_rmse=vm["rmse"], val_delta1=vm["delta1"],
-                               val_groups=vm["groups"])
-                    if math.isfinite(vm["abs_rel"]) and (best is None or vm["abs_rel"] < best):
-                        best = vm["abs_rel"]
-                        save_checkpoint(run_dir / "best.safetensors", model,
-                                        {"epoch": epoch + 1, "step": step, "val_abs_rel": best, "seed": cfg.seed})
-                history.append(row)
-                save_state(epoch + 1, 0)
-                _write_log(run_dir / "log.csv", history)
+                    _validate(row, model, val_loader, run_dir, cfg, o, procs, pos)
+                pos.history.append(row)
+                _save_state(run_dir, model, o, pos, total_steps, cfg, epoch + 1, 0)
+                _write_log(run_dir / "log.csv", pos.history)
                 if progress:
                     progress({"event": "epoch", **row})
-            if world > 1:
+            if procs.world > 1:
                 dist.barrier()
-            if cfg.max_steps is not None and step >= cfg.max_steps and epoch + 1 < cfg.epochs:
+            if epoch + 1 < cfg.epochs and ((cfg.max_steps is not None and pos.step >= cfg.max_steps) or
+                                           (cfg.max_minutes is not None and
+                                            (time.monotonic() - t0) / 60.0 >= cfg.max_minutes)):
                 stopped = True
                 break
-            if cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes \
-                    and epoch + 1 < cfg.epochs:
-                stopped = True
-                break
-        done = len(history)
-        return TrainResult(run_dir=run_dir, epochs_done=done, steps=step, total_steps=total_steps,
-                           history=history, best_abs_rel=best, validation=validation, stopped_early=stopped,
-                           last_checkpoint=run_dir / "last.safetensors" if is_main else None,
-                           best_checkpoint=(run_dir / "best.safetensors")
-                           if is_main and (run_dir / "best.safetensors").exists() else None,
+        best_path = run_dir / "best.safetensors"
+        return TrainResult(run_dir=run_dir, epochs_done=len(pos.history), steps=pos.step, total_steps=total_steps,
+                           history=pos.history, best_abs_rel=pos.best, validation=validation, stopped_early=stopped,
+                           last_checkpoint=run_dir / "last.safetensors" if procs.is_main else None,
+                           best_checkpoint=best_path if procs.is_main and best_path.exists() else None,
                            model=model.eval())
     finally:
-        if own_pg and dist.is_initialized():
+        if procs.own_process_group and dist.is_initialized():
             dist.destroy_process_group()
 
 

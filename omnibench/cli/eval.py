@@ -16,6 +16,10 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fusion", choices=("mean", "nearest", "weighted", "none"), default="mean",
                    help="how per-view predictions are fused into view 0 (default: mean, the paper's); none = "
                         "no fusion, each view scored in its own frame (the paper's No-fusion row)")
+    p.add_argument("--splat", choices=("footprint", "paper"), default="footprint",
+                   help="splatting rule of the ERP fusion: footprint (omnibench's: k from the source pixel's "
+                        "magnification, tangent-plane ranges) or paper (FastViDAR §III-C: k from distance only, "
+                        "amin depth, sum/count colour); see docs/eval.md")
     p.add_argument("--mask", choices=("per-method", "common"), default="per-method",
                    help="per-method: M = GT-valid ∧ method-available; common: one M for all --method values "
                         "per group (the paper's 'same M for all methods')")
@@ -78,7 +82,7 @@ def config_from_args(args):
     except ValueError as e:
         raise InputError(str(e)) from None
     return EvalConfig(mode=args.mode, fusion=args.fusion, mask=args.mask, align=args.align, average=args.average,
-                      split=args.split, limit=args.limit, metrics=mc)
+                      split=args.split, limit=args.limit, metrics=mc, splat=getattr(args, "splat", "footprint"))
 
 
 def method_options(args) -> dict:
@@ -86,7 +90,7 @@ def method_options(args) -> dict:
 
     options = {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo,
                "pred_dir": args.pred_dir, "device": args.device, "threads": args.threads,
-               "fusion": args.fusion, "align": args.align}
+               "fusion": args.fusion, "align": args.align, "splat": getattr(args, "splat", "footprint")}
     from omnibench.cli._args import key_values
 
     for key, value in key_values(getattr(args, "option", None), "--option").items():

@@ -17,21 +17,30 @@ def register(subparsers) -> None:
                     "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--data", required=True, help="training dataset folder (manifest.json + shards/)")
-    p.add_argument("--val-data", default=None, help="validation dataset folder; without it a share of the "
-                                                    "training scenes is held out (--val-fraction), or validation "
-                                                    "is skipped when there is a single scene")
+    p.add_argument("--val-data", default=None, help="validation dataset folder; without it validation is "
+                                                    "skipped unless --val-fraction holds out training scenes")
+    p.add_argument("--recipe", default=None, choices=["paper"],
+                   help="a training recipe: 'paper' = FastViDAR §IV (AdamW, lr 1e-4, batch 20, 20 epochs, "
+                        "OneCycleLR 10%% warm-up + cosine, the paper's loss with C = 1, preset base, no "
+                        "augmentation); prints what the paper leaves open and what was chosen. Options given "
+                        "explicitly override it")
     p.add_argument("--out", required=True, help="run directory for checkpoints and logs")
-    p.add_argument("--preset", default="tiny", choices=["tiny", "small", "base"])
-    p.add_argument("--variant", default="aha", choices=["aha", "no-global", "window", "full"])
-    p.add_argument("--epochs", type=int, default=20)
-    p.add_argument("--batch-size", type=int, default=20, help="global batch size (groups per step, all processes)")
-    p.add_argument("--lr", type=float, default=1e-4, help="peak learning rate of the one-cycle schedule")
+    p.add_argument("--preset", default=None, choices=["tiny", "small", "base"], help="model size (default tiny; "
+                                                                                   "base with --recipe paper)")
+    p.add_argument("--variant", default=None, choices=["aha", "no-global", "window", "full"], help="default aha")
+    p.add_argument("--epochs", type=int, default=None, help="default 20")
+    p.add_argument("--batch-size", type=int, default=None, help="global batch size (groups per step, all processes; "
+                                                                "default 20)")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate of the one-cycle schedule (default 1e-4)")
     p.add_argument("--weight-decay", type=float, default=0.05)
     p.add_argument("--height", type=int, default=None, help="resize groups to this ERP height (default: as stored)")
-    p.add_argument("--val-fraction", type=float, default=0.2, help="share of training scenes held out without --val-data")
+    p.add_argument("--val-fraction", type=float, default=None,
+                   help="share of training scenes held out for validation when --val-data is absent (default 0: "
+                        "nothing is held out)")
     p.add_argument("--grad-weight", type=float, default=0.5, help="lambda of the multi-scale gradient loss term")
-    p.add_argument("--no-confidence-loss", action="store_true", help="do not weight the loss by the predicted "
-                                                                     "confidence (and drop its -alpha log C term)")
+    p.add_argument("--no-confidence-loss", action="store_const", const=True, default=None,
+                   help="do not weight the loss by the predicted confidence (and drop its -alpha log C term; "
+                        "always so with --recipe paper)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this many minutes")
@@ -40,13 +49,14 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
-    p.add_argument("--loss-space", choices=["metric", "log"], default="metric",
+    p.add_argument("--loss-space", choices=["metric", "log"], default=None,
                    help="metric: the paper's Huber loss on range in metres; log: the same loss on log range "
-                        "(relative errors; what the demo recipe uses)")
+                        "(relative errors; what the demo recipe uses); default metric")
     p.add_argument("--huber-delta", type=float, default=None,
                    help="Huber delta (default 1.0 m for metric, 0.1 for log)")
-    p.add_argument("--augment", default="mirror,color",
-                   help="training-batch augmentations, comma-separated (mirror, color), or 'none'")
+    p.add_argument("--augment", default=None,
+                   help="training-batch augmentations, comma-separated (mirror, color), or 'none' (default "
+                        "mirror,color; none with --recipe paper)")
     p.add_argument("--override", action="append", default=[], metavar="KEY=JSON",
                    help="model setting override, e.g. --override channels=24 (repeatable)")
     p.set_defaults(func=run)
@@ -64,20 +74,41 @@ def _overrides(items) -> dict:
     return out
 
 
+#: what an option left out means without a recipe
+_DEFAULTS = dict(preset="tiny", variant="aha", epochs=20, batch_size=20, lr=1e-4, val_fraction=0.0,
+                 loss_space="metric", augment=("mirror", "color"), confidence_loss=True)
+
+
+def _explicit(args) -> dict:
+    """The recipe-covered TrainConfig fields the command line gave explicitly."""
+    given = {k: getattr(args, k) for k in ("preset", "variant", "epochs", "batch_size", "lr", "val_fraction",
+                                           "loss_space") if getattr(args, k) is not None}
+    if args.augment is not None:
+        given["augment"] = tuple(a for a in args.augment.split(",") if a and a != "none")
+    if args.no_confidence_loss:
+        given["confidence_loss"] = False
+    if args.huber_delta is not None:
+        given["huber_delta"] = args.huber_delta
+    return given
+
+
 def config_from_args(args):
-    """The TrainConfig the parsed command line asks for."""
+    """The TrainConfig the parsed command line asks for (recipe, then explicit options on top)."""
+    from omnibench.recipes import get_recipe
     from omnibench.train import TrainConfig
 
-    return TrainConfig(data=args.data, val_data=args.val_data, out=args.out, preset=args.preset,
-                      variant=args.variant, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                      weight_decay=args.weight_decay, height=args.height, val_fraction=args.val_fraction,
-                      grad_weight=args.grad_weight, confidence_loss=not args.no_confidence_loss,
-                      resume=args.resume, seed=args.seed, max_minutes=args.max_minutes, max_steps=args.max_steps,
-                      num_workers=args.num_workers, num_threads=args.threads, device=args.device, amp=not args.no_amp,
-                      model_overrides=_overrides(args.override), loss_space=args.loss_space,
-                      huber_delta=(args.huber_delta if args.huber_delta is not None
-                                   else (0.1 if args.loss_space == "log" else 1.0)),
-                      augment=tuple(a for a in args.augment.split(",") if a and a != "none"))
+    settings = dict(_DEFAULTS)
+    if getattr(args, "recipe", None):
+        settings.update(get_recipe(args.recipe).settings)
+    given = _explicit(args)
+    settings.update(given)
+    if "huber_delta" not in given:
+        settings["huber_delta"] = 0.1 if settings["loss_space"] == "log" else 1.0
+    return TrainConfig(data=args.data, val_data=args.val_data, out=args.out, weight_decay=args.weight_decay,
+                       height=args.height, grad_weight=args.grad_weight, resume=args.resume, seed=args.seed,
+                       max_minutes=args.max_minutes, max_steps=args.max_steps, num_workers=args.num_workers,
+                       num_threads=args.threads, device=args.device, amp=not args.no_amp,
+                       model_overrides=_overrides(args.override), **settings)
 
 
 def run(args) -> int:
@@ -89,6 +120,12 @@ def run(args) -> int:
 
     cfg = config_from_args(args)
     main = int(os.environ.get("RANK", "0")) == 0
+    if args.recipe and main:
+        from omnibench.recipes import get_recipe, recipe_report
+
+        recipe = get_recipe(args.recipe)
+        over = {k: v for k, v in _explicit(args).items() if k in recipe.settings and recipe.settings[k] != v}
+        print(recipe_report(recipe, over), flush=True)
     bar = tqdm(total=None, unit="step", disable=not main, dynamic_ncols=True)
 
     def progress(ev):

@@ -102,7 +102,7 @@ class Fused:
     rgb: np.ndarray | None = None
 
 
-def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str) -> Fused:
+def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str, splat: str = "footprint") -> Fused:
     """View 0's fused depth of a method output: its own ``fused_depth`` when it gives one (colours from
     ``info["fused_rgb"]`` if set), else the model engineer's ERP fusion
     (``omnibench.model.fusion.fuse_views``) of its per-view depths with ``strategy``
@@ -117,7 +117,7 @@ def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str) -> Fused:
         raise OmnibenchError(f"fused scoring needs omnibench.model.fusion.fuse_views, which failed to import: {e}") from e
 
     res = fuse_views(out.depth, gi.T_ref_cam, gi.fov_mask, confidence=out.confidence,
-                     rgb=gi.rgb.astype(np.float32), strategy=strategy)
+                     rgb=gi.rgb.astype(np.float32), strategy=strategy, splat=splat)
     depth = np.asarray(res.depth, dtype=np.float32)
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
     rgb = None if res.rgb is None else np.clip(np.round(np.asarray(res.rgb)), 0, 255).astype(np.uint8)
@@ -129,7 +129,7 @@ def scored_prediction(out: MethodOutput, gi: GroupInput, config: EvalConfig,
                       name: str) -> tuple[np.ndarray, Fused | None]:
     """The prediction [K, H, W] that is scored (K = 1 fused, or S per view) and the fused result."""
     if config.scoring == "fused":
-        f = fuse_output(out, gi, config.fusion)
+        f = fuse_output(out, gi, config.fusion, config.splat)
         return f.depth[None], f
     if out.depth is None:
         raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); it cannot be scored "
@@ -380,7 +380,14 @@ def dataset_info(reader, path) -> dict[str, Any]:
     cfg = m.get("config", {}) if isinstance(m.get("config"), dict) else {}
     name = m.get("name") or cfg.get("name") or cfg.get("preset") or Path(path).resolve().name
     digest = getattr(reader, "content_sha256", None) or reader.manifest_sha256
-    return {"dataset": str(name), "manifest_sha256": digest, "path": str(path)}
+    from omnibench.eval.tables import paper_data_of
+
+    size = ""
+    if len(reader):
+        g = reader[0]
+        size = f"{g.num_views}x{g.height}x{g.width}"
+    return {"dataset": str(name), "manifest_sha256": digest, "path": str(path), "input_size": size,
+            "paper_data": paper_data_of(m)}
 
 
 def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:

@@ -29,6 +29,7 @@ LEADERBOARD_COLUMNS = (
     "eps", "n_groups", "n_scenes",
     "abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage", "n_pixels",
     "source", "notes", "omnibench_version", "git_commit", "date", "run_id", "out_dir",
+    "preset", "input_size", "paper_data", "splat",
 )
 
 
@@ -65,11 +66,13 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
                                             "n_pixels")},
         "source": "measured", "notes": description.get("notes", ""),
         "omnibench_version": omnibench.__version__, "git_commit": git_commit(), "date": utc_now(),
-        "out_dir": str(out_dir),
+        "out_dir": str(out_dir), "preset": description.get("preset", ""),
+        "input_size": dataset.get("input_size", ""), "paper_data": dataset.get("paper_data", ""),
+        "splat": getattr(config, "splat", "footprint"),
     }
     key = {k: row[k] for k in ("method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
                                "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth",
-                               "clamp", "area_weighting", "eps", "notes")}
+                               "clamp", "area_weighting", "eps", "notes", "splat")}
     key["limit"] = config.limit
     row["run_id"] = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return row

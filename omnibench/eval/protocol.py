@@ -23,6 +23,8 @@ MASK_POLICIES = ("per-method", "common")
 ALIGNMENTS = ("none", "median")
 AVERAGING = ("scene", "group")
 FUSIONS = ("mean", "nearest", "weighted", "none")
+#: splatting rules of ERP fusion (``omnibench.geometry.splat.SPLAT_RULES``)
+SPLATS = ("footprint", "paper")
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,8 @@ class EvalConfig:
     ``median`` (per-item median scale, for scale-free methods). average: ``scene`` (mean over each
     scene's groups, then over scenes) or ``group``. split: only groups of this split (None = all).
     limit: at most this many groups (after the split filter; None = all). metrics: the metric settings.
+    splat: the splatting rule of the ERP fusion omnibench applies (``footprint`` or the paper's
+    ``paper``; docs/design.md §6); methods that fuse themselves ignore it.
     """
 
     mode: str = "fused"
@@ -46,9 +50,10 @@ class EvalConfig:
     split: str | None = None
     limit: int | None = None
     metrics: MetricConfig = field(default_factory=MetricConfig)
+    splat: str = "footprint"
 
     def __post_init__(self):
-        for name, allowed in (("mode", MODES), ("fusion", FUSIONS), ("mask", MASK_POLICIES),
+        for name, allowed in (("mode", MODES), ("fusion", FUSIONS), ("mask", MASK_POLICIES), ("splat", SPLATS),
                               ("align", ALIGNMENTS), ("average", AVERAGING)):
             if getattr(self, name) not in allowed:
                 raise InputError(f"evaluation setting {name}={getattr(self, name)!r} is not one of {', '.join(allowed)}")
@@ -76,6 +81,8 @@ class EvalConfig:
         d = self.to_dict()
         for k in ("split", "limit", "average"):
             d.pop(k)
+        if d.get("splat") == "footprint":
+            d.pop("splat")  # the default rule keeps the key of results that do not record a rule
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -132,11 +139,24 @@ def median_align(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = Non
 
 # --------------------------------------------------------------------------- averaging
 
+def averaging_scene(scene_id: str) -> str:
+    """The scene a group counts towards under ``average="scene"``: its own scene id, except that the
+    2D-3D-S meshes ``s2d3ds_area_5a`` and ``s2d3ds_area_5b`` are one scene, ``s2d3ds_area_5`` (the
+    paper's "6 large scenes": area 5 ships as two meshes)."""
+    from omnibench.scenes.s2d3ds import paper_area
+
+    prefix = "s2d3ds_"
+    if scene_id.startswith(prefix):
+        return prefix + paper_area(scene_id[len(prefix):])
+    return scene_id
+
+
 def summarize(rows: Iterable[dict[str, Any]], average: str) -> dict[str, Any]:
     """Aggregate per-group rows of ONE method into the summary metrics.
 
     Views of a group are averaged first (per-view mode has one row per view), then ``average``:
-    ``group`` = mean over groups, ``scene`` = mean over each scene's groups then over scenes. NaN metrics
+    ``group`` = mean over groups, ``scene`` = mean over each scene's groups then over scenes, where
+    2D-3D-S areas 5a and 5b pool into one scene (:func:`averaging_scene`). NaN metrics
     (no scored pixel) are skipped; ``n_groups`` counts the groups with at least one scored pixel,
     ``n_scenes`` the scenes among them, ``n_pixels`` sums every scored pixel.
     """
@@ -146,7 +166,7 @@ def summarize(rows: Iterable[dict[str, Any]], average: str) -> dict[str, Any]:
     scene_of: dict[str, str] = {}
     for r in rows:
         by_group.setdefault(r["group_id"], []).append(r)
-        scene_of[r["group_id"]] = r["scene_id"]
+        scene_of[r["group_id"]] = averaging_scene(str(r["scene_id"]))
     group_means = {g: mean_metrics(rs) for g, rs in by_group.items()}
     scored = {g: m for g, m in group_means.items() if m["n_pixels"] > 0}
     if average == "group":

@@ -5,13 +5,23 @@ OmniStereo, LightStereo, FastViDAR: AbsRel, RMSE, Log10, δ<1.25, Time); ``ablat
 "Ablation A — Hierarchy" (No-Global vs AHA); ``fusion`` — "Fusion strategies" (No-fusion, Nearest,
 Weighted, Mean). Each is written as LaTeX (booktabs, best in bold) and Markdown.
 
-Rules: every paper row comes from ``leaderboard/paper_reference.csv`` and is labelled *reported*; every
-measured row comes from ``leaderboard/leaderboard.csv`` (``source = measured``; the latest matching row
-wins) and a table row with no measured result reads *missing* — a number is never copied across. The
-Time column of measured rows comes from ``leaderboard/timings.csv`` (the timing engineer's file; model-only
-median ms), with the device and backend of each timing used named in the caption; the paper's times are
-the paper's (RTX 4090) and labelled reported. Best values are bolded within the reported rows and within
-the measured rows separately (the two are on different data and hardware).
+Rules (a table never mixes protocols):
+
+* every paper row comes from ``leaderboard/paper_reference.csv`` and is labelled *reported*;
+* a measured row (``leaderboard.csv``, ``source = measured``; the latest matching row wins) enters a
+  paper table only when it was measured on that table's data (``paper_data``: ``hm3d-test`` for
+  Tables I-II, ``s2d3ds-zeroshot`` for Table III; :func:`paper_data_of`) under the paper's protocol
+  (scene averaging, no range cap, clamp or area weighting). Every other measured row goes into a
+  table of its own per dataset, split, mask and protocol (key ``<table>.<dataset>``), with the same
+  columns and no reported rows;
+* one table holds one mask: rows scored with ``--mask common`` form ``<key>.common-mask``; every row
+  states its mask and alignment;
+* a row with no measured result reads *missing* in every cell, Time included;
+* the Time of a measured row comes only from a timing (``leaderboard/timings.csv``, model-only
+  median ms) of the same method, variant, preset and input size (S x H x W); otherwise it reads
+  *not timed*. The device and backend of each timing used are named in the caption; the paper's
+  times are the paper's (RTX 4090) and labelled reported. Best values are bolded within the
+  reported rows and within the measured rows separately.
 """
 
 from __future__ import annotations
@@ -66,8 +76,50 @@ class TableSpec:
     caption: str
     rows: tuple[RowSpec, ...]
     time: bool
+    #: the data of the paper's table (a ``paper_data`` value, :func:`paper_data_of`)
+    paper_data: str = "hm3d-test"
     #: include measured rows of methods not in the paper (e.g. sgbm) after the paper's rows
     extras: bool = False
+
+
+#: the ``paper_data`` names: the paper's HM3D test set (Tables I-II) and 2D-3D-S zero-shot set (Table III)
+PAPER_DATA = ("hm3d-test", "s2d3ds-zeroshot")
+
+
+def paper_data_of(manifest: Mapping[str, Any]) -> str:
+    """Which of the paper's evaluation sets a dataset is, from its manifest: ``hm3d-test`` (every
+    scene from HM3D, split test), ``s2d3ds-zeroshot`` (every scene a 2D-3D-S area, rendered with the
+    paper's ``s2d3ds-ring`` rig), or ``""`` (other data, e.g. the demo sets)."""
+    scenes = manifest.get("scenes") or []
+    if not isinstance(scenes, list) or not scenes or not all(isinstance(x, Mapping) for x in scenes):
+        return ""
+    kinds = {str(x.get("dataset", "")) for x in scenes}
+    splits = {str(x.get("split", "")) for x in scenes}
+    cfg = manifest.get("config") if isinstance(manifest.get("config"), Mapping) else {}
+    if kinds == {"hm3d"} and splits == {"test"}:
+        return "hm3d-test"
+    if kinds == {"s2d3ds"} and Path(str(cfg.get("rig", ""))).stem == "s2d3ds-ring":
+        return "s2d3ds-zeroshot"
+    return ""
+
+
+#: leaderboard columns whose value must be the paper's for a row to enter a paper table
+_PAPER_PROTOCOL = {"averaging": ("scene", ""), "range_cap": ("none", ""), "min_depth": ("none", ""),
+                   "clamp": ("none", ""), "area_weighting": ("none", "")}
+
+
+def _paper_protocol(r: Mapping[str, str]) -> bool:
+    return all((r.get(k) or "") in ok for k, ok in _PAPER_PROTOCOL.items())
+
+
+def _protocol_text(r: Mapping[str, str]) -> str:
+    parts = [f"averaging {r.get('averaging') or 'scene'}"]
+    for k in ("range_cap", "min_depth", "clamp", "area_weighting"):
+        if (r.get(k) or "none") != "none":
+            parts.append(f"{k.replace('_', ' ')} {r.get(k)}")
+    if r.get("eps"):
+        parts.append(f"eps {r.get('eps')}")
+    return ", ".join(parts)
 
 
 def table_specs() -> tuple[TableSpec, ...]:
@@ -78,7 +130,7 @@ def table_specs() -> tuple[TableSpec, ...]:
          RowSpec("OmniStereo", _eq(method="omnistereo", **_FUSED), _eq(method="omnistereo")),
          RowSpec("LightStereo", _eq(method="lightstereo", **_FUSED), _eq(method="lightstereo")),
          RowSpec("FastViDAR", _eq(method="fastvidar", variant=("aha", ""), fusion="mean", **_FUSED), fv_time("aha"))),
-        time=True, extras=True)
+        time=True, paper_data="s2d3ds-zeroshot", extras=True)
     hier = TableSpec(
         "ablation_hierarchy", "Ablation A - Hierarchy (w: window, f: frame-level, g: global-level)",
         (RowSpec("No-Global (w+f)", _eq(method="fastvidar", variant="no-global", fusion="mean", **_FUSED),
@@ -140,6 +192,8 @@ class Row:
     source: str  # reported | measured | missing
     data: str
     cells: list[Cell]
+    mask: str = ""
+    align: str = ""
 
 
 @dataclass
@@ -155,10 +209,19 @@ def _latest(rows: list[Mapping[str, str]]) -> Mapping[str, str] | None:
     return max(rows, key=lambda r: r.get("date", "")) if rows else None
 
 
-def _timing_for(spec: RowSpec, timings: list[Mapping[str, str]]) -> Mapping[str, str] | None:
-    if spec.timing is None:
+def _timing_for(spec_timing: Callable[[Mapping[str, str]], bool] | None, m: Mapping[str, str],
+                timings: list[Mapping[str, str]]) -> Mapping[str, str] | None:
+    """The latest timing of measured row ``m``'s method, variant, preset and input size (S x H x W)."""
+    if spec_timing is None:
         return None
-    return _latest([t for t in timings if spec.timing(t) and t.get("source") in ("measured", "trtexec")
+    size = (m.get("input_size") or "").strip()
+
+    def same(t: Mapping[str, str]) -> bool:
+        return (t.get("method") == m.get("method") and (t.get("variant") or "") == (m.get("variant") or "")
+                and (t.get("preset") or "") == (m.get("preset") or "") and bool(size)
+                and f"{t.get('frames')}x{t.get('height')}x{t.get('width')}" == size)
+
+    return _latest([t for t in timings if spec_timing(t) and same(t) and t.get("source") in ("measured", "trtexec")
                     and math.isfinite(_f(t.get("median_ms", "")))])
 
 
@@ -170,13 +233,75 @@ def _timing_note(t: Mapping[str, str]) -> str:
             f"({t.get('source')}, {t.get('date', '')[:10]})")
 
 
+def _time_cell(spec_timing, m, tim, notes: list[str]) -> Cell:
+    t = _timing_for(spec_timing, m, tim)
+    if t is None:
+        return Cell(math.nan, "not timed")
+    notes.append(_timing_note(t))
+    return Cell(_f(t["median_ms"]))
+
+
+def _measured_row(label: str, m: Mapping[str, str], spec_timing, spec: TableSpec, tim, notes: list[str]) -> Row:
+    cells = [Cell(_f(m.get(k, ""))) for k, _, _ in METRICS]
+    if spec.time:
+        cells.append(_time_cell(spec_timing, m, tim, notes))
+    cells.append(Cell(_f(m.get("coverage", ""))))
+    return Row(label, "measured", _data_label(m), cells, m.get("mask") or "per-method", m.get("alignment") or "none")
+
+
+def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]], ref: list[Mapping[str, str]],
+           tim: list[Mapping[str, str]], mask: str) -> Table:
+    """One table: ``spec``'s rows from the measured rows ``lb`` (one data set, one mask) and, for a
+    paper table, the reported rows ``ref``."""
+    header = ["Method", "Source", "Data", "Mask", "Align", *[m[1] for m in METRICS]] + \
+        (["Time (ms)"] if spec.time else []) + ["Coverage"]
+    n_cells = len(header) - 5
+    rows: list[Row] = []
+    notes: list[str] = []
+    for rs in spec.rows:
+        paper = [r for r in ref if r.get("table") == spec.key and r.get("row") == rs.label]
+        if paper:
+            p = paper[0]
+            cells = [Cell(_f(p.get(k, ""))) for k, _, _ in METRICS]
+            if spec.time:
+                tv = _f(p.get("time_ms", ""))
+                cells.append(Cell(tv, "" if math.isfinite(tv) else "—"))
+            cells.append(Cell(math.nan, "—"))
+            rows.append(Row(rs.label, "reported", p.get("dataset", ""), cells, "paper", "—"))
+        m = _latest([r for r in lb if rs.match(r)])
+        if m is None:
+            rows.append(Row(rs.label, "missing", "", [Cell(math.nan, "missing") for _ in range(n_cells)], mask, ""))
+        else:
+            rows.append(_measured_row(rs.label, m, rs.timing, spec, tim, notes))
+    if spec.extras:
+        known = {"vggt", "omnistereo", "lightstereo", "fastvidar"}
+        extra: dict[str, list] = {}
+        for r in lb:
+            aligned = (r.get("alignment") or "none") != "none"
+            if r.get("mode") == "fused" and (r.get("method") not in known or aligned):
+                extra.setdefault(f"{r.get('method')}|{r.get('alignment')}", []).append(r)
+        for k in sorted(extra):
+            m = _latest(extra[k])
+            method, align = k.split("|")
+            label = _pretty(method) + (f" ({align}-aligned)" if align not in ("none", "") else "")
+            rows.append(_measured_row(label, m, _eq(method=method), spec, tim, notes))
+    _bold_best(rows, spec.time)
+    return Table(key, caption, header, rows, sorted(set(notes)))
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in text).strip("-") or "data"
+
+
 def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[Mapping[str, str]],
                  timings: Iterable[Mapping[str, str]] = (), *, dataset: str | None = None,
                  split: str | None = None, timing_device: str | None = None,
                  timing_backend: str | None = None) -> dict[str, Table]:
-    """The three tables from leaderboard rows (optionally only ``dataset``/``split``), the paper's
-    reference rows and timing rows (optionally only those whose device contains ``timing_device`` /
-    whose backend is ``timing_backend``; otherwise the latest timing of each method is used)."""
+    """The paper's three tables and the tables of other measured data (see the module docstring) from
+    leaderboard rows (optionally only ``dataset``/``split``), the paper's reference rows and timing rows
+    (optionally only those whose device contains ``timing_device`` / whose backend is ``timing_backend``).
+    Keys: ``main``, ``ablation_hierarchy``, ``fusion`` (always), ``<key>.common-mask`` and
+    ``<key>.<dataset>[...]`` when such rows exist."""
     lb = [r for r in leaderboard if (r.get("source") or "measured") == "measured"
           and (dataset is None or r.get("dataset") == dataset) and (split is None or r.get("split") == split)]
     ref = list(reference)
@@ -184,65 +309,35 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
            and (timing_backend is None or t.get("backend") == timing_backend)]
     out: dict[str, Table] = {}
     for spec in table_specs():
-        header = ["Method", "Source", "Data", *[m[1] for m in METRICS]] + (["Time (ms)"] if spec.time else [])
-        header.append("Coverage")
-        rows: list[Row] = []
-        notes: list[str] = []
-        matched_ids: set[int] = set()
-        for rs in spec.rows:
-            paper = [r for r in ref if r.get("table") == spec.key and r.get("row") == rs.label]
-            if paper:
-                p = paper[0]
-                cells = [Cell(_f(p.get(k, ""))) for k, _, _ in METRICS]
-                if spec.time:
-                    tv = _f(p.get("time_ms", ""))
-                    cells.append(Cell(tv, "" if math.isfinite(tv) else "—"))
-                cells.append(Cell(math.nan, "—"))
-                rows.append(Row(rs.label, "reported", p.get("dataset", ""), cells))
-            cand = [r for r in lb if rs.match(r)]
-            m = _latest(cand)
-            if m is None:
-                cells = [Cell(math.nan, "missing") for _ in METRICS]
-                if spec.time:
-                    t = _timing_for(rs, tim)
-                    cells.append(Cell(_f(t["median_ms"])) if t else Cell(math.nan, "missing"))
-                    if t:
-                        notes.append(_timing_note(t))
-                cells.append(Cell(math.nan, "missing"))
-                rows.append(Row(rs.label, "missing", "", cells))
+        on_paper = [r for r in lb if r.get("paper_data") == spec.paper_data and _paper_protocol(r)]
+        masks = ["per-method"] + sorted({r.get("mask") or "per-method" for r in on_paper} - {"per-method"})
+        for mask in masks:
+            key = spec.key if mask == "per-method" else f"{spec.key}.{_slug(mask)}-mask"
+            rows_m = [r for r in on_paper if (r.get("mask") or "per-method") == mask]
+            out[key] = _table(spec, key, f"{spec.caption} (mask: {mask})", rows_m, ref, tim, mask)
+        paper_ids = {id(r) for r in on_paper}
+        groups: dict[tuple, list] = {}
+        for r in lb:
+            if id(r) not in paper_ids:
+                gk = (r.get("dataset") or "?", r.get("split") or "all", r.get("mask") or "per-method",
+                      _protocol_text(r), r.get("paper_data") or "")
+                groups.setdefault(gk, []).append(r)
+        used: set[str] = set()
+        for (ds, sp, mask, proto, pdata), rows_g in sorted(groups.items()):
+            t = _table(spec, "", "", rows_g, [], tim, mask)
+            if not any(r.source == "measured" for r in t.rows):
                 continue
-            matched_ids.add(id(m))
-            cells = [Cell(_f(m.get(k, ""))) for k, _, _ in METRICS]
-            if spec.time:
-                t = _timing_for(rs, tim)
-                cells.append(Cell(_f(t["median_ms"])) if t else Cell(math.nan, "missing"))
-                if t:
-                    notes.append(_timing_note(t))
-            cells.append(Cell(_f(m.get("coverage", ""))))
-            rows.append(Row(rs.label, "measured", _data_label(m), cells))
-        if spec.extras:
-            known = {"vggt", "omnistereo", "lightstereo", "fastvidar"}
-            extra: dict[str, list] = {}
-            for r in lb:
-                if r.get("method") not in known and r.get("mode") == "fused":
-                    extra.setdefault(f"{r.get('method')}|{r.get('alignment')}", []).append(r)
-            for r in lb:  # labelled extra rows of paper methods, e.g. VGGT median-aligned
-                if r.get("method") in known and r.get("mode") == "fused" and r.get("alignment") not in ("none", ""):
-                    extra.setdefault(f"{r.get('method')}|{r.get('alignment')}", []).append(r)
-            for key in sorted(extra):
-                m = _latest(extra[key])
-                method, align = key.split("|")
-                label = _pretty(method) + (f" ({align}-aligned)" if align not in ("none", "") else "")
-                cells = [Cell(_f(m.get(k, ""))) for k, _, _ in METRICS]
-                if spec.time:
-                    t = _latest([t for t in tim if t.get("method") == method and math.isfinite(_f(t.get("median_ms", "")))])
-                    cells.append(Cell(_f(t["median_ms"])) if t else Cell(math.nan, "missing"))
-                    if t:
-                        notes.append(_timing_note(t))
-                cells.append(Cell(_f(m.get("coverage", ""))))
-                rows.append(Row(label, "measured", _data_label(m), cells))
-        _bold_best(rows, spec.time)
-        out[spec.key] = Table(spec.key, spec.caption, header, rows, sorted(set(notes)))
+            key = f"{spec.key}.{_slug(ds)}" + ("" if sp in ("test", "all") else f"-{_slug(sp)}")
+            key += "" if mask == "per-method" else f".{_slug(mask)}-mask"
+            base, n = key, 2
+            while key in used:  # the same data under another protocol
+                key, n = f"{base}.protocol{n}", n + 1
+            used.add(key)
+            where = "not the paper's data" if not pdata else f"the paper's {pdata} data under another protocol"
+            t.key = key
+            t.caption = (f"{spec.caption}, measured on {ds}:{sp} ({where}; mask: {mask}; {proto}) - "
+                         f"not comparable with the paper's rows")
+            out[key] = t
     return out
 
 
@@ -310,15 +405,15 @@ def render_latex(t: Table) -> str:
              r"\begin{table}[t]", r"\centering",
              r"\caption{" + _tex_escape(t.caption) + ". " + _tex_escape(_caption_tail(t)) + "}",
              r"\label{tab:omnibench-" + t.key.replace("_", "-") + "}",
-             r"\setlength\tabcolsep{4pt}", r"\begin{tabular}{lll" + "c" * (ncol - 3) + "}", r"\toprule",
+             r"\setlength\tabcolsep{4pt}", r"\begin{tabular}{lllll" + "c" * (ncol - 5) + "}", r"\toprule",
              " & ".join(_LATEX_HEAD.get(h, h) for h in t.header) + r" \\", r"\midrule"]
     prev = None
     for r in t.rows:
         if prev is not None and prev != r.label and r.source == "reported":
             lines.append(r"\addlinespace")
         prev = r.label
-        cells = [_tex_escape(r.label), r.source, _tex_escape(r.data)]
-        for c, h in zip(r.cells, t.header[3:]):
+        cells = [_tex_escape(r.label), r.source, _tex_escape(r.data), _tex_escape(r.mask), _tex_escape(r.align)]
+        for c, h in zip(r.cells, t.header[5:]):
             s = _tex_escape(_num(c, h))
             cells.append(r"\textbf{" + s + "}" if c.bold else s)
         lines.append(" & ".join(cells) + r" \\")
@@ -329,10 +424,10 @@ def render_latex(t: Table) -> str:
 def render_markdown(t: Table) -> str:
     lines = [f"**{t.caption}.** {_caption_tail(t)}", "",
              "| " + " | ".join(_MD_HEAD.get(h, h) for h in t.header) + " |",
-             "|" + "|".join(["---"] * 3 + ["---:"] * (len(t.header) - 3)) + "|"]
+             "|" + "|".join(["---"] * 5 + ["---:"] * (len(t.header) - 5)) + "|"]
     for r in t.rows:
-        cells = [r.label, r.source, r.data]
-        for c, h in zip(r.cells, t.header[3:]):
+        cells = [r.label, r.source, r.data, r.mask, r.align]
+        for c, h in zip(r.cells, t.header[5:]):
             s = _num(c, h)
             cells.append(f"**{s}**" if c.bold else s)
         lines.append("| " + " | ".join(cells) + " |")
@@ -341,11 +436,15 @@ def render_markdown(t: Table) -> str:
 
 
 def _caption_tail(t: Table) -> str:
-    s = ("Rows marked reported are the paper's numbers (times on an RTX 4090); measured rows are "
-         "omnibench's, on the data named; missing = not measured. Best per column in bold, within "
-         "reported and within measured rows.")
+    paper = any(r.source == "reported" for r in t.rows)
+    s = ("Rows marked reported are the paper's numbers (times on an RTX 4090); " if paper else "") + (
+        "measured rows are omnibench's, on the data named, with the mask (per-method: GT-valid and "
+        "method-available; common: one mask for every method of a group) and alignment stated per row; "
+        "missing = not measured. Best per column in bold"
+        + (", within the paper's and within the measured rows." if paper else "."))
     if "Time (ms)" in t.header:
-        s += " Measured times (model only, batch 1): " + ("; ".join(t.notes) if t.notes else "none recorded") + "."
+        s += (" Measured times (model only, batch 1; only a timing of the row's method, variant, preset and "
+              "input size counts, else not timed): " + ("; ".join(t.notes) if t.notes else "none recorded") + ".")
     return s
 
 

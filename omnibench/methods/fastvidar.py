@@ -23,7 +23,8 @@ class FastViDARMethod(Method):
 
     name = "fastvidar"
 
-    def __init__(self, checkpoint, device: str = "cpu", fusion: str = "mean", threads: int | None = None):
+    def __init__(self, checkpoint, device: str = "cpu", fusion: str = "mean", threads: int | None = None,
+                 splat: str = "footprint"):
         import torch
 
         from omnibench.model.checkpoint import load_model, resolve_checkpoint
@@ -34,6 +35,7 @@ class FastViDARMethod(Method):
         self.model, self.config = load_model(self.path, device=device)
         self.device = device
         self.fusion = fusion
+        self.splat = splat
         self.sha256 = sha256_file(self.path)
 
     def predict(self, group: GroupInput) -> MethodOutput:
@@ -53,7 +55,8 @@ class FastViDARMethod(Method):
             from omnibench.model.fusion import fuse_views
 
             res = fuse_views(depth, torch.from_numpy(group.T_ref_cam).to(self.device), fov[0], confidence=conf,
-                             rgb=torch.from_numpy(group.rgb).to(self.device).float(), strategy=self.fusion)
+                             rgb=torch.from_numpy(group.rgb).to(self.device).float(), strategy=self.fusion,
+                             splat=self.splat)
             fused = res.depth.float().cpu().numpy()
             result.fused_depth = np.where(np.isfinite(fused) & (fused > 0), fused, 0).astype(np.float32)
             result.fused_confidence = res.confidence.float().cpu().numpy().astype(np.float32)
@@ -64,13 +67,16 @@ class FastViDARMethod(Method):
     def describe(self) -> dict:
         cfg = self.config
         return {"variant": str(cfg.get("variant", "")), "checkpoint_sha256": self.sha256,
+                "preset": str(cfg.get("preset", "")),
                 "notes": f"preset={cfg.get('preset', '')}; checkpoint={self.path.name}"}
 
 
 @register_method("fastvidar", help="FastViDAR (AHA + ERP fusion) from --checkpoint RUN_DIR|FILE")
-def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, **_options) -> Method:
+def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, splat="footprint",
+                    **_options) -> Method:
     """FastViDAR from a checkpoint file or run directory (its best, else last, checkpoint)."""
     if not checkpoint:
         raise InputError("--method fastvidar needs --checkpoint RUN_DIR|FILE (a run directory of "
                          "'omnibench train' or a .safetensors checkpoint)")
-    return FastViDARMethod(checkpoint, device=device or "cpu", fusion=fusion or "mean", threads=threads)
+    return FastViDARMethod(checkpoint, device=device or "cpu", fusion=fusion or "mean", threads=threads,
+                           splat=splat or "footprint")
