@@ -157,8 +157,17 @@ def test_demo_end_to_end_small(tmp_path):
         assert "sgbm" in methods
     fv = res.rows[0]
     assert fv["split"] == "test" and fv["mode"] == "fused" and int(fv["n_groups"]) >= 1
-    assert {p.name for p in res.tables} >= {"main.md", "main.tex", "fusion.md", "ablation_hierarchy.tex"}
-    assert "| FastViDAR | measured |" in (res.root / "tables" / "main.md").read_text()
+    assert {p.name for p in res.tables} >= {"main.md", "main.tex", "fusion.md", "ablation_hierarchy.tex",
+                                            "main.demo-test.md", "fusion.demo-test.md"}
+    # demo data never enters the paper's tables; it fills tables of its own, every fusion strategy measured
+    tables = res.root / "tables"
+    assert "| FastViDAR | measured |" not in (tables / "main.md").read_text()
+    assert "| FastViDAR | measured |" in (tables / "main.demo-test.md").read_text()
+    fusion = (tables / "fusion.demo-test.md").read_text()
+    for label in ("No-fusion", "Nearest", "Weighted", "Mean"):
+        assert f"| {label} | measured |" in fusion
+    assert sorted(r["fusion"] for r in res.rows if r["method"] == "fastvidar") == ["mean", "nearest", "none",
+                                                                                   "weighted"]
     again = run_demo(cfg)
     assert all(again.reused.values()), again.reused
     assert [r["abs_rel"] for r in again.rows] == [r["abs_rel"] for r in res.rows]

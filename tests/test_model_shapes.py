@@ -110,3 +110,49 @@ def test_build_model_errors():
         build_model("tiny", "aha", colour=3)
     m = build_model("small", "full")
     assert m.config["preset"] == "small" and m.config["variant"] == "full" and m.config["channels"] == 32
+
+
+@pytest.mark.parametrize("size", [(32, 64), (64, 128), (96, 192), (320, 640), (100, 150)])
+def test_learned_positional_bias_resizes_to_every_token_grid(size):
+    """pos_bias=learned: one [D, 10, 20] table (the paper's 640 x 320 grid) resized to each 1/32 grid."""
+    torch.manual_seed(0)
+    m = build_model("tiny", pos_bias="learned", channels=8, heads=2).eval()
+    h, w = size
+    assert tuple(m.pos_table.shape) == (1, 64, 10, 20)
+    grid = (-(-h // 32), -(-w // 32))
+    f4 = torch.zeros(2, 64, *grid)
+    bias = m.positional_bias(f4)
+    assert tuple(bias.shape) == (1, 64, *grid)
+    if grid == (10, 20):  # the table's own grid: used as is
+        assert torch.equal(bias, m.pos_table)
+    else:  # a resize keeps the table's mean per channel (bilinear / antialiased averaging)
+        assert torch.allclose(bias.mean((-1, -2)), m.pos_table.mean((-1, -2)), atol=0.02)
+    with torch.no_grad():
+        out = m(torch.rand(1, 2, 3, h, w))
+    assert tuple(out["depth"].shape) == (1, 2, h, w) and bool(torch.isfinite(out["depth"]).all())
+
+
+def test_learned_bias_encodes_absolute_position_and_trains():
+    m = build_model("tiny", pos_bias="learned", channels=8, heads=2)
+    f4 = torch.zeros(1, 64, 2, 4)
+    bias = m.positional_bias(f4)
+    assert not torch.allclose(bias[..., 0, :], bias[..., 1, :])  # rows (latitudes) differ: absolute
+    bias.sum().backward()
+    assert m.pos_table.grad is not None and bool((m.pos_table.grad != 0).all())  # antialiased: every entry
+    conv = build_model("tiny", channels=8, heads=2)
+    assert conv.config["pos_bias"] == "conv" and not hasattr(conv, "pos_table")
+    assert torch.equal(conv.positional_bias(f4), conv.pos(f4))
+    with pytest.raises(Exception, match="pos_bias"):
+        build_model("tiny", pos_bias="sinusoidal")
+    with pytest.raises(Exception, match="pos_grid"):
+        build_model("tiny", pos_bias="learned", pos_grid=(0, 4))
+
+
+def test_checkpoint_round_trip_keeps_the_positional_bias(tmp_path):
+    from omnibench.model.checkpoint import load_model, save_checkpoint
+
+    m = build_model("tiny", pos_bias="learned", pos_grid=(4, 8), channels=8, heads=2).eval()
+    save_checkpoint(tmp_path / "m.safetensors", m, {})
+    back, cfg = load_model(tmp_path / "m.safetensors")
+    assert cfg["pos_bias"] == "learned" and tuple(cfg["pos_grid"]) == (4, 8)
+    assert torch.equal(back.pos_table, m.pos_table)

@@ -229,3 +229,71 @@ def test_ply_export(tmp_path):
     assert (arr["r"] == rgb[0][fov[0]][:, 0]).all()
     p = write_ply(tmp_path / "x.ply", np.zeros((3, 3)))
     assert b"element vertex 3" in p.read_bytes()
+
+
+# ------------------------------------------------------------------ the paper's splatting rule (--splat paper)
+
+def test_paper_footprint_is_k_from_distance_only_monotone_in_inverse_distance():
+    from omnibench.geometry.splat import PAPER_HEIGHT, PAPER_RANGES_M, paper_footprint_sizes
+
+    d = torch.linspace(0.01, 20.0, 4001, dtype=torch.float64)
+    k = paper_footprint_sizes(d, PAPER_HEIGHT)
+    assert set(k.tolist()) == {1, 3, 5, 7}
+    assert bool((k[1:] <= k[:-1]).all())  # farther -> never larger: monotone in 1/d
+    near, mid, far = PAPER_RANGES_M
+    at = lambda x, h=PAPER_HEIGHT: int(paper_footprint_sizes(torch.tensor([x], dtype=torch.float64), h))  # noqa: E731
+    assert (at(near * 0.99), at(near * 1.01), at(mid * 1.01), at(far * 1.01)) == (7, 5, 3, 1)
+    # the thresholds are in pixels of the 320-row ERP: at 64 rows they move 5x closer
+    assert at(far * 0.99, 64) == 1 and at(far * 0.99 / 5, 64) == 3
+    assert int(paper_footprint_sizes(torch.tensor([0.01]), PAPER_HEIGHT, max_footprint=3)) == 3
+    with pytest.raises(Exception, match="increasing"):
+        paper_footprint_sizes(d, 320, ranges_m=(1.0, 0.5, 2.0))
+
+
+def test_paper_splat_is_a_k_by_k_window_with_amin_depth_and_sum_count_values():
+    h = 320
+    w = 2 * h
+    # one point straight ahead at 0.1 m: k = 7 -> a 7 x 7 window of that range
+    res = splat_to_erp(np.array([[0.0, 0.0, 0.1]]), h, rule="paper")
+    assert int(res.hit.sum()) == 49 and np.allclose(res.range[res.hit], 0.1)
+    rows, cols = np.nonzero(res.hit)
+    assert rows.max() - rows.min() == 6 and cols.max() - cols.min() == 6
+    # two points on one pixel within the z tolerance: depth = the nearest (amin), colour = plain mean;
+    # a farther point on the same pixel (occluded) adds nothing
+    d = erp.ray_grid(h)[h // 2, w // 2 + 3]
+    pts = np.stack([d * 5.0, d * 5.08, d * 9.0])
+    vals = np.array([[0.0], [1.0], [7.0]])
+    res = splat_to_erp(pts, h, values=vals, rule="paper", footprint=1, rel_tolerance=0.01)
+    v, u = h // 2, w // 2 + 3
+    assert res.hit.sum() == 1 and res.count[v, u] == 1
+    assert res.range[v, u] == pytest.approx(5.0, rel=1e-6) and res.values[v, u, 0] == pytest.approx(0.0)
+    res = splat_to_erp(pts, h, values=vals, rule="paper", footprint=1, rel_tolerance=0.05)
+    assert res.count[v, u] == 2 and res.range[v, u] == pytest.approx(5.0, rel=1e-6)
+    assert res.values[v, u, 0] == pytest.approx(0.5)  # sum / count, no offset weighting
+    # the footprint rule's weighted mean range differs from the bare minimum
+    foot = splat_to_erp(pts, h, values=vals, footprint=1, rel_tolerance=0.05)
+    assert foot.range[v, u] == pytest.approx(5.04, rel=1e-4)
+
+
+def test_paper_rule_rejects_normals_and_unknown_rules():
+    pts = np.array([[0.0, 0.0, 1.0]])
+    with pytest.raises(Exception, match="normals"):
+        splat_to_erp(pts, 16, rule="paper", normals=np.array([[0.0, 0.0, -1.0]]))
+    with pytest.raises(Exception, match="rule"):
+        splat_to_erp(pts, 16, rule="gaussian")
+    with pytest.raises(Exception, match="splat"):
+        fuse_views(np.ones((1, 8, 16)), np.eye(4)[None], np.ones((1, 8, 16), bool), splat="gaussian")
+
+
+@pytest.mark.parametrize("strategy", ["mean", "nearest"])
+def test_paper_splat_fusion_of_gt_reproduces_view0_gt(strategy):
+    h = 64
+    Tw, Tref, D, fov = _group(h)
+    res = fuse_views(D, Tref, fov, strategy=strategy, splat="paper")
+    rel = np.abs(res.depth - D[0]) / D[0]
+    assert res.coverage.mean() > 0.95
+    assert np.median(rel[res.coverage]) < 0.02
+    # the footprint rule (tangent-plane ranges) is the more exact of the two on planar walls
+    foot = fuse_views(D, Tref, fov, strategy=strategy)
+    both = res.coverage & foot.coverage
+    assert np.mean(np.abs(foot.depth - D[0])[both] / D[0][both]) < np.mean(rel[both])

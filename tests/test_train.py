@@ -300,3 +300,43 @@ def test_augment_batch_is_seeded_selective_and_keeps_the_fov_zero():
     assert TrainConfig(data="x", out="y").augment == ("mirror", "color")  # on by default
     with pytest.raises(InputError, match="unknown augmentation"):
         train(TrainConfig(data="x", out="y", augment=("rotate",)))
+
+
+# ---------------------------------------------------------------------------------------------- recipes
+def test_recipe_paper_sets_the_papers_settings_and_prints_what_it_leaves_open(dataset, tmp_path, capsys):
+    from omnibench.cli import main
+
+    out = tmp_path / "paper"
+    assert main(["train", "--data", str(dataset), "--out", str(out), "--recipe", "paper", "--preset", "tiny",
+                 "--override", "channels=8", "--override", "heads=2", "--batch-size", "2", "--epochs", "1",
+                 "--threads", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "recipe paper" in text and "left open by the paper, chosen here:" in text
+    for item in ("AdamW", "1e-4", "OneCycleLR, 10 % warm-up, cosine", "width / depth / heads", "weight decay",
+                 "augmentation", "validation: skipped (val_fraction = 0)"):
+        assert item in text, item
+    assert "overridden on the command line: batch_size=2, epochs=1, preset='tiny'" in text
+    args = json.loads((out / "config.json").read_text())["args"]
+    assert args["lr"] == 1e-4 and args["warmup_pct"] == 0.1 and args["loss_space"] == "metric"
+    assert args["augment"] == [] and args["confidence_loss"] is False and args["val_fraction"] == 0.0
+    assert args["huber_delta"] == 1.0 and args["variant"] == "aha"
+
+
+def test_no_validation_hold_out_unless_asked(dataset, tmp_path):
+    import argparse
+
+    from omnibench.cli import train as train_cli
+    from omnibench.cli.train import config_from_args
+    from omnibench.errors import InputError
+    from omnibench.train import train
+
+    res = train(_cfg(dataset, tmp_path / "a", epochs=1, val_fraction=0.0))
+    assert res.validation.startswith("skipped") and res.steps == 2  # all 4 groups of both scenes trained on
+    ap = argparse.ArgumentParser()
+    train_cli.register(ap.add_subparsers())
+    cfg = config_from_args(ap.parse_args(["train", "--data", str(dataset), "--out", "x"]))
+    assert cfg.val_fraction == 0.0 and cfg.augment == ("mirror", "color") and cfg.preset == "tiny"
+    cfg = config_from_args(ap.parse_args(["train", "--data", str(dataset), "--out", "x", "--val-fraction", "0.5"]))
+    assert cfg.val_fraction == 0.5
+    with pytest.raises(InputError, match="val_fraction"):
+        train(_cfg(dataset, tmp_path / "b", val_fraction=1.0))

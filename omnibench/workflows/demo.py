@@ -12,8 +12,11 @@ Steps (each reused when its output is already complete, so a second run only rep
    (``demo_train.json``) is reused, an interrupted one is resumed;
 3. evaluate FastViDAR and every registered method that needs no weights (``sgbm``) on ``demo-test``
    under the paper's protocol (fused, mean fusion, per-method mask, scene averaging), with figures;
+   FastViDAR also under the other three fusion strategies (nearest, weighted, and no fusion scored
+   per view), so the demo's own fusion table (``tables/fusion.demo-test.md``) has every row;
 4. write the leaderboard rows, the regenerated tables and the figures under ``root`` (default
-   ``renders/demo/``, git-ignored).
+   ``renders/demo/``, git-ignored). The demo data is not the paper's, so its rows fill tables of their
+   own (``tables/<table>.demo-test.*``); the paper tables keep only the paper's rows and *missing*.
 """
 
 from __future__ import annotations
@@ -28,6 +31,9 @@ from omnibench.errors import OmnibenchError
 
 #: methods that run offline without weights, evaluated beside FastViDAR when registered
 OFFLINE_BASELINES = ("sgbm",)
+
+#: the fusion strategies FastViDAR is evaluated with (the paper's Table II rows); the first is the paper's
+FUSIONS = ("mean", "nearest", "weighted", "none")
 
 
 @dataclass
@@ -143,22 +149,26 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
     skipped = {b: "not registered" for b in cfg.baselines if b not in known}
     rows: list[dict] = []
     figures: list[Path] = []
-    ec = EvalConfig(split="test")  # the paper's protocol: fused, mean fusion, per-method mask, scene averaging
-    for name in methods:
-        def cb(done, total, gid, _n=name):
+    # the paper's protocol: fused, per-method mask, scene averaging; mean fusion first (with figures)
+    runs = [("fastvidar", f) for f in FUSIONS] + [(b, "mean") for b in methods[1:]]
+    for name, fusion in runs:
+        label = name if fusion == "mean" else f"{name}-{fusion}"
+
+        def cb(done, total, gid, _n=label):
             if progress:
                 progress(f"eval {_n}", done, total, gid)
 
+        ec = EvalConfig(split="test", fusion=fusion)
         try:
-            res, r = run_eval([name], test_dir, eval_dir / name, ec,
-                              {"checkpoint": str(run_dir), "device": cfg.device, "fusion": ec.fusion},
-                              leaderboard=lb, figures=cfg.figures, progress=cb)
+            res, r = run_eval([name], test_dir, eval_dir / label, ec,
+                              {"checkpoint": str(run_dir), "device": cfg.device, "fusion": fusion},
+                              leaderboard=lb, figures=cfg.figures if fusion == "mean" else 0, progress=cb)
         except OmnibenchError as e:
             if name == "fastvidar":
                 raise
             skipped[name] = str(e)
             continue
-        reused[f"eval {name}"] = res.n_groups_computed == 0
+        reused[f"eval {label}"] = res.n_groups_computed == 0
         rows.extend(r)
         figures.extend(res.figures)
     ref_path = Path(__file__).resolve().parents[2] / REFERENCE_PATH
