@@ -139,13 +139,50 @@ def test_learned_bias_encodes_absolute_position_and_trains():
     assert not torch.allclose(bias[..., 0, :], bias[..., 1, :])  # rows (latitudes) differ: absolute
     bias.sum().backward()
     assert m.pos_table.grad is not None and bool((m.pos_table.grad != 0).all())  # antialiased: every entry
-    conv = build_model("tiny", channels=8, heads=2)
+    assert build_model("tiny", channels=8, heads=2).config["pos_bias"] == "learned"  # the paper's, the default
+    conv = build_model("tiny", pos_bias="conv", channels=8, heads=2)
     assert conv.config["pos_bias"] == "conv" and not hasattr(conv, "pos_table")
     assert torch.equal(conv.positional_bias(f4), conv.pos(f4))
     with pytest.raises(Exception, match="pos_bias"):
         build_model("tiny", pos_bias="sinusoidal")
     with pytest.raises(Exception, match="pos_grid"):
         build_model("tiny", pos_bias="learned", pos_grid=(0, 4))
+
+
+@pytest.mark.parametrize("size", [(2, 4), (3, 5), (4, 8), (13, 25), (20, 40), (1, 1)])
+def test_positional_table_resize_matches_torch_interpolate(size):
+    """The constant separable resize equals F.interpolate (bilinear, half-pixel, antialiased when shrinking)."""
+    import torch.nn.functional as F
+
+    m = build_model("tiny", pos_bias="learned", channels=8, heads=2)
+    ref = F.interpolate(m.pos_table, size=size, mode="bilinear", align_corners=False,
+                        antialias=size[0] < 10 or size[1] < 20)
+    assert torch.allclose(m.positional_bias(torch.zeros(1, 64, *size)), ref, atol=1e-5)
+
+
+def test_checkpoint_without_pos_bias_loads_as_conv(tmp_path):
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from omnibench.model.checkpoint import load_model, save_checkpoint
+
+    old = build_model("tiny", pos_bias="conv", channels=8, heads=2).eval()
+    save_checkpoint(tmp_path / "old.safetensors", old, {})
+    # strip pos_bias / pos_grid from the stored config, as in checkpoints written before the option
+    from safetensors import safe_open
+
+    with safe_open(str(tmp_path / "old.safetensors"), "pt") as f:
+        meta = dict(f.metadata())
+    key = next(k for k, v in meta.items() if '"pos_bias"' in v)
+    cfg = json.loads(meta[key])
+    holder = cfg.get("model", cfg) if isinstance(cfg, dict) else cfg
+    holder.pop("pos_bias", None)
+    holder.pop("pos_grid", None)
+    meta[key] = json.dumps(cfg)
+    save_file(load_file(str(tmp_path / "old.safetensors")), str(tmp_path / "stripped.safetensors"), metadata=meta)
+    back, c = load_model(tmp_path / "stripped.safetensors")
+    assert c["pos_bias"] == "conv" and torch.equal(back.pos.weight, old.pos.weight)
 
 
 def test_checkpoint_round_trip_keeps_the_positional_bias(tmp_path):

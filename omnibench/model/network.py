@@ -8,9 +8,9 @@ the outputs are cropped back. Output range depth (metres along each ERP ray of t
 camera) [B, S, H, W] > 0 and confidence [B, S, H, W] >= 1.
 
 Positional bias on the stage-3 (1/32) feature map (``config["pos_bias"]``, paper §III-B "learnable
-positional bias"): ``"learned"`` (the paper's: a learnable [D, h0, w0] bias on the token grid,
+positional bias"): ``"learned"`` (the default, the paper's: a learnable [D, h0, w0] bias on the token grid,
 ``h0 x w0 = config["pos_grid"]``, default 10 x 20 = the 1/32 grid of the paper's 640 x 320 input,
-resized bilinearly - antialiased when shrinking - to any other grid, so absolute latitude and
+resized linearly - antialiased when shrinking, by constant separable matrices - to any other grid, so absolute latitude and
 longitude are encoded) or ``"conv"`` (omnibench's earlier choice: a depthwise 3 x 3 convolution of
 the features, added to them; resolution-agnostic but relative only, no absolute latitude).
 
@@ -21,6 +21,9 @@ content alone). Every variant uses the same table.
 
 from __future__ import annotations
 
+import functools
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -30,6 +33,25 @@ from omnibench.model.aha import AHABlock, FullBlock, WindowLayer, window_merge, 
 from omnibench.model.blocks import conv_stage
 from omnibench.model.head import DPTHead
 from omnibench.model.presets import resolve_config
+
+
+@functools.lru_cache(maxsize=64)
+def _linear_resize_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """[n_out, n_in] float32 weights of a 1-D linear resize with half-pixel centres, antialiased when
+    shrinking (triangle filter widened by n_in / n_out, as ``F.interpolate(mode="bilinear",
+    antialias=True)``); rows sum to 1."""
+    scale = n_in / n_out
+    support = max(scale, 1.0)
+    centre = (np.arange(n_out) + 0.5) * scale - 0.5
+    wts = np.clip(1.0 - np.abs(np.arange(n_in)[None, :] - centre[:, None]) / support, 0.0, None)
+    if scale <= 1.0:  # enlarging: plain linear interpolation, edge-clamped
+        c = np.clip(centre, 0, n_in - 1)
+        lo = np.floor(c).astype(int)
+        hi = np.minimum(lo + 1, n_in - 1)
+        wts = np.zeros((n_out, n_in))
+        wts[np.arange(n_out), lo] += 1.0 - (c - lo)
+        wts[np.arange(n_out), hi] += c - lo
+    return (wts / wts.sum(1, keepdims=True)).astype(np.float32)
 
 
 class FastViDAR(nn.Module):
@@ -49,7 +71,7 @@ class FastViDAR(nn.Module):
         self.stage1 = conv_stage(c, 2 * c, nb[1])                 # 1/8, 2C
         self.stage2 = conv_stage(2 * c, 4 * c, nb[2])             # 1/16, 4C
         self.down3 = conv_stage(4 * c, dim, 0)                    # 1/32, 8C
-        self.pos_bias = str(config.get("pos_bias", "conv"))
+        self.pos_bias = str(config.get("pos_bias", "learned"))
         if self.pos_bias == "learned":
             gh, gw = (int(g) for g in config["pos_grid"])
             self.pos_table = nn.Parameter(torch.zeros(1, dim, gh, gw))
@@ -110,11 +132,14 @@ class FastViDAR(nn.Module):
         """The bias added to the stage-3 map f4 [N, D, h, w] (see the module docstring), [N or 1, D, h, w]."""
         if self.pos_bias != "learned":
             return self.pos(f4)
-        h, w = f4.shape[-2:]
+        h, w = (int(x) for x in f4.shape[-2:])
         table = self.pos_table
-        if tuple(table.shape[-2:]) != (h, w):
-            shrink = h < table.shape[-2] or w < table.shape[-1]
-            table = F.interpolate(table, size=(h, w), mode="bilinear", align_corners=False, antialias=shrink)
+        gh, gw = table.shape[-2:]
+        if (gh, gw) != (h, w):
+            # separable resize by constant matrices (two MatMuls in an exported graph, no Resize node)
+            rows = torch.from_numpy(_linear_resize_matrix(gh, h)).to(table.device, table.dtype)
+            cols = torch.from_numpy(_linear_resize_matrix(gw, w)).to(table.device, table.dtype)
+            table = torch.einsum("hi,ndij,wj->ndhw", rows, table, cols)
         return table.to(f4.dtype)
 
     def token_grid(self, height: int, width: int) -> dict:

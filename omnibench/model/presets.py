@@ -37,7 +37,7 @@ PRESETS: dict[str, dict] = {
 }
 
 #: Settings every preset shares (overridable through ``build_model(**overrides)``).
-COMMON = dict(fov_channel=True, init_depth=2.0, pos_bias="conv", pos_grid=(10, 20))
+COMMON = dict(fov_channel=True, init_depth=2.0, pos_bias="learned", pos_grid=(10, 20))
 
 #: positional-bias kinds (``pos_bias=``; ``omnibench.model.network`` docstring)
 POS_BIASES = ("learned", "conv")
