@@ -4,7 +4,8 @@ positional bias (``pos_bias=learned`` vs ``conv``), measured side by side in one
 ``oracle``: ground-truth range of every view pushed through ERP fusion (``fuse_views``) and scored
 against view 0's GT: AbsRel / RMSE on the pixels every compared rule covers (one common mask), and
 each rule's coverage (share of view 0's valid pixels inside the rig's FOV that receive a value).
-Also sweeps the paper rule's distance thresholds (``--paper-ranges``) to choose them.
+Also sweeps the paper rule's distance thresholds (``--paper-ranges``) to choose them, and scores the
+footprint rule without its tangent-plane ranges (``footprint-no-normals``) to show where its lead comes from.
 
 ``learn``: trains FastViDAR-tiny with each ``pos_bias`` for the same step budget and seeds (the demo
 recipe: log-range loss, AdamW one-cycle lr 1e-3, batch 4, mirror + colour augmentation, 1 thread),
@@ -38,7 +39,7 @@ def _metrics(pred, gt, mask) -> dict:
 
 
 def _configs(paper_ranges):
-    out = [("footprint", None)]
+    out = [("footprint", None), ("footprint-no-normals", None)]
     out += [(f"paper{'' if r is None else ':' + ','.join(f'{x:g}' for x in r)}", r) for r in paper_ranges]
     return out
 
@@ -61,8 +62,9 @@ def oracle(args) -> dict:
             gt_in = torch.where(valid, gt, torch.zeros_like(gt))
             fused = {}
             for name, r in configs:
-                rule = "footprint" if name == "footprint" else "paper"
-                fused[name] = fuse_views(gt_in, T, fov, strategy=args.strategy, splat=rule, paper_ranges_m=r)
+                rule = "paper" if name.startswith("paper") else "footprint"
+                fused[name] = fuse_views(gt_in, T, fov, strategy=args.strategy, splat=rule, paper_ranges_m=r,
+                                         surface_aware=name != "footprint-no-normals")
             # the pixels of view 0 that some view's FOV reaches (the fused target) and every rule covers
             seen = valid[0] & fused["footprint"].view_mask.any(0)
             common = seen.clone()
