@@ -12,8 +12,11 @@ def register(sub) -> None:
         "tables", help="regenerate the paper's tables (LaTeX + Markdown) from the leaderboards",
         description="Write main.{tex,md} (zero-shot comparison), ablation_hierarchy.{tex,md} (No-Global vs AHA) "
                     "and fusion.{tex,md} (fusion strategies) into --out. Paper numbers come from "
-                    "paper_reference.csv and are labelled reported; measured rows come from the leaderboard "
-                    "(a method never measured shows as missing); times from timings.csv.",
+                    "paper_reference.csv and are labelled reported; measured rows come from the leaderboard, "
+                    "only when measured on the table's data and protocol (2D-3D-S zero-shot for main, HM3D test "
+                    "for the others; a method never measured shows as missing); other measured data gets "
+                    "tables of its own (TABLE.DATASET.{tex,md}), common-mask rows TABLE.common-mask; times "
+                    "from timings.csv, only of the same method, variant, preset and input size.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--leaderboard", default="leaderboard/leaderboard.csv", help="measured results (omnibench eval)")
     p.add_argument("--reference", default="leaderboard/paper_reference.csv", help="the paper's reported numbers")
