@@ -62,6 +62,9 @@ def small_leaderboard(tmp_path):
                 "date": "2026-01-02"}
         w.writerow({**base, "variant": "aha", "preset": "base", "backend": "torch", "median_ms": "412.5"})
         w.writerow({**base, "variant": "no-global", "preset": "base", "backend": "onnxruntime", "median_ms": "398"})
+        # VGGT times at its own protocol size (4 x 518 x 518), whatever the ERP data's size
+        w.writerow({**base, "method": "vggt", "height": "518", "width": "518", "backend": "torch",
+                    "median_ms": "1200.5"})
         # the tiny preset timed at another input size than the demo rows: never their Time
         w.writerow({**base, "variant": "aha", "preset": "tiny", "backend": "onnxruntime", "median_ms": "3483.4",
                     "date": "2026-01-03"})
@@ -104,7 +107,7 @@ def test_three_tables_with_paper_and_measured_rows(small_leaderboard):
     assert "0.150" in lines[("FastViDAR", "measured")] and "412.5" in lines[("FastViDAR", "measured")]
     assert "| per-method | none |" in lines[("FastViDAR", "measured")]
     assert "0.500" not in main_md
-    assert "0.610" in lines[("VGGT", "measured")]
+    assert "0.610" in lines[("VGGT", "measured")] and "1200.5" in lines[("VGGT", "measured")]
     # never measured -> missing in every cell (no Time either), never the paper's number
     om = lines[("OmniStereo", "missing")]
     assert "0.619" not in om and not any(ch.isdigit() for ch in om)

@@ -18,8 +18,9 @@ Rules (a table never mixes protocols):
   states its mask and alignment;
 * a row with no measured result reads *missing* in every cell, Time included;
 * the Time of a measured row comes only from a timing (``leaderboard/timings.csv``, model-only
-  median ms) of the same method, variant, preset and input size (S x H x W); otherwise it reads
-  *not timed*. The device and backend of each timing used are named in the caption; the paper's
+  median ms) of the same method, variant, preset and input size (S x H x W: the data's for methods that
+  run on the ERP views as given, the method's own protocol size for VGGT and LightStereo, which
+  resample them); otherwise it reads *not timed*. The device and backend of each timing used are named in the caption; the paper's
   times are the paper's (RTX 4090) and labelled reported. Best values are bolded within the
   reported rows and within the measured rows separately.
 """
@@ -209,12 +210,26 @@ def _latest(rows: list[Mapping[str, str]]) -> Mapping[str, str] | None:
     return max(rows, key=lambda r: r.get("date", "")) if rows else None
 
 
+def _timed_size(m: Mapping[str, str]) -> str:
+    """The S x H x W a timing of measured row ``m`` must have: the data's (``input_size``) for a method
+    that runs on the ERP views as given (its protocol size is an ERP, W = 2H), else the method's own
+    protocol size (VGGT, LightStereo resample the views to 518 / 512 squares) at the data's S."""
+    from omnibench.bench.timing import protocol_size
+
+    size = (m.get("input_size") or "").strip()
+    parts = size.split("x")
+    if len(parts) != 3 or not all(p.isdigit() for p in parts):
+        return ""
+    frames, h, w = protocol_size(str(m.get("method") or ""), int(parts[0]))
+    return size if w == 2 * h else f"{frames}x{h}x{w}"
+
+
 def _timing_for(spec_timing: Callable[[Mapping[str, str]], bool] | None, m: Mapping[str, str],
                 timings: list[Mapping[str, str]]) -> Mapping[str, str] | None:
     """The latest timing of measured row ``m``'s method, variant, preset and input size (S x H x W)."""
     if spec_timing is None:
         return None
-    size = (m.get("input_size") or "").strip()
+    size = _timed_size(m)
 
     def same(t: Mapping[str, str]) -> bool:
         return (t.get("method") == m.get("method") and (t.get("variant") or "") == (m.get("variant") or "")
