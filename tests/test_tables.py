@@ -46,6 +46,7 @@ def small_leaderboard(tmp_path):
         fv(0.14, hm), fv(0.18, hm, variant="no-global"), fv(0.16, hm, mode="per-view", fusion="none"),
         fv(0.17, hm, fusion="nearest"), fv(0.152, hm, fusion="weighted"),
         fv(0.145, hm, mask="common"),
+        {**fv(0.141, hm), "splat": "paper", "run_id": "hm-paper-splat"},
         fv(0.36, demo, paper_data="", preset="tiny", input_size="4x64x128"),
         fv(0.35, demo, paper_data="", preset="tiny", input_size="4x64x128", fusion="nearest"),
         lb_row("sgbm", 0.21, dataset=demo, paper_data="", input_size="4x64x128"),
@@ -136,6 +137,10 @@ def test_three_tables_with_paper_and_measured_rows(small_leaderboard):
     common = (out / "fusion.common-mask.md").read_text()
     assert "0.145" in _lines(common)[("Mean", "measured")] and "| common |" in common
     assert "| Mean | reported |" in common and "0.145" not in fusion
+    # so does the paper-splat row; the default table keeps the footprint rule's
+    paper_splat = (out / "fusion.paper-splat.md").read_text()
+    assert "0.141" in _lines(paper_splat)[("Mean", "measured")] and "0.141" not in fusion
+    assert "fusion splatting: paper" in paper_splat
 
     # demo data: tables of their own, same columns, no reported rows, no borrowed timing
     demo_main = (out / "main.demo.md").read_text()

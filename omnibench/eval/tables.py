@@ -14,8 +14,9 @@ Rules (a table never mixes protocols):
   (scene averaging, no range cap, clamp or area weighting). Every other measured row goes into a
   table of its own per dataset, split, mask and protocol (key ``<table>.<dataset>``), with the same
   columns and no reported rows;
-* one table holds one mask: rows scored with ``--mask common`` form ``<key>.common-mask``; every row
-  states its mask and alignment;
+* one table holds one mask and one fusion splatting rule: rows scored with ``--mask common`` form
+  ``<key>.common-mask``, rows scored with ``--splat paper`` ``<key>.paper-splat``; every row states its
+  mask and alignment;
 * a row with no measured result reads *missing* in every cell, Time included;
 * the Time of a measured row comes only from a timing (``leaderboard/timings.csv``, model-only
   median ms) of the same method, variant, preset and input size (S x H x W: the data's for methods that
@@ -304,6 +305,16 @@ def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]],
     return Table(key, caption, header, rows, sorted(set(notes)))
 
 
+def _kind(r: Mapping[str, str]) -> tuple[str, str]:
+    """(mask, splatting rule) of a measured row: one table holds one of each."""
+    return (r.get("mask") or "per-method", r.get("splat") or "footprint")
+
+
+def _kind_suffix(mask: str, splat: str) -> str:
+    return ("" if mask == "per-method" else f".{_slug(mask)}-mask") + ("" if splat == "footprint" else
+                                                                      f".{_slug(splat)}-splat")
+
+
 def _slug(text: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in text).strip("-") or "data"
 
@@ -325,33 +336,34 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
     out: dict[str, Table] = {}
     for spec in table_specs():
         on_paper = [r for r in lb if r.get("paper_data") == spec.paper_data and _paper_protocol(r)]
-        masks = ["per-method"] + sorted({r.get("mask") or "per-method" for r in on_paper} - {"per-method"})
-        for mask in masks:
-            key = spec.key if mask == "per-method" else f"{spec.key}.{_slug(mask)}-mask"
-            rows_m = [r for r in on_paper if (r.get("mask") or "per-method") == mask]
-            out[key] = _table(spec, key, f"{spec.caption} (mask: {mask})", rows_m, ref, tim, mask)
+        kinds = [("per-method", "footprint")] + sorted({_kind(r) for r in on_paper} - {("per-method", "footprint")})
+        for mask, splat in kinds:
+            key = spec.key + _kind_suffix(mask, splat)
+            rows_k = [r for r in on_paper if _kind(r) == (mask, splat)]
+            out[key] = _table(spec, key, f"{spec.caption} (mask: {mask}; fusion splatting: {splat})", rows_k, ref,
+                              tim, mask)
         paper_ids = {id(r) for r in on_paper}
         groups: dict[tuple, list] = {}
         for r in lb:
             if id(r) not in paper_ids:
-                gk = (r.get("dataset") or "?", r.get("split") or "all", r.get("mask") or "per-method",
-                      _protocol_text(r), r.get("paper_data") or "")
+                gk = (r.get("dataset") or "?", r.get("split") or "all", *_kind(r), _protocol_text(r),
+                      r.get("paper_data") or "")
                 groups.setdefault(gk, []).append(r)
         used: set[str] = set()
-        for (ds, sp, mask, proto, pdata), rows_g in sorted(groups.items()):
+        for (ds, sp, mask, splat, proto, pdata), rows_g in sorted(groups.items()):
             t = _table(spec, "", "", rows_g, [], tim, mask)
             if not any(r.source == "measured" for r in t.rows):
                 continue
             key = f"{spec.key}.{_slug(ds)}" + ("" if sp in ("test", "all") else f"-{_slug(sp)}")
-            key += "" if mask == "per-method" else f".{_slug(mask)}-mask"
+            key += _kind_suffix(mask, splat)
             base, n = key, 2
             while key in used:  # the same data under another protocol
                 key, n = f"{base}.protocol{n}", n + 1
             used.add(key)
             where = "not the paper's data" if not pdata else f"the paper's {pdata} data under another protocol"
             t.key = key
-            t.caption = (f"{spec.caption}, measured on {ds}:{sp} ({where}; mask: {mask}; {proto}) - "
-                         f"not comparable with the paper's rows")
+            t.caption = (f"{spec.caption}, measured on {ds}:{sp} ({where}; mask: {mask}; fusion splatting: "
+                         f"{splat}; {proto}) - not comparable with the paper's rows")
             out[key] = t
     return out
 
