@@ -11,7 +11,7 @@ ORDER = 30
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "train", help="train FastViDAR (AHA) on a rendered dataset",
-        description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10%% warm-up, "
+        description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10 percent warm-up, "
                     "cosine), AMP on CUDA, gradient clipping, per-epoch CSV log and checkpoints in --out "
                     "(last.safetensors, best.safetensors when validated, config.json, log.csv). Under torchrun "
                     "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).",
