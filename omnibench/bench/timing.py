@@ -357,16 +357,6 @@ def cpu_threads() -> int:
 # omnibench bench: one method, one backend, one size -> one timings row
 # --------------------------------------------------------------------------------------------------
 
-#: Each method's protocol size (frames, height, width), docs/design.md §7 / the paper's timing setup:
-#: VGGT and LightStereo at 4 x 512 x 512 (VGGT needs multiples of its 14-pixel patch: 518),
-#: OmniStereo, FastViDAR (and the classical SGBM on the same ERP views) at 4 x 640 x 320.
-PROTOCOL_SIZES: dict[str, tuple[int, int, int]] = {
-    "fastvidar": (4, 320, 640),
-    "omnistereo": (4, 320, 640),
-    "sgbm": (4, 320, 640),
-    "vggt": (4, 518, 518),
-    "lightstereo": (4, 512, 512),
-}
 #: FOV of the synthetic bench views (the 2D-3D-S rig: 4 x 220 deg) and the ring radius (m).
 BENCH_FOV_DEG = 220.0
 BENCH_RING_RADIUS_M = 0.02
@@ -374,8 +364,8 @@ BENCH_RING_RADIUS_M = 0.02
 
 @dataclass
 class BenchConfig:
-    """One ``omnibench bench`` run. ``frames/height/width`` None = the method's protocol size
-    (:data:`PROTOCOL_SIZES`; ERP methods W = 2H). ``checkpoint`` None = random weights.
+    """One ``omnibench bench`` run. ``frames/height/width`` None = the method's protocol size (the
+    ``protocol_size`` of its registry entry; ERP methods W = 2H). ``checkpoint`` None = random weights.
     ``method_options`` go to the method's builder (e.g. ``repo`` for VGGT/LightStereo)."""
 
     method: str = "fastvidar"
@@ -410,9 +400,13 @@ class BenchResult:
 
 def protocol_size(method: str, frames: int | None = None, height: int | None = None,
                   width: int | None = None) -> tuple[int, int, int]:
-    """(frames, height, width) for ``method``: given values win, else its protocol size; a given
-    height without width keeps the method's aspect (W = 2H for ERP methods, square otherwise)."""
-    f0, h0, w0 = PROTOCOL_SIZES.get(method, (4, 320, 640))
+    """(frames, height, width) for ``method``: given values win, else its registry entry's
+    ``protocol_size`` (4 x 320 x 640 for a name not registered); a given height without width keeps
+    the method's aspect (W = 2H for ERP methods, square otherwise)."""
+    from omnibench.methods.registry import DEFAULT_PROTOCOL_SIZE, available_methods
+
+    entry = available_methods().get(method)
+    f0, h0, w0 = entry.protocol_size if entry is not None else DEFAULT_PROTOCOL_SIZE
     f = int(frames if frames is not None else f0)
     h = int(height if height is not None else h0)
     w = int(width if width is not None else (w0 if height is None else (2 * h if w0 == 2 * h0 else h)))
@@ -458,73 +452,16 @@ def _sync(device: str):
     return None
 
 
-def _fastvidar_model(cfg: BenchConfig):
-    """(model, weights label, preset, variant) for FastViDAR: a checkpoint or random weights."""
-    import torch
-
-    if cfg.checkpoint:
-        from omnibench.provenance import sha256_file
-        from omnibench.model.checkpoint import load_model, resolve_checkpoint
-
-        path = resolve_checkpoint(cfg.checkpoint)
-        model, conf = load_model(path, device="cpu")
-        return model, f"checkpoint:{sha256_file(path)[:12]}", str(conf.get("preset", "")), str(conf.get("variant", ""))
-    from omnibench.model import build_model
-
-    torch.manual_seed(cfg.seed)
-    return build_model(cfg.preset, cfg.variant), "random", cfg.preset, cfg.variant
-
-
-def _baseline_runner(cfg: BenchConfig, frames: int, height: int, width: int):
-    """Random-weight runner for VGGT / LightStereo architectures through their adapters' hooks."""
-    import torch
-
-    from omnibench.deploy.runners import CallableRunner
-
-    opts = cfg.method_options or {}
-    g = torch.Generator().manual_seed(cfg.seed)
-    if cfg.method == "vggt":
-        from omnibench.methods.vggt import import_vggt
-
-        VGGT = import_vggt(opts.get("repo"))
-        if height % 14 or width % 14:
-            raise InputError(f"vggt needs image sides that are multiples of 14 (its patch), got {height}x{width}")
-        torch.manual_seed(cfg.seed)
-        model = VGGT()
-        images = torch.rand(1, frames, 3, height, width, generator=g).to(cfg.device)
-        return CallableRunner(model, lambda m: m(images), cfg.device, cfg.precision,
-                              notes={"model_only": f"VGGT forward on [1, {frames}, 3, {height}, {width}]",
-                                     "variant": "VGGT-1B"}), "VGGT-1B"
-    if cfg.method == "lightstereo":
-        from omnibench.methods import lightstereo as ls
-        from omnibench.methods.stereo_common import checkout_path, ring_pairs
-
-        repo = checkout_path(opts.get("repo"), "lightstereo", "OMNIBENCH_OPENSTEREO_REPO", ls.LIGHTSTEREO_FILE,
-                             ls.OPENSTEREO_URL)
-        torch.manual_seed(cfg.seed)
-        model, lcfg = ls.build_lightstereo_model(repo, None, opts.get("lightstereo_config"), "cpu")
-        pairs = len(ring_pairs(frames))
-        left = torch.rand(1, 3, height, width, generator=g).to(cfg.device)
-        right = torch.rand(1, 3, height, width, generator=g).to(cfg.device)
-
-        def call(m):
-            return [m({"left": left, "right": right}) for _ in range(pairs)]
-
-        return CallableRunner(model, call, cfg.device, cfg.precision,
-                              notes={"model_only": f"{pairs} LightStereo pair forwards on [1, 3, {height}, {width}] "
-                                                   f"(the ring's adjacent pairs of {frames} views)"}), \
-            f"LightStereo ({lcfg.get('BACKBONE', 'MobileNetv2')})"
-    raise InputError(f"no architecture hook to time {cfg.method!r} with random weights")
-
-
 def run_bench(cfg: BenchConfig, progress: Callable[[str, int, int | None], None] | None = None) -> BenchResult:
     """Time ``cfg.method`` under ``cfg.protocol`` and return the timings row (not yet written).
 
-    FastViDAR runs on the chosen backend (torch, onnxruntime via a fresh ONNX export, TensorRT via
-    an engine built from that export); VGGT and LightStereo are timed model-only with random
-    weights through their adapters' construction hooks; any other registered method (e.g. SGBM)
-    is timed as a whole through ``build_method`` (backend ``native``). End-to-end (``end_to_end``)
-    times host uint8 images -> preprocessing -> network -> ``fuse_views`` -> fused depth on the host.
+    What is timed follows the method's registry entry (``omnibench.methods.registry``): a method
+    whose ``timing_model`` hook returns the FastViDAR network contract (``exportable``) runs on the
+    chosen backend (torch, onnxruntime via a fresh ONNX export, TensorRT via an engine built from
+    that export); a hook with its own call (VGGT, LightStereo) is timed model-only with the weights
+    it builds (random); a method without a hook (e.g. SGBM) is timed as a whole through
+    ``build_method`` (backend ``native``). End-to-end (``end_to_end``) times host uint8 images ->
+    preprocessing -> network -> ``fuse_views`` -> fused depth on the host.
     """
     import torch
 
@@ -547,143 +484,211 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str, int, int | None], None]
         torch.set_num_threads(previous_threads)  # a process-wide setting: leave it as found
 
 
-def _run_bench(cfg: BenchConfig, progress) -> BenchResult:
+@dataclass
+class _Timed:
+    """What one bench run times (a runner of ``omnibench.deploy.runners``) and the facts of its row.
+
+    network: the runner is a network (model-only forward timed with CUDA events where possible), not
+    a whole ``Method.predict``. mem: the peak-memory probe, restarted when an export freed the model.
+    """
+
+    runner: object
+    variant: str
+    preset: str
+    weights: str
+    backend: str
+    precision: str
+    network: bool
+    mem: PeakMemory
+    group: object = None  # the synthetic GroupInput end-to-end runs use
+    artifact: str | None = None
+    tmpdir: object = None  # a TemporaryDirectory holding the export, removed after timing
+
+
+def _check_backend(cfg: BenchConfig, entry) -> None:
+    """Refuse backend / end-to-end combinations the method's entry cannot time, before building it."""
+    if entry.timing_model is None:
+        if cfg.backend != "torch":
+            raise InputError(f"{cfg.method} runs natively; --backend {cfg.backend} applies to FastViDAR only")
+        return
+    if entry.exportable:
+        if cfg.backend == "onnxruntime" and cfg.precision == "bf16":
+            raise InputError("--backend onnxruntime runs fp32 or fp16 graphs; bf16 is not supported")
+        return
+    if cfg.backend != "torch":
+        raise InputError(f"{cfg.method} is timed with --backend torch (no export path for it here)")
+    if cfg.end_to_end:
+        raise InputError(f"--end-to-end is measured for FastViDAR and registry methods; {cfg.method} is timed "
+                         "model-only (its architecture with random weights)")
+
+
+def _whole_method(cfg: BenchConfig, group, mem: PeakMemory, say) -> _Timed:
+    """A registered method without a separable network, timed as ``predict`` on the synthetic group."""
+    from omnibench.deploy.runners import MethodRunner
+    from omnibench.methods.registry import build_method
+
+    say("building method")
+    opts = dict(cfg.method_options or {})
+    opts.setdefault("device", cfg.device)
+    if cfg.checkpoint:
+        opts.setdefault("checkpoint", cfg.checkpoint)
+    method = build_method(cfg.method, **opts)
+    desc = method.describe()
+    weights = f"checkpoint:{desc['checkpoint_sha256'][:12]}" if desc.get("checkpoint_sha256") else "n/a"
+    return _Timed(MethodRunner(method, group), str(desc.get("variant", "")), "", weights, "native", "native",
+                  network=False, mem=mem, group=group)
+
+
+def _exported_runner(cfg: BenchConfig, model, label: str, size: tuple[int, int, int], threads: int,
+                     notes: dict, say):
+    """Export ``model`` (FastViDAR contract) to ONNX and open it on onnxruntime or TensorRT.
+    Returns (runner, artifact path, TemporaryDirectory or None)."""
     import tempfile
 
-    import torch
+    from omnibench.deploy.onnx_export import export_onnx
+
+    frames, height, width = size
+    tmpdir = None
+    workdir = cfg.workdir
+    if workdir is None:
+        tmpdir = tempfile.TemporaryDirectory(prefix="omnibench-bench-")
+        workdir = tmpdir.name
+    fp16 = cfg.precision == "fp16" and cfg.backend == "onnxruntime"
+    onnx_path = Path(workdir) / f"{label}-{frames}x{height}x{width}{'-fp16' if fp16 else ''}.onnx"
+    say("exporting ONNX")
+    exp = export_onnx(model, onnx_path, frames=frames, height=height, width=width, fp16=fp16, check=True,
+                      threads=threads)
+    notes["onnx"] = {"opset": exp.opset, "parity_max_abs": exp.parity.max_abs if exp.parity else None,
+                     "tensorrt_ops_ok": exp.trt.ok}
+    if cfg.backend == "onnxruntime":
+        from omnibench.deploy.runners import OnnxRuntimeRunner
+
+        return OnnxRuntimeRunner(onnx_path, cfg.device, threads=threads), str(onnx_path), tmpdir
+    from omnibench.deploy.tensorrt_backend import TensorRTRunner
+
+    say("building TensorRT engine")
+    runner = TensorRTRunner(onnx_path, precision=cfg.precision, device=cfg.device)
+    return runner, str(runner.engine_path), tmpdir
+
+
+def _network(cfg: BenchConfig, entry, size: tuple[int, int, int], threads: int, notes: dict,
+             mem: PeakMemory, say) -> _Timed:
+    """The method's network from its ``timing_model`` hook, on the chosen backend."""
+    from omnibench.deploy.runners import CallableRunner, TorchRunner
+
+    frames, height, width = size
+    say("building model")
+    options = {**(cfg.method_options or {}), "checkpoint": cfg.checkpoint, "preset": cfg.preset,
+               "variant": cfg.variant}
+    tm = entry.timing_model(options, frames=frames, height=height, width=width, seed=cfg.seed, device=cfg.device)
+    if tm.call is not None:
+        if entry.exportable:
+            raise InputError(f"method {cfg.method!r}: its registry entry says exportable, but its timing_model "
+                             "returns its own call instead of the network contract")
+        runner = CallableRunner(tm.module, tm.call, cfg.device, cfg.precision, notes=tm.notes)
+        return _Timed(runner, tm.variant, "", tm.weights, cfg.backend, cfg.precision, network=True, mem=mem)
+    notes.update(tm.notes)
+    group = bench_group(frames, height, width, seed=cfg.seed)
+    artifact = tmpdir = None
+    if cfg.backend == "torch":
+        runner = TorchRunner(tm.module, cfg.device, cfg.precision)
+    else:
+        label = f"{cfg.method}-{tm.preset}-{tm.variant}" if tm.preset or tm.variant else cfg.method
+        runner, artifact, tmpdir = _exported_runner(cfg, tm.module, label, size, threads, notes, say)
+        # the torch model was only needed for the export: free it and measure memory from here
+        del tm.module
+        import gc
+
+        gc.collect()
+        mem.stop()
+        mem = PeakMemory(cfg.device).start()
+    from omnibench.deploy.onnx_export import example_inputs
+
+    images, fmask = example_inputs(frames, height, width, seed=cfg.seed)
+    runner.prepare(images, fmask)
+    return _Timed(runner, tm.variant, tm.preset, tm.weights, cfg.backend, cfg.precision, network=True, mem=mem,
+                  group=group, artifact=artifact, tmpdir=tmpdir)
+
+
+def _time_runner(cfg: BenchConfig, timed: _Timed, notes: dict, progress):
+    """Model-only and (optionally) end-to-end measurements of ``timed``; closes its runner.
+    Returns (model Measurement, end-to-end Measurement or None, peak memory MB)."""
+    cuda = cfg.device.startswith("cuda")
+    notes.update(getattr(timed.runner, "notes", {}) or {})
+    # onnxruntime runs on its own CUDA stream and returns host arrays (synchronous): wall clock there
+    events = cuda and timed.network and timed.backend != "onnxruntime"
+    notes["timer_model"] = "cuda_events" if events else ("perf_counter + cuda synchronize" if cuda else "perf_counter")
+    try:
+        model_m = measure(timed.runner.run_model, cfg.protocol, cuda_events=events, sync=_sync(cfg.device),
+                          progress=(lambda d, t: progress("model-only", d, t)) if progress else None)
+        e2e_m = None
+        if cfg.end_to_end:
+            e2e_fn = _end_to_end_fn(timed.runner, timed.group, cfg, timed.network)
+            e2e_m = measure(e2e_fn, cfg.protocol, cuda_events=False, sync=_sync(cfg.device),
+                            progress=(lambda d, t: progress("end-to-end", d, t)) if progress else None)
+            notes["e2e"] = ("host uint8 RGB -> float/device -> network -> fuse_views(" + cfg.fusion +
+                            ") -> fused depth on host" if timed.network else
+                            "Method.predict (+ fuse_views when it returns per-view depth only)")
+            notes["timer_e2e"] = "perf_counter" + (" + cuda synchronize" if cuda else "")
+        peak = timed.mem.stop()
+    finally:
+        timed.runner.close()
+        if timed.tmpdir is not None:
+            timed.tmpdir.cleanup()
+            timed.artifact = None
+    notes["peak_mem"] = timed.mem.method
+    return model_m, e2e_m, peak
+
+
+def _timing_row(cfg: BenchConfig, timed: _Timed, size: tuple[int, int, int], threads: int, model_m, e2e_m,
+                peak, notes: dict):
+    """The ``timings.csv`` row of one measured run."""
+    import json
 
     from omnibench.bench.timings_table import TimingRow
     from omnibench.provenance import git_commit, utc_now
 
-    threads = cpu_threads()
-    frames, height, width = protocol_size(cfg.method, cfg.frames, cfg.height, cfg.width)
-    cuda = cfg.device.startswith("cuda")
-    if cuda:
-        torch.backends.cudnn.benchmark = True
-    notes: dict = {"fov_deg": BENCH_FOV_DEG,
-                   "input": "random uint8 ERP, FOV-masked; ring rig radius 20 mm"}
-    say = (lambda phase, done=0, total=None: progress(phase, done, total)) if progress else (lambda *a, **k: None)
-    mem = PeakMemory(cfg.device).start()
-    # ERP methods get a synthetic group; VGGT/LightStereo architectures take their own square inputs
-    group = bench_group(frames, height, width, seed=cfg.seed) if cfg.method not in ("vggt", "lightstereo") else None
-    artifact = None
-    variant, preset, weights, backend, precision = cfg.variant, cfg.preset, "random", cfg.backend, cfg.precision
-    tmpdir = None
-    network = True
-    if cfg.method == "fastvidar":
-        say("building model")
-        model, weights, preset, variant = _fastvidar_model(cfg)
-        if cfg.backend == "torch":
-            from omnibench.deploy.runners import TorchRunner
-
-            runner = TorchRunner(model, cfg.device, cfg.precision)
-        else:
-            from omnibench.deploy.onnx_export import export_onnx
-
-            if cfg.backend == "onnxruntime" and cfg.precision == "bf16":
-                raise InputError("--backend onnxruntime runs fp32 or fp16 graphs; bf16 is not supported")
-            workdir = cfg.workdir
-            if workdir is None:
-                tmpdir = tempfile.TemporaryDirectory(prefix="omnibench-bench-")
-                workdir = tmpdir.name
-            onnx_path = Path(workdir) / f"fastvidar-{preset}-{variant}-{frames}x{height}x{width}" \
-                f"{'-fp16' if cfg.precision == 'fp16' and cfg.backend == 'onnxruntime' else ''}.onnx"
-            say("exporting ONNX")
-            exp = export_onnx(model, onnx_path, frames=frames, height=height, width=width,
-                              fp16=cfg.precision == "fp16" and cfg.backend == "onnxruntime", check=True,
-                              threads=threads)
-            notes["onnx"] = {"opset": exp.opset, "parity_max_abs": exp.parity.max_abs if exp.parity else None,
-                             "tensorrt_ops_ok": exp.trt.ok}
-            artifact = str(onnx_path)
-            # the torch model was only needed for the export: free it and measure memory from here
-            del model, exp
-            import gc
-
-            gc.collect()
-            mem.stop()
-            mem = PeakMemory(cfg.device).start()
-            if cfg.backend == "onnxruntime":
-                from omnibench.deploy.runners import OnnxRuntimeRunner
-
-                runner = OnnxRuntimeRunner(onnx_path, cfg.device, threads=threads)
-            else:
-                from omnibench.deploy.tensorrt_backend import TensorRTRunner
-
-                say("building TensorRT engine")
-                runner = TensorRTRunner(onnx_path, precision=cfg.precision, device=cfg.device)
-                artifact = str(runner.engine_path)
-        from omnibench.deploy.onnx_export import example_inputs
-
-        images, fmask = example_inputs(frames, height, width, seed=cfg.seed)
-        runner.prepare(images, fmask)
-    elif cfg.method in ("vggt", "lightstereo"):
-        if cfg.backend != "torch":
-            raise InputError(f"{cfg.method} is timed with --backend torch (no export path for it here)")
-        if cfg.end_to_end:
-            raise InputError(f"--end-to-end is measured for FastViDAR and registry methods; {cfg.method} is timed "
-                             "model-only (its architecture with random weights)")
-        say("building model")
-        runner, variant = _baseline_runner(cfg, frames, height, width)
-        preset = ""
-    else:
-        from omnibench.deploy.runners import MethodRunner
-        from omnibench.methods.registry import build_method
-
-        if cfg.backend != "torch":
-            raise InputError(f"{cfg.method} runs natively; --backend {cfg.backend} applies to FastViDAR only")
-        say("building method")
-        opts = dict(cfg.method_options or {})
-        opts.setdefault("device", cfg.device)
-        if cfg.checkpoint:
-            opts.setdefault("checkpoint", cfg.checkpoint)
-        method = build_method(cfg.method, **opts)
-        runner = MethodRunner(method, group)
-        network = False
-        desc = method.describe()
-        variant, preset = str(desc.get("variant", "")), ""
-        weights = f"checkpoint:{desc['checkpoint_sha256'][:12]}" if desc.get("checkpoint_sha256") else "n/a"
-        backend, precision = "native", "native"
-    notes.update(getattr(runner, "notes", {}) or {})
-    # onnxruntime runs on its own CUDA stream and returns host arrays (synchronous): wall clock there
-    events = cuda and network and backend != "onnxruntime"
-    notes["timer_model"] = "cuda_events" if events else ("perf_counter + cuda synchronize" if cuda else "perf_counter")
-    try:
-        model_m = measure(runner.run_model, cfg.protocol, cuda_events=events,
-                          sync=_sync(cfg.device),
-                          progress=(lambda d, t: say("model-only", d, t)) if progress else None)
-        e2e_m = None
-        if cfg.end_to_end:
-            e2e_fn = _end_to_end_fn(runner, group, cfg, network)
-            e2e_m = measure(e2e_fn, cfg.protocol, cuda_events=False, sync=_sync(cfg.device),
-                            progress=(lambda d, t: say("end-to-end", d, t)) if progress else None)
-            notes["e2e"] = ("host uint8 RGB -> float/device -> network -> fuse_views(" + cfg.fusion +
-                            ") -> fused depth on host" if network else
-                            "Method.predict (+ fuse_views when it returns per-view depth only)")
-            notes["timer_e2e"] = "perf_counter" + (" + cuda synchronize" if cuda else "")
-        peak = mem.stop()
-    finally:
-        runner.close()
-        if tmpdir is not None:
-            tmpdir.cleanup()
-            artifact = None
-    notes["peak_mem"] = mem.method
+    frames, height, width = size
     stats = model_m.stats
     e2e = e2e_m.stats if e2e_m else None
     facts = device_facts(cfg.device)
     versions = library_versions()
     versions.update({"protocol": notes})
-    import json
-
-    row = TimingRow(
-        method=cfg.method, variant=variant, preset=preset, weights=weights, backend=backend,
-        device=facts["device"], precision=precision, frames=frames, height=height, width=width,
-        warmup=model_m.warmup, iters=stats.n, median_ms=stats.median_ms, p90_ms=stats.p90_ms,
+    return TimingRow(
+        method=cfg.method, variant=timed.variant, preset=timed.preset, weights=timed.weights,
+        backend=timed.backend, device=facts["device"], precision=timed.precision, frames=frames, height=height,
+        width=width, warmup=model_m.warmup, iters=stats.n, median_ms=stats.median_ms, p90_ms=stats.p90_ms,
         mean_ms=stats.mean_ms, std_ms=stats.std_ms, fps=stats.fps,
         e2e_median_ms=e2e.median_ms if e2e else None, e2e_p90_ms=e2e.p90_ms if e2e else None,
         e2e_mean_ms=e2e.mean_ms if e2e else None, peak_mem_mb=peak, threads=threads,
         driver=facts["driver"], versions=json.dumps(versions, sort_keys=True, default=str), power_mode="",
         source="measured", date=utc_now(), git_commit=git_commit())
-    return BenchResult(row=row, model=stats, e2e=e2e, notes=notes, artifact=artifact)
+
+
+def _run_bench(cfg: BenchConfig, progress) -> BenchResult:
+    import torch
+
+    from omnibench.methods.registry import method_entry
+
+    entry = method_entry(cfg.method)
+    _check_backend(cfg, entry)
+    threads = cpu_threads()
+    size = protocol_size(cfg.method, cfg.frames, cfg.height, cfg.width)
+    if cfg.device.startswith("cuda"):
+        torch.backends.cudnn.benchmark = True
+    notes: dict = {"fov_deg": BENCH_FOV_DEG, "input": "random uint8 ERP, FOV-masked; ring rig radius 20 mm"}
+    if entry.input_norm is not None:
+        notes["input_norm"] = entry.input_norm.name
+    say = (lambda phase, done=0, total=None: progress(phase, done, total)) if progress else (lambda *a, **k: None)
+    mem = PeakMemory(cfg.device).start()
+    if entry.timing_model is None:
+        timed = _whole_method(cfg, bench_group(*size, seed=cfg.seed), mem, say)
+    else:
+        timed = _network(cfg, entry, size, threads, notes, mem, say)
+    model_m, e2e_m, peak = _time_runner(cfg, timed, notes, progress)
+    row = _timing_row(cfg, timed, size, threads, model_m, e2e_m, peak, notes)
+    return BenchResult(row=row, model=model_m.stats, e2e=e2e_m.stats if e2e_m else None, notes=notes,
+                       artifact=timed.artifact)
 
 
 def _end_to_end_fn(runner, group, cfg: BenchConfig, network: bool) -> Callable[[], object]:

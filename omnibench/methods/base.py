@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -71,3 +71,24 @@ class Method(ABC):
 
     def close(self) -> None:
         """Release resources (GPU memory, subprocesses)."""
+
+
+@dataclass
+class TimingModel:
+    """A method's network as latency measurement times it (``timing_model`` hook of its registry entry).
+
+    module: the torch ``nn.Module`` (moved to the timing device and precision by the timer).
+    call: ``call(module) -> outputs`` for one model-only forward on inputs the hook made on the
+        timing device; None means the FastViDAR network contract ``module(images [1, S, 3, H, W]
+        float in [0, 1], fov_mask [1, S, H, W] bool)``, which can also be exported to ONNX/TensorRT
+        and timed end to end.
+    variant / preset / weights: recorded in the timings row (``weights``: ``random`` or
+        ``checkpoint:<sha256 prefix>``). notes: facts about what was timed, recorded with it.
+    """
+
+    module: Any
+    variant: str = ""
+    preset: str = ""
+    weights: str = "random"
+    call: Callable[[Any], Any] | None = None
+    notes: dict[str, Any] = field(default_factory=dict)

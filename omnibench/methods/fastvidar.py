@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.base import GroupInput, Method, MethodOutput, TimingModel
+from omnibench.methods.normalization import UNIT
 from omnibench.methods.registry import register_method
 from omnibench.provenance import sha256_file
 
@@ -67,7 +68,31 @@ class FastViDARMethod(Method):
                 "notes": f"preset={cfg.get('preset', '')}; checkpoint={self.path.name}"}
 
 
-@register_method("fastvidar", help="FastViDAR (AHA + ERP fusion) from --checkpoint RUN_DIR|FILE")
+def fastvidar_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,
+                           device: str) -> TimingModel:
+    """The FastViDAR network for latency runs: ``options["checkpoint"]`` (a run directory or file)
+    or, without one, random weights of ``options["preset"]`` / ``options["variant"]`` seeded by
+    ``seed``. The network keeps its own contract (``call`` None), so it is exportable to ONNX."""
+    import torch
+
+    checkpoint = options.get("checkpoint")
+    if checkpoint:
+        from omnibench.model.checkpoint import load_model, resolve_checkpoint
+
+        path = resolve_checkpoint(checkpoint)
+        model, conf = load_model(path, device="cpu")
+        return TimingModel(model, variant=str(conf.get("variant", "")), preset=str(conf.get("preset", "")),
+                           weights=f"checkpoint:{sha256_file(path)[:12]}")
+    from omnibench.model import build_model
+
+    preset, variant = options.get("preset") or "tiny", options.get("variant") or "aha"
+    torch.manual_seed(seed)
+    return TimingModel(build_model(preset, variant), variant=variant, preset=preset, weights="random")
+
+
+@register_method("fastvidar", help="FastViDAR (AHA + ERP fusion) from --checkpoint RUN_DIR|FILE",
+                 label="FastViDAR", protocol_size=(4, 320, 640), input_norm=UNIT,
+                 timing_model=fastvidar_timing_model, exportable=True)
 def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, **_options) -> Method:
     """FastViDAR from a checkpoint file or run directory (its best, else last, checkpoint)."""
     if not checkpoint:

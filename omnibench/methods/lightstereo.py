@@ -34,12 +34,12 @@ from typing import Any, Callable
 import numpy as np
 
 from omnibench.errors import DependencyError, InputError
+from omnibench.methods.base import TimingModel
+from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import (StereoConfig, StereoMethod, StereoPairInput, check_weights,
                                              checkout_path, prepend_sys_path, torch_device)
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 PAD_MULTIPLE = 32
 OPENSTEREO_URL = "https://github.com/XiandaGuo/OpenStereo (branch v2)"
 LIGHTSTEREO_FILE = "stereo/modeling/models/lightstereo/lightstereo.py"
@@ -75,7 +75,7 @@ class LightStereoMatcher:
     def to_tensor(self, img: np.ndarray):
         import torch
 
-        x = (img.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+        x = IMAGENET.apply(img)
         return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].to(self.device)
 
     def __call__(self, inp: StereoPairInput) -> np.ndarray:
@@ -220,7 +220,34 @@ def _truthy(v) -> bool | None:
     return str(v).strip().lower() in ("1", "true", "yes", "y", "on")
 
 
-@register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs")
+def lightstereo_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,
+                             device: str) -> TimingModel:
+    """LightStereo's architecture with random weights, called once per adjacent pair of the ring
+    (``frames`` pairs) on random [1, 3, height, width] inputs on ``device`` (latency protocol)."""
+    import torch
+
+    from omnibench.methods.stereo_common import ring_pairs
+
+    g = torch.Generator().manual_seed(seed)
+    repo = checkout_path(options.get("repo"), "lightstereo", "OMNIBENCH_OPENSTEREO_REPO", LIGHTSTEREO_FILE,
+                         OPENSTEREO_URL)
+    torch.manual_seed(seed)
+    model, lcfg = build_lightstereo_model(repo, None, options.get("lightstereo_config"), "cpu")
+    pairs = len(ring_pairs(frames))
+    left = torch.rand(1, 3, height, width, generator=g).to(device)
+    right = torch.rand(1, 3, height, width, generator=g).to(device)
+
+    def call(m):
+        return [m({"left": left, "right": right}) for _ in range(pairs)]
+
+    return TimingModel(model, variant=f"LightStereo ({lcfg.get('BACKBONE', 'MobileNetv2')})", call=call,
+                       notes={"model_only": f"{pairs} LightStereo pair forwards on [1, 3, {height}, {width}] "
+                                            f"(the ring's adjacent pairs of {frames} views)"})
+
+
+@register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs",
+                 label="LightStereo", protocol_size=(4, 512, 512), input_norm=IMAGENET,
+                 timing_model=lightstereo_timing_model)
 def build_lightstereo(**options) -> StereoMethod:
     """Options: ``repo`` (OpenStereo v2 checkout, or $OMNIBENCH_OPENSTEREO_REPO), ``weights``
     (checkpoint), ``device``, ``lightstereo_config`` (yaml, default LightStereo-M SceneFlow),
@@ -261,4 +288,4 @@ def build_lightstereo(**options) -> StereoMethod:
 
 
 __all__ = ["LightStereoMatcher", "pad_right_top", "build_lightstereo", "build_lightstereo_model",
-           "import_lightstereo", "load_state", "IMAGENET_MEAN", "IMAGENET_STD"]
+           "import_lightstereo", "lightstereo_timing_model", "load_state", "IMAGENET_MEAN", "IMAGENET_STD"]

@@ -47,6 +47,7 @@ from omnibench.geometry.ocam import OCamCalib, fit_ocam
 from omnibench.geometry.poses import invert, matrix_to_rotvec, se3
 from omnibench.geometry.resample import erp_to_camera
 from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD  # noqa: F401 (re-exported)
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import check_weights, checkout_path, prepend_sys_path, torch_device
 
@@ -55,8 +56,6 @@ OMNISTEREO_ERP_HEIGHT = 320
 OMNISTEREO_NUM_CAMERAS = 4
 DEFAULT_CHECKPOINT = "checkpoints/finetune/epoch29.tar"
 CAMERA_NAMES = ("cam1", "cam2", "cam3", "cam4")
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 
 def omnistereo_erp_rays(height: int = OMNISTEREO_ERP_HEIGHT) -> np.ndarray:
@@ -215,7 +214,7 @@ class OmniStereoNetwork:
         import torch
 
         model = self._model_for(inp)
-        imgs = [torch.from_numpy(((im.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD)
+        imgs = [torch.from_numpy(IMAGENET.apply(im)
                                  .transpose(2, 0, 1).copy())[None].cuda() for im in inp.images]
         with torch.no_grad():
             pred_refine = model(imgs)[0]
@@ -233,7 +232,8 @@ def _check_checkpoint(path: Path) -> None:
                                   f"'git lfs pull' in the OmniStereo checkout. See baselines/README.md.")
 
 
-@register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)")
+@register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)",
+                 label="OmniStereo", protocol_size=(4, 320, 640), input_norm=IMAGENET)
 def build_omnistereo(**options) -> OmniStereoMethod:
     """Options: ``repo`` (OmniStereo checkout, or $OMNIBENCH_OMNISTEREO_REPO), ``weights`` (default the
     committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768)."""

@@ -149,7 +149,7 @@ def _warning_class():
     return PredictionWarning
 
 
-@register_method("predictions", help="score your own depth maps: --pred-dir DIR/<scene_id>/<index>/view<k>.exr")
+@register_method("predictions", label="Predictions", help="score your own depth maps: --pred-dir DIR/<scene_id>/<index>/view<k>.exr")
 def build_predictions(pred_dir=None, **_options) -> Method:
     """Bring-your-own predictions from ``pred_dir``."""
     if not pred_dir:

@@ -1,4 +1,4 @@
-"""Method registry: one decorator, one name -> builder (the timm pattern).
+"""Method registry: one decorator, one name -> builder (the shape of every registry, ``omnibench.registry``).
 
     @register_method("sgbm", help="OpenCV StereoSGBM on rectified adjacent pairs")
     def build_sgbm(**options) -> Method: ...
@@ -7,18 +7,31 @@ Builders receive the CLI's method options as keyword arguments (``checkpoint``, 
 ``repo``, ``device``, ``pred_dir``, ``fusion``, ...) and ignore those they do not use. Adapter
 modules are imported lazily by :func:`available_methods` / :func:`build_method`, so importing the
 registry costs nothing and a missing optional dependency only matters when its method is asked for.
+Installed packages add methods through the ``omnibench.methods`` entry-point group
+(``NAME = "pkg.module:builder"``, ``builder(**options) -> Method``).
+
+Metadata on each entry (keyword arguments of :func:`register_method`):
+
+* ``label``: display name in tables (default: the registered name);
+* ``protocol_size``: ``(frames, height, width)`` the latency protocol times it at (docs/design.md §7);
+  a width of 2 x height marks an ERP method (a given ``--height`` keeps W = 2H);
+* ``input_norm``: the :class:`~omnibench.methods.normalization.Normalization` its network expects,
+  or None for methods that take uint8 images (SGBM);
+* ``timing_model``: None (latency times ``build_method(...).predict`` as a whole), or a hook
+  ``timing_model(options, *, frames, height, width, seed, device) -> TimingModel`` that builds the
+  method's network for model-only timing (:class:`~omnibench.methods.base.TimingModel`);
+* ``exportable``: True when ``timing_model`` returns the FastViDAR network contract (``call`` None):
+  latency may then export it (``--backend onnxruntime|tensorrt``) and time it end to end.
 """
 
 from __future__ import annotations
 
-import importlib
-from dataclasses import dataclass
 from typing import Callable
 
-from omnibench.errors import OmnibenchError
 from omnibench.methods.base import Method
+from omnibench.registry import Entry, Registry
 
-#: Modules that register methods when imported.
+#: Modules that register the built-in methods when imported.
 ADAPTER_MODULES = (
     "omnibench.methods.fastvidar",
     "omnibench.methods.predictions",
@@ -28,49 +41,34 @@ ADAPTER_MODULES = (
     "omnibench.methods.omnistereo",
 )
 
+#: The size a method is timed at when it says nothing: FastViDAR's 4 x 320 x 640 ERP.
+DEFAULT_PROTOCOL_SIZE = (4, 320, 640)
 
-@dataclass(frozen=True)
-class MethodEntry:
-    name: str
-    builder: Callable[..., Method]
-    help: str
+METHODS: Registry = Registry(
+    "method", "omnibench.methods", ADAPTER_MODULES,
+    defaults={"label": "", "protocol_size": DEFAULT_PROTOCOL_SIZE, "input_norm": None, "timing_model": None,
+              "exportable": False})
 
-
-_REGISTRY: dict[str, MethodEntry] = {}
-
-
-def register_method(name: str, help: str = "") -> Callable:
-    """Decorator registering ``builder(**options) -> Method`` under ``name``."""
-
-    def deco(builder: Callable[..., Method]) -> Callable[..., Method]:
-        if name in _REGISTRY and _REGISTRY[name].builder is not builder:
-            raise ValueError(f"method {name!r} is registered twice")
-        _REGISTRY[name] = MethodEntry(name, builder, help or (builder.__doc__ or "").strip().split("\n")[0])
-        return builder
-
-    return deco
+#: A registry entry (``name``, ``builder``, ``help`` and the metadata above as attributes).
+MethodEntry = Entry
 
 
-def _load_adapters() -> None:
-    for mod in ADAPTER_MODULES:
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            # an adapter module not written yet or whose own import failed on a missing optional
-            # package must not hide the others; building that method reports the problem.
-            if e.name != mod and not mod.startswith(str(e.name)):
-                raise
+def register_method(name: str, help: str = "", **metadata) -> Callable:
+    """Decorator registering ``builder(**options) -> Method`` under ``name`` (metadata: module docstring)."""
+    metadata.setdefault("label", name)
+    return METHODS.register(name, help=help, **metadata)
 
 
-def available_methods() -> dict[str, MethodEntry]:
-    """All registered methods by name."""
-    _load_adapters()
-    return dict(sorted(_REGISTRY.items()))
+def available_methods() -> dict[str, Entry]:
+    """All registered methods by name (built-ins and entry points)."""
+    return METHODS.entries()
+
+
+def method_entry(name: str) -> Entry:
+    """The entry of ``name``; unknown names raise OmnibenchError listing the known ones."""
+    return METHODS.get(name)
 
 
 def build_method(name: str, **options) -> Method:
     """Build the method registered as ``name``; unknown names give a clear error listing the known."""
-    methods = available_methods()
-    if name not in methods:
-        raise OmnibenchError(f"unknown method {name!r}; available: {', '.join(methods) or '(none)'}")
-    return methods[name].builder(**options)
+    return METHODS.get(name).builder(**options)

@@ -70,7 +70,8 @@ def _float(options: dict, key: str, default: float) -> float:
     return default if v is None else float(v)
 
 
-@register_method("sgbm", help="OpenCV StereoSGBM on spherically rectified adjacent pairs (CPU, no weights)")
+@register_method("sgbm", help="OpenCV StereoSGBM on spherically rectified adjacent pairs (CPU, no weights)",
+                 label="SGBM", protocol_size=(4, 320, 640))
 def build_sgbm(**options) -> StereoMethod:
     """Options (all optional): ``sgbm_block_size`` (9), ``rectification`` (spherical|pinhole),
     ``oversample`` (2), ``min_range`` metres (0.3), ``alpha_max`` degrees (80)."""

@@ -39,7 +39,8 @@ import numpy as np
 from omnibench.errors import DependencyError, InputError
 from omnibench.geometry.cameras import Pinhole
 from omnibench.geometry.resample import erp_to_pinhole
-from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.base import GroupInput, Method, MethodOutput, TimingModel
+from omnibench.methods.normalization import UNIT
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import check_weights, prepend_sys_path, torch_device
 
@@ -272,7 +273,29 @@ def load_vggt_state(weights_path) -> dict:
     return state.get("model", state) if isinstance(state, dict) else state
 
 
-@register_method("vggt", help="VGGT on 8 x 100-degree pinhole views, points splatted to view 0's ERP")
+def vggt_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,
+                      device: str) -> TimingModel:
+    """VGGT's architecture with random weights on random [1, frames, 3, height, width] images on
+    ``device`` (latency protocol; sides must be multiples of its 14-pixel patch)."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    VGGT = import_vggt(options.get("repo"))
+    if height % VGGT_PATCH or width % VGGT_PATCH:
+        raise InputError(f"vggt needs image sides that are multiples of {VGGT_PATCH} (its patch), "
+                         f"got {height}x{width}")
+    torch.manual_seed(seed)
+    model = VGGT()
+    images = torch.rand(1, frames, 3, height, width, generator=g).to(device)
+    return TimingModel(model, variant="VGGT-1B", call=lambda m: m(images),
+                       notes={"model_only": f"VGGT forward on [1, {frames}, 3, {height}, {width}]",
+                              "variant": "VGGT-1B"})
+
+
+# timed at 518 x 518: the 512 of the paper's protocol rounded to VGGT's 14-pixel patch
+@register_method("vggt", help="VGGT on 8 x 100-degree pinhole views, points splatted to view 0's ERP",
+                 label="VGGT", protocol_size=(4, VGGT_TARGET_SIZE, VGGT_TARGET_SIZE), input_norm=UNIT,
+                 timing_model=vggt_timing_model)
 def build_vggt(**options) -> VGGTMethod:
     """Options: ``weights`` (model.pt, a .safetensors file or a folder holding it; required),
     ``repo`` (a VGGT clone, when not pip-installed), ``device`` (auto|cpu|cuda),
@@ -304,4 +327,4 @@ def build_vggt(**options) -> VGGTMethod:
 
 
 __all__ = ["VGGTMethod", "VGGTInput", "VGGTPrediction", "VGGTNetwork", "vggt_loader_size", "unproject_depth",
-           "build_vggt", "PINHOLE_FOV_DEG", "PINHOLE_YAWS_DEG"]
+           "build_vggt", "vggt_timing_model", "PINHOLE_FOV_DEG", "PINHOLE_YAWS_DEG"]
