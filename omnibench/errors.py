@@ -1,4 +1,5 @@
-"""The exception type the CLI turns into a clear one-line error (no traceback wall)."""
+"""The exception type the CLI turns into a clear one-line error (no traceback wall), and the
+warning category of fixable faults in the inputs of an evaluation."""
 
 
 class OmnibenchError(Exception):
@@ -12,3 +13,7 @@ class InputError(OmnibenchError, ValueError):
 
 class DependencyError(OmnibenchError, ImportError):
     """An optional dependency, system library, checkout or weight file is missing."""
+
+
+class PredictionWarning(UserWarning):
+    """A prediction had values treated as "not predicted" (NaN, inf, negative) or another fixable fault."""

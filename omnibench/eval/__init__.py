@@ -17,7 +17,7 @@ _EXPORTS = {
     "METRIC_KEYS": "omnibench.eval.metrics",
     "EvalConfig": "omnibench.eval.protocol",
     "evaluate": "omnibench.eval.harness", "run_eval": "omnibench.eval.harness", "EvalResult": "omnibench.eval.harness",
-    "PredictionWarning": "omnibench.eval.harness",
+    "PredictionWarning": "omnibench.errors",
     "append_rows": "omnibench.eval.leaderboard", "read_leaderboard": "omnibench.eval.leaderboard",
     "write_tables": "omnibench.eval.tables", "infer_rig": "omnibench.workflows.inference",
     "run_demo": "omnibench.workflows.demo", "DemoConfig": "omnibench.workflows.demo",

@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
-from omnibench.errors import InputError, OmnibenchError
+from omnibench.errors import InputError, OmnibenchError, PredictionWarning  # noqa: F401 (alias: its old home)
 from omnibench.eval.metrics import METRIC_KEYS, compute_metrics
 from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
                                      summarize)
@@ -33,10 +33,6 @@ from omnibench.methods.base import GroupInput, Method, MethodOutput
 PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS)
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
-
-
-class PredictionWarning(UserWarning):
-    """A prediction had values treated as "not predicted" (NaN, inf, negative) or another fixable fault."""
 
 
 @dataclass

@@ -16,7 +16,7 @@ Bad input (documented treatment, never silent):
 * a missing ``view<k>.exr`` (and no ``fused.exr``), an unreadable file or a wrong H × W → a clear
   :class:`~omnibench.errors.InputError` naming the file;
 * NaN, ±inf or negative values → treated as **not predicted** (they lower coverage), each file's count
-  reported through :mod:`warnings` (:class:`omnibench.eval.harness.PredictionWarning`) and in the
+  reported through :mod:`warnings` (:class:`omnibench.errors.PredictionWarning`) and in the
   output's ``info["warnings"]``, which the harness collects and ``omnibench eval`` prints.
 """
 
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omnibench.errors import InputError
+from omnibench.errors import InputError, PredictionWarning
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 from omnibench.methods.registry import register_method
 
@@ -122,7 +122,7 @@ class PredictionsMethod(Method):
             arr, msg = sanitize(read_depth_exr(path, shape), path)
             if msg:
                 msgs.append(msg)
-                warnings.warn(msg, _warning_class(), stacklevel=3)
+                warnings.warn(msg, PredictionWarning, stacklevel=3)
             return arr
 
         fp = fused_path(self.root, group.group_id)
@@ -141,12 +141,6 @@ class PredictionsMethod(Method):
     def describe(self) -> dict:
         h = hashlib.sha256(str(self.root.resolve()).encode()).hexdigest()[:12]
         return {"variant": "", "checkpoint_sha256": "", "notes": f"pred_dir={self.root} ({h})"}
-
-
-def _warning_class():
-    from omnibench.eval.harness import PredictionWarning
-
-    return PredictionWarning
 
 
 @register_method("predictions", label="Predictions", help="score your own depth maps: --pred-dir DIR/<scene_id>/<index>/view<k>.exr")

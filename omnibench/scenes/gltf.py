@@ -148,7 +148,7 @@ def material_texture(material, path: Path) -> tuple[np.ndarray | None, tuple[int
 def load_gltf(path: str | Path) -> list[SceneMesh]:
     """All primitives of a glTF/GLB, node transforms applied, grouped by material (Y-up frame)."""
     import trimesh
-    from omnibench.scenes.mesh_loader import colors_to_u8
+    from omnibench.scenes.colors import colors_to_u8
 
     path = Path(path)
     check_gltf_textures(path)

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import Scene
+from omnibench.scenes.sources import SceneRef, SpecContext, register_scene_source
 
 SPLITS = ("train", "val", "test", "minival", "all")
 _SCENE_DIR_LOOSE = re.compile(r"^\d{5}-[A-Za-z0-9_]+$")
@@ -104,7 +105,7 @@ def check_split(root: str | Path, split: str) -> SplitCheck:
                       [n for n in lst if n not in fs], sorted(fs - ls), len(lst))
 
 
-def resolve(root: Path, split: str | None, *, strict: bool = False, item: str = "") -> list:
+def resolve(root: Path, split: str | None, *, strict: bool = False, item: str = "") -> list[SceneRef]:
     """SceneRefs for ``hm3d:ROOT[:split]`` (cheap: lists folders, loads nothing)."""
     where = f"scene spec item {item!r}" if item else f"hm3d root {root}"
     if not root.is_dir():
@@ -138,8 +139,6 @@ def resolve(root: Path, split: str | None, *, strict: bool = False, item: str = 
 
 
 def _refs_for(root: Path, folder: Path, label: str, read: str, strict: bool, where: str) -> list:
-    from omnibench.scenes.spec import SceneRef
-
     dirs = {d.name: d for d in _scene_dirs(folder)}
     if not dirs:
         raise InputError(f"{where}: {folder} holds no HM3D scene folders (NNNNN-id)")
@@ -202,3 +201,21 @@ def load_hm3d_scene(ref) -> Scene:
     meta = {"up": "y", **dict(ref.meta)}
     return Scene(scene_id=ref.scene_id, dataset="hm3d", split=ref.split, meshes=meshes, indoor=True,
                  source=str(path), meta=meta)
+
+
+@register_scene_source("hm3d", syntax="hm3d:ROOT[:SPLIT]",
+                       help="HM3D v0.2 raw textured GLBs (ROOT/<split>/<NNNNN-id>/<id>.glb); val serves as test")
+class HM3DSource:
+    """``hm3d:ROOT[:SPLIT]``, SPLIT in train | val | test | minival | all (default train + val)."""
+
+    def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
+        if not args:
+            raise InputError(f"scene spec item {ctx.item!r}: missing ROOT (e.g. 'hm3d:/data/hm3d:val')")
+        root, split = args, None
+        head, sep, tail = args.rpartition(":")
+        if sep and tail.lower() in SPLITS:
+            root, split = head, tail.lower()
+        return resolve(ctx.path(root), split, strict=ctx.strict, item=ctx.item)
+
+    def load(self, ref: SceneRef) -> Scene:
+        return load_hm3d_scene(ref)

@@ -19,6 +19,7 @@ import numpy as np
 from omnibench.errors import InputError
 from omnibench.geometry.poses import R_ZUP_FROM_YUP
 from omnibench.scenes.base import SceneMesh
+from omnibench.scenes.colors import colors_to_u8  # noqa: F401 (also imported from here)
 
 SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
@@ -113,18 +114,6 @@ def validate_meshes(meshes: list[SceneMesh], source: str) -> list[SceneMesh]:
     if not out:
         raise InputError(f"mesh file {source}: empty mesh (no triangles)")
     return out
-
-
-def colors_to_u8(c: np.ndarray) -> np.ndarray:
-    """Colours as uint8 [N, 3]: float input in [0, 1] is scaled by 255; alpha is dropped."""
-    c = np.asarray(c)
-    if c.ndim != 2 or c.shape[1] < 3:
-        raise ValueError(f"colours must be [N, 3+], got {c.shape}")
-    c = c[:, :3]
-    if np.issubdtype(c.dtype, np.floating):
-        scale = 255.0 if float(np.nanmax(c, initial=0.0)) <= 1.0 else 1.0
-        return np.clip(np.rint(c * scale), 0, 255).astype(np.uint8)
-    return np.clip(c, 0, 255).astype(np.uint8)
 
 
 def load_ply(path: Path) -> list[SceneMesh]:

@@ -355,7 +355,7 @@ def _split_names(s: str) -> list[str]:
 
 def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials: dict[str, Material],
               positions: np.ndarray, colors: np.ndarray | None, uvs: np.ndarray) -> list[SceneMesh]:
-    from omnibench.scenes.mesh_loader import colors_to_u8
+    from omnibench.scenes.colors import colors_to_u8
 
     nv, nvt = len(positions), len(uvs)
     tex_cache: dict[Path, np.ndarray] = {}

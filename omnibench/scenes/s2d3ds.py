@@ -15,10 +15,12 @@ once each, no per-face Python work for triangle-only files. Split: ``test`` (zer
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import Scene
+from omnibench.scenes.sources import SceneRef, SpecContext, register_scene_source
 
 AREAS = ("area_1", "area_2", "area_3", "area_4", "area_5a", "area_5b", "area_6")
 SPLIT = "test"
@@ -44,10 +46,8 @@ def area_mesh_path(root: Path, area: str) -> Path:
     return root / area / "3d" / "rgb.obj"
 
 
-def resolve(root: Path, areas: list[str] | None, *, item: str = "") -> list:
+def resolve(root: Path, areas: list[str] | None, *, item: str = "") -> list[SceneRef]:
     """SceneRefs for ``s2d3ds:ROOT[:areas]`` (cheap: checks that the files exist)."""
-    from omnibench.scenes.spec import SceneRef
-
     where = f"scene spec item {item!r}" if item else f"2D-3D-S root {root}"
     if not root.is_dir():
         raise InputError(f"{where}: 2D-3D-S root folder {root} not found")
@@ -84,3 +84,31 @@ def load_s2d3ds_area(ref) -> Scene:
     meshes = load_mesh_file(path, up="z")
     return Scene(scene_id=ref.scene_id, dataset="s2d3ds", split=ref.split, meshes=meshes, indoor=True,
                  source=str(path), meta={"up": "z", **dict(ref.meta)})
+
+
+_AREA_TOKEN = re.compile(r"^(area_)?(\d)([ab]?)$", re.IGNORECASE)
+
+
+@register_scene_source("s2d3ds", syntax="s2d3ds:ROOT[:AREAS]",
+                       help="Stanford 2D-3D-S areas (ROOT/area_N/3d/rgb.obj); AREAS a comma list, default all")
+class S2D3DSSource:
+    """``s2d3ds:ROOT[:area_1,area_5a,...]``; ``1``, ``5a`` and ``area_5`` (= 5a + 5b) also work."""
+
+    def continues(self, token: str) -> bool:
+        """A bare area name after a comma belongs to the preceding ``s2d3ds:`` item's AREAS."""
+        return bool(_AREA_TOKEN.match(token))
+
+    def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
+        if not args:
+            raise InputError(f"scene spec item {ctx.item!r}: missing ROOT (e.g. 's2d3ds:/data/2d3ds:area_1')")
+        root, areas = args, None
+        head, sep, tail = args.rpartition(":")
+        if sep and all(_AREA_TOKEN.match(t.strip()) for t in tail.split(",")):
+            root, areas = head, [t.strip() for t in tail.split(",")]
+        elif "," in args:
+            raise InputError(f"scene spec item {ctx.item!r}: unknown 2D-3D-S area in {args!r}; areas are "
+                             "area_1, area_2, area_3, area_4, area_5a, area_5b, area_6 (or area_5)")
+        return resolve(ctx.path(root), areas, item=ctx.item)
+
+    def load(self, ref: SceneRef) -> Scene:
+        return load_s2d3ds_area(ref)
