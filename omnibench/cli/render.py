@@ -23,14 +23,18 @@ def register(sub) -> None:
     p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
     p.add_argument("--seed", type=int, default=0, help="global seed")
     p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
-    p.add_argument("--renderer", choices=["mitsuba", "pyrender"], default="mitsuba", help="render backend")
+    from omnibench.generate.executors import EXECUTORS
+    from omnibench.render.registry import DEFAULT_RENDERER, available_renderers
+
+    p.add_argument("--renderer", choices=list(available_renderers()), default=DEFAULT_RENDERER,
+                   help="render backend (registered renderers, plugins included)")
     p.add_argument("--depth-dtype", choices=["float32", "half"], default="half",
                    help="EXR pixel type of depth cells (half: <= 0.025%% relative error, 10x smaller; "
                         "float32: lossless)")
     p.add_argument("--groups-per-shard", type=int, default=64, help="groups per Parquet shard")
     p.add_argument("--preset", help="dataset preset (see --list-presets); explicit options override it")
     p.add_argument("--list-presets", action="store_true", help="list the dataset presets and exit")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
+    p.add_argument("--executor", choices=list(EXECUTORS), default="local",
                    help="local process pool, or one Ray task per shard")
     p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
     p.add_argument("--dry-run", action="store_true",

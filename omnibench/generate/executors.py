@@ -51,6 +51,8 @@ class ShardFailed:
 
 
 ShardEvent = ShardDone | ShardFailed
+#: The executor names ``--executor`` accepts (classes below).
+EXECUTORS = ("local", "ray")
 OnGroup = Callable[[str], None]
 
 
@@ -59,12 +61,15 @@ def _error_text(e: BaseException) -> str:
 
 
 def _apply_render_threads(settings: WorkerSettings) -> None:
-    """Give each of N workers its share of the cores for Dr.Jit's thread pool (no oversubscription)."""
-    if settings.render_threads > 0 and settings.renderer == "mitsuba":
-        try:
-            import drjit
+    """Give each of N workers its share of the cores for the renderer's thread pool (no oversubscription)."""
+    if settings.render_threads <= 0:
+        return
+    from omnibench.render.registry import available_renderers
 
-            drjit.set_thread_count(int(settings.render_threads))
+    entry = available_renderers().get(settings.renderer)
+    if entry is not None and entry.set_threads is not None:
+        try:
+            entry.set_threads(int(settings.render_threads))
         except Exception:  # thread count is a performance hint only
             pass
 

@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 
 from omnibench import provenance
 from omnibench.data import codecs
-from omnibench.generate.executors import InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
+from omnibench.generate.executors import EXECUTORS, InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
     ShardFailed
 from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, content_sha256, load_manifest, \
     save_manifest
@@ -110,8 +110,12 @@ class RenderJob:
             raise InputError(f"--seed must be >= 0, got {job.seed}")
         if job.depth_dtype not in codecs.DEPTH_DTYPES:
             raise InputError(f"--depth-dtype {job.depth_dtype!r}: choose one of {', '.join(codecs.DEPTH_DTYPES)}")
-        if job.executor not in ("local", "ray"):
-            raise InputError(f"--executor {job.executor!r}: choose local or ray")
+        if job.executor not in EXECUTORS:
+            raise InputError(f"--executor {job.executor!r}: choose {' or '.join(EXECUTORS)}")
+        from omnibench.render.registry import available_renderers
+
+        if job.renderer not in available_renderers():
+            raise InputError(f"--renderer {job.renderer!r}: choose one of {', '.join(available_renderers())}")
         if job.up not in ("y", "z"):
             raise InputError(f"--up {job.up!r}: choose y or z")
         if not job.max_range > 0:
