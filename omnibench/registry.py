@@ -59,14 +59,16 @@ class Registry(Generic[E]):
     builtins: modules whose import registers the built-in entries.
     defaults: the metadata every entry has, with its default value; ``register`` rejects other keys
         so a misspelt field fails at registration, not when it is read.
+    sort: list entries by name (True) or in registration order (False: metric columns).
     """
 
     def __init__(self, kind: str, group: str, builtins: Iterable[str] = (),
-                 defaults: Mapping[str, Any] | None = None):
+                 defaults: Mapping[str, Any] | None = None, *, sort: bool = True):
         self.kind = kind
         self.group = group
         self.builtins = tuple(builtins)
         self.defaults = dict(defaults or {})
+        self.sort = sort
         self._entries: dict[str, Entry] = {}
         self._loaded = False
         self._loading = False
@@ -152,9 +154,9 @@ class Registry(Generic[E]):
     # -------------------------------------------------------------------------- use
 
     def entries(self) -> dict[str, Entry]:
-        """Every entry by name, sorted."""
+        """Every entry by name (sorted, or in registration order when ``sort`` is False)."""
         self._load()
-        return dict(sorted(self._entries.items()))
+        return dict(sorted(self._entries.items())) if self.sort else dict(self._entries)
 
     def names(self) -> tuple[str, ...]:
         return tuple(self.entries())

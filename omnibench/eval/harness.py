@@ -25,12 +25,24 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from omnibench.errors import InputError, OmnibenchError, PredictionWarning  # noqa: F401 (alias: its old home)
-from omnibench.eval.metrics import METRIC_KEYS, compute_metrics
+from omnibench.eval.metrics import compute_metrics, metric_keys, metric_specs
 from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
                                      summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
-PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS)
+_ROW_KEYS = ("method", "group_id", "scene_id", "view")
+
+
+def per_group_columns() -> tuple[str, ...]:
+    """per_group.csv's header: the row keys, then every registered metric (docs/design.md §7)."""
+    return (*_ROW_KEYS, *metric_keys())
+
+
+def __getattr__(name: str):
+    if name == "PER_GROUP_COLUMNS":
+        return per_group_columns()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
 
@@ -148,13 +160,13 @@ def read_per_group(path: Path) -> list[dict[str, Any]]:
     rows = []
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames is None or tuple(reader.fieldnames) != PER_GROUP_COLUMNS:
+        if reader.fieldnames is None or tuple(reader.fieldnames) != per_group_columns():
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
         for r in reader:
             try:
-                d: dict[str, Any] = {k: r[k] for k in ("method", "group_id", "scene_id", "view")}
-                for k in METRIC_KEYS:
-                    d[k] = int(r[k]) if k == "n_pixels" else float(r[k])
+                d: dict[str, Any] = {k: r[k] for k in _ROW_KEYS}
+                for k, spec in metric_specs().items():
+                    d[k] = int(r[k]) if spec.integer else float(r[k])
             except (TypeError, ValueError):
                 continue  # a line cut by an interrupted write: that group is recomputed
             rows.append(d)
@@ -165,9 +177,10 @@ def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(PER_GROUP_COLUMNS)
+        columns = per_group_columns()
+        w.writerow(columns)
         for r in rows:
-            w.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+            w.writerow([_fmt(r[k]) for k in columns])
     os.replace(tmp, path)
 
 
@@ -314,10 +327,10 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                     met["coverage"] = own["coverage"]
                 for k, lab in enumerate(view_labels):
                     rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
-                                 "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS}})
+                                 "view": lab, **{m_: met[m_][k].item() for m_ in metric_keys()}})
             if not done:
                 for r in rows:
-                    writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+                    writer.writerow([_fmt(r[k]) for k in per_group_columns()])
                     existing[(r["method"], r["group_id"], r["view"])] = r
                 fh.flush()
                 os.fsync(fh.fileno())

@@ -23,13 +23,25 @@ from omnibench.errors import InputError
 
 DEFAULT_LEADERBOARD = Path("leaderboard") / "leaderboard.csv"
 
-LEADERBOARD_COLUMNS = (
+_SETTING_COLUMNS = (
     "method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
     "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth", "clamp", "area_weighting",
     "eps", "n_groups", "n_scenes",
-    "abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage", "n_pixels",
-    "source", "notes", "omnibench_version", "git_commit", "date", "run_id", "out_dir",
 )
+_PROVENANCE_COLUMNS = ("source", "notes", "omnibench_version", "git_commit", "date", "run_id", "out_dir")
+
+
+def leaderboard_columns() -> tuple[str, ...]:
+    """The CSV header: settings, every registered metric (``omnibench.eval.metrics``), provenance."""
+    from omnibench.eval.metrics import metric_keys
+
+    return (*_SETTING_COLUMNS, *metric_keys(), *_PROVENANCE_COLUMNS)
+
+
+def __getattr__(name: str):
+    if name == "LEADERBOARD_COLUMNS":
+        return leaderboard_columns()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _s(v) -> str:
@@ -48,6 +60,7 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
     ``manifest_sha256``. The mode recorded is the scoring actually done (``--fusion none`` scores per view).
     """
     import omnibench
+    from omnibench.eval.metrics import metric_keys
     from omnibench.provenance import git_commit, utc_now
 
     mc = config.metrics
@@ -61,8 +74,7 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
         "averaging": config.average, "range_cap": _s(mc.max_depth) or "none", "min_depth": _s(mc.min_depth) or "none",
         "clamp": clamp or "none", "area_weighting": "cos_lat" if mc.area_weighting else "none", "eps": _s(mc.eps),
         "n_groups": _s(summary.get("n_groups")), "n_scenes": _s(summary.get("n_scenes")),
-        **{k: _s(summary.get(k)) for k in ("abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage",
-                                            "n_pixels")},
+        **{k: _s(summary.get(k)) for k in metric_keys()},
         "source": "measured", "notes": description.get("notes", ""),
         "omnibench_version": omnibench.__version__, "git_commit": git_commit(), "date": utc_now(),
         "out_dir": str(out_dir),
@@ -87,8 +99,8 @@ def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
         missing = {"method", "abs_rel"} - set(reader.fieldnames)
         if missing:
             raise InputError(f"{path}: not an omnibench leaderboard (missing columns {sorted(missing)})")
-        return [{c: (r.get(c) or "") for c in (*LEADERBOARD_COLUMNS, *[k for k in r if k not in LEADERBOARD_COLUMNS])}
-                for r in reader]
+        columns = leaderboard_columns()
+        return [{c: (r.get(c) or "") for c in (*columns, *[k for k in r if k not in columns])} for r in reader]
 
 
 def append_rows(path: str | os.PathLike, rows: Iterable[Mapping[str, str]]) -> Path:
@@ -100,12 +112,13 @@ def append_rows(path: str | os.PathLike, rows: Iterable[Mapping[str, str]]) -> P
     new = list(rows)
     ids = {r.get("run_id") for r in new}
     kept = [r for r in old if not (r.get("run_id") and r.get("run_id") in ids)]
+    columns = leaderboard_columns()
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=LEADERBOARD_COLUMNS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for r in (*kept, *new):
-            w.writerow({c: r.get(c, "") for c in LEADERBOARD_COLUMNS})
+            w.writerow({c: r.get(c, "") for c in columns})
     os.replace(tmp, path)
     return path
 
@@ -113,17 +126,15 @@ def append_rows(path: str | os.PathLike, rows: Iterable[Mapping[str, str]]) -> P
 def format_table(rows: Iterable[Mapping[str, str]], columns=("method", "variant", "split", "mode", "fusion",
                                                              "alignment", "n_groups", "abs_rel", "rmse",
                                                              "log10", "delta1", "coverage")) -> str:
-    """A plain-text table of leaderboard rows for the terminal (metrics to 3 decimals)."""
+    """A plain-text table of leaderboard rows for the terminal (metrics in their registered ``fmt``)."""
+    from omnibench.eval.metrics import format_metric, metric_specs
+
     rows = list(rows)
+    metrics = metric_specs()
 
     def cell(r, c):
         v = r.get(c, "")
-        if c in ("abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage") and v not in ("", None):
-            try:
-                return f"{float(v):.3f}"
-            except ValueError:
-                return str(v)
-        return str(v)
+        return format_metric(c, v) if c in metrics and not metrics[c].integer else str(v)
 
     table = [list(columns)] + [[cell(r, c) for c in columns] for r in rows]
     widths = [max(len(t[i]) for t in table) for i in range(len(columns))]

@@ -29,14 +29,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-METRIC_KEYS = ("abs_rel", "rmse", "log10", "delta1", "delta2", "delta3", "coverage", "n_pixels")
-#: Metrics where lower is better (the rest: higher is better); coverage and n_pixels are not ranked.
-LOWER_IS_BETTER = {"abs_rel": True, "rmse": True, "log10": True, "delta1": False, "delta2": False,
-                   "delta3": False}
+from omnibench.registry import Entry, Registry
+
 
 
 @dataclass(frozen=True)
@@ -139,7 +137,7 @@ def compute_metrics(pred, gt, mask=None, weights=None, *, config: MetricConfig |
     ``config`` or keyword overrides (``eps``, ``min_depth``, ``max_depth``, ``clamp_min``, ``clamp_max``,
     ``area_weighting``) set the protocol; see the module docstring for the exact definitions.
 
-    Returns a dict with :data:`METRIC_KEYS`: Python floats (``n_pixels`` an int) pooled over every pixel
+    Returns a dict with every registered metric (:func:`metric_keys`): Python floats (``n_pixels`` an int) pooled over every pixel
     given, or, with ``per_item=True``, arrays (numpy or torch, like the input) over the leading dims,
     each item reduced over its last two dims (H, W) — e.g. per view or per batch sample.
     Torch inputs are computed in torch on their device (float64), so training validation reuses this.
@@ -190,49 +188,201 @@ def compute_metrics(pred, gt, mask=None, weights=None, *, config: MetricConfig |
         w_all = w_all * extra
 
     dims = tuple(range(g.ndim - 2, g.ndim)) if per_item else tuple(range(g.ndim))
-    diff = ps - gs
-    abs_diff = diff.abs() if ops.torch else np.abs(diff)
-    ratio = ops.maximum(ps / gs, gs / ps)
-    log_diff = ops.log10(ps) - ops.log10(gs)
-    terms = {
-        "abs_rel": abs_diff / (gs + cfg.eps),
-        "sq": diff * diff,
-        "log10": log_diff.abs() if ops.torch else np.abs(log_diff),
-        "delta1": ops.f64(ratio < 1.25) if ops.torch else (ratio < 1.25).astype(np.float64),
-        "delta2": ops.f64(ratio < 1.25 ** 2) if ops.torch else (ratio < 1.25 ** 2).astype(np.float64),
-        "delta3": ops.f64(ratio < 1.25 ** 3) if ops.torch else (ratio < 1.25 ** 3).astype(np.float64),
-    }
-    wsum = ops.sum(w, dims)
-    wall = ops.sum(w_all, dims)
-    n = ops.sum(ops.f64(M) if ops.torch else M.astype(np.float64), dims)
-    nan = float("nan")
-
-    def wmean(t):
-        s = ops.sum(w * t, dims)
-        return ops.where(wsum > 0, s / ops.where(wsum > 0, wsum, one), nan * one if ops.torch else nan)
-
-    out = {k: wmean(v) for k, v in terms.items() if k != "sq"}
-    out["rmse"] = ops.sqrt(wmean(terms["sq"]))
-    out["coverage"] = ops.where(wall > 0, wsum / ops.where(wall > 0, wall, one), nan * one if ops.torch else nan)
-    out["n_pixels"] = n.long() if ops.torch else n.astype(np.int64)
-    result = {k: out[k] for k in METRIC_KEYS}
+    inputs = MetricInputs(ps, gs, cfg, ops, w, w_all, M, dims)
+    specs = metric_specs()
+    result = {key: spec.builder(inputs) for key, spec in specs.items()}
     if per_item:
         return result
-    return {k: (int(v) if k == "n_pixels" else float(v)) for k, v in result.items()}
+    return {k: (int(v) if specs[k].integer else float(v)) for k, v in result.items()}
 
 
 def mean_metrics(rows: list[dict[str, Any]]) -> dict[str, float]:
-    """Unweighted mean of metric dicts, skipping NaN (items with no scored pixel); ``n_pixels`` summed.
+    """Unweighted mean of metric dicts, skipping NaN (items with no scored pixel); counts (``aggregate="sum"``,
+    e.g. ``n_pixels``) summed.
 
     This is the averaging step of the protocol (views of a group, groups of a scene, scenes of a split);
     each item counts once whatever its pixel count, as in the paper's per-scene mean.
     """
     out: dict[str, float] = {}
-    for k in METRIC_KEYS:
+    for k, spec in metric_specs().items():
         vals = np.array([float(r[k]) for r in rows], dtype=np.float64) if rows else np.zeros(0)
-        if k == "n_pixels":
-            out[k] = int(vals.sum()) if len(vals) else 0
+        if spec.aggregate == "sum":
+            out[k] = (int(vals.sum()) if spec.integer else float(vals.sum())) if len(vals) else 0
         else:
             finite = vals[np.isfinite(vals)]
             out[k] = float(finite.mean()) if len(finite) else float("nan")
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The metric registry: every metric's definition and metadata, in one place
+# ----------------------------------------------------------------------------------------------
+
+class MetricInputs:
+    """What a metric builder sees for one ``compute_metrics`` call (numpy or torch, float64).
+
+    pred / gt: scored range values in metres with the shape of the inputs; pixels outside the scored
+        mask M are 1 (so no NaN, inf or log 0 leaks into sums), predictions already clamped.
+    mask: M (GT-valid ∧ predicted ∧ the domain mask). config: the :class:`MetricConfig`.
+    xp: the array namespace (``numpy`` or ``torch``) for ``xp.log10``, ``xp.sqrt``, ``xp.maximum``.
+    :meth:`wmean` is the protocol's weighted mean over M (NaN where M is empty); results are per item
+    (``per_item=True``) or pooled, as the caller asked.
+    """
+
+    def __init__(self, pred, gt, config: MetricConfig, ops: _Ops, weight, valid_weight, mask, dims):
+        self.pred, self.gt, self.config, self.mask = pred, gt, config, mask
+        self._ops, self._w, self._w_all, self._dims = ops, weight, valid_weight, dims
+        self.xp = ops.t if ops.torch else np
+        self._one = ops.asarray(1.0, gt) if ops.torch else 1.0
+        self._ratio = None
+
+    def _float(self, t):
+        if self._ops.torch:
+            return self._ops.f64(t)
+        return t.astype(np.float64) if t.dtype == bool else t
+
+    def _safe_div(self, num, den):
+        ops, one = self._ops, self._one
+        nan = (float("nan") * one) if ops.torch else float("nan")
+        return ops.where(den > 0, num / ops.where(den > 0, den, one), nan)
+
+    def sum(self, t):
+        """Σ over the reduced dims of ``t`` (bool counts as 0/1)."""
+        return self._ops.sum(self._float(t), self._dims)
+
+    def wmean(self, t):
+        """E_M[t]: Σ_M w·t / Σ_M w (w: 1, or the cos φ area weights, times the caller's weights)."""
+        return self._safe_div(self._ops.sum(self._w * self._float(t), self._dims), self.weight_sum)
+
+    @property
+    def weight_sum(self):
+        """Σ_M w."""
+        return self._ops.sum(self._w, self._dims)
+
+    @property
+    def valid_weight_sum(self):
+        """Σ w over GT-valid pixels (predicted or not)."""
+        return self._ops.sum(self._w_all, self._dims)
+
+    @property
+    def ratio(self):
+        """max(D̂/D, D/D̂), the δ-threshold ratio (computed once per call)."""
+        if self._ratio is None:
+            self._ratio = self._ops.maximum(self.pred / self.gt, self.gt / self.pred)
+        return self._ratio
+
+
+#: Every metric: ``builder(inputs: MetricInputs) -> value``; built-ins are registered below, in
+#: column order; installed packages add theirs through the ``omnibench.metrics`` entry-point group.
+METRICS: Registry = Registry(
+    "metric", "omnibench.metrics", (), sort=False,
+    defaults={"label": "", "lower_is_better": None, "fmt": ".3f", "latex": "", "markdown": "",
+              "integer": False, "aggregate": "mean", "paper_table": False})
+
+
+def register_metric(key: str, *, label: str = "", lower_is_better: bool | None = None, fmt: str = ".3f",
+                    latex: str = "", markdown: str = "", integer: bool = False, aggregate: str = "mean",
+                    paper_table: bool = False, help: str = "") -> Callable:
+    """Decorator registering ``builder(inputs: MetricInputs) -> value`` as metric ``key``.
+
+    key: column name in per_group.csv, summaries and the leaderboard. label: the table header
+        (default ``key``); latex / markdown: headers in those renderings (default: label with ↓/↑).
+    lower_is_better: True / False ranks the metric in tables (bold best); None = not ranked.
+    fmt: ``format()`` spec of a value in tables. integer: values are counts (ints in results).
+    aggregate: ``mean`` (the protocol's averaging, NaN skipped) or ``sum`` (counts) over views,
+        groups and scenes. paper_table: a column of the paper's accuracy tables (``omnibench tables``).
+    """
+    if aggregate not in ("mean", "sum"):
+        raise ValueError(f"metric {key!r}: aggregate must be 'mean' or 'sum', got {aggregate!r}")
+    arrow = "" if lower_is_better is None else ("↓" if lower_is_better else "↑")
+    label = label or key
+    return METRICS.register(key, help=help, label=label, lower_is_better=lower_is_better, fmt=fmt,
+                            latex=latex or (label + (r"$\downarrow$" if lower_is_better else r"$\uparrow$"
+                                                     if lower_is_better is False else "")),
+                            markdown=markdown or label + arrow, integer=integer, aggregate=aggregate,
+                            paper_table=paper_table)
+
+
+def metric_specs() -> dict[str, Entry]:
+    """Every registered metric by key, in column order (built-ins first)."""
+    return METRICS.entries()
+
+
+def metric_keys() -> tuple[str, ...]:
+    """The metric columns, in order: abs_rel, rmse, log10, delta1-3, coverage, n_pixels, then plugins'."""
+    return tuple(metric_specs())
+
+
+def paper_metrics() -> tuple[Entry, ...]:
+    """The metrics of the paper's accuracy tables, in column order."""
+    return tuple(e for e in metric_specs().values() if e.paper_table)
+
+
+def format_metric(key: str, value) -> str:
+    """``value`` of metric ``key`` as tables print it (its ``fmt``); '' stays ''."""
+    if value in ("", None):
+        return ""
+    spec = metric_specs().get(key)
+    try:
+        return format(float(value), spec.fmt) if spec is not None else str(value)
+    except (TypeError, ValueError):
+        return str(value)
+
+
+@register_metric("abs_rel", label="AbsRel", lower_is_better=True, paper_table=True)
+def _abs_rel(m: MetricInputs):
+    """E_M[|D̂ − D| / (D + ε)]."""
+    return m.wmean(abs(m.pred - m.gt) / (m.gt + m.config.eps))
+
+
+@register_metric("rmse", label="RMSE", lower_is_better=True, paper_table=True)
+def _rmse(m: MetricInputs):
+    """sqrt(E_M[(D̂ − D)²]), metres."""
+    d = m.pred - m.gt
+    return m.xp.sqrt(m.wmean(d * d))
+
+
+@register_metric("log10", label="Log10", lower_is_better=True, paper_table=True)
+def _log10(m: MetricInputs):
+    """E_M[|log10 D̂ − log10 D|]."""
+    return m.wmean(abs(m.xp.log10(m.pred) - m.xp.log10(m.gt)))
+
+
+@register_metric("delta1", label="δ<1.25", latex=r"$\delta < 1.25$ $\uparrow$", lower_is_better=False,
+                 paper_table=True)
+def _delta1(m: MetricInputs):
+    """E_M[max(D̂/D, D/D̂) < 1.25]."""
+    return m.wmean(m.ratio < 1.25)
+
+
+@register_metric("delta2", label="δ<1.25²", latex=r"$\delta < 1.25^2$ $\uparrow$", lower_is_better=False)
+def _delta2(m: MetricInputs):
+    """E_M[max(D̂/D, D/D̂) < 1.25²]."""
+    return m.wmean(m.ratio < 1.25 ** 2)
+
+
+@register_metric("delta3", label="δ<1.25³", latex=r"$\delta < 1.25^3$ $\uparrow$", lower_is_better=False)
+def _delta3(m: MetricInputs):
+    """E_M[max(D̂/D, D/D̂) < 1.25³]."""
+    return m.wmean(m.ratio < 1.25 ** 3)
+
+
+@register_metric("coverage", label="Coverage", latex=r"Coverage$\uparrow$", markdown="Coverage↑")
+def _coverage(m: MetricInputs):
+    """Σ_M w / Σ_{GT-valid} w: the share of GT-valid pixels (or area) the method predicts; not ranked."""
+    return m._safe_div(m.weight_sum, m.valid_weight_sum)
+
+
+@register_metric("n_pixels", label="Pixels", fmt="d", integer=True, aggregate="sum")
+def _n_pixels(m: MetricInputs):
+    """|M|, an unweighted count."""
+    n = m.sum(m.mask)
+    return n.long() if m._ops.torch else n.astype(np.int64)
+
+
+def __getattr__(name: str):
+    if name == "METRIC_KEYS":  # the registered keys (plugins included), read when asked
+        return metric_keys()
+    if name == "LOWER_IS_BETTER":
+        return {k: e.lower_is_better for k, e in metric_specs().items() if e.lower_is_better is not None}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -15,7 +15,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.eval.metrics import METRIC_KEYS, MetricConfig, mean_metrics
+from omnibench.eval.metrics import MetricConfig, mean_metrics, metric_keys
 from omnibench.methods.base import GroupInput
 
 MODES = ("fused", "per-view")
@@ -160,4 +160,4 @@ def summarize(rows: Iterable[dict[str, Any]], average: str) -> dict[str, Any]:
     summary["n_groups"] = len(scored)
     summary["n_groups_total"] = len(group_means)
     summary["n_scenes"] = len({scene_of[g] for g in scored})
-    return {k: summary[k] for k in (*METRIC_KEYS, "n_groups", "n_groups_total", "n_scenes")}
+    return {k: summary[k] for k in (*metric_keys(), "n_groups", "n_groups_total", "n_scenes")}

@@ -28,8 +28,22 @@ from omnibench.errors import InputError
 REFERENCE_PATH = Path("leaderboard") / "paper_reference.csv"
 TIMINGS_PATH = Path("leaderboard") / "timings.csv"
 
-METRICS = (("abs_rel", "AbsRel", True), ("rmse", "RMSE", True), ("log10", "Log10", True),
-           ("delta1", "δ<1.25", False))
+#: The column after the paper's metrics: each method's own share of GT-valid pixels.
+COVERAGE_KEY = "coverage"
+TIME_HEADER = "Time (ms)"
+
+
+def _metrics():
+    """The paper tables' metric columns (registry entries with ``paper_table``), in order."""
+    from omnibench.eval.metrics import paper_metrics
+
+    return paper_metrics()
+
+
+def _coverage_label() -> str:
+    from omnibench.eval.metrics import metric_specs
+
+    return metric_specs()[COVERAGE_KEY].label
 
 
 @dataclass(frozen=True)
@@ -184,8 +198,9 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
            and (timing_backend is None or t.get("backend") == timing_backend)]
     out: dict[str, Table] = {}
     for spec in table_specs():
-        header = ["Method", "Source", "Data", *[m[1] for m in METRICS]] + (["Time (ms)"] if spec.time else [])
-        header.append("Coverage")
+        metrics = _metrics()
+        header = ["Method", "Source", "Data", *[m.label for m in metrics]] + ([TIME_HEADER] if spec.time else [])
+        header.append(_coverage_label())
         rows: list[Row] = []
         notes: list[str] = []
         matched_ids: set[int] = set()
@@ -193,7 +208,7 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
             paper = [r for r in ref if r.get("table") == spec.key and r.get("row") == rs.label]
             if paper:
                 p = paper[0]
-                cells = [Cell(_f(p.get(k, ""))) for k, _, _ in METRICS]
+                cells = [Cell(_f(p.get(e.name, ""))) for e in metrics]
                 if spec.time:
                     tv = _f(p.get("time_ms", ""))
                     cells.append(Cell(tv, "" if math.isfinite(tv) else "—"))
@@ -202,7 +217,7 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
             cand = [r for r in lb if rs.match(r)]
             m = _latest(cand)
             if m is None:
-                cells = [Cell(math.nan, "missing") for _ in METRICS]
+                cells = [Cell(math.nan, "missing") for _ in metrics]
                 if spec.time:
                     t = _timing_for(rs, tim)
                     cells.append(Cell(_f(t["median_ms"])) if t else Cell(math.nan, "missing"))
@@ -212,13 +227,13 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
                 rows.append(Row(rs.label, "missing", "", cells))
                 continue
             matched_ids.add(id(m))
-            cells = [Cell(_f(m.get(k, ""))) for k, _, _ in METRICS]
+            cells = [Cell(_f(m.get(e.name, ""))) for e in metrics]
             if spec.time:
                 t = _timing_for(rs, tim)
                 cells.append(Cell(_f(t["median_ms"])) if t else Cell(math.nan, "missing"))
                 if t:
                     notes.append(_timing_note(t))
-            cells.append(Cell(_f(m.get("coverage", ""))))
+            cells.append(Cell(_f(m.get(COVERAGE_KEY, ""))))
             rows.append(Row(rs.label, "measured", _data_label(m), cells))
         if spec.extras:
             known = {"vggt", "omnistereo", "lightstereo", "fastvidar"}
@@ -233,25 +248,25 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
                 m = _latest(extra[key])
                 method, align = key.split("|")
                 label = _pretty(method) + (f" ({align}-aligned)" if align not in ("none", "") else "")
-                cells = [Cell(_f(m.get(k, ""))) for k, _, _ in METRICS]
+                cells = [Cell(_f(m.get(e.name, ""))) for e in metrics]
                 if spec.time:
                     t = _latest([t for t in tim if t.get("method") == method and math.isfinite(_f(t.get("median_ms", "")))])
                     cells.append(Cell(_f(t["median_ms"])) if t else Cell(math.nan, "missing"))
                     if t:
                         notes.append(_timing_note(t))
-                cells.append(Cell(_f(m.get("coverage", ""))))
+                cells.append(Cell(_f(m.get(COVERAGE_KEY, ""))))
                 rows.append(Row(label, "measured", _data_label(m), cells))
         _bold_best(rows, spec.time)
         out[spec.key] = Table(spec.key, spec.caption, header, rows, sorted(set(notes)))
     return out
 
 
-_PRETTY = {"vggt": "VGGT", "omnistereo": "OmniStereo", "lightstereo": "LightStereo", "fastvidar": "FastViDAR",
-           "sgbm": "SGBM", "predictions": "Predictions"}
-
-
 def _pretty(method: str) -> str:
-    return _PRETTY.get(method, method)
+    """A method's display name: the ``label`` of its registry entry, else the name as written."""
+    from omnibench.methods.registry import available_methods
+
+    entry = available_methods().get(method)
+    return (entry.label or method) if entry is not None else method
 
 
 def _data_label(r: Mapping[str, str]) -> str:
@@ -259,7 +274,7 @@ def _data_label(r: Mapping[str, str]) -> str:
 
 
 def _bold_best(rows: list[Row], has_time: bool) -> None:
-    lower = [lo for _, _, lo in METRICS] + ([True] if has_time else [])
+    lower = [e.lower_is_better for e in _metrics()] + ([True] if has_time else [])
     for source in ("reported", "measured"):
         group = [r for r in rows if r.source == source]
         for j, lo in enumerate(lower):
@@ -281,16 +296,21 @@ def _num(c: Cell, col: str) -> str:
         return c.text
     if not math.isfinite(c.value):
         return "—"
-    if col == "Time (ms)":
+    if col == TIME_HEADER:
         return f"{c.value:.0f}" if float(c.value).is_integer() else f"{c.value:.1f}"
-    return f"{c.value:.3f}"
+    from omnibench.eval.metrics import metric_specs
+
+    fmt = next((e.fmt for e in metric_specs().values() if e.label == col), ".3f")
+    return format(c.value, fmt)
 
 
-_LATEX_HEAD = {"AbsRel": r"AbsRel$\downarrow$", "RMSE": r"RMSE$\downarrow$", "Log10": r"Log10$\downarrow$",
-               "δ<1.25": r"$\delta < 1.25$ $\uparrow$", "Time (ms)": r"Time (ms)$\downarrow$",
-               "Coverage": r"Coverage$\uparrow$"}
-_MD_HEAD = {"AbsRel": "AbsRel↓", "RMSE": "RMSE↓", "Log10": "Log10↓", "δ<1.25": "δ<1.25↑",
-            "Time (ms)": "Time (ms)↓", "Coverage": "Coverage↑"}
+def _heads(style: str) -> dict[str, str]:
+    """Column header -> its ``latex`` or ``markdown`` rendering (metric metadata, plus the time column)."""
+    from omnibench.eval.metrics import metric_specs
+
+    heads = {e.label: getattr(e, style) for e in metric_specs().values()}
+    heads[TIME_HEADER] = r"Time (ms)$\downarrow$" if style == "latex" else "Time (ms)↓"
+    return heads
 
 
 _TEX_MAP = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#", "$": r"\$",
@@ -311,7 +331,7 @@ def render_latex(t: Table) -> str:
              r"\caption{" + _tex_escape(t.caption) + ". " + _tex_escape(_caption_tail(t)) + "}",
              r"\label{tab:omnibench-" + t.key.replace("_", "-") + "}",
              r"\setlength\tabcolsep{4pt}", r"\begin{tabular}{lll" + "c" * (ncol - 3) + "}", r"\toprule",
-             " & ".join(_LATEX_HEAD.get(h, h) for h in t.header) + r" \\", r"\midrule"]
+             " & ".join(_heads("latex").get(h, h) for h in t.header) + r" \\", r"\midrule"]
     prev = None
     for r in t.rows:
         if prev is not None and prev != r.label and r.source == "reported":
@@ -328,7 +348,7 @@ def render_latex(t: Table) -> str:
 
 def render_markdown(t: Table) -> str:
     lines = [f"**{t.caption}.** {_caption_tail(t)}", "",
-             "| " + " | ".join(_MD_HEAD.get(h, h) for h in t.header) + " |",
+             "| " + " | ".join(_heads("markdown").get(h, h) for h in t.header) + " |",
              "|" + "|".join(["---"] * 3 + ["---:"] * (len(t.header) - 3)) + "|"]
     for r in t.rows:
         cells = [r.label, r.source, r.data]
@@ -344,7 +364,7 @@ def _caption_tail(t: Table) -> str:
     s = ("Rows marked reported are the paper's numbers (times on an RTX 4090); measured rows are "
          "omnibench's, on the data named; missing = not measured. Best per column in bold, within "
          "reported and within measured rows.")
-    if "Time (ms)" in t.header:
+    if TIME_HEADER in t.header:
         s += " Measured times (model only, batch 1): " + ("; ".join(t.notes) if t.notes else "none recorded") + "."
     return s
 
