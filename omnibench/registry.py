@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import sys
 import threading
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Generic, Iterable, Mapping, TypeVar
@@ -70,7 +71,10 @@ class Registry(Generic[E]):
         self.defaults = dict(defaults or {})
         self.sort = sort
         self._entries: dict[str, Entry] = {}
-        self._loaded = False
+        self._decorated: dict[int, Entry] = {}  # id(builder) -> what its decorator registered
+        self._builtins_done = False
+        self._scanned_path: tuple[str, ...] | None = None  # sys.path the entry points were read for
+        self._from_entry_points: set[str] = set()
         self._loading = False
         self._lock = threading.RLock()
         self._entry_point_errors: dict[str, str] = {}
@@ -95,6 +99,7 @@ class Registry(Generic[E]):
                     raise OmnibenchError(f"{self.kind} {name!r} is registered twice "
                                          f"({prev.origin} and {entry.origin})")
                 self._entries[name] = entry
+                self._decorated[id(fn)] = entry
             return fn
 
         return deco(builder) if builder is not None else deco
@@ -102,53 +107,70 @@ class Registry(Generic[E]):
     # -------------------------------------------------------------------------- discovery
 
     def _load(self) -> None:
+        """Import the built-ins once; read the entry points again whenever ``sys.path`` changed."""
         with self._lock:
-            if self._loaded or self._loading:
+            if self._loading or (self._builtins_done and self._scanned_path == tuple(sys.path)):
                 return
             self._loading = True
             try:
-                for mod in self.builtins:
-                    try:
-                        importlib.import_module(mod)
-                    except ModuleNotFoundError as e:
-                        if e.name and (mod == e.name or mod.startswith(e.name + ".")):
-                            continue  # that built-in module is absent: the others still register
-                        raise
+                if not self._builtins_done:
+                    for mod in self.builtins:
+                        try:
+                            importlib.import_module(mod)
+                        except ModuleNotFoundError as e:
+                            if e.name and (mod == e.name or mod.startswith(e.name + ".")):
+                                continue  # that built-in module is absent: the others still register
+                            raise
+                    self._builtins_done = True
+                path = tuple(sys.path)
+                if self._scanned_path is not None:
+                    importlib.invalidate_caches()  # sys.path changed: see new or removed distributions
                 self._load_entry_points()
-                self._loaded = True
+                self._scanned_path = path
             finally:
                 self._loading = False
 
     def _load_entry_points(self) -> None:
+        for name in self._from_entry_points:
+            self._entries.pop(name, None)
+        self._from_entry_points = set()
+        self._entry_point_errors.clear()
+        seen: set[str] = set()
         for ep in importlib.metadata.entry_points(group=self.group):
-            if ep.name in self._entries and self._entries[ep.name].origin.startswith("entry point"):
-                continue  # the same distribution found twice on sys.path
+            if ep.name in seen:
+                continue  # the same distribution found twice on sys.path: the first one wins
+            seen.add(ep.name)
+            before = set(self._entries)
             try:
                 obj = ep.load()
             except Exception as e:  # a broken plugin must not break the built-ins; asking for it reports why
                 self._entry_point_errors[ep.name] = (f"entry point {self.group}: {ep.name} = {ep.value} "
                                                      f"failed to load ({type(e).__name__}: {e})")
                 continue
+            self._from_entry_points |= set(self._entries) - before  # registered by the plugin's import
             origin = f"entry point {self.group}: {ep.value}"
-            same = next((e for e in self._entries.values() if e.builder is obj), None)
-            if ep.name in self._entries:
-                if self._entries[ep.name].builder is not obj:
-                    raise OmnibenchError(f"{self.kind} {ep.name!r} from {origin} clashes with the one "
-                                         f"registered by {self._entries[ep.name].origin}")
-                continue
-            if same is not None:  # registered by its decorator under another name: same metadata
-                self._entries[ep.name] = replace(same, name=ep.name, origin=origin)
+            prev = self._entries.get(ep.name)
+            if prev is not None and prev.builder is not obj:
+                raise OmnibenchError(f"{self.kind} {ep.name!r} from {origin} clashes with the one "
+                                     f"registered by {prev.origin}")
+            decorated = self._decorated.get(id(obj))
+            if decorated is not None and decorated.builder is obj:  # keep the decorator's metadata
+                entry = replace(decorated, name=ep.name, origin=origin)
             elif callable(obj):
-                self._entries[ep.name] = Entry(ep.name, obj, _first_doc_line(obj), dict(self.defaults), origin)
+                entry = Entry(ep.name, obj, _first_doc_line(obj), dict(self.defaults), origin)
             else:
                 self._entry_point_errors[ep.name] = (f"entry point {self.group}: {ep.name} = {ep.value} "
                                                      f"is not callable ({type(obj).__name__})")
+                continue
+            if prev is None or prev.origin != entry.origin:
+                self._entries[ep.name] = entry
+            if ep.name not in before:
+                self._from_entry_points.add(ep.name)
 
     def refresh(self) -> None:
-        """Read the entry points again (after installing a plugin into a running process)."""
+        """Read the entry points again now (e.g. after installing a plugin into a running process)."""
         with self._lock:
-            self._loaded = False
-            self._entry_point_errors.clear()
+            self._scanned_path = None
         self._load()
 
     # -------------------------------------------------------------------------- use

@@ -1,0 +1,1 @@
+"""Example omnibench plugin (docs/extending.md): one module per extension point."""
