@@ -18,6 +18,7 @@ from typing import Mapping
 import numpy as np
 
 from omnibench.errors import DependencyError
+from omnibench.eval.metrics import DELTA_BASE
 
 DARK_BLUE = np.array([0, 0, 139], dtype=np.uint8)  # RGB of δ < 1.25 pixels
 NO_PRED_GREY = np.array([96, 96, 96], dtype=np.uint8)
@@ -59,7 +60,7 @@ def error_map(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     both = gv & pv
     gs = np.where(both, g, 1.0)
     ps = np.where(both, p, 1.0)
-    inlier = both & (np.maximum(ps / gs, gs / ps) < 1.25)
+    inlier = both & (np.maximum(ps / gs, gs / ps) < DELTA_BASE)  # the δ1 inliers of the metric
     rel = np.clip((np.abs(ps - gs) / gs - 0.25) / 0.75, 0, 1)
     # COLORMAP_AUTUMN runs red→yellow; flip so small errors are yellow and large are red
     bgr = cv2.applyColorMap(((1 - rel) * 255).astype(np.uint8), cv2.COLORMAP_AUTUMN)

@@ -272,6 +272,9 @@ class MetricInputs:
         return self._ratio
 
 
+#: The δ threshold base: δ_k counts pixels with max(D̂/D, D/D̂) < DELTA_BASE**k (the error maps use k = 1).
+DELTA_BASE = 1.25
+
 #: Every metric: ``builder(inputs: MetricInputs) -> value``; built-ins are registered below, in
 #: column order; installed packages add theirs through the ``omnibench.metrics`` entry-point group.
 METRICS: Registry = Registry(
@@ -352,19 +355,19 @@ def _log10(m: MetricInputs):
                  paper_table=True)
 def _delta1(m: MetricInputs):
     """E_M[max(D̂/D, D/D̂) < 1.25]."""
-    return m.wmean(m.ratio < 1.25)
+    return m.wmean(m.ratio < DELTA_BASE)
 
 
 @register_metric("delta2", label="δ<1.25²", latex=r"$\delta < 1.25^2$ $\uparrow$", lower_is_better=False)
 def _delta2(m: MetricInputs):
     """E_M[max(D̂/D, D/D̂) < 1.25²]."""
-    return m.wmean(m.ratio < 1.25 ** 2)
+    return m.wmean(m.ratio < DELTA_BASE ** 2)
 
 
 @register_metric("delta3", label="δ<1.25³", latex=r"$\delta < 1.25^3$ $\uparrow$", lower_is_better=False)
 def _delta3(m: MetricInputs):
     """E_M[max(D̂/D, D/D̂) < 1.25³]."""
-    return m.wmean(m.ratio < 1.25 ** 3)
+    return m.wmean(m.ratio < DELTA_BASE ** 3)
 
 
 @register_metric("coverage", label="Coverage", latex=r"Coverage$\uparrow$", markdown="Coverage↑")
