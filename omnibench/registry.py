@@ -12,6 +12,9 @@ from three places, all resolved the first time the registry is *used* (never at 
    registered it with metadata (the decorator), that metadata is kept.
 
 Asking for an unknown name raises :class:`~omnibench.errors.OmnibenchError` listing the known ones.
+A plugin that fails to import never breaks the others: asking for its name reports why
+(:meth:`Registry.problems` lists every such entry point), and a plugin cannot take a name already
+registered (a built-in keeps it).
 The groups and builder signatures are listed in docs/extending.md and docs/design.md §9.
 """
 
@@ -151,8 +154,10 @@ class Registry(Generic[E]):
             origin = f"entry point {self.group}: {ep.value}"
             prev = self._entries.get(ep.name)
             if prev is not None and prev.builder is not obj:
-                raise OmnibenchError(f"{self.kind} {ep.name!r} from {origin} clashes with the one "
-                                     f"registered by {prev.origin}")
+                # the one registered first (a built-in) keeps the name; the clash is reported, not fatal
+                self._entry_point_errors[ep.name] = (f"entry point {self.group}: {ep.name} = {ep.value} is "
+                                                     f"ignored: {ep.name!r} is already registered by {prev.origin}")
+                continue
             decorated = self._decorated.get(id(obj))
             if decorated is not None and decorated.builder is obj:  # keep the decorator's metadata
                 entry = replace(decorated, name=ep.name, origin=origin)
@@ -166,6 +171,11 @@ class Registry(Generic[E]):
                 self._entries[ep.name] = entry
             if ep.name not in before:
                 self._from_entry_points.add(ep.name)
+
+    def problems(self) -> dict[str, str]:
+        """Entry points that could not be registered (failed import, not callable, name taken), by name."""
+        self._load()
+        return dict(self._entry_point_errors)
 
     def refresh(self) -> None:
         """Read the entry points again now (e.g. after installing a plugin into a running process)."""

@@ -136,3 +136,21 @@ def test_plugin_scene_source_renderer_method_and_metric(plugin, tmp_path, capsys
     with open(tmp_path / "lb.csv", newline="") as f:
         lb = list(csv.DictReader(f))
     assert lb[0]["method"] == "constant" and lb[0]["sq_rel"] and lb[0]["variant"] == "2 m"
+
+
+def test_broken_plugins_do_not_break_the_others(tmp_path, monkeypatch):
+    from omnibench.methods import build_method
+    from omnibench.methods.registry import METHODS, available_methods
+
+    site = tmp_path / "site"
+    info = site / "omnibench_broken-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: omnibench-broken\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[omnibench.methods]\nghost = omnibench_no_such_module:build\n"
+                                           "sgbm = json:dumps\n")
+    monkeypatch.syspath_prepend(str(site))
+    assert "ghost" not in available_methods()
+    assert available_methods()["sgbm"].origin == "omnibench.methods.sgbm"  # the built-in keeps its name
+    with pytest.raises(OmnibenchError, match=r"method 'ghost': .*omnibench_no_such_module.* failed to load"):
+        build_method("ghost")
+    assert "already registered" in METHODS.problems()["sgbm"]
