@@ -40,8 +40,22 @@ from omnibench.errors import InputError
 REFERENCE_PATH = Path("leaderboard") / "paper_reference.csv"
 TIMINGS_PATH = Path("leaderboard") / "timings.csv"
 
-METRICS = (("abs_rel", "AbsRel", True), ("rmse", "RMSE", True), ("log10", "Log10", True),
-           ("delta1", "δ<1.25", False))
+#: The column after the paper's metrics: each method's own share of GT-valid pixels.
+COVERAGE_KEY = "coverage"
+TIME_HEADER = "Time (ms)"
+
+
+def _metrics():
+    """The paper tables' metric columns (registry entries with ``paper_table``), in order."""
+    from omnibench.eval.metrics import paper_metrics
+
+    return paper_metrics()
+
+
+def _coverage_label() -> str:
+    from omnibench.eval.metrics import metric_specs
+
+    return metric_specs()[COVERAGE_KEY].label
 
 
 @dataclass(frozen=True)
@@ -258,10 +272,10 @@ def _time_cell(spec_timing, m, tim, notes: list[str]) -> Cell:
 
 
 def _measured_row(label: str, m: Mapping[str, str], spec_timing, spec: TableSpec, tim, notes: list[str]) -> Row:
-    cells = [Cell(_f(m.get(k, ""))) for k, _, _ in METRICS]
+    cells = [Cell(_f(m.get(e.name, ""))) for e in _metrics()]
     if spec.time:
         cells.append(_time_cell(spec_timing, m, tim, notes))
-    cells.append(Cell(_f(m.get("coverage", ""))))
+    cells.append(Cell(_f(m.get(COVERAGE_KEY, ""))))
     return Row(label, "measured", _data_label(m), cells, m.get("mask") or "per-method", m.get("alignment") or "none")
 
 
@@ -269,8 +283,8 @@ def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]],
            tim: list[Mapping[str, str]], mask: str) -> Table:
     """One table: ``spec``'s rows from the measured rows ``lb`` (one data set, one mask) and, for a
     paper table, the reported rows ``ref``."""
-    header = ["Method", "Source", "Data", "Mask", "Align", *[m[1] for m in METRICS]] + \
-        (["Time (ms)"] if spec.time else []) + ["Coverage"]
+    header = ["Method", "Source", "Data", "Mask", "Align", *[e.label for e in _metrics()]] + \
+        ([TIME_HEADER] if spec.time else []) + [_coverage_label()]
     n_cells = len(header) - 5
     rows: list[Row] = []
     notes: list[str] = []
@@ -278,7 +292,7 @@ def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]],
         paper = [r for r in ref if r.get("table") == spec.key and r.get("row") == rs.label]
         if paper:
             p = paper[0]
-            cells = [Cell(_f(p.get(k, ""))) for k, _, _ in METRICS]
+            cells = [Cell(_f(p.get(e.name, ""))) for e in _metrics()]
             if spec.time:
                 tv = _f(p.get("time_ms", ""))
                 cells.append(Cell(tv, "" if math.isfinite(tv) else "—"))
@@ -368,12 +382,12 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
     return out
 
 
-_PRETTY = {"vggt": "VGGT", "omnistereo": "OmniStereo", "lightstereo": "LightStereo", "fastvidar": "FastViDAR",
-           "sgbm": "SGBM", "predictions": "Predictions"}
-
-
 def _pretty(method: str) -> str:
-    return _PRETTY.get(method, method)
+    """A method's display name: the ``label`` of its registry entry, else the name as written."""
+    from omnibench.methods.registry import available_methods
+
+    entry = available_methods().get(method)
+    return (entry.label or method) if entry is not None else method
 
 
 def _data_label(r: Mapping[str, str]) -> str:
@@ -381,7 +395,7 @@ def _data_label(r: Mapping[str, str]) -> str:
 
 
 def _bold_best(rows: list[Row], has_time: bool) -> None:
-    lower = [lo for _, _, lo in METRICS] + ([True] if has_time else [])
+    lower = [e.lower_is_better for e in _metrics()] + ([True] if has_time else [])
     for source in ("reported", "measured"):
         group = [r for r in rows if r.source == source]
         for j, lo in enumerate(lower):
@@ -403,16 +417,21 @@ def _num(c: Cell, col: str) -> str:
         return c.text
     if not math.isfinite(c.value):
         return "—"
-    if col == "Time (ms)":
+    if col == TIME_HEADER:
         return f"{c.value:.0f}" if float(c.value).is_integer() else f"{c.value:.1f}"
-    return f"{c.value:.3f}"
+    from omnibench.eval.metrics import metric_specs
+
+    fmt = next((e.fmt for e in metric_specs().values() if e.label == col), ".3f")
+    return format(c.value, fmt)
 
 
-_LATEX_HEAD = {"AbsRel": r"AbsRel$\downarrow$", "RMSE": r"RMSE$\downarrow$", "Log10": r"Log10$\downarrow$",
-               "δ<1.25": r"$\delta < 1.25$ $\uparrow$", "Time (ms)": r"Time (ms)$\downarrow$",
-               "Coverage": r"Coverage$\uparrow$"}
-_MD_HEAD = {"AbsRel": "AbsRel↓", "RMSE": "RMSE↓", "Log10": "Log10↓", "δ<1.25": "δ<1.25↑",
-            "Time (ms)": "Time (ms)↓", "Coverage": "Coverage↑"}
+def _heads(style: str) -> dict[str, str]:
+    """Column header -> its ``latex`` or ``markdown`` rendering (metric metadata, plus the time column)."""
+    from omnibench.eval.metrics import metric_specs
+
+    heads = {e.label: getattr(e, style) for e in metric_specs().values()}
+    heads[TIME_HEADER] = r"Time (ms)$\downarrow$" if style == "latex" else "Time (ms)↓"
+    return heads
 
 
 _TEX_MAP = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#", "$": r"\$",
@@ -433,7 +452,7 @@ def render_latex(t: Table) -> str:
              r"\caption{" + _tex_escape(t.caption) + ". " + _tex_escape(_caption_tail(t)) + "}",
              r"\label{tab:omnibench-" + t.key.replace("_", "-") + "}",
              r"\setlength\tabcolsep{4pt}", r"\begin{tabular}{lllll" + "c" * (ncol - 5) + "}", r"\toprule",
-             " & ".join(_LATEX_HEAD.get(h, h) for h in t.header) + r" \\", r"\midrule"]
+             " & ".join(_heads("latex").get(h, h) for h in t.header) + r" \\", r"\midrule"]
     prev = None
     for r in t.rows:
         if prev is not None and prev != r.label and r.source == "reported":
@@ -450,7 +469,7 @@ def render_latex(t: Table) -> str:
 
 def render_markdown(t: Table) -> str:
     lines = [f"**{t.caption}.** {_caption_tail(t)}", "",
-             "| " + " | ".join(_MD_HEAD.get(h, h) for h in t.header) + " |",
+             "| " + " | ".join(_heads("markdown").get(h, h) for h in t.header) + " |",
              "|" + "|".join(["---"] * 5 + ["---:"] * (len(t.header) - 5)) + "|"]
     for r in t.rows:
         cells = [r.label, r.source, r.data, r.mask, r.align]
@@ -469,7 +488,7 @@ def _caption_tail(t: Table) -> str:
         "method-available; common: one mask for every method of a group) and alignment stated per row; "
         "missing = not measured. Best per column in bold"
         + (", within the paper's and within the measured rows." if paper else "."))
-    if "Time (ms)" in t.header:
+    if TIME_HEADER in t.header:
         s += (" Measured times (model only, batch 1; only a timing of the row's method, variant, preset and "
               "input size counts, else not timed): " + ("; ".join(t.notes) if t.notes else "none recorded") + ".")
     return s
