@@ -13,7 +13,11 @@ def register(sub) -> None:
         description="Write main.{tex,md} (zero-shot comparison), ablation_hierarchy.{tex,md} (No-Global vs AHA) "
                     "and fusion.{tex,md} (fusion strategies) into --out. Paper numbers come from the paper's "
                     "reference table that ships with omnibench and are labelled reported; measured rows come "
-                    "from --leaderboard (a method never measured shows as missing); times from --timings.")
+                    "from --leaderboard, only when measured on the table's data and protocol (2D-3D-S zero-shot "
+                    "for main, HM3D test for the others; a method never measured shows as missing); other "
+                    "measured data gets tables of its own (TABLE.DATASET.{tex,md}), common-mask rows "
+                    "TABLE.common-mask; times from --timings, only of the same method, variant, preset and input "
+                    "size.")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--leaderboard", default=None, metavar="CSV",
                    help="measured results written by 'omnibench eval' (default: none, every measured row "
