@@ -1,4 +1,5 @@
-"""The exception type the CLI turns into a clear one-line error (no traceback wall)."""
+"""The exception type the CLI turns into a clear one-line error (no traceback wall), and the
+warning category of fixable faults in the inputs of an evaluation."""
 
 
 class OmnibenchError(Exception):
@@ -29,3 +30,7 @@ class FileOperationError(OmnibenchError):
         code = _errno.errorcode.get(error.errno or 0, "")
         reason = error.strerror or (_os.strerror(error.errno) if error.errno else str(error))
         super().__init__(f"cannot {operation} {self.path}: {reason}" + (f" ({code})" if code else ""))
+
+
+class PredictionWarning(UserWarning):
+    """A prediction had values treated as "not predicted" (NaN, inf, negative) or another fixable fault."""

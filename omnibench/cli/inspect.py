@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from omnibench.cli._args import add_dataset_option, dataset_path
+from omnibench.cli._style import add_output_options, info
+
 ORDER = 11
 
 
@@ -10,7 +13,7 @@ def register(sub) -> None:
                        description="Print a dataset's scenes, groups, views, FOV histogram, depth range and "
                                    "bytes per group; write a contact-sheet PNG (colour, colour-mapped range, "
                                    "FOV-masked colour per view); with --dump, write loose files per group.")
-    p.add_argument("path", help="dataset folder (manifest.json + shards/)")
+    add_dataset_option(p)
     p.add_argument("--sheet", help="write a contact sheet PNG here (default: none; the dataset folder is "
                                    "never written unless you name a path in it)")
     p.add_argument("--groups", type=int, default=4, help="groups on the contact sheet / dumped (>= 1)")
@@ -18,6 +21,7 @@ def register(sub) -> None:
     p.add_argument("--group", action="append", metavar="ID", help="group id to dump (repeatable)")
     p.add_argument("--sample", type=int, default=32, help="groups decoded for depth statistics (0 = all)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_output_options(p, progress=False)
     p.set_defaults(func=run)
 
 
@@ -30,17 +34,18 @@ def run(args) -> int:
     from omnibench.errors import InputError
     from omnibench.fs.guard import dataset_inputs, output_file, output_folder, refuse_overlap
 
+    path = dataset_path(args)
     if args.groups < 1:
         raise InputError(f"--groups {args.groups}: must be at least 1")
     if args.sample < 0:
         raise InputError(f"--sample {args.sample}: must be >= 0 (0 = every group)")
     sheet_path = args.sheet if (args.sheet or "").lower() != "none" else None
-    refuse_overlap({"--sheet": sheet_path, "--dump": args.dump}, dataset_inputs(args.path))
+    refuse_overlap({"--sheet": sheet_path, "--dump": args.dump}, dataset_inputs(path))
     if sheet_path is not None:
         output_file(sheet_path, "--sheet", suffixes=(".png",))
     if args.dump:
         output_folder(args.dump, "--dump", create=False)
-    s = summarize_dataset(args.path, sample=args.sample)
+    s = summarize_dataset(path, sample=args.sample)
     if args.json:
         print(json.dumps(s, indent=1))
     else:
@@ -61,12 +66,12 @@ def run(args) -> int:
                   f"valid {100 * s['valid_fraction']:.1f}% of pixels ({s['depth_sampled_groups']} groups sampled)")
         print(f"  {s['bytes'] / 1e6:.2f} MB on disk, {s['bytes_per_group'] / 1e3:.1f} KB/group "
               f"(PNG {s['rgb_bytes_per_group'] / 1e3:.1f} KB, EXR {s['depth_bytes_per_group'] / 1e3:.1f} KB)")
-    reader = DatasetReader(args.path)
+    reader = DatasetReader(path)
     if args.dump:
         folders = dump_groups(reader, args.dump, group_ids=args.group, max_groups=args.groups)
-        print(f"dumped {len(folders)} group(s) to {args.dump} (+ contact_sheet.png)")
+        info(args, f"dumped {len(folders)} group(s) to {args.dump} (+ contact_sheet.png)")
     if sheet_path is not None and len(reader):
         sheet = Path(sheet_path)
         contact_sheet(reader, sheet, max_groups=args.groups)
-        print(f"contact sheet: {sheet}")
+        info(args, f"contact sheet: {sheet}")
     return 0

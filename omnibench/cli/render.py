@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+
+from omnibench.cli._style import add_output_options, info, print_json, show_progress
 
 ORDER = 10
 
@@ -13,35 +15,42 @@ def register(sub) -> None:
         description="Render groups of S ERP views (whole-sphere RGB + range depth) of randomly placed "
                     "rigs in scenes, into DIR/manifest.json + DIR/shards/*.parquet. Deterministic "
                     "(seeds from --seed, scene id and group index), resumable (re-run the same command "
-                    "after an interruption) and parallel (--workers, --executor ray).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "after an interruption) and parallel (--workers, --executor ray).")
     p.add_argument("--scenes", help="scene spec: demo, demo:train, demo:test, demo:N, mesh:PATH, "
                                     "hm3d:ROOT:val, s2d3ds:ROOT:area_1, comma lists, @FILE")
     p.add_argument("--rig", help="rig preset name (rigs/*.yaml), YAML path or Kalibr camchain (default random)")
     p.add_argument("--groups-per-scene", type=int, help="groups (rig placements) per scene")
-    p.add_argument("--out", help="output dataset folder")
+    p.add_argument("--out", help="output dataset folder (required unless --list-presets)")
     p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
     p.add_argument("--seed", type=int, default=0, help="global seed")
     p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
-    p.add_argument("--renderer", choices=["mitsuba", "pyrender"], default="mitsuba", help="render backend")
+    from omnibench.generate.executors import EXECUTORS
+    from omnibench.render.registry import DEFAULT_RENDERER, available_renderers
+
+    p.add_argument("--renderer", choices=list(available_renderers()), default=DEFAULT_RENDERER,
+                   help="render backend (registered renderers, plugins included)")
     p.add_argument("--depth-dtype", choices=["float32", "half"], default="half",
                    help="EXR pixel type of depth cells (half: <= 0.025%% relative error, 10x smaller; "
                         "float32: lossless)")
     p.add_argument("--groups-per-shard", type=int, default=64, help="groups per Parquet shard")
     p.add_argument("--preset", help="dataset preset (see --list-presets); explicit options override it")
     p.add_argument("--list-presets", action="store_true", help="list the dataset presets and exit")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
+    p.add_argument("--executor", choices=list(EXECUTORS), default="local",
                    help="local process pool, or one Ray task per shard")
     p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
     p.add_argument("--dry-run", action="store_true",
                    help="print scenes, groups, shards, estimated bytes and CPU time; render nothing")
+    p.add_argument("--json", action="store_true",
+                   help="print the --dry-run plan, the --list-presets table or the render summary as JSON")
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
     p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
     p.add_argument("--force", action="store_true",
                    help="re-render the scenes whose mesh/texture files changed since their shards were "
                         "rendered (without it such a resume stops with an error)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--extra-scenes", metavar="SPEC", help="scenes added to the preset's or --scenes (any spec, "
+                                                          "e.g. mesh:exports/*.glb for your own Blender glTF exports)")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -59,13 +68,24 @@ def _fmt_seconds(s: float) -> str:
     return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
 
 
+def plan_json(plan, estimate: dict) -> dict:
+    """The render plan (job, config, scenes, shards) and its estimate as JSON-ready data."""
+    return {**dataclasses.asdict(plan), "num_groups": plan.num_groups, "estimate": estimate}
+
+
 def run(args) -> int:
     from omnibench.generate.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
 
     if args.list_presets:
-        print(format_presets())
+        if args.json:
+            from omnibench.generate.presets import PRESETS
+
+            print_json({name: {"description": p.description, "fields": p.fields,
+                               "expected_groups": p.expected_groups} for name, p in PRESETS.items()})
+        else:
+            print(format_presets())
         return 0
     if not args.out:
         raise InputError("pass --out DIR (the dataset folder to write)")
@@ -73,11 +93,15 @@ def run(args) -> int:
                     height=args.height, seed=args.seed, workers=args.workers, renderer=args.renderer,
                     depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
                     executor=args.executor, ray_address=args.ray_address, up=args.up,
-                    max_range=args.max_range, max_scenes=args.max_scenes, force=args.force)
+                    max_range=args.max_range, max_scenes=args.max_scenes, extra_scenes=args.extra_scenes,
+                    force=args.force)
     plan = plan_render(job)
     j = plan.job
     if args.dry_run:
         est = estimate_plan(plan)
+        if args.json:
+            print_json(plan_json(plan, est))
+            return 0
         print(f"dry run: {len(plan.scenes)} scenes, {plan.num_groups} groups, {len(plan.shards)} shards "
               f"-> {j.out}")
         print(f"  rig={j.rig} views/group={est['views_per_group']} height={j.height} width={2 * j.height} "
@@ -94,7 +118,7 @@ def run(args) -> int:
         return 0
 
     bar = None
-    if not args.no_progress:
+    if show_progress(args):
         from tqdm import tqdm
 
         def progress(ev):
@@ -120,17 +144,25 @@ def run(args) -> int:
         if bar is not None:
             bar.close()
     s = summary
-    print(f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
+    if args.json:
+        print_json(dataclasses.asdict(s))
+        return 1 if s.failed_scenes else 0
+    info(args, f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
           f"({s.groups_per_second:.2f} groups/s); reused {s.groups_reused} groups in {s.shards_reused} shards")
-    print(f"dataset: {s.out}: {s.groups_total} groups planned, "
+    info(args, f"dataset: {s.out}: {s.groups_total} groups planned, "
           f"{s.shards_total} shards planned, {_fmt_bytes(s.bytes_total)} on disk")
+    if s.card_path is None:
+        import sys
+
+        print(f"note: {s.out}/README.md was not written by omnibench and was kept; no dataset card written "
+              "(move it away and re-run to get one)", file=sys.stderr)
     if s.cleared_temps:
-        print(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
+        info(args, f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
     if s.rerendered:
-        print(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
+        info(args, f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
     if s.outdated:
-        print(f"re-rendered {len(s.outdated)} shard(s) of scenes whose input files changed (--force): "
-              f"{', '.join(s.outdated[:10])}")
+        info(args, f"re-rendered {len(s.outdated)} shard(s) of scenes whose input files changed (--force): "
+                   f"{', '.join(s.outdated[:10])}")
     if s.failed_scenes:
         print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")
         for f in s.failed_scenes:

@@ -26,27 +26,41 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from omnibench.data.names import check_group_id
-from omnibench.errors import FileOperationError, InputError, OmnibenchError
+from omnibench.errors import FileOperationError, InputError, OmnibenchError, PredictionWarning  # noqa: F401 (alias: its old home)
 from omnibench.fs.atomic import atomic_open, atomic_write_text
 from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
 from omnibench.fs.guard import output_folder
-from omnibench.eval.metrics import METRIC_KEYS, compute_metrics
+from omnibench.eval.metrics import compute_metrics, metric_keys, metric_specs
 from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
                                      summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
+_ROW_KEYS = ("method", "group_id", "scene_id", "view")
 #: ``runtime_s``: wall seconds of the method's ``predict`` on the whole group (every view row of a
 #: group repeats it; input adapters included, fusion and metrics not). ``scale``: ``metric``,
 #: ``median-aligned`` (``--align median``) or ``scale-free-unaligned`` (an up-to-scale method scored raw).
-PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS, "runtime_s", "scale")
-#: The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "").
-LEGACY_PER_GROUP_COLUMNS = PER_GROUP_COLUMNS[:-2]
+_RUN_KEYS = ("runtime_s", "scale")
+
+
+def per_group_columns() -> tuple[str, ...]:
+    """per_group.csv's header: the row keys, every registered metric (docs/design.md §7), runtime, scale."""
+    return (*_ROW_KEYS, *metric_keys(), *_RUN_KEYS)
+
+
+def legacy_per_group_columns() -> tuple[str, ...]:
+    """The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "")."""
+    return (*_ROW_KEYS, *metric_keys())
+
+
+def __getattr__(name: str):
+    if name == "PER_GROUP_COLUMNS":
+        return per_group_columns()
+    if name == "LEGACY_PER_GROUP_COLUMNS":
+        return legacy_per_group_columns()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
-
-
-class PredictionWarning(UserWarning):
-    """A prediction had values treated as "not predicted" (NaN, inf, negative) or another fixable fault."""
 
 
 @dataclass
@@ -112,7 +126,7 @@ class Fused:
     rgb: np.ndarray | None = None
 
 
-def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str) -> Fused:
+def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str, splat: str = "footprint") -> Fused:
     """View 0's fused depth of a method output: its own ``fused_depth`` when it gives one (colours from
     ``info["fused_rgb"]`` if set), else the ERP fusion of :mod:`omnibench.model.fusion`
     (``omnibench.model.fusion.fuse_views``) of its per-view depths with ``strategy``
@@ -127,7 +141,7 @@ def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str) -> Fused:
         raise OmnibenchError(f"fused scoring needs omnibench.model.fusion.fuse_views, which failed to import: {e}") from e
 
     res = fuse_views(out.depth, gi.T_ref_cam, gi.fov_mask, confidence=out.confidence,
-                     rgb=gi.rgb.astype(np.float32), strategy=strategy)
+                     rgb=gi.rgb.astype(np.float32), strategy=strategy, splat=splat)
     depth = np.asarray(res.depth, dtype=np.float32)
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
     rgb = None if res.rgb is None else np.clip(np.round(np.asarray(res.rgb)), 0, 255).astype(np.uint8)
@@ -139,7 +153,7 @@ def scored_prediction(out: MethodOutput, gi: GroupInput, config: EvalConfig,
                       name: str) -> tuple[np.ndarray, Fused | None]:
     """The prediction [K, H, W] that is scored (K = 1 fused, or S per view) and the fused result."""
     if config.scoring == "fused":
-        f = fuse_output(out, gi, config.fusion)
+        f = fuse_output(out, gi, config.fusion, config.splat)
         return f.depth[None], f
     if out.depth is None:
         raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); it cannot be scored "
@@ -163,14 +177,14 @@ def read_per_group(path: Path) -> list[dict[str, Any]]:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         fields = tuple(reader.fieldnames or ())
-        if fields not in (PER_GROUP_COLUMNS, LEGACY_PER_GROUP_COLUMNS):
+        if fields not in (per_group_columns(), legacy_per_group_columns()):
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
-        legacy = fields == LEGACY_PER_GROUP_COLUMNS
+        legacy = fields == legacy_per_group_columns()
         for r in reader:
             try:
-                d: dict[str, Any] = {k: r[k] for k in ("method", "group_id", "scene_id", "view")}
-                for k in METRIC_KEYS:
-                    d[k] = int(r[k]) if k == "n_pixels" else float(r[k])
+                d: dict[str, Any] = {k: r[k] for k in _ROW_KEYS}
+                for k, spec in metric_specs().items():
+                    d[k] = int(r[k]) if spec.integer else float(r[k])
                 d["runtime_s"] = float("nan") if legacy else float(r["runtime_s"])
                 d["scale"] = "" if legacy else r["scale"]
                 if d["scale"] is None:
@@ -184,9 +198,10 @@ def read_per_group(path: Path) -> list[dict[str, Any]]:
 def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
     with atomic_open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(PER_GROUP_COLUMNS)
+        columns = per_group_columns()
+        w.writerow(columns)
         for r in rows:
-            w.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+            w.writerow([_fmt(r[k]) for k in columns])
 
 
 def _method_inputs(methods: Mapping[str, Method], old: Mapping[str, Any]) -> dict[str, dict]:
@@ -354,7 +369,7 @@ def _score(group, gi: GroupInput, outs: Mapping[str, MethodOutput], config: Eval
                  else "scale-free-unaligned" if name in scale_free else "metric")
         for k, lab in enumerate(view_labels):
             rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
-                         "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS},
+                         "view": lab, **{m_: met[m_][k].item() for m_ in metric_keys()},
                          "runtime_s": runtime[name], "scale": scale})
     return rows, fused
 
@@ -447,8 +462,9 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
             rows, fused = _score(group, gi, outs, config, runtime, scale_free)
             if not done:
                 try:
+                    columns = per_group_columns()
                     for r in rows:
-                        writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+                        writer.writerow([_fmt(r[k]) for k in columns])
                     fh.flush()
                     os.fsync(fh.fileno())
                 except OSError as e:  # a cut line is dropped on resume (read_per_group)
@@ -511,7 +527,14 @@ def dataset_info(reader, path) -> dict[str, Any]:
     cfg = m.get("config", {}) if isinstance(m.get("config"), dict) else {}
     name = m.get("name") or cfg.get("name") or cfg.get("preset") or Path(path).resolve().name
     digest = getattr(reader, "content_sha256", None) or reader.manifest_sha256
-    return {"dataset": str(name), "manifest_sha256": digest, "path": str(path)}
+    from omnibench.eval.tables import paper_data_of
+
+    size = ""
+    if len(reader):
+        g = reader[0]
+        size = f"{g.num_views}x{g.height}x{g.width}"
+    return {"dataset": str(name), "manifest_sha256": digest, "path": str(path), "input_size": size,
+            "paper_data": paper_data_of(m)}
 
 
 def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:

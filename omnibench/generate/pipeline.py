@@ -35,11 +35,12 @@ import pyarrow.parquet as pq
 
 from omnibench import provenance
 from omnibench.data import codecs
-from omnibench.generate.executors import InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
+from omnibench.generate.executors import EXECUTORS, InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
     ShardFailed
 from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, content_sha256, load_manifest, \
     save_manifest
 from omnibench.generate.presets import get_preset, resolve_scene_template
+from omnibench.data.card import write_dataset_card
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
@@ -92,6 +93,8 @@ class RenderJob:
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
     #: re-render the scenes whose input files changed since their shards were made (else: an error)
     force: bool = False
+    #: a scene spec appended to the preset's or ``scenes`` (e.g. the user's own glTF exports)
+    extra_scenes: str | None = None
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -104,6 +107,8 @@ class RenderJob:
             if not job.groups_by_scene_suffix:
                 job.groups_by_scene_suffix = dict(p.groups_by_scene_suffix)
             job.scenes = resolve_scene_template(job.scenes, job.preset)
+        if job.extra_scenes:
+            job.scenes = f"{job.scenes},{job.extra_scenes}" if job.scenes else job.extra_scenes
         job.rig = job.rig or "random"
         job.up = job.up or "z"
         job.height = 320 if job.height is None else job.height
@@ -119,8 +124,12 @@ class RenderJob:
             raise InputError(f"--seed must be >= 0, got {job.seed}")
         if job.depth_dtype not in codecs.DEPTH_DTYPES:
             raise InputError(f"--depth-dtype {job.depth_dtype!r}: choose one of {', '.join(codecs.DEPTH_DTYPES)}")
-        if job.executor not in ("local", "ray"):
-            raise InputError(f"--executor {job.executor!r}: choose local or ray")
+        if job.executor not in EXECUTORS:
+            raise InputError(f"--executor {job.executor!r}: choose {' or '.join(EXECUTORS)}")
+        from omnibench.render.registry import available_renderers
+
+        if job.renderer not in available_renderers():
+            raise InputError(f"--renderer {job.renderer!r}: choose one of {', '.join(available_renderers())}")
         if job.up not in ("y", "z"):
             raise InputError(f"--up {job.up!r}: choose y or z")
         if not job.max_range > 0:
@@ -195,6 +204,8 @@ class RenderSummary:
     manifest_path: str
     #: shards re-rendered because their scene's input files changed (``force``)
     outdated: list[str] = field(default_factory=list)
+    #: the dataset card written (None: a README.md not written by omnibench was kept)
+    card_path: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -554,6 +565,7 @@ def _render_locked(plan: RenderPlan, root: Path, previous: dict | None,
         finally:
             executor.close()
     state.save()
+    card = write_dataset_card(root, state.data)
     emit("end")
     m = state.data
     return RenderSummary(
@@ -561,4 +573,5 @@ def _render_locked(plan: RenderPlan, root: Path, previous: dict | None,
         groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
-        rerendered=rerendered, manifest_path=str(root / "manifest.json"), outdated=outdated)
+        rerendered=rerendered, manifest_path=str(root / "manifest.json"), outdated=outdated,
+        card_path=None if card is None else str(card))
