@@ -515,8 +515,8 @@ def test_infer_with_fewer_photos_than_cameras(tmp_path):
 def _corrupt_rgb_page(path: Path) -> None:
     """Flip bytes in the middle of the zstd-compressed rgb column chunk of row group 0 (same size)."""
     md = pq.ParquetFile(path).metadata
-    names = [md.schema.column(i).path for i in range(md.num_columns)]
-    col = md.row_group(0).column(names.index("rgb.list.element"))
+    rgb = [i for i in range(md.num_columns) if md.schema.column(i).path.startswith("rgb.")]
+    col = max((md.row_group(0).column(i) for i in rgb), key=lambda c: c.total_compressed_size)
     start = col.data_page_offset
     mid = start + col.total_compressed_size // 2
     data = bytearray(path.read_bytes())

@@ -16,7 +16,7 @@ from typing import Any, Callable, Mapping, Sequence
 from omnibench.errors import InputError
 
 #: Options every method receives from dedicated flags (``--checkpoint``, ``--device`` ...), not ``--option``.
-COMMON_OPTIONS = ("checkpoint", "weights", "repo", "pred_dir", "device", "threads", "fusion", "align")
+COMMON_OPTIONS = ("checkpoint", "weights", "repo", "pred_dir", "device", "threads", "fusion", "align", "splat")
 
 
 @dataclass(frozen=True)
