@@ -23,10 +23,16 @@ from omnibench.scenes.base import SceneMesh
 SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
 
-def load_mesh_file(path: str | Path, up: str = "z") -> list[SceneMesh]:
+class MeshWarning(UserWarning):
+    """A mesh file loaded with something skipped or substituted (one warning per file, with counts)."""
+
+
+def load_mesh_file(path: str | Path, up: str = "z", missing_textures: str = "error") -> list[SceneMesh]:
     """All materials of one mesh file as SceneMeshes in the world frame (metres, +Z up).
 
     up: the file's up axis for OBJ/PLY (``"z"`` or ``"y"``); ignored for glTF/GLB (always Y-up).
+    missing_textures: OBJ only: ``"error"`` (default) or ``"grey"`` (a missing MTL / texture file
+    renders the material's Kd; see ``omnibench.scenes.obj``).
     Raises InputError naming the file for: a missing file, an unknown format, an empty mesh,
     NaN/inf vertices, out-of-range face indices, a missing or undecodable texture, Basis/KTX2
     textures.
@@ -37,7 +43,7 @@ def load_mesh_file(path: str | Path, up: str = "z") -> list[SceneMesh]:
     suffix = path.suffix.lower()
     if suffix == ".obj":
         from omnibench.scenes.obj import load_obj
-        meshes, src_up = load_obj(path), up
+        meshes, src_up = load_obj(path, missing_textures=missing_textures), up
     elif suffix in (".glb", ".gltf"):
         from omnibench.scenes.gltf import load_gltf
         meshes, src_up = load_gltf(path), "y"

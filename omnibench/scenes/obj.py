@@ -8,8 +8,19 @@ without one, its ``Kd`` colour. Texture coordinates are kept as written (OBJ's v
 are decoded once and shared. ``map_Kd`` options ``-o`` / ``-s`` (offset / scale of uv) are
 applied; other options are skipped. A texture shows unchanged: ``Kd`` does not tint it.
 
+Exporter quirks accepted (docs/scenes.md "OBJ as exporters write it"): faces with fewer than
+three corners and triangles with a repeated corner are skipped and counted in ONE
+:class:`~omnibench.scenes.mesh_loader.MeshWarning` per file; ``l`` / ``p`` / ``vn`` / ``s`` / ``o`` /
+``g`` lines are ignored; polygons are fan-triangulated; negative (relative) indices; CRLF line
+ends, ``\\`` line continuations, tabs as separators, comments (also after a statement) and blank lines anywhere; material
+names with spaces; several ``mtllib`` lines or files on one line; texture paths with backslashes
+and, when the exact name is missing, a case-insensitive match in the same folder (warned, naming
+both names).
+
 An OBJ without ``mtllib`` loads grey. A referenced MTL, texture or material that does not exist is
-an InputError naming the file, as is a face index out of range.
+an InputError naming the file, unless ``missing_textures="grey"``: then a missing MTL or texture
+renders the material's ``Kd`` (grey without an MTL) and the substitutions are listed in one
+warning. A face index out of range is always an InputError.
 
 Speed: one vectorized pass finds every line and its statement type from its first bytes; each
 run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed as one block by
@@ -19,7 +30,9 @@ Only a run of faces with mixed polygon sizes or corner formats is parsed line by
 
 from __future__ import annotations
 
+import re
 import shlex
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,8 +42,10 @@ from omnibench.errors import InputError
 from omnibench.scenes.base import SceneMesh
 
 DEFAULT_GREY = (180, 180, 180)
-
-
+#: What to do when an MTL or texture file is missing: raise, or render the material's Kd colour.
+MISSING_TEXTURES = ("error", "grey")
+_WS = re.compile(rb"[ \t]+")
+_WS_STR = re.compile(r"[ \t]+")
 
 @dataclass
 class Material:
@@ -51,21 +66,26 @@ class _Faces:
 # MTL
 # ----------------------------------------------------------------------------------------------
 
-def parse_mtl(path: Path) -> dict[str, Material]:
-    """Materials of an MTL file: ``Kd`` and ``map_Kd`` (resolved to an existing file)."""
+def parse_mtl(path: Path, missing_textures: str = "error", notes: list[str] | None = None) -> dict[str, Material]:
+    """Materials of an MTL file: ``Kd`` and ``map_Kd`` (resolved to an existing file).
+
+    missing_textures: ``"error"`` (a missing texture is an InputError) or ``"grey"`` (the material
+    keeps its ``Kd``; the substitution is appended to ``notes``). Case-insensitive texture matches
+    are appended to ``notes`` too."""
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError as e:
         raise InputError(f"material file {path}: cannot read it ({e})") from e
+    notes = [] if notes is None else notes
     mats: dict[str, Material] = {}
     cur: Material | None = None
     for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
+        line = raw.split("#", 1)[0].strip() if not raw.lstrip().lower().startswith("map_") else raw.strip()
         if not line or line.startswith("#"):
             continue
-        key, _, rest = line.partition(" ")
-        key = key.lower()
-        rest = rest.strip()
+        parts = _WS_STR.split(line, maxsplit=1)
+        key = parts[0].lower()
+        rest = parts[1].strip() if len(parts) > 1 else ""
         if key == "newmtl":
             cur = Material(rest)
             mats[rest] = cur
@@ -83,7 +103,7 @@ def parse_mtl(path: Path) -> dict[str, Material]:
             name, offset, scale = _map_options(rest)
             if not name:
                 raise InputError(f"material file {path}, line {lineno}: map_Kd without a file name")
-            cur.texture_path = _resolve_texture(path, name, lineno)
+            cur.texture_path = _resolve_texture(path, name, lineno, missing_textures, notes)
             cur.uv_offset, cur.uv_scale = offset, scale
     return mats
 
@@ -123,14 +143,50 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _resolve_texture(mtl: Path, name: str, lineno: int) -> Path:
+def _resolve_texture(mtl: Path, name: str, lineno: int, missing_textures: str = "error",
+                     notes: list[str] | None = None) -> Path | None:
+    """The texture file a ``map_Kd`` names: as written (backslashes read as separators), else its
+    base name next to the MTL, else a case-insensitive match of either (noted). Missing: an
+    InputError, or None with ``missing_textures="grey"`` (noted)."""
     name = name.strip().strip('"').replace("\\", "/")
     cand = Path(name)
     tries = [cand] if cand.is_absolute() else [mtl.parent / cand, mtl.parent / cand.name]
     for t in tries:
         if t.is_file():
             return t
-    raise InputError(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno})")
+    for t in tries:
+        found = _case_insensitive(t)
+        if found is not None:
+            if notes is not None:
+                notes.append(f"texture {name!r} (map_Kd in {mtl.name}, line {lineno}) matched {found} "
+                             f"by letter case only")
+            return found
+    if missing_textures == "grey":
+        if notes is not None:
+            notes.append(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno}): rendered "
+                         f"with the material's Kd")
+        return None
+    raise InputError(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno}); pass "
+                     f"--missing-textures grey to render the material's Kd colour instead")
+
+
+def _case_insensitive(path: Path) -> Path | None:
+    """``path`` with every component matched case-insensitively on disk, or None (first match in
+    sorted order when several names differ only in case)."""
+    cur = Path(path.anchor) if path.is_absolute() else Path(".")
+    parts = path.parts[1:] if path.is_absolute() else path.parts
+    for i, part in enumerate(parts):
+        nxt = cur / part
+        if not nxt.exists():
+            try:
+                names = sorted(p.name for p in cur.iterdir() if p.name.lower() == part.lower())
+            except OSError:
+                return None
+            if not names:
+                return None
+            nxt = cur / names[0]
+        cur = nxt
+    return cur if cur.is_file() else None
 
 
 def load_texture(path: Path) -> np.ndarray:
@@ -248,14 +304,17 @@ def _faces_fast(block: bytes, n: int, nv: int, nvt: int) -> tuple[np.ndarray, np
     return v, vt
 
 
-def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path) -> tuple[np.ndarray, np.ndarray]:
+def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path,
+                skipped: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
     """Line by line: polygons fan-triangulated; negative indices relative to nv / nvt (the counts
-    defined before these lines). Lines are face bodies without the leading ``f``."""
+    defined before these lines). Lines are face bodies without the leading ``f``; faces with
+    fewer than three corners are skipped and counted in ``skipped["short"]``."""
     vs, ts = [], []
     for ln in lines:
         cs = ln.split()
         if len(cs) < 3:
-            raise InputError(f"OBJ file {path}: face with fewer than 3 corners: {ln[:60]!r}")
+            skipped["short"] = skipped.get("short", 0) + 1
+            continue
         pv, pt = [], []
         for c in cs:
             parts = c.split(b"/")
@@ -272,16 +331,65 @@ def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path) -> tuple[np.n
     return np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3)
 
 
-def load_obj(path: str | Path) -> list[SceneMesh]:
-    """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame."""
+def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, skipped: dict[str, int]):
+    """Drop triangles with a repeated position index (zero area by construction), counting them."""
+    bad = (v[:, 0] == v[:, 1]) | (v[:, 1] == v[:, 2]) | (v[:, 0] == v[:, 2])
+    n = int(np.count_nonzero(bad))
+    if n == 0:
+        return v, vt
+    skipped["repeated"] = skipped.get("repeated", 0) + n
+    keep = ~bad
+    return v[keep], (vt[keep] if vt is not None else None)
+
+
+def _strip_inline_comments(data: bytes, starts: np.ndarray, ends: np.ndarray, kind: np.ndarray) -> bytes:
+    """Blank ``# ...`` tails of ``v`` / ``vt`` / ``f`` lines (whole comment lines are kind 0 already)."""
+    hashes = np.flatnonzero(np.frombuffer(data, np.uint8) == 35)
+    if hashes.size == 0:
+        return data
+    line = np.searchsorted(starts, hashes, side="right") - 1
+    hit = np.isin(kind[line], (_K_V, _K_VT, _K_F))
+    if not hit.any():
+        return data
+    buf = bytearray(data)
+    last_line = -1
+    for h, ln in zip(hashes[hit], line[hit]):
+        if ln != last_line:  # the first '#' of a line starts its comment
+            buf[h:ends[ln]] = b" " * (ends[ln] - h)
+            last_line = ln
+    return bytes(buf)
+
+
+def _skip_message(path: Path, skipped: dict[str, int], notes: list[str]) -> str:
+    parts = []
+    if skipped.get("short"):
+        parts.append(f"skipped {skipped['short']} face(s) with fewer than 3 corners")
+    if skipped.get("repeated"):
+        parts.append(f"skipped {skipped['repeated']} triangle(s) with a repeated corner")
+    return f"OBJ file {path}: " + "; ".join(parts + notes)
+
+
+def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMesh]:
+    """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame.
+
+    missing_textures: ``"error"`` or ``"grey"`` (see the module docstring). Skipped faces and
+    every substitution are reported in one :class:`~omnibench.scenes.mesh_loader.MeshWarning`."""
+    from omnibench.scenes.mesh_loader import MeshWarning
+
     path = Path(path)
+    if missing_textures not in MISSING_TEXTURES:
+        raise InputError(f"missing_textures must be one of {', '.join(MISSING_TEXTURES)}, got {missing_textures!r}")
     try:
         data = path.read_bytes()
     except OSError as e:
         raise InputError(f"OBJ file {path}: cannot read it ({e})") from e
     if b"\r" in data:
         data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    if b"\\\n" in data:  # a backslash at the end of a line continues the statement on the next line
+        data = re.sub(rb"\\[ \t]*\n", b" ", data)
     starts, ends, kind = _line_kinds(data)
+    skipped: dict[str, int] = {}
+    notes: list[str] = []
     # statements indented by whitespace are legal but rare: check the indented lines only
     indented = np.flatnonzero(np.isin(np.frombuffer(data, np.uint8)[np.minimum(starts, max(len(data) - 1, 0))],
                                       (32, 9))) if len(data) else np.zeros(0, np.int64)
@@ -290,6 +398,11 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
             data = b"\n".join(ln.strip() for ln in data.split(b"\n"))
             starts, ends, kind = _line_kinds(data)
             break
+    if b"#" in data:
+        stripped = _strip_inline_comments(data, starts, ends, kind)
+        if stripped is not data:
+            data = stripped
+            starts, ends, kind = _line_kinds(data)
 
     def line(i: int) -> bytes:
         return data[starts[i]:ends[i]]
@@ -299,15 +412,29 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
     mtl_lines = [i for i in np.flatnonzero(kind == _K_MTLLIB) if line(i).startswith(b"mtllib")]
     for i in mtl_lines:
         lib = line(i)[6:].strip().decode("utf-8", "replace")
-        cand = [lib] if (path.parent / lib).is_file() else _split_names(lib)
+        cand = [lib] if (path.parent / lib.replace("\\", "/")).is_file() else _split_names(lib)
         for name in cand:
             mtl = path.parent / name.replace("\\", "/")
             if not mtl.is_file():
-                raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path})")
-            materials.update(parse_mtl(mtl))
+                found = _case_insensitive(mtl)
+                if found is not None:
+                    notes.append(f"material file {name!r} (mtllib) matched {found} by letter case only")
+                    mtl = found
+                elif missing_textures == "grey":
+                    notes.append(f"material file {mtl} not found (mtllib): its materials render grey")
+                    continue
+                else:
+                    raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path}); pass "
+                                     f"--missing-textures grey to render its materials grey instead")
+            materials.update(parse_mtl(mtl, missing_textures, notes))
     use_materials = bool(mtl_lines)
     use_idx = np.array([i for i in np.flatnonzero(kind == _K_USEMTL) if line(i).startswith(b"usemtl")], np.int64)
     use_names = [line(i)[6:].strip().decode("utf-8", "replace") for i in use_idx]
+    undefined = sorted({n for n in use_names if n and n not in materials}) if use_materials else []
+    if undefined and missing_textures == "grey":
+        for n in undefined:
+            materials[n] = Material(n)
+        notes.append(f"material(s) {', '.join(map(repr, undefined))} not defined in the MTL file(s): rendered grey")
 
     cum_v = np.cumsum(kind == _K_V)
     cum_vt = np.cumsum(kind == _K_VT)
@@ -328,9 +455,13 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
             nvt_before = int(cum_vt[a - 1]) if a > 0 else 0
             fast = _faces_fast(block, n, nv_before, nvt_before)
             if fast is None:
-                fv, ft = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before, path)
+                fv, ft = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
+                                     path, skipped)
             else:
                 fv, ft = fast
+            fv, ft = _drop_degenerate(fv, ft, skipped)
+            if len(fv) == 0:
+                continue
             j = int(np.searchsorted(use_idx, a)) - 1
             key = use_names[j] if (j >= 0 and use_materials) else ""
             if key not in faces:
@@ -343,7 +474,10 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
     if col_parts and all(c is not None for c in col_parts):
         colors = np.concatenate(col_parts)
     uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2))
-    return _assemble(path, faces, order, materials, positions, colors, uvs)
+    meshes = _assemble(path, faces, order, materials, positions, colors, uvs)
+    if skipped or notes:
+        warnings.warn(_skip_message(path, skipped, notes), MeshWarning, stacklevel=2)
+    return meshes
 
 
 def _split_names(s: str) -> list[str]:

@@ -63,9 +63,9 @@ class SceneRef:
     up: str = "z"
     meta: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
-    def load(self) -> Scene:
-        """Load the scene (world frame: metres, +Z up)."""
-        return load_scene(self)
+    def load(self, missing_textures: str = "error") -> Scene:
+        """Load the scene (world frame: metres, +Z up); ``missing_textures`` see :func:`load_scene`."""
+        return load_scene(self, missing_textures=missing_textures)
 
     def to_dict(self) -> dict:
         """JSON-able description (for manifests and ``scenes list --json``)."""
@@ -294,8 +294,11 @@ def _dedupe(refs: list[SceneRef]) -> list[SceneRef]:
 # Loading
 # ----------------------------------------------------------------------------------------------
 
-def load_scene(ref: SceneRef | str, up: str = "z") -> Scene:
+def load_scene(ref: SceneRef | str, up: str = "z", missing_textures: str = "error") -> Scene:
     """Load one scene: a SceneRef, or a spec string that resolves to exactly one scene.
+
+    missing_textures: ``"error"`` or ``"grey"`` for OBJ files of ``mesh:`` scenes (a missing MTL or
+    texture renders the material's Kd colour; ``omnibench.scenes.obj``).
 
     The result is in the omnibench world frame (metres, +Z up), meshes grouped by material,
     validated (finite vertices, face indices in range, textures decoded). Raises InputError
@@ -311,7 +314,7 @@ def load_scene(ref: SceneRef | str, up: str = "z") -> Scene:
         scene = generate_demo_scene(int(ref.meta.get("index", ref.source.split(":")[-1])), ref.split)
     elif ref.dataset == "mesh":
         from omnibench.scenes.mesh_loader import load_mesh_file
-        meshes = load_mesh_file(ref.source, up=ref.up)
+        meshes = load_mesh_file(ref.source, up=ref.up, missing_textures=missing_textures)
         scene = Scene(scene_id=ref.scene_id, dataset="mesh", split=ref.split, meshes=meshes,
                       indoor=True, source=ref.source, meta={"up": ref.up, **dict(ref.meta)})
     elif ref.dataset == "hm3d":
