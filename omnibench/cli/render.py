@@ -38,6 +38,19 @@ def register(sub) -> None:
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
     p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
+    p.add_argument("--placement", action="append", metavar="KEY=VALUE",
+                   help="rig placement rule, repeatable: indoor=true|false|auto (auto, the default for "
+                        "mesh: scenes, probes each scene for a ceiling), clearance=M, height_range=MIN,MAX "
+                        "(metres above the surface below), max_tilt_deg=D, max_tries=N, num_directions=N, "
+                        "min_enclosed=F, max_backface=F|none; overrides the preset and the rig YAML")
+    p.add_argument("--missing-textures", choices=["error", "grey"],
+                   help="OBJ: a missing MTL or texture file is an error (default), or renders the "
+                        "material's Kd colour (recorded in the manifest)")
+    p.add_argument("--spp", type=int,
+                   help="colour samples per pixel (stratified, averaged in linear light); depth, "
+                        "validity and masks stay those of the pixel-centre ray (default 1)")
+    p.add_argument("--normals", action="store_true",
+                   help="also write a per-view surface-normal cell (camera frame, EXR half X Y Z)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -60,6 +73,7 @@ def run(args) -> int:
     from omnibench.generate.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
+    from omnibench.cli._args import key_values
 
     if args.list_presets:
         print(format_presets())
@@ -70,7 +84,9 @@ def run(args) -> int:
                     height=args.height, seed=args.seed, workers=args.workers, renderer=args.renderer,
                     depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
                     executor=args.executor, ray_address=args.ray_address, up=args.up,
-                    max_range=args.max_range, max_scenes=args.max_scenes)
+                    max_range=args.max_range, max_scenes=args.max_scenes,
+                    placement=key_values(args.placement, "--placement"),
+                    missing_textures=args.missing_textures, spp=args.spp, normals=args.normals or None)
     plan = plan_render(job)
     j = plan.job
     if args.dry_run:

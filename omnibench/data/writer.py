@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import os
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
@@ -40,6 +40,8 @@ class ShardInfo:
     rows: int
     bytes: int
     sha256: str
+    #: JSON-able facts about the shard's scene for the manifest (placement decision, load warnings)
+    scene: dict = field(default_factory=dict)
 
 
 def _leaf(name: str) -> str:

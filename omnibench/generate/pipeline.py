@@ -62,6 +62,10 @@ class RenderJob:
 
     height: ERP height in pixels (width = 2·height); depth_dtype: ``float32`` | ``half``;
     max_range: range cap in metres; up: the source meshes' up axis (``z`` or ``y``).
+    placement: ``PlacementConfig`` fields (``--placement KEY=VALUE``); they override a preset's,
+    which override a ``placement:`` mapping in the rig YAML. missing_textures: ``error`` | ``grey``
+    (OBJ). spp: colour samples per pixel (1 = the pixel-centre ray only). normals: also write
+    a per-view camera-frame surface-normal cell.
     """
 
     out: str
@@ -83,6 +87,9 @@ class RenderJob:
     max_scenes: int | None = None
     placement: dict[str, Any] = field(default_factory=dict)
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
+    missing_textures: str | None = None
+    spp: int | None = None
+    normals: bool | None = None
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -95,9 +102,25 @@ class RenderJob:
             if not job.groups_by_scene_suffix:
                 job.groups_by_scene_suffix = dict(p.groups_by_scene_suffix)
             job.scenes = resolve_scene_template(job.scenes, job.preset)
+            preset_placement = p.fields.get("placement") or {}
+        else:
+            preset_placement = {}
         job.rig = job.rig or "random"
         job.up = job.up or "z"
         job.height = 320 if job.height is None else job.height
+        job.missing_textures = job.missing_textures or "error"
+        job.spp = 1 if job.spp is None else job.spp
+        job.normals = bool(job.normals)
+        from omnibench.rigs.loader import rig_placement
+        from omnibench.rigs.placement_options import merged, parse_placement, to_json
+
+        job.placement = to_json(merged(rig_placement(job.rig),
+                                       parse_placement(preset_placement, f"preset {job.preset!r} placement"),
+                                       parse_placement(job.placement)))
+        if job.missing_textures not in ("error", "grey"):
+            raise InputError(f"--missing-textures {job.missing_textures!r}: choose error or grey")
+        if not isinstance(job.spp, int) or isinstance(job.spp, bool) or not 1 <= job.spp <= 256:
+            raise InputError(f"--spp must be an integer in 1..256, got {job.spp!r}")
         if not job.scenes:
             raise InputError("no scenes: pass --scenes SPEC (e.g. demo:train) or --preset NAME")
         if job.groups_per_scene is None:
@@ -130,6 +153,11 @@ class RenderJob:
             "codecs": {"rgb": f"png zlib level {codecs.PNG_LEVEL}, parquet column zstd level -1",
                        "depth": f"exr {self.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
                                 f"{codecs.DEPTH_CHANNEL}"},
+            # non-default settings only, so datasets rendered before these options resume unchanged
+            **({"missing_textures": self.missing_textures} if self.missing_textures not in (None, "error") else {}),
+            **({"spp": self.spp} if self.spp not in (None, 1) else {}),
+            **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}
+               if self.normals else {}),
         }
 
 
@@ -324,7 +352,8 @@ class _ManifestState:
     def add_shard(self, task: ShardTask, info: ShardInfo) -> None:
         self.data["shards"][task.name] = {"scene_id": task.scene_id, "split": task.split,
                                           "first_group": task.first, "rows": info.rows,
-                                          "bytes": info.bytes, "sha256": info.sha256}
+                                          "bytes": info.bytes, "sha256": info.sha256,
+                                          **({"scene": info.scene} if info.scene else {})}
 
     def add_failure(self, scene: PlannedScene, error: str, tb: str, shard: str) -> None:
         self.data["failed_scenes"].append({"scene_id": scene.scene_id, "dataset": scene.dataset,
@@ -338,8 +367,12 @@ class _ManifestState:
         for s in self.plan.scenes:
             done = sum(1 for n in s.shards if n in shards)
             status = "failed" if s.scene_id in failed else ("done" if done == len(s.shards) else "pending")
-            scenes.append({"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
-                           "groups": s.num_groups, "shards": s.shards, "status": status})
+            entry = {"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
+                     "groups": s.num_groups, "shards": s.shards, "status": status}
+            facts = next((shards[n]["scene"] for n in s.shards if n in shards and shards[n].get("scene")), None)
+            if facts:
+                entry.update(facts)   # placement (indoor decision), load_warnings
+            scenes.append(entry)
         self.data["scenes"] = scenes
         groups = sum(r["rows"] for r in shards.values())
         splits: dict[str, int] = {}
@@ -397,7 +430,8 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         path = shards_dir / task.name
         rec = prev_shards.get(task.name)
         if rec is not None and rec.get("rows") == task.count and _shard_matches(path, rec):
-            state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"]))
+            state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"],
+                                            scene=rec.get("scene") or {}))
             reused_groups += task.count
             continue
         if path.exists():
@@ -424,7 +458,8 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
     settings = WorkerSettings(
         scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
         depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
-        config_sha256=plan.config_sha256, placement=dict(job.placement),
+        config_sha256=plan.config_sha256, placement=dict(job.placement), missing_textures=job.missing_textures,
+        spp=job.spp, normals=job.normals,
         render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
     scenes_by_id = {s.scene_id: s for s in plan.scenes}
     failed_ids: set[str] = set()

@@ -68,6 +68,9 @@ class WorkerSettings:
     config_sha256: str
     placement: dict[str, Any] = field(default_factory=dict)
     render_threads: int = 0  # 0 = the renderer's default
+    missing_textures: str = "error"
+    spp: int = 1          # colour samples per pixel
+    normals: bool = False  # write per-view normal cells
 
 
 class SceneCache:
@@ -79,6 +82,7 @@ class SceneCache:
         self._refs = None
         self._rig = None
         self._loaded: tuple[str, Any, Any] | None = None  # (scene_id, scene, renderer)
+        self.load_warnings: list[str] = []  # warnings raised while loading the current scene
 
     def refs(self):
         if self._refs is None:
@@ -104,7 +108,17 @@ class SceneCache:
                              f"{task.scene_id!r} at position {task.scene_index}")
         from omnibench.render import make_renderer
 
-        scene = refs[task.scene_index].load()
+        import warnings
+
+        from omnibench.scenes.mesh_loader import MeshWarning
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MeshWarning)
+            scene = refs[task.scene_index].load(missing_textures=self.settings.missing_textures)
+        self.load_warnings = [str(w.message) for w in caught if issubclass(w.category, MeshWarning)]
+        for w in caught:  # anything else goes on to the usual warning filters
+            if not issubclass(w.category, MeshWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         renderer = make_renderer(self.settings.renderer, scene)
         self._loaded = (task.scene_id, scene, renderer)
         return scene, renderer
@@ -120,9 +134,21 @@ class SceneCache:
 def _placement(settings: WorkerSettings):
     if not settings.placement:
         return None
-    from omnibench.rigs import PlacementConfig
+    from omnibench.rigs.placement_options import make_config
 
-    return PlacementConfig(**settings.placement)
+    return make_config(settings.placement)
+
+
+def scene_facts(cache: SceneCache, task: ShardTask) -> dict[str, Any]:
+    """What the manifest records about the task's (loaded) scene: how placement decided indoor /
+    open, and the loader's warnings (skipped faces, substituted textures)."""
+    from omnibench.rigs.placement import PlacementConfig, resolve_indoor
+
+    scene, _ = cache.scene_and_renderer(task)
+    facts: dict[str, Any] = {"placement": resolve_indoor(scene, _placement(cache.settings) or PlacementConfig())}
+    if cache.load_warnings:
+        facts["load_warnings"] = list(cache.load_warnings)
+    return facts
 
 
 def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
@@ -178,4 +204,5 @@ def build_shard(cache: SceneCache, task: ShardTask,
             for f in pending:
                 f.cancel()
     data = writer.finish()
-    return data, ShardInfo(name=task.name, rows=writer.rows, bytes=len(data), sha256=sha256_bytes(data))
+    return data, ShardInfo(name=task.name, rows=writer.rows, bytes=len(data), sha256=sha256_bytes(data),
+                           scene=scene_facts(cache, task))

@@ -10,6 +10,9 @@ Rig YAML (angles in degrees, lengths in metres, rig frame Z-up)::
     rotation: uniform       # random: uniform | level (with max_tilt_deg)
     cameras:                # fixed: list of {fov_deg, T_rig_cam | position + yaw/pitch/roll_deg}
     camchain: cams.yaml     # kalibr: path relative to this file; optional fov_deg, T_rig_cam0
+    placement:              # any type: PlacementConfig fields (omnibench.rigs.placement_options);
+      indoor: auto          #   a preset's and --placement KEY=VALUE override them key by key
+      height_range: [1.2, 1.8]
 
 A file whose top level has ``cam0`` with ``camera_model`` is read as a Kalibr camchain directly.
 """
@@ -76,7 +79,7 @@ def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampl
     if kind not in _ALLOWED:
         raise InputError(f"{where}: 'type' must be one of {sorted(_ALLOWED)}, got {kind!r}")
     name = str(data.get("name", name))
-    extra = set(data) - _ALLOWED[kind] - {"type", "name", "description"}
+    extra = set(data) - _ALLOWED[kind] - {"type", "name", "description", "placement"}
     if extra:
         raise InputError(f"{where}: unknown keys {sorted(extra)} for type {kind!r} "
                          f"(allowed: {sorted(_ALLOWED[kind])})")
@@ -100,6 +103,33 @@ def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampl
     T0 = opts.get("T_rig_cam0")
     T0 = None if T0 is None else np.asarray(T0, dtype=np.float64).reshape(4, 4)
     return kalibr_rig(str(chain_path), fov_deg=opts.get("fov_deg"), T_rig_cam0=T0, name=name)
+
+
+def rig_placement(name_or_path: str) -> dict:
+    """The typed ``placement:`` mapping of a rig YAML (``PlacementConfig`` fields, see
+    ``omnibench.rigs.placement_options``), or {} for a rig without one or one that is not a YAML
+    rig file (an unknown rig is reported when the rig is loaded)."""
+    from omnibench.rigs.placement_options import parse_placement
+
+    try:
+        path = _rig_path(name_or_path)
+    except InputError:
+        return {}
+    data = _read_yaml(path)
+    if _is_camchain(data) or "placement" not in data:
+        return {}
+    return parse_placement(data["placement"] or {}, f"rig file {path}: placement")
+
+
+def _rig_path(name_or_path: str) -> Path:
+    path = Path(name_or_path).expanduser()
+    if path.is_file():
+        return path
+    for d in preset_dirs():
+        cand = d / f"{name_or_path}.yaml"
+        if cand.is_file():
+            return cand
+    raise InputError(f"unknown rig {name_or_path!r}")
 
 
 def load_rig(name_or_path: str) -> RigSampler:

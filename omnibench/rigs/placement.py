@@ -43,8 +43,10 @@ class PlacementConfig:
     clearance: minimum distance from every camera centre to any geometry (the whole ball of radius
         rig extent + clearance around the rig origin must be free).
     height_range: (min, max) height of the rig origin above the surface below it.
-    indoor: require a floor below and a ceiling above and an enclosing mesh; None = ``scene.indoor``
-        (set False for open/outdoor meshes without a ceiling).
+    indoor: require a floor below and a ceiling above and an enclosing mesh (True), or not (False:
+        open/outdoor meshes; the rig stands ``height_range`` above the ground under it); ``"auto"``
+        decides per scene by probing for a ceiling (``omnibench.rigs.indoor``); None =
+        ``scene.indoor`` (``"auto"`` for ``mesh:`` scenes). CLI: ``--placement indoor=false``.
     max_tilt_deg: rig pitch and roll are uniform in ±max_tilt_deg (0 = exactly upright).
     max_tries: candidate positions tried before giving up with PlacementError.
     num_directions: rays per point for the clearance test.
@@ -54,7 +56,7 @@ class PlacementConfig:
 
     clearance: float = 0.2
     height_range: tuple[float, float] = (0.5, 1.8)
-    indoor: bool | None = None
+    indoor: bool | str | None = None
     max_tilt_deg: float = 0.0
     max_tries: int = 2000
     num_directions: int = 512
@@ -71,6 +73,8 @@ class PlacementConfig:
             raise InputError("placement max_tries must be >= 1 and num_directions >= 6")
         if not (0 <= self.max_tilt_deg < 90):
             raise InputError(f"placement max_tilt_deg must be in [0, 90), got {self.max_tilt_deg!r}")
+        if self.indoor not in (None, True, False, "auto"):
+            raise InputError(f"placement indoor must be true, false or auto, got {self.indoor!r}")
 
 
 @dataclass
@@ -124,8 +128,8 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
     """
     cfg = placement or PlacementConfig()
     cfg.validate()
-    indoor = scene.indoor if cfg.indoor is None else bool(cfg.indoor)
     caster = get_caster(scene)
+    indoor = resolve_indoor(scene, cfg, caster)["indoor"]
     bounds = scene.bounds().astype(np.float64)
     boxes = _free_boxes(scene, bounds)
     if boxes is not None and boxes.shape[0] == 1 and np.array_equal(boxes[0], bounds) and (
@@ -149,6 +153,8 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
         heights = rng.uniform(cfg.height_range[0], cfg.height_range[1], n)
         R = _rig_rotation(rng, n, cfg.max_tilt_deg)
 
+        if not indoor:  # open scenes: the ground under a point is the first surface seen from above
+            p[:, 2] = boxes[:, 1, 2].max() + 1.0
         # Stage 1: floor / ceiling along the vertical through the sampled point.
         t_dn, _ = caster.cast(p, np.broadcast_to(-up, p.shape).copy())
         t_up, _ = caster.cast(p, np.broadcast_to(up, p.shape).copy())
@@ -202,7 +208,29 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
         f"{rig_spec.name!r} (extent {extent:.3f} m) after {tried} candidates with clearance "
         f"{cfg.clearance} m, height {cfg.height_range[0]}-{cfg.height_range[1]} m, "
         f"{'indoor (floor+ceiling)' if indoor else 'open mesh'}; rejected because {why or 'n/a'}. "
-        "Lower the clearance/height range, or set indoor=False for an open mesh.")
+        + _placement_hint(indoor, reasons))
+
+
+def _placement_hint(indoor: bool, reasons: dict[str, int]) -> str:
+    """The exact options that address the most common rejection."""
+    if indoor and (reasons.get("no ceiling above") or reasons.get("not enclosed (outside the scene)")):
+        return ("For an open or outdoor mesh pass --placement indoor=false (Python: "
+                "placement={'indoor': False}); or lower --placement clearance=... / height_range=MIN,MAX.")
+    return ("Pass a smaller --placement clearance=... or height_range=MIN,MAX (metres), or more "
+            "--placement max_tries=...; for an open mesh --placement indoor=false.")
+
+
+def resolve_indoor(scene: Scene, cfg: PlacementConfig, caster=None) -> dict[str, Any]:
+    """Whether placement treats ``scene`` as indoor, and how that was decided:
+    ``{"indoor": bool, "decided_by": "placement" | "scene" | "auto", ...}`` (the auto probe adds
+    its ceiling share, see ``omnibench.rigs.indoor``)."""
+    if cfg.indoor is not None and cfg.indoor != "auto":
+        return {"indoor": bool(cfg.indoor), "decided_by": "placement"}
+    if cfg.indoor is None and scene.indoor != "auto":
+        return {"indoor": bool(scene.indoor), "decided_by": "scene"}
+    from omnibench.rigs.indoor import decide_indoor
+
+    return decide_indoor(scene, caster)
 
 
 def sample_group_poses(scene: Scene, rig_sampler: RigSampler, seed: int,

@@ -70,7 +70,8 @@ class Scene:
     scene_id: stable id used in group ids (``<scene_id>/<index>``) and seeds.
     dataset: source name (``demo``, ``mesh``, ``hm3d``, ``s2d3ds``).
     split: the split of the scene spec that produced it (``train``, ``test``, ``val``, ``all``).
-    indoor: True when the scene is closed (placement then requires floor below and ceiling above).
+    indoor: True when the scene is closed (placement then requires floor below and ceiling above),
+        False for an open scene, ``"auto"`` to let placement probe for a ceiling (``mesh:`` files).
     source: file or generator description, for error messages and manifests.
     """
 
@@ -78,7 +79,7 @@ class Scene:
     dataset: str
     split: str
     meshes: list[SceneMesh]
-    indoor: bool = True
+    indoor: bool | str = True
     source: str = ""
     meta: dict = field(default_factory=dict)
 

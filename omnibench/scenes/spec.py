@@ -316,7 +316,7 @@ def load_scene(ref: SceneRef | str, up: str = "z", missing_textures: str = "erro
         from omnibench.scenes.mesh_loader import load_mesh_file
         meshes = load_mesh_file(ref.source, up=ref.up, missing_textures=missing_textures)
         scene = Scene(scene_id=ref.scene_id, dataset="mesh", split=ref.split, meshes=meshes,
-                      indoor=True, source=ref.source, meta={"up": ref.up, **dict(ref.meta)})
+                      indoor="auto", source=ref.source, meta={"up": ref.up, **dict(ref.meta)})
     elif ref.dataset == "hm3d":
         from omnibench.scenes.hm3d import load_hm3d_scene
         scene = load_hm3d_scene(ref)
