@@ -21,6 +21,8 @@ class View:
     valid: [H, W] bool, True where ``depth`` holds a hit.
     fov_deg: the camera's field of view (degrees); its FOV mask is derived from it.
     T_world_cam: [4, 4] float64 pose of this camera in the world.
+    normals: [H, W, 3] float32 unit surface normals in this camera's frame (OpenCV), facing the
+        camera, 0 where invalid; None unless rendered with ``--normals``.
     """
 
     rgb: np.ndarray
@@ -28,6 +30,7 @@ class View:
     valid: np.ndarray
     fov_deg: float
     T_world_cam: np.ndarray
+    normals: np.ndarray | None = None
 
     @property
     def height(self) -> int:

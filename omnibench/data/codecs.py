@@ -281,3 +281,40 @@ def half_quantization_bound(depth: np.ndarray) -> np.ndarray:
     """Largest error (metres) round-to-nearest binary16 makes for each value: half a ulp."""
     d = np.abs(np.asarray(depth, dtype=np.float32)).astype(np.float16)
     return (np.spacing(d).astype(np.float32) / 2.0)
+
+
+#: Channel names of a normal-map cell (camera-frame x, y, z of a unit normal).
+NORMAL_CHANNELS = ("X", "Y", "Z")
+
+
+def encode_normals_exr(normals: np.ndarray) -> bytes:
+    """Encode [H, W, 3] unit normals (camera frame, 0 = invalid) as a half-float OpenEXR file with
+    channels X, Y, Z (ZIP). Half keeps a unit vector's components to 2^-12 (<= 2.5e-4)."""
+    import OpenEXR
+
+    n = np.asarray(normals)
+    if n.ndim != 3 or n.shape[2] != 3:
+        raise InputError(f"encode_normals_exr expects [H, W, 3] normals, got shape {n.shape}")
+    half = n.astype(np.float16)
+    header = {"compression": _exr_compression("zip"), "type": OpenEXR.scanlineimage}
+    chans = {c: np.ascontiguousarray(half[..., i]) for i, c in enumerate(NORMAL_CHANNELS)}
+    f = OpenEXR.File(header, chans, num_threads=1) if _FILE_TAKES_THREADS else OpenEXR.File(header, chans)
+    out = io.BytesIO()
+    f.write(out)
+    return out.getvalue()
+
+
+def decode_normals_exr(data: bytes) -> np.ndarray:
+    """Decode a normal-map cell to [H, W, 3] float32 (camera-frame X, Y, Z)."""
+    import OpenEXR
+
+    if bytes(data[:4]) != _EXR_MAGIC:
+        raise InputError("normals cell is not an OpenEXR file (bad magic number)")
+    try:
+        f = OpenEXR.File(io.BytesIO(bytes(data)), separate_channels=True)
+        channels = f.channels()
+    except Exception as e:
+        raise InputError(f"corrupt EXR normals cell: {e}") from e
+    if not all(c in channels for c in NORMAL_CHANNELS):
+        raise InputError(f"EXR normals cell has channels {sorted(channels)}; expected X, Y, Z")
+    return np.ascontiguousarray(np.stack([channels[c].pixels for c in NORMAL_CHANNELS], axis=-1), dtype=np.float32)

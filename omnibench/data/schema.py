@@ -42,6 +42,18 @@ SCHEMA = pa.schema([
     pa.field("renderer", pa.string(), nullable=False),
 ])
 
+#: Optional column (``render --normals``): per view an EXR half file, channels X Y Z, unit surface
+#: normals in the camera frame (OpenCV), facing the camera, 0 where invalid. Shards without it use
+#: :data:`SCHEMA` unchanged.
+NORMALS_FIELD = pa.field("normals", pa.list_(pa.large_binary()), nullable=True)
+SCHEMA_WITH_NORMALS = SCHEMA.append(NORMALS_FIELD)
+
+
+def schema_for(normals: bool) -> pa.Schema:
+    """The shard schema with or without the normals column."""
+    return SCHEMA_WITH_NORMALS if normals else SCHEMA
+
+
 #: Columns holding encoded image files: no dictionary encoding (identical blobs would otherwise
 #: collapse and fake tiny shards); their Parquet compression is ``writer.BLOB_COMPRESSION``.
 BLOB_COLUMNS = ("rgb", "depth")
@@ -73,7 +85,17 @@ def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
         "rig": json.dumps(group.rig, sort_keys=True, separators=(",", ":")),
         "seed": int(group.seed),
         "renderer": group.renderer,
+        **({"normals": [codecs.encode_normals_exr(_normals_of(group, i)) for i in range(len(group.views))]}
+           if any(v.normals is not None for v in group.views) else {}),
     }
+
+
+def _normals_of(group: Group, i: int) -> np.ndarray:
+    n = group.views[i].normals
+    if n is None or n.shape != (group.height, group.width, 3):
+        raise InputError(f"group {group.group_id!r} view {i}: normals must be [{group.height}, "
+                         f"{group.width}, 3] when any view has them")
+    return n
 
 
 def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
@@ -99,8 +121,14 @@ def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
             depth = codecs.decode_exr(row["depth"][i])
         except InputError as e:
             raise InputError(f"group {gid!r} view {i}: {e}") from e
+        normals = None
+        if row.get("normals") is not None:
+            try:
+                normals = codecs.decode_normals_exr(row["normals"][i])
+            except (InputError, IndexError) as e:
+                raise InputError(f"group {gid!r} view {i}: normals: {e}") from e
         views.append(View(rgb=rgb, depth=depth, valid=depth > 0, fov_deg=float(row["fov_deg"][i]),
-                          T_world_cam=T[i]))
+                          T_world_cam=T[i], normals=normals))
     try:
         rig = json.loads(row["rig"]) if row["rig"] else {}
     except json.JSONDecodeError as e:

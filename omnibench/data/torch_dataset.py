@@ -6,7 +6,9 @@ Each item is one group as tensors (docs/design.md §3 frames and units):
 * ``depth`` [S, H, W] float32 ERP range in metres over the whole sphere, 0 = invalid;
 * ``valid`` [S, H, W] bool (depth > 0); ``fov_mask`` [S, H, W] bool from each view's ``fov_deg``;
 * ``T_ref_cam`` [S, 4, 4] float32 camera poses in view 0's camera frame (OpenCV), view 0 = identity;
-* ``fov_deg`` [S] float32; ``group_id``, ``scene_id``, ``split`` strings.
+* ``fov_deg`` [S] float32; ``group_id``, ``scene_id``, ``split`` strings;
+* ``normals`` [S, 3, H, W] float32 unit surface normals in each view's camera frame (OpenCV),
+  0 = invalid — only for datasets rendered with ``--normals`` (resized nearest, like depth).
 
 Safe with ``num_workers > 0``: the reader opens Parquet files lazily in each worker process.
 """
@@ -63,9 +65,12 @@ def resize_view(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int]) -> tu
 def group_to_tensors(group: Group, resize=None) -> dict:
     """A decoded :class:`Group` -> the item dict documented in the module docstring."""
     size = _target_size(resize, group.height)
-    imgs, depths, fovs = [], [], []
+    imgs, depths, fovs, normals = [], [], [], []
+    has_normals = all(v.normals is not None for v in group.views)
     for v in group.views:
         rgb, depth = v.rgb, v.depth
+        if has_normals:
+            normals.append(v.normals if size is None else _resize_nearest(v.normals, size))
         if size is not None:
             rgb, depth = resize_view(rgb, depth, size)
         imgs.append(rgb)
@@ -79,7 +84,7 @@ def group_to_tensors(group: Group, resize=None) -> dict:
     images = images * fov_t[:, None].to(images.dtype)          # zero outside each camera's FOV
     T = group.T_ref_cam.astype(np.float32)
     T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
-    return {
+    item = {
         "images": images.contiguous(),
         "depth": torch.from_numpy(depth),
         "valid": torch.from_numpy(depth > 0),
@@ -90,6 +95,16 @@ def group_to_tensors(group: Group, resize=None) -> dict:
         "scene_id": group.scene_id,
         "split": group.split,
     }
+    if has_normals:
+        item["normals"] = torch.from_numpy(np.stack(normals).astype(np.float32)).permute(0, 3, 1, 2).contiguous()
+    return item
+
+
+def _resize_nearest(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    h, w = size
+    return img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
 class OmniDataset(torch.utils.data.Dataset):

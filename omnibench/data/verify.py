@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 
 from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
-from omnibench.data.schema import META_SHARD, SCHEMA
+from omnibench.data.schema import META_SHARD, SCHEMA, SCHEMA_WITH_NORMALS
 from omnibench.data.writer import is_temp_name
 from omnibench.provenance import sha256_file
 from omnibench.errors import InputError
@@ -128,7 +128,7 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
             pf = pq.ParquetFile(p)
             if pf.metadata.num_rows != rec.get("rows"):
                 problems.append(f"{pf.metadata.num_rows} rows, manifest says {rec.get('rows')}")
-            if not pf.schema_arrow.remove_metadata().equals(SCHEMA):
+            if not any(pf.schema_arrow.remove_metadata().equals(sch) for sch in (SCHEMA, SCHEMA_WITH_NORMALS)):
                 problems.append("schema differs from the omnibench shard schema")
             kv = pf.schema_arrow.metadata or {}
             if kv.get(META_SHARD, name.encode()).decode() != name:

@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, META_CONFIG, META_FORMAT, META_SHARD, \
-    SCALAR_COLUMNS, SCHEMA
+    SCALAR_COLUMNS, SCHEMA, SCHEMA_WITH_NORMALS, schema_for
 
 #: Hard cap on the in-memory size of one row group (docs/design.md §4: <= ~128 MB).
 ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
@@ -29,7 +29,7 @@ TEMP_SUFFIX = ".tmp"
 #: level -5 / lz4: ~10 % larger for ~0.3 ms less; uncompressed: +0.9 MB per group, and no faster
 #: end to end here once the larger file is written; benchmarks/RESULTS.md (Dataset writing));
 #: ``depth`` cells are ZIP EXRs already.
-BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None)}
+BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None), "normals": ("none", None)}
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class ShardInfo:
 
 
 def _leaf(name: str) -> str:
-    return f"{name}.list.element" if pa.types.is_list(SCHEMA.field(name).type) else name
+    return f"{name}.list.element" if pa.types.is_list(SCHEMA_WITH_NORMALS.field(name).type) else name
 
 
 class ShardWriter:
@@ -58,16 +58,19 @@ class ShardWriter:
     Row-group boundaries depend only on the cells' sizes, so the bytes are deterministic.
     """
 
-    def __init__(self, config_sha256: str, shard_name: str, row_group_bytes: int = ROW_GROUP_BYTES):
+    def __init__(self, config_sha256: str, shard_name: str, row_group_bytes: int = ROW_GROUP_BYTES,
+                 normals: bool = False):
         meta = {META_FORMAT: str(FORMAT_VERSION).encode(), META_CONFIG: config_sha256.encode(),
                 META_SHARD: shard_name.encode()}
-        self.schema = SCHEMA.with_metadata(meta)
+        self.schema = schema_for(normals).with_metadata(meta)
         self.row_group_bytes = min(row_group_bytes, ROW_GROUP_MAX_BYTES)
         self._sink = pa.BufferOutputStream()
         # keys are leaf column paths: a list column's values live in "<name>.list.element"
         compression = {_leaf(c): "zstd" for c in SCALAR_COLUMNS}
         level = {_leaf(c): 1 for c in SCALAR_COLUMNS}
         for c, (codec, lvl) in BLOB_COMPRESSION.items():
+            if c not in self.schema.names:
+                continue
             compression[_leaf(c)] = codec
             if lvl is not None:
                 level[_leaf(c)] = lvl

@@ -162,10 +162,11 @@ def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
     seed = group_seed(s.seed, task.scene_id, index)
     poses = sample_group_poses(scene, cache.rig(), seed, placement=_placement(s))
     T = np.asarray(poses.T_world_cam, dtype=np.float64)
-    config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise)
+    config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise, spp=s.spp,
+                          normals=s.normals)
     rendered = renderer.render([T[i] for i in range(T.shape[0])], config, seed=seed)
     views = [View(rgb=rv.rgb, depth=rv.depth, valid=rv.valid, fov_deg=float(poses.fov_deg[i]),
-                  T_world_cam=T[i]) for i, rv in enumerate(rendered)]
+                  T_world_cam=T[i], normals=rv.normals) for i, rv in enumerate(rendered)]
     return Group(group_id=f"{task.scene_id}/{index}", dataset=task.dataset, scene_id=task.scene_id,
                  split=task.split, views=views, rig=dict(poses.rig), seed=seed,
                  renderer=getattr(renderer, "name", s.renderer))
@@ -179,7 +180,7 @@ def build_shard(cache: SceneCache, task: ShardTask,
     renders the next group: the codecs are single-threaded, so done in line they would leave a
     core idle while Dr.Jit waits. One thread keeps rows in order; at most two groups wait for it.
     """
-    writer = ShardWriter(cache.settings.config_sha256, task.name)
+    writer = ShardWriter(cache.settings.config_sha256, task.name, normals=cache.settings.normals)
     dtype = cache.settings.depth_dtype
 
     def encode(group: Group) -> None:

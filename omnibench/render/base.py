@@ -21,20 +21,28 @@ class RenderConfig:
     height: ERP height in pixels (width = 2 * height).
     max_range: range cap in metres; farther hits are invalid (depth 0).
     depth_noise: relative std of optional multiplicative Gaussian range noise (0 = exact).
+    spp: colour samples per pixel: 1 = the pixel-centre ray; N > 1 = the mean, in linear light, of N
+        stratified sub-pixel samples (``omnibench.render.supersample``); depth/valid stay the centre ray's.
+    normals: also return per-view unit surface normals in the camera frame (``RenderedView.normals``).
     """
 
     height: int = 320
     max_range: float = 100.0
     depth_noise: float = 0.0
+    spp: int = 1
+    normals: bool = False
 
 
 @dataclass
 class RenderedView:
-    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool."""
+    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool;
+    normals [H, W, 3] float32 unit vectors in the camera frame (OpenCV), facing the camera, zero
+    where not valid — or None when not requested."""
 
     rgb: np.ndarray
     depth: np.ndarray
     valid: np.ndarray
+    normals: np.ndarray | None = None
 
 
 class Renderer(Protocol):

@@ -182,6 +182,8 @@ class MitsubaRenderer:
         params["faces"] = mi.UInt32(F.ravel())
         params.update()
         self.num_triangles = len(F)
+        self._meshes = meshes          # face order of the Mitsuba mesh, for the normal table
+        self._normal_table = None      # built on the first render with normals
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
@@ -201,16 +203,17 @@ class MitsubaRenderer:
             self._grids[height] = arrs
         return self._grids[height]
 
-    def erp_rays(self, T: np.ndarray, height: int):
+    def erp_rays(self, T: np.ndarray, height: int, grid=None):
         """Dr.Jit rays for all S views of ``T`` [S,4,4] (camera OpenCV -> world Z-up) as one batch:
         index i = s·H·W + v·W + u; world frame, unit directions R_world_cam·ray_grid, origin the
-        camera centre.
+        camera centre. ``grid``: three Dr.Jit Float arrays of H·W camera-frame directions to use
+        instead of the pixel-centre grid (sub-pixel colour samples).
 
         The grid comes from the cached ERP grid (one gather per axis); the pose entries are opaque
         scalars picked per lane by the view index (S - 1 selects per entry, no gathers), so a new
         pose does not recompile the kernel (a new S does, once)."""
         mi, dr = self._mi, self._dr
-        gx, gy, gz = self._grid(height)
+        gx, gy, gz = self._grid(height) if grid is None else grid
         hw = 2 * height * height
         S = T.shape[0]
         idx = dr.arange(mi.UInt32, S * hw)
@@ -370,7 +373,70 @@ class MitsubaRenderer:
             s, v, u = isolated_among(np.flatnonzero(c == 0), lambda i: c[i] != 0, (S, H, W))
             self._recast(T, H, (s, v, u), depth, rgb, config.max_range)
             valid[s, v, u] = depth[s, v, u] > 0
-        return finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+        views = finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+        if config.spp > 1:
+            self._antialias(T, H, views, config, seed)
+        if config.normals:
+            self._attach_normals(T, H, views)
+        return views
+
+    def _antialias(self, T: np.ndarray, H: int, views: list[RenderedView], config: RenderConfig, seed: int) -> None:
+        """Replace each view's colour by the linear-light mean of ``config.spp`` stratified
+        sub-pixel samples (``omnibench.render.supersample``); depth and valid are untouched."""
+        from omnibench.render.supersample import ColourAccumulator, sample_grids
+
+        mi, dr = self._mi, self._dr
+        S, W = T.shape[0], 2 * H
+        acc = ColourAccumulator(np.stack([v.rgb for v in views]), np.stack([v.valid for v in views]))
+        for g in sample_grids(H, config.spp, seed):
+            grid = tuple(mi.Float(np.ascontiguousarray(g[:, i])) for i in range(3))
+            _, code = self.shade(self.erp_rays(T, H, grid), config.max_range)
+            dr.eval(code)
+            packed = self.resolve(code)
+            dr.eval(packed)
+            words = packed.numpy().view(np.uint8).reshape(S, H, W, 4)
+            acc.add(words[..., :3], words[..., 3] != 0)
+        out = acc.result()
+        for s, v in enumerate(views):
+            v.rgb = out[s]
+
+    def _attach_normals(self, T: np.ndarray, H: int, views: list[RenderedView]) -> None:
+        """Set each view's ``normals`` from its pixel-centre rays (the same rays as its depth; the
+        pixels the render re-cast with nudged rays are re-cast the same way here)."""
+        from omnibench.render.supersample import world_to_camera_normals
+
+        S, W = T.shape[0], 2 * H
+        n, hit = self._world_normals(self.erp_rays(T, H))
+        n, hit = n.reshape(S, H, W, 3), hit.reshape(S, H, W)
+        valid = np.stack([v.valid for v in views])
+        holes = np.nonzero(valid & ~hit)
+        if holes[0].size:
+            n[holes] = self._world_normals(self._nudged_rays(T, H, holes))[0]
+        cam = world_to_camera_normals(n, T, valid)
+        for s, v in enumerate(views):
+            v.normals = cam[s]
+
+    def _world_normals(self, ray):
+        """(normals [N, 3] float32 world frame facing the ray origin, hit [N] bool) of ``ray``:
+        the barycentric blend of the hit face's corner normals (``supersample.corner_normals``)."""
+        from omnibench.render.supersample import corner_normals
+
+        mi, dr = self._mi, self._dr
+        if self._normal_table is None:
+            self._normal_table = mi.Float(np.ascontiguousarray(corner_normals(self._meshes).ravel()))
+            dr.eval(self._normal_table)
+        pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
+        hit = pi.is_valid()
+        base = pi.prim_index * 9
+        c = [dr.gather(mi.Float, self._normal_table, base + k, hit) for k in range(9)]
+        b1, b2 = pi.prim_uv.x, pi.prim_uv.y
+        b0 = 1.0 - b1 - b2
+        n = [b0 * c[k] + b1 * c[3 + k] + b2 * c[6 + k] for k in range(3)]
+        facing = n[0] * ray.d.x + n[1] * ray.d.y + n[2] * ray.d.z
+        sign = dr.select(facing > 0, -1.0, 1.0)
+        n = [dr.select(hit, x * sign, 0.0) for x in n]
+        dr.eval(*n, hit)
+        return np.stack([x.numpy() for x in n], axis=-1), hit.numpy().astype(bool)
 
     def _fill_edge_misses(self, T: np.ndarray, H: int, hit: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
                           max_range: float) -> None:
@@ -385,18 +451,22 @@ class MitsubaRenderer:
         s, v, u = holes
         if len(s) == 0:
             return
+        r, p = self.trace(self._nudged_rays(T, H, holes), max_range)
+        depth[s, v, u] = r.numpy()
+        rgb[s, v, u] = p.numpy().view(np.uint8).reshape(-1, 4)[:, :3]
+
+    def _nudged_rays(self, T: np.ndarray, H: int, holes):
+        """World rays of the pixels ``holes`` = (s, v, u), nudged by 1e-4 px off the pixel centre."""
         mi = self._mi
+        s, v, u = holes
         eps = 1e-4  # pixels: moves the ray off the edge, far below the range accuracy that matters
         d_cam = erp.pixel_to_ray(u + 0.5 + eps, v + 0.5 + eps, H).astype(np.float64)
         R = T[s, :3, :3]
         d = np.einsum("nij,nj->ni", R, d_cam)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         o = T[s, :3, 3]
-        ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T.astype(np.float32))),
-                       mi.Vector3f(np.ascontiguousarray(d.T.astype(np.float32))))
-        r, p = self.trace(ray, max_range)
-        depth[s, v, u] = r.numpy()
-        rgb[s, v, u] = p.numpy().view(np.uint8).reshape(-1, 4)[:, :3]
+        return mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T.astype(np.float32))),
+                        mi.Vector3f(np.ascontiguousarray(d.T.astype(np.float32))))
 
     def close(self) -> None:
         self._scene = None

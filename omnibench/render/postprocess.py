@@ -22,6 +22,9 @@ def validate_config(config: RenderConfig) -> None:
         raise InputError(f"RenderConfig.max_range must be a positive number of metres, got {config.max_range!r}")
     if not (0 <= config.depth_noise < 1):
         raise InputError(f"RenderConfig.depth_noise is a relative std in [0, 1), got {config.depth_noise!r}")
+    from omnibench.render.supersample import strata
+
+    strata(config.spp)  # raises for a bad sample count
 
 
 def validate_poses(T_world_cam: Sequence[np.ndarray]) -> np.ndarray:

@@ -185,9 +185,12 @@ class PyrenderRenderer:
         """Render one whole-sphere ERP view per pose (camera OpenCV -> world Z-up, metres).
 
         Returns RGB uint8, range float32 (m, 0 = invalid) and the valid mask; ``seed`` drives only the
-        optional depth noise.
+        optional depth noise. ``config.spp`` > 1 and ``config.normals`` are Mitsuba-only (InputError).
         """
         validate_config(config)
+        if config.spp != 1 or config.normals:
+            raise InputError("the pyrender backend renders one colour sample per pixel and no normals: "
+                             "use --renderer mitsuba for --spp > 1 or --normals")
         T = validate_poses(T_world_cam)
         S, H = T.shape[0], int(config.height)
         if S == 0:

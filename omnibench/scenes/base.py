@@ -48,6 +48,8 @@ class SceneMesh:
     vertex_colors: [N, 3] uint8 sRGB per-vertex colours, or None.
     base_color: (3,) uint8 sRGB colour used when there is neither texture nor vertex colours
         (multiplies neither: a textured mesh shows its texture unchanged).
+    vertex_normals: [N, 3] float32 unit shading normals (world frame) as the file gives them, or
+        None (then normal maps use the geometric normal of the counter-clockwise winding).
     """
 
     name: str
@@ -57,6 +59,7 @@ class SceneMesh:
     texture: np.ndarray | None = None
     vertex_colors: np.ndarray | None = None
     base_color: tuple[int, int, int] = (180, 180, 180)
+    vertex_normals: np.ndarray | None = None
 
     @property
     def num_triangles(self) -> int:

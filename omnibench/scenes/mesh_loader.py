@@ -63,6 +63,8 @@ def to_z_up(mesh: SceneMesh) -> SceneMesh:
     """Rotate a Y-up mesh into the Z-up world: (x, y, z) -> (x, -z, y). Winding is preserved."""
     R = R_ZUP_FROM_YUP.astype(np.float32)
     mesh.vertices = np.ascontiguousarray(mesh.vertices.astype(np.float32, copy=False) @ R.T)
+    if mesh.vertex_normals is not None:
+        mesh.vertex_normals = np.ascontiguousarray(np.asarray(mesh.vertex_normals, np.float32) @ R.T)
     return mesh
 
 
@@ -114,6 +116,15 @@ def validate_meshes(meshes: list[SceneMesh], source: str) -> list[SceneMesh]:
             if c.shape != (len(V), 3):
                 raise InputError(f"{where}: vertex colours must be [{len(V)}, 3], got {c.shape}")
             m.vertex_colors = np.ascontiguousarray(c, dtype=np.uint8)
+        if m.vertex_normals is not None:
+            n = np.asarray(m.vertex_normals, np.float64)
+            if n.shape != (len(V), 3):
+                raise InputError(f"{where}: vertex normals must be [{len(V)}, 3], got {n.shape}")
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            if not np.isfinite(n).all() or not (length > 0).all():
+                m.vertex_normals = None   # unusable shading normals: fall back to geometric ones
+            else:
+                m.vertex_normals = np.ascontiguousarray(n / length, dtype=np.float32)
         m.base_color = tuple(int(np.clip(c, 0, 255)) for c in m.base_color)[:3]
         out.append(m)
     if not out:

@@ -1,0 +1,140 @@
+"""Antialiased colour (``--spp N``) and surface normals (``--normals``): the backend-independent parts.
+
+Sub-pixel samples (docs/rendering.md "Antialiased colour"): pixel (u, v) covers the continuous ERP
+pixel square [u, u+1) x [v, v+1) (centre at +0.5, docs/design.md §3). ``N`` samples are stratified
+on an ``a x b`` grid of that square (a·b = N, as square as N allows) and jittered uniformly inside
+each stratum, independently per pixel, from ``np.random.default_rng([seed, SAMPLE_STREAM])`` (so a
+group's colour is reproducible and the depth-noise stream is untouched). Colours are averaged in
+linear light (the sRGB transfer function, IEC 61966-2-1) and encoded back to sRGB uint8. Depth,
+validity and every mask stay those of the pixel-centre ray, so ground truth never mixes two
+surfaces at an edge; a ray that misses contributes black, as a missed centre ray shows.
+
+Normals: unit vectors in each view's camera frame (OpenCV: +x right, +y down, +z forward), turned
+to face the camera (n · ray < 0), zero where the view is invalid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omnibench.errors import InputError
+from omnibench.geometry import erp
+
+#: Second word of the sub-pixel jitter seed (the first is the group seed).
+SAMPLE_STREAM = 0x5BB1
+MAX_SPP = 256
+
+
+def strata(spp: int) -> tuple[int, int]:
+    """(columns a, rows b) of the stratification grid: a·b = spp, a >= b, as square as possible."""
+    if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or not 1 <= spp <= MAX_SPP:
+        raise InputError(f"spp must be an integer in 1..{MAX_SPP}, got {spp!r}")
+    b = int(math.isqrt(int(spp)))
+    while spp % b:
+        b -= 1
+    return int(spp) // b, b
+
+
+def sample_grids(height: int, spp: int, seed: int):
+    """Yield, for each of the ``spp`` samples, the camera-frame unit rays [H*W, 3] float32 through
+    one jittered point of every pixel's stratum (row-major pixels, like ``erp.ray_grid``)."""
+    a, b = strata(spp)
+    W = 2 * height
+    rng = np.random.default_rng([int(seed), SAMPLE_STREAM])
+    u0 = np.arange(W, dtype=np.float64)[None, :]
+    v0 = np.arange(height, dtype=np.float64)[:, None]
+    for k in range(spp):
+        i, j = k % a, k // a
+        ju = rng.random((height, W))
+        jv = rng.random((height, W))
+        u = u0 + (i + ju) / a
+        v = v0 + (j + jv) / b
+        yield erp.pixel_to_ray(u, v, height).reshape(-1, 3).astype(np.float32)
+
+
+_SRGB_TO_LINEAR = None
+
+
+def srgb_to_linear_lut() -> np.ndarray:
+    """[256] float32: the linear-light value of each sRGB code (IEC 61966-2-1)."""
+    global _SRGB_TO_LINEAR
+    if _SRGB_TO_LINEAR is None:
+        c = np.arange(256, dtype=np.float64) / 255.0
+        _SRGB_TO_LINEAR = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return _SRGB_TO_LINEAR
+
+
+def linear_to_srgb_u8(lin: np.ndarray) -> np.ndarray:
+    """Linear light in [0, 1] -> sRGB uint8 (rounded)."""
+    x = np.clip(lin, 0.0, 1.0)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    return np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
+
+
+class ColourAccumulator:
+    """Sum of sub-pixel colour samples of an [S, H, W] stack in linear light.
+
+    ``centre_rgb`` / ``centre_valid``: the pixel-centre render. A sample that missed inside a pixel
+    whose centre and four neighbours' centres hit is an Embree edge miss (the single-ray holes
+    ``postprocess.isolated_misses`` describes), not sky: it takes the centre colour instead of black."""
+
+    def __init__(self, centre_rgb: np.ndarray, centre_valid: np.ndarray):
+        self.lut = srgb_to_linear_lut()
+        self.centre = np.asarray(centre_rgb)
+        v = np.asarray(centre_valid, dtype=bool)
+        inner = v.copy()
+        inner[:, 1:] &= v[:, :-1]
+        inner[:, :-1] &= v[:, 1:]
+        inner &= np.roll(v, 1, axis=2) & np.roll(v, -1, axis=2)
+        self.inner = inner
+        self.sum = np.zeros(self.centre.shape, np.float32)
+        self.n = 0
+
+    def add(self, rgb: np.ndarray, hit: np.ndarray) -> None:
+        """One sample: rgb [S, H, W, 3] uint8, hit [S, H, W] bool (the ray hit anything)."""
+        hole = ~hit & self.inner
+        if hole.any():
+            rgb = rgb.copy()
+            rgb[hole] = self.centre[hole]
+        self.sum += self.lut[rgb]
+        self.n += 1
+
+    def result(self) -> np.ndarray:
+        """[S, H, W, 3] uint8 sRGB mean of the samples added."""
+        if self.n == 0:
+            raise ValueError("no colour samples were added")
+        return linear_to_srgb_u8(self.sum / np.float32(self.n))
+
+
+def world_to_camera_normals(n_world: np.ndarray, T_world_cam: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Unit normals [S, H, W, 3] (world frame) -> camera frame float32, zero where not ``valid``.
+
+    T_world_cam [S, 4, 4]: camera OpenCV -> world; n_cam = R_world_cam^T n_world."""
+    R = np.asarray(T_world_cam, dtype=np.float64)[:, :3, :3]
+    n = np.einsum("sji,shwj->shwi", R, n_world.astype(np.float64))
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(norm > 0, n / np.where(norm > 0, norm, 1.0), 0.0)
+    n[~np.asarray(valid, bool)] = 0.0
+    return n.astype(np.float32)
+
+
+def corner_normals(meshes) -> np.ndarray:
+    """[M, 9] float32 corner normals of every face of ``meshes`` in concatenation order (world
+    frame, unit): the mesh's vertex normals where it has them (shading normals), else the face's
+    geometric normal (counter-clockwise winding) three times."""
+    out = []
+    for m in meshes:
+        V = np.asarray(m.vertices, np.float64)
+        F = np.asarray(m.faces, np.int64)
+        vn = getattr(m, "vertex_normals", None)
+        if vn is not None:
+            n = np.asarray(vn, np.float64)
+            n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+            out.append(n[F].reshape(-1, 9).astype(np.float32))
+            continue
+        g = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)
+        out.append(np.tile(g, (1, 3)).astype(np.float32))
+    return np.concatenate(out) if out else np.zeros((0, 9), np.float32)
