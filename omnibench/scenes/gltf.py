@@ -7,7 +7,17 @@ flips them to v up on load, which is the ``SceneMesh.uv`` convention (checked by
 against a GLB written byte by byte). ``baseColorFactor`` multiplies the texture (glTF) — it is
 baked into the texture, so a textured SceneMesh shows its texture unchanged; without a texture it
 is the base colour. ``COLOR_0`` vertex colours are kept (on primitives without a material).
-Not interpreted: ``KHR_texture_transform``, texture sets other than ``TEXCOORD_0``, alpha.
+Node hierarchies, one mesh instanced by several nodes, embedded (bufferView / data URI) and external
+images, 8/16/32-bit indices and ``NORMAL`` (shading normals, transformed by each node's inverse
+transpose) come through trimesh. Before trimesh sees a file, :func:`prepare_gltf` rewrites what
+it would get wrong: sparse accessors are densified; ``KHR_texture_transform`` (offset, rotation,
+scale, texCoord) on a base-colour texture is baked into a new ``TEXCOORD_0``; a
+``KHR_materials_pbrSpecularGlossiness`` material renders its diffuse texture / factor as the base
+colour. ``COLOR_0`` (float, normalized uint8 / uint16) is kept on untextured primitives, times the
+base colour factor; on textured ones the texture alone shows. Draco
+(``KHR_draco_mesh_compression``) and meshopt (``EXT_meshopt_compression``) compressed files are
+refused with an InputError naming the extension. Not interpreted: alpha, texture sets other than
+the one a base-colour texture names.
 
 Basis Universal / KTX2 textures (HM3D's ``*.basis.glb``, ``KHR_texture_basisu``) cannot be
 decoded here (trimesh skips ``image/ktx2``, PIL cannot read Basis): such files are rejected with
@@ -17,9 +27,12 @@ a missing external image file or an image that is not PNG/JPEG/... is an InputEr
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import struct
 from pathlib import Path
+from urllib.parse import unquote
 
 import numpy as np
 
@@ -28,6 +41,9 @@ from omnibench.scenes.base import SceneMesh
 
 _BASIS_EXTENSIONS = {"KHR_texture_basisu", "GOOGLE_texture_basis"}
 _GLB_MAGIC = b"glTF"
+#: Geometry compression extensions omnibench does not decode -> their common name.
+COMPRESSION_EXTENSIONS = {"KHR_draco_mesh_compression": "Draco", "EXT_meshopt_compression": "meshopt",
+                          "KHR_meshopt_compression": "meshopt"}
 
 
 def basis_error(path: Path | str, detail: str = "") -> InputError:
@@ -87,6 +103,7 @@ def check_gltf_textures(path: Path) -> None:
     if path.name.lower().endswith(".basis.glb"):
         raise basis_error(path)
     doc, binary = read_gltf_json(path)
+    check_compression(path, doc)
     used = set(doc.get("extensionsUsed", [])) | set(doc.get("extensionsRequired", []))
     if used & _BASIS_EXTENSIONS:
         raise basis_error(path, "uses " + ", ".join(sorted(used & _BASIS_EXTENSIONS)))
@@ -119,6 +136,211 @@ def check_gltf_textures(path: Path) -> None:
                              f"(mimeType {mime or 'unset'})")
 
 
+def check_compression(path: Path, doc: dict) -> None:
+    """InputError naming the extension when the file's geometry is Draco / meshopt compressed."""
+    used = set(doc.get("extensionsUsed", [])) | set(doc.get("extensionsRequired", []))
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            used |= set(prim.get("extensions", {}))
+    for bv in doc.get("bufferViews", []):
+        used |= set(bv.get("extensions", {}))
+    hit = sorted(used & set(COMPRESSION_EXTENSIONS))
+    if hit:
+        kinds = " and ".join(sorted({COMPRESSION_EXTENSIONS[h] for h in hit}))
+        raise InputError(f"mesh file {path}: geometry is {kinds} compressed ({', '.join(hit)}), which "
+                         "omnibench does not decode; write it uncompressed first (e.g. gltf-transform "
+                         "copy IN OUT, or re-export from Blender without compression)")
+
+
+_COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+
+
+class _Buffers:
+    """The bytes of each glTF buffer: the GLB binary chunk, a data: URI or an external file."""
+
+    def __init__(self, path: Path, doc: dict, binary: bytes | None):
+        self.path, self.doc, self.binary = path, doc, binary
+        self._cache: dict[int, bytes] = {}
+
+    def __getitem__(self, i: int) -> bytes:
+        if i not in self._cache:
+            buf = self.doc.get("buffers", [])[i]
+            uri = buf.get("uri")
+            if uri is None:
+                if self.binary is None:
+                    raise InputError(f"mesh file {self.path}: buffer {i} has no uri and there is no GLB binary chunk")
+                data = self.binary
+            elif uri.startswith("data:"):
+                try:
+                    data = base64.b64decode(uri.split(",", 1)[1])
+                except (IndexError, ValueError) as e:
+                    raise InputError(f"mesh file {self.path}: buffer {i} has a malformed data URI ({e})") from None
+            else:
+                f = self.path.parent / unquote(uri)
+                try:
+                    data = f.read_bytes()
+                except OSError as e:
+                    raise InputError(f"buffer file {f} of mesh file {self.path}: cannot read it ({e})") from None
+            self._cache[i] = data
+        return self._cache[i]
+
+
+def _strided(buffers: _Buffers, doc: dict, view: int, offset: int, dtype: np.dtype, width: int, count: int,
+             path: Path) -> np.ndarray:
+    bv = doc["bufferViews"][view]
+    data = buffers[bv["buffer"]]
+    start = int(bv.get("byteOffset", 0)) + int(offset)
+    item = dtype.itemsize * width
+    stride = int(bv.get("byteStride", 0)) or item
+    need = (count - 1) * stride + item if count else 0
+    if start < 0 or start + need > len(data):
+        raise InputError(f"mesh file {path}: accessor data runs past buffer view {view}")
+    raw = np.frombuffer(data, np.uint8, count=need, offset=start)
+    rows = np.lib.stride_tricks.as_strided(raw, (count, item), (stride, 1))
+    return np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+
+
+def read_accessor(path: Path, doc: dict, buffers: _Buffers, index: int) -> np.ndarray:
+    """Accessor ``index`` as stored ([count, width], its component type), sparse values applied."""
+    try:
+        a = doc["accessors"][index]
+        dtype = np.dtype(_COMPONENT[a["componentType"]]).newbyteorder("<")
+        width = _WIDTH[a["type"]]
+        count = int(a["count"])
+    except (KeyError, IndexError, TypeError) as e:
+        raise InputError(f"mesh file {path}: malformed accessor {index} ({e!r})") from None
+    if "bufferView" in a:
+        arr = _strided(buffers, doc, a["bufferView"], a.get("byteOffset", 0), dtype, width, count, path).copy()
+    else:
+        arr = np.zeros((count, width), dtype)
+    sp = a.get("sparse")
+    if sp:
+        n = int(sp["count"])
+        it = sp["indices"]
+        idx = _strided(buffers, doc, it["bufferView"], it.get("byteOffset", 0),
+                       np.dtype(_COMPONENT[it["componentType"]]).newbyteorder("<"), 1, n, path)[:, 0]
+        vals = sp["values"]
+        v = _strided(buffers, doc, vals["bufferView"], vals.get("byteOffset", 0), dtype, width, n, path)
+        if n and int(idx.max()) >= count:
+            raise InputError(f"mesh file {path}: sparse accessor {index} indexes past its {count} elements")
+        arr[idx.astype(np.int64)] = v
+    return arr
+
+
+def _as_float(arr: np.ndarray, normalized: bool) -> np.ndarray:
+    if arr.dtype.kind == "f" or not normalized:
+        return arr.astype(np.float64)
+    info = np.iinfo(arr.dtype)
+    return np.maximum(arr.astype(np.float64) / info.max, -1.0)
+
+
+def _texture_matrix(t: dict) -> np.ndarray:
+    """KHR_texture_transform as a 3x3 matrix on glTF uv (v down): translation · rotation · scale."""
+    ox, oy = (list(t.get("offset", [0.0, 0.0])) + [0.0, 0.0])[:2]
+    sx, sy = (list(t.get("scale", [1.0, 1.0])) + [1.0, 1.0])[:2]
+    r = float(t.get("rotation", 0.0))
+    c, s = np.cos(r), np.sin(r)
+    T = np.array([[1, 0, ox], [0, 1, oy], [0, 0, 1]], np.float64)
+    R = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]], np.float64)
+    S = np.diag([sx, sy, 1.0])
+    return T @ R @ S
+
+
+def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
+    """The file rewritten for trimesh (bytes, ``"glb"`` | ``"gltf"``), or None when it needs no
+    change: sparse accessors densified, ``KHR_texture_transform`` baked into ``TEXCOORD_0``,
+    spec-gloss diffuse as the base colour (see the module docstring). New data goes into one
+    extra buffer with a data: URI; external buffers and images keep their uris (resolved next to
+    ``path``). Raises InputError for Draco / meshopt compression and malformed accessors."""
+    doc, binary = read_gltf_json(path)
+    check_compression(path, doc)
+    buffers = _Buffers(path, doc, binary)
+    extra = bytearray()
+    changed = False
+
+    def append(arr: np.ndarray, component: int, kind: str, normalized: bool = False) -> int:
+        while len(extra) % 4:
+            extra.append(0)
+        doc.setdefault("bufferViews", []).append({"buffer": len(doc.get("buffers", [])), "byteOffset": len(extra),
+                                                  "byteLength": arr.nbytes})
+        extra.extend(np.ascontiguousarray(arr).tobytes())
+        acc = {"bufferView": len(doc["bufferViews"]) - 1, "componentType": component, "count": int(len(arr)),
+               "type": kind}
+        if normalized:
+            acc["normalized"] = True
+        if kind != "SCALAR" and component == 5126 and len(arr):
+            acc["min"], acc["max"] = arr.min(0).tolist(), arr.max(0).tolist()
+        doc["accessors"].append(acc)
+        return len(doc["accessors"]) - 1
+
+    for mat in doc.get("materials", []):
+        sg = mat.get("extensions", {}).pop("KHR_materials_pbrSpecularGlossiness", None)
+        if sg is not None:
+            pbr = mat.setdefault("pbrMetallicRoughness", {})
+            if "diffuseTexture" in sg:
+                pbr["baseColorTexture"] = sg["diffuseTexture"]
+            if "diffuseFactor" in sg:
+                pbr["baseColorFactor"] = sg["diffuseFactor"]
+            changed = True
+    n_acc = len(doc.get("accessors", []))
+    for i in range(n_acc):
+        a = doc["accessors"][i]
+        if a.get("sparse"):
+            arr = read_accessor(path, doc, buffers, i)
+            j = append(arr, a["componentType"], a["type"], bool(a.get("normalized")))
+            dense = doc["accessors"].pop(j)
+            for k in ("min", "max"):
+                dense.pop(k, None)
+            dense.update({k: a[k] for k in ("min", "max", "name") if k in a})
+            doc["accessors"][i] = dense
+            changed = True
+    baked: dict[tuple[int, int], int] = {}
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            if "material" not in prim:
+                continue
+            info = doc["materials"][prim["material"]].get("pbrMetallicRoughness", {}).get("baseColorTexture")
+            if not info:
+                continue
+            tt = info.get("extensions", {}).get("KHR_texture_transform")
+            tex_coord = int((tt or {}).get("texCoord", info.get("texCoord", 0)))
+            if tt is None and tex_coord == 0:
+                continue
+            src = prim.get("attributes", {}).get(f"TEXCOORD_{tex_coord}")
+            if src is None:
+                raise InputError(f"mesh file {path}: a base-colour texture uses TEXCOORD_{tex_coord}, "
+                                 f"which a primitive of mesh {mesh.get('name', '?')!r} lacks")
+            key = (src, prim["material"])
+            if key not in baked:
+                uv = _as_float(read_accessor(path, doc, buffers, src), bool(doc["accessors"][src].get("normalized")))
+                if tt is not None:
+                    M = _texture_matrix(tt)
+                    uv = uv[:, :2] @ M[:2, :2].T + M[:2, 2]
+                baked[key] = append(uv.astype(np.float32), 5126, "VEC2")
+            prim["attributes"]["TEXCOORD_0"] = baked[key]
+            changed = True
+    for mat in doc.get("materials", []):  # every use is baked now
+        info = mat.get("pbrMetallicRoughness", {}).get("baseColorTexture")
+        if info:
+            info.get("extensions", {}).pop("KHR_texture_transform", None)
+            info.pop("texCoord", None)
+    if not changed:
+        return None
+    if extra:
+        doc.setdefault("buffers", []).append({"byteLength": len(extra), "uri": "data:application/octet-stream;base64,"
+                                              + base64.b64encode(bytes(extra)).decode("ascii")})
+    text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    if binary is None and not path.read_bytes()[:4] == _GLB_MAGIC:
+        return text, "gltf"
+    text += b" " * (-len(text) % 4)
+    chunks = struct.pack("<II", len(text), 0x4E4F534A) + text
+    if binary is not None:
+        b = binary + b"\x00" * (-len(binary) % 4)
+        chunks += struct.pack("<II", len(b), 0x004E4942) + b
+    return struct.pack("<4sII", _GLB_MAGIC, 2, 12 + len(chunks)) + chunks, "glb"
+
+
 def material_texture(material, path: Path) -> tuple[np.ndarray | None, tuple[int, int, int]]:
     """(texture uint8 [h, w, 3] with the base colour factor baked in, or None; base colour)."""
     tex_img, factor = None, None
@@ -145,6 +367,23 @@ def material_texture(material, path: Path) -> tuple[np.ndarray | None, tuple[int
     return np.ascontiguousarray(arr), (255, 255, 255)
 
 
+def _file_normals(geom, T: np.ndarray) -> np.ndarray | None:
+    """The primitive's own ``NORMAL`` data (never normals trimesh would compute), in the node's
+    frame: n' = (T^-1)^T n, renormalised; None when the file has none."""
+    cache = getattr(geom, "_cache", None)
+    if cache is None or "vertex_normals" not in cache:
+        return None
+    n = np.asarray(cache["vertex_normals"], np.float64)
+    if n.shape != (len(geom.vertices), 3):
+        return None
+    try:
+        M = np.linalg.inv(T[:3, :3]).T
+    except np.linalg.LinAlgError:
+        return None
+    n = n @ M.T
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+
+
 def load_gltf(path: str | Path) -> list[SceneMesh]:
     """All primitives of a glTF/GLB, node transforms applied, grouped by material (Y-up frame)."""
     import trimesh
@@ -152,8 +391,17 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
 
     path = Path(path)
     check_gltf_textures(path)
+    prepared = prepare_gltf(path)
     try:
-        scene = trimesh.load(str(path), force="scene", process=False)
+        if prepared is None:
+            scene = trimesh.load(str(path), force="scene", process=False)
+        else:
+            from trimesh.resolvers import FilePathResolver
+
+            scene = trimesh.load(io.BytesIO(prepared[0]), file_type=prepared[1], force="scene", process=False,
+                                 resolver=FilePathResolver(str(path)))
+    except InputError:
+        raise
     except Exception as e:
         raise InputError(f"mesh file {path}: cannot read glTF ({type(e).__name__}: {e})") from e
     groups: dict = {}
@@ -167,11 +415,24 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
         T = np.asarray(T, np.float64)
         V = V @ T[:3, :3].T + T[:3, 3]
         F = np.asarray(geom.faces, np.int64)
+        N = _file_normals(geom, T)
         if np.linalg.det(T[:3, :3]) < 0:  # a mirroring node transform flips the winding
             F = F[:, ::-1]
         visual = geom.visual
         kind = getattr(visual, "kind", None)
-        if isinstance(visual, trimesh.visual.texture.TextureVisuals):
+        colour = getattr(visual, "vertex_attributes", {}).get("color") if \
+            isinstance(visual, trimesh.visual.texture.TextureVisuals) else None
+        if isinstance(visual, trimesh.visual.texture.TextureVisuals) and colour is not None and \
+                material_texture(visual.material, path)[0] is None and len(colour) == len(V):
+            # COLOR_0 on an untextured material: the vertex colours times the base colour factor
+            _, base = material_texture(visual.material, path)
+            vc = np.clip(np.rint(colors_to_u8(np.asarray(colour)).astype(np.float64) * np.asarray(base) / 255.0),
+                         0, 255).astype(np.uint8)
+            key = ("geom", gname, node)
+            groups[key] = dict(name=getattr(visual.material, "name", None) or str(gname), tex=None, base=base,
+                               parts=[(V, F, None, vc, N)], vc=vc)
+            order.append(key)
+        elif isinstance(visual, trimesh.visual.texture.TextureVisuals):
             material = visual.material
             uv = visual.uv
             key = ("mat", id(material))
@@ -183,7 +444,7 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
             g = groups[key]
             if g["tex"] is not None and uv is None:
                 raise InputError(f"mesh file {path}: mesh {gname!r} has a textured material but no TEXCOORD_0")
-            g["parts"].append((V, F, None if g["tex"] is None else np.asarray(uv, np.float64), None))
+            g["parts"].append((V, F, None if g["tex"] is None else np.asarray(uv, np.float64), None, N))
         else:
             key = ("geom", gname, node)
             vc = None
@@ -191,9 +452,10 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
                 vc = colors_to_u8(visual.vertex_colors)
             elif kind == "face":
                 fc = colors_to_u8(visual.face_colors)
+                N = None if N is None else N[F.reshape(-1)]
                 V, F = V[F.reshape(-1)], np.arange(F.size).reshape(-1, 3)
                 vc = np.repeat(fc, 3, axis=0)
-            groups[key] = dict(name=str(gname), tex=None, base=(180, 180, 180), parts=[(V, F, None, vc)], vc=vc)
+            groups[key] = dict(name=str(gname), tex=None, base=(180, 180, 180), parts=[(V, F, None, vc, N)], vc=vc)
             order.append(key)
     meshes = []
     for key in order:
@@ -208,6 +470,8 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
             mesh.texture = g["tex"]
         if g["vc"] is not None:
             mesh.vertex_colors = g["vc"]
+        if all(p[4] is not None for p in parts):   # shading normals only where every part has them
+            mesh.vertex_normals = np.concatenate([p[4] for p in parts]).astype(np.float32)
         meshes.append(mesh)
     names = [m.name for m in meshes]
     if len(set(names)) != len(names):  # keep names unique for listings and exports

@@ -138,6 +138,8 @@ def colors_to_u8(c: np.ndarray) -> np.ndarray:
     if c.ndim != 2 or c.shape[1] < 3:
         raise ValueError(f"colours must be [N, 3+], got {c.shape}")
     c = c[:, :3]
+    if c.dtype == np.uint16:   # glTF COLOR_0 as normalized unsigned short
+        return np.clip(np.rint(c.astype(np.float64) / 257.0), 0, 255).astype(np.uint8)
     if np.issubdtype(c.dtype, np.floating):
         scale = 255.0 if float(np.nanmax(c, initial=0.0)) <= 1.0 else 1.0
         return np.clip(np.rint(c * scale), 0, 255).astype(np.uint8)
@@ -158,6 +160,27 @@ def load_ply(path: Path) -> list[SceneMesh]:
     V = np.asarray(geom.vertices, dtype=np.float64)
     F = np.asarray(geom.faces, dtype=np.int64)
     name = path.stem
+    meshes = _ply_meshes(path, geom, V, F, name)
+    n = _ply_normals(geom)
+    if n is not None and n.shape == V.shape and len(meshes) == 1:
+        m = meshes[0]
+        m.vertex_normals = n if len(m.vertices) == len(V) else n[F.reshape(-1)]
+    return meshes
+
+
+def _ply_normals(geom) -> np.ndarray | None:
+    """The file's own ``nx ny nz`` vertex properties (trimesh keeps the raw PLY elements in
+    ``metadata['_ply_raw']``), never normals trimesh would compute; None without them."""
+    raw = (getattr(geom, "metadata", None) or {}).get("_ply_raw") or {}
+    data = (raw.get("vertex") or {}).get("data")
+    try:
+        cols = [np.asarray(data[k], np.float64).reshape(-1) for k in ("nx", "ny", "nz")]
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+    return np.stack(cols, axis=1)
+
+
+def _ply_meshes(path: Path, geom, V: np.ndarray, F: np.ndarray, name: str) -> list[SceneMesh]:
     visual = geom.visual
     kind = getattr(visual, "kind", None)
     if kind == "texture":
