@@ -250,7 +250,8 @@ def _texture_matrix(t: dict) -> np.ndarray:
 def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
     """The file rewritten for trimesh (bytes, ``"glb"`` | ``"gltf"``), or None when it needs no
     change: sparse accessors densified, ``KHR_texture_transform`` baked into ``TEXCOORD_0``,
-    spec-gloss diffuse as the base colour (see the module docstring). New data goes into one
+    spec-gloss diffuse as the base colour, percent-encoded image URIs decoded (see the module
+    docstring). New data goes into one
     extra buffer with a data: URI; external buffers and images keep their uris (resolved next to
     ``path``). Raises InputError for Draco / meshopt compression and malformed accessors."""
     doc, binary = read_gltf_json(path)
@@ -274,6 +275,11 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
         doc["accessors"].append(acc)
         return len(doc["accessors"]) - 1
 
+    for img in doc.get("images", []):   # URIs are percent-encoded; trimesh would look up "my%20tex.png"
+        uri = img.get("uri")
+        if uri and not uri.startswith("data:") and unquote(uri) != uri:
+            img["uri"] = unquote(uri)
+            changed = True
     for mat in doc.get("materials", []):
         sg = mat.get("extensions", {}).pop("KHR_materials_pbrSpecularGlossiness", None)
         if sg is not None:
