@@ -105,3 +105,31 @@ def test_a_clean_obj_loads_without_warning(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert load_mesh_file(tmp_path / "c.obj")[0].num_triangles == 1
+
+
+def test_render_with_missing_textures_grey_is_recorded_in_the_manifest(tmp_path):
+    import json
+
+    from omnibench.cli import main as cli
+
+    folder = tmp_path / "scan"
+    folder.mkdir()
+    (folder / "scan.mtl").write_text("newmtl floor\nKd 0.2 0.4 0.6\nmap_Kd textures\\gone.jpg\n")
+    (folder / "scan.obj").write_text("mtllib scan.mtl\nv -5 -5 0\nv 5 -5 0\nv 5 5 0\nv -5 5 0\n"
+                                     "usemtl floor\nf 1 2 3 4\nf 1 2\n")
+    out = tmp_path / "ds"
+    args = ["render", "--scenes", f"mesh:{folder / 'scan.obj'}", "--groups-per-scene", "1", "--height", "16",
+            "--no-progress"]
+    assert cli(args + ["--out", str(out)]) == 1
+    err = json.loads((out / "manifest.json").read_text())["failed_scenes"][0]["error"]
+    assert "gone.jpg not found" in err and "--missing-textures grey" in err
+    out2 = tmp_path / "ds2"
+    assert cli(args + ["--missing-textures", "grey", "--out", str(out2)]) == 0
+    m = json.loads((out2 / "manifest.json").read_text())
+    assert m["config"]["missing_textures"] == "grey"
+    notes = " ".join(m["scenes"][0]["load_warnings"])
+    assert "gone.jpg not found" in notes and "skipped 1 face(s) with fewer than 3 corners" in notes
+    from omnibench.data.reader import open_dataset
+
+    rgb = open_dataset(out2)[0].views[0].rgb
+    assert (rgb.reshape(-1, 3) == (51, 102, 153)).all(axis=1).any()   # the Kd colour is what shows
