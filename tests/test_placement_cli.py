@@ -108,3 +108,20 @@ def test_placement_in_rig_yaml_is_overridden_by_the_command_line(yard, tmp_path)
     bad.write_text("type: random\nplacement:\n  indoor: maybe\n")
     assert cli(["render", "--scenes", f"mesh:{yard}", "--rig", str(bad), "--groups-per-scene", "1",
                 "--height", "16", "--no-progress", "--out", str(tmp_path / "ds2")]) == 2
+
+
+def test_placement_in_a_preset_sits_between_rig_yaml_and_command_line(yard, tmp_path, monkeypatch):
+    from omnibench.generate import presets
+    from omnibench.generate.pipeline import RenderJob
+
+    p = presets.Preset("open-test", "test preset", {"scenes": f"mesh:{yard}", "groups_per_scene": 1, "height": 16,
+                                                    "placement": {"indoor": False, "clearance": 0.3}})
+    monkeypatch.setitem(presets.PRESETS, "open-test", p)
+    job = RenderJob(out=str(tmp_path / "x"), preset="open-test", placement={"clearance": "0.25"}).resolved()
+    assert job.placement == {"indoor": False, "clearance": 0.25}
+    with pytest.raises(InputError, match="preset 'open-test' placement.*indoor"):
+        monkeypatch.setitem(presets.PRESETS, "open-test", presets.Preset(
+            "open-test", "bad", {"scenes": f"mesh:{yard}", "groups_per_scene": 1, "placement": {"indoor": "ja"}}))
+        RenderJob(out=str(tmp_path / "y"), preset="open-test").resolved()
+    with pytest.raises(InputError, match="--spp must be an integer"):
+        RenderJob(out=str(tmp_path / "z"), scenes="demo:0", groups_per_scene=1, spp=0).resolved()
