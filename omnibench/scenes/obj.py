@@ -214,17 +214,35 @@ def load_texture(path: Path) -> np.ndarray:
 _K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB = 1, 2, 3, 4, 5
 
 
+_SCAN_CHUNK = 1 << 26   # bytes per newline-scan step: bounds the scan's temporary mask to 64 MiB
+
+
 def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(start, end, kind) of every line, from a vectorized scan for newlines and first bytes.
 
-    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 0 anything else."""
+    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 0 anything else.
+    Offsets are int32 for files under 2 GiB (int64 above); the newline scan runs in chunks so
+    its temporary arrays stay small next to the file itself."""
     arr = np.frombuffer(data, np.uint8)
-    nl = np.flatnonzero(arr == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [len(data)]])
-    pad = np.concatenate([arr, np.array([10, 10], np.uint8)])
-    c0 = pad[starts]
-    c1 = pad[starts + 1]
+    n = len(arr)
+    idx = np.int32 if n < 2**31 - 2 else np.int64
+    parts = [np.zeros(1, idx)]
+    for lo in range(0, n, _SCAN_CHUNK):
+        nl = np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == 10).astype(idx)
+        nl += lo + 1
+        parts.append(nl)
+    starts = np.concatenate(parts)
+    del parts
+    ends = np.empty_like(starts)
+    ends[:-1] = starts[1:] - 1
+    ends[-1] = n
+    nxt = np.minimum(starts + 1, max(n - 1, 0))
+    c0 = arr[np.minimum(starts, max(n - 1, 0))] if n else np.zeros(len(starts), np.uint8)
+    c1 = arr[nxt] if n else np.zeros(len(starts), np.uint8)
+    del nxt
+    c0[starts >= n] = 10                          # an empty last line
+    c1[starts + 1 >= n] = 10
+    c1[c0 == 10] = 10
     ws = (c1 == 32) | (c1 == 9)
     kind = np.zeros(len(starts), np.int8)
     kind[(c0 == ord("v")) & ws] = _K_V
@@ -329,6 +347,15 @@ def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path,
             vs.append((pv[0], pv[j], pv[j + 1]))
             ts.append((pt[0], pt[j], pt[j + 1]))
     return np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3)
+
+
+def _index32(idx: np.ndarray, defined: int, path: Path) -> np.ndarray:
+    """0-based indices as int32; anything outside [-1, 2**31) is out of range for any real file
+    (reported against the ``defined`` count so far)."""
+    if idx.size and (idx.min() < -1 or idx.max() >= 2**31 - 1):
+        raise InputError(f"OBJ file {path}: face index out of range ({int(idx.min()) + 1}..{int(idx.max()) + 1} "
+                         f"with {defined} defined before the face)")
+    return idx.astype(np.int32)
 
 
 def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, skipped: dict[str, int]):
@@ -436,8 +463,7 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
             materials[n] = Material(n)
         notes.append(f"material(s) {', '.join(map(repr, undefined))} not defined in the MTL file(s): rendered grey")
 
-    cum_v = np.cumsum(kind == _K_V)
-    cum_vt = np.cumsum(kind == _K_VT)
+    nv_seen = nvt_seen = 0   # positions / texcoords defined so far (for relative indices)
     pos_parts, col_parts, uv_parts = [], [], []
     faces: dict[str, _Faces] = {}
     order: list[str] = []
@@ -446,13 +472,14 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
         block = data[starts[a]:ends[b]]
         if k == _K_V:
             arr = _float_run(block, n, b"v", 3, path, "vertex")
-            pos_parts.append(arr[:, :3])
+            pos_parts.append(arr[:, :3].astype(np.float32))
             col_parts.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
+            nv_seen += n
         elif k == _K_VT:
-            uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2])
+            uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2].astype(np.float32))
+            nvt_seen += n
         elif k == _K_F:
-            nv_before = int(cum_v[a - 1]) if a > 0 else 0
-            nvt_before = int(cum_vt[a - 1]) if a > 0 else 0
+            nv_before, nvt_before = nv_seen, nvt_seen
             fast = _faces_fast(block, n, nv_before, nvt_before)
             if fast is None:
                 fv, ft = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
@@ -462,6 +489,9 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
             fv, ft = _drop_degenerate(fv, ft, skipped)
             if len(fv) == 0:
                 continue
+            # int32 indices: half the memory of the parse's int64; bounds are checked in _assemble
+            fv = _index32(fv, nv_before, path)
+            ft = None if ft is None else _index32(ft, nvt_before, path)
             j = int(np.searchsorted(use_idx, a)) - 1
             key = use_names[j] if (j >= 0 and use_materials) else ""
             if key not in faces:
@@ -469,11 +499,15 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
                 order.append(key)
             faces[key].v.append(fv)
             faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
-    positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3))
+        del block
+    del data, starts, ends, kind   # the text is parsed: free it before textures are decoded
+    positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3), np.float32)
+    del pos_parts
     colors = None
     if col_parts and all(c is not None for c in col_parts):
         colors = np.concatenate(col_parts)
-    uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2))
+    uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2), np.float32)
+    del uv_parts
     meshes = _assemble(path, faces, order, materials, positions, colors, uvs)
     if skipped or notes:
         warnings.warn(_skip_message(path, skipped, notes), MeshWarning, stacklevel=2)
@@ -521,10 +555,10 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                     raise InputError(f"OBJ file {path}: texture coordinate index out of range in material "
                                      f"{key!r} ({int(gt.min()) + 1}..{int(gt.max()) + 1} for {nvt} texcoords)")
                 # a vertex is a (position, texcoord) pair
-                pair = gv.astype(np.int64) * nvt + gt
+                pair = gv.astype(np.int64) * nvt + gt.astype(np.int64)
                 uniq, inv = np.unique(pair.reshape(-1), return_inverse=True)
                 pv, pt = uniq // nvt, uniq % nvt
-                uv = uvs[pt] * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
+                uv = uvs[pt].astype(np.float64) * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
                 tex = tex_cache.get(mat.texture_path)
                 if tex is None:
                     tex = tex_cache[mat.texture_path] = load_texture(mat.texture_path)
