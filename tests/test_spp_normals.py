@@ -12,7 +12,7 @@ from omnibench.cli import main as cli
 from omnibench.data import OmniDataset, open_dataset
 from omnibench.geometry import erp, poses
 from omnibench.render import RenderConfig, make_renderer
-from omnibench.render.supersample import linear_to_srgb_u8, srgb_to_linear_lut, strata
+from omnibench.render.supersample import strata
 from omnibench.scenes.base import Scene, SceneMesh
 
 HALF = np.array([2.0, 1.5, 1.25])      # box room half extents (m); centre (0, 0, 1.25)
@@ -48,10 +48,34 @@ def room_ply(tmp_path_factory):
     return path
 
 
-def test_srgb_round_trip_is_exact_and_strata_are_square():
-    codes = np.arange(256, dtype=np.uint8)
-    assert np.array_equal(linear_to_srgb_u8(srgb_to_linear_lut()[codes]), codes)
+def _srgb_u8(lin):
+    lin = np.asarray(lin, np.float64)
+    s = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    return np.rint(s * 255).astype(int)
+
+
+def test_strata_are_as_square_as_the_count_allows():
     assert [strata(n) for n in (1, 2, 4, 8, 9)] == [(1, 1), (2, 1), (2, 2), (4, 2), (3, 3)]
+
+
+def test_spp_averages_in_linear_light():
+    """Inside a box whose +x wall is white and the rest black, every sample is exactly black or
+    white, so an spp-8 pixel is the sRGB encoding of k/8 of white light for some k = 0..8."""
+    room = trimesh.creation.box((4, 4, 4))
+    room.invert()
+    white = room.face_normals[:, 0] < -0.5            # inward normal -x: the wall at x = +2
+    V = room.vertices[room.faces.reshape(-1)]
+    col = np.repeat(np.where(white[:, None], 255, 0).astype(np.uint8).repeat(3, 1), 3, axis=0)
+    mesh = SceneMesh("room", V.astype(np.float32), np.arange(len(V)).reshape(-1, 3).astype(np.int32),
+                     vertex_colors=col)
+    r = make_renderer("mitsuba", Scene("bw", "mesh", "all", [mesh]))
+    T = poses.se3(poses.rot_z(0.3), np.array([0.2, 0.1, -0.3]))
+    v = r.render([T], RenderConfig(height=32, spp=8), seed=1)[0]
+    allowed = set(_srgb_u8(np.arange(9) / 8).tolist())
+    values = set(np.unique(v.rgb).tolist())
+    assert values <= allowed, sorted(values - allowed)
+    assert len(values - {0, 255}) >= 3                 # edges got blended values
+    assert 128 not in values                           # the sRGB midpoint would be a gamma-space mean
 
 
 def test_spp4_keeps_depth_and_valid_bit_identical_and_changes_colour_at_edges(room_ply, tmp_path):

@@ -220,6 +220,19 @@ class MitsubaRenderer:
         view = idx // hw
         pix = idx - view * hw
         x, y, z = (dr.gather(mi.Float, g, pix) for g in (gx, gy, gz))
+        e = self._pose_entries(T, hw)
+        d = mi.Vector3f(e[0] * x + e[1] * y + e[2] * z,
+                        e[4] * x + e[5] * y + e[6] * z,
+                        e[8] * x + e[9] * y + e[10] * z)
+        return mi.Ray3f(mi.Point3f(e[3], e[7], e[11]), d)
+
+    def _pose_entries(self, T: np.ndarray, hw: int) -> list:
+        """The 12 entries of ``T[s, :3, :4]`` (row-major) per lane of an S·hw batch in view-major
+        order: opaque scalars selected by the view index (no gathers; a new pose recompiles
+        nothing)."""
+        mi, dr = self._mi, self._dr
+        S = T.shape[0]
+        view = dr.arange(mi.UInt32, S * hw) // hw
         Rt = np.asarray(T, dtype=np.float32)[:, :3, :4].reshape(S, 12)
         e = []
         for j in range(12):
@@ -227,10 +240,7 @@ class MitsubaRenderer:
             for s in range(1, S):
                 val = dr.select(view >= s, dr.opaque(mi.Float, float(Rt[s, j])), val)
             e.append(val)
-        d = mi.Vector3f(e[0] * x + e[1] * y + e[2] * z,
-                        e[4] * x + e[5] * y + e[6] * z,
-                        e[8] * x + e[9] * y + e[10] * z)
-        return mi.Ray3f(mi.Point3f(e[3], e[7], e[11]), d)
+        return e
 
     def _unpack(self, c):
         mi = self._mi
@@ -382,23 +392,55 @@ class MitsubaRenderer:
 
     def _antialias(self, T: np.ndarray, H: int, views: list[RenderedView], config: RenderConfig, seed: int) -> None:
         """Replace each view's colour by the linear-light mean of ``config.spp`` stratified
-        sub-pixel samples (``omnibench.render.supersample``); depth and valid are untouched."""
-        from omnibench.render.supersample import ColourAccumulator, sample_grids
+        sub-pixel samples (``omnibench.render.supersample``); depth and valid are untouched.
+
+        Per sample one ray batch like the centre render's; the jitter (Dr.Jit PCG32, one stream
+        per pixel, seeded by ``seed``), the ERP directions, the sRGB decode and the running sum
+        stay in Dr.Jit, so only the final bytes come back to numpy."""
+        from omnibench.render.supersample import SAMPLE_STREAM, edge_interior, srgb_to_linear_table, strata
 
         mi, dr = self._mi, self._dr
         S, W = T.shape[0], 2 * H
-        acc = ColourAccumulator(np.stack([v.rgb for v in views]), np.stack([v.valid for v in views]))
-        for g in sample_grids(H, config.spp, seed):
-            grid = tuple(mi.Float(np.ascontiguousarray(g[:, i])) for i in range(3))
+        a, b = strata(config.spp)
+        hw = H * W
+        centre = np.stack([v.rgb for v in views]).astype(np.uint32)
+        inner = edge_interior(np.stack([v.valid for v in views]))
+        # centre colour where a sample miss is an Embree edge miss (see edge_interior), else 0
+        fill = np.where(inner, centre[..., 0] | (centre[..., 1] << 8) | (centre[..., 2] << 16) | _HIT, 0)
+        fill = mi.UInt32(np.ascontiguousarray(fill.reshape(-1), dtype=np.uint32))
+        pix = dr.arange(mi.UInt32, hw)
+        u0, v0 = mi.Float(pix % W), mi.Float(pix // W)
+        rng = mi.PCG32(size=hw, initstate=mi.UInt64(int(seed) & 0xFFFFFFFFFFFFFFFF),
+                       initseq=mi.UInt64(SAMPLE_STREAM))
+        acc = [dr.zeros(mi.Float, S * hw) for _ in range(3)]
+        to_linear = mi.Float(srgb_to_linear_table())   # 256 entries: a cached gather beats pow()
+        for k in range(config.spp):
+            i, j = k % a, k // a
+            u = u0 + (i + rng.next_float32()) / a
+            v = v0 + (j + rng.next_float32()) / b
+            lon = (2.0 * np.pi) * (u / W - 0.5)
+            lat = np.pi * (0.5 - v / H)
+            cl = dr.cos(lat)
+            grid = (dr.sin(lon) * cl, -dr.sin(lat), dr.cos(lon) * cl)   # erp.angles_to_ray
+            dr.eval(*grid)
             _, code = self.shade(self.erp_rays(T, H, grid), config.max_range)
             dr.eval(code)
             packed = self.resolve(code)
-            dr.eval(packed)
-            words = packed.numpy().view(np.uint8).reshape(S, H, W, 4)
-            acc.add(words[..., :3], words[..., 3] != 0)
-        out = acc.result()
-        for s, v in enumerate(views):
-            v.rgb = out[s]
+            packed = dr.select((packed >> 24) == 0, fill, packed)       # edge misses take the centre colour
+            for ch in range(3):
+                acc[ch] += dr.gather(mi.Float, to_linear, (packed >> (8 * ch)) & 0xFF)
+            dr.eval(*acc)
+        out = mi.UInt32(_HIT)
+        for ch in range(3):
+            x = dr.clip(acc[ch] / config.spp, 0.0, 1.0)
+            s = dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(x, 1.0 / 2.4) - 0.055)
+            out = out | (mi.UInt32(dr.clip(dr.round(s * 255.0), 0.0, 255.0)) << (8 * ch))
+        dr.eval(out)
+        words = self.rgb_words(out)
+        dr.eval(words)
+        rgb = words.numpy().view(np.uint8)[:S * hw * 3].reshape(S, H, W, 3)
+        for s_, view in enumerate(views):
+            view.rgb = rgb[s_]
 
     def _attach_normals(self, T: np.ndarray, H: int, views: list[RenderedView]) -> None:
         """Set each view's ``normals`` from its pixel-centre rays (the same rays as its depth; the
@@ -406,19 +448,22 @@ class MitsubaRenderer:
         from omnibench.render.supersample import world_to_camera_normals
 
         S, W = T.shape[0], 2 * H
-        n, hit = self._world_normals(self.erp_rays(T, H))
+        n, hit = self._world_normals(self.erp_rays(T, H), T, H)
         n, hit = n.reshape(S, H, W, 3), hit.reshape(S, H, W)
         valid = np.stack([v.valid for v in views])
         holes = np.nonzero(valid & ~hit)
         if holes[0].size:
-            n[holes] = self._world_normals(self._nudged_rays(T, H, holes))[0]
-        cam = world_to_camera_normals(n, T, valid)
+            world, _ = self._world_normals(self._nudged_rays(T, H, holes))
+            n[holes] = world_to_camera_normals(world[:, None, None, :], T[holes[0]], np.ones((len(world), 1, 1), bool))[:, 0, 0]
+        n[~valid] = 0.0
         for s, v in enumerate(views):
-            v.normals = cam[s]
+            v.normals = n[s]
 
-    def _world_normals(self, ray):
-        """(normals [N, 3] float32 world frame facing the ray origin, hit [N] bool) of ``ray``:
-        the barycentric blend of the hit face's corner normals (``supersample.corner_normals``)."""
+    def _world_normals(self, ray, T: np.ndarray | None = None, H: int | None = None):
+        """(normals [N, 3] float32, hit [N] bool) of ``ray``: the barycentric blend of the hit
+        face's corner normals (``supersample.corner_normals``), unit length, turned to face the
+        ray origin; world frame, or each view's camera frame (n_cam = R_world_cam^T n) when ``T``
+        [S,4,4] and ``H`` say the rays are an ``erp_rays`` batch."""
         from omnibench.render.supersample import corner_normals
 
         mi, dr = self._mi, self._dr
@@ -433,8 +478,11 @@ class MitsubaRenderer:
         b0 = 1.0 - b1 - b2
         n = [b0 * c[k] + b1 * c[3 + k] + b2 * c[6 + k] for k in range(3)]
         facing = n[0] * ray.d.x + n[1] * ray.d.y + n[2] * ray.d.z
-        sign = dr.select(facing > 0, -1.0, 1.0)
-        n = [dr.select(hit, x * sign, 0.0) for x in n]
+        scale = dr.select(facing > 0, -1.0, 1.0) * dr.rsqrt(dr.maximum(n[0] * n[0] + n[1] * n[1] + n[2] * n[2], 1e-30))
+        n = [dr.select(hit, x * scale, 0.0) for x in n]
+        if T is not None:
+            e = self._pose_entries(T, 2 * H * H)
+            n = [e[0 + r] * n[0] + e[4 + r] * n[1] + e[8 + r] * n[2] for r in range(3)]   # R^T n
         dr.eval(*n, hit)
         return np.stack([x.numpy() for x in n], axis=-1), hit.numpy().astype(bool)
 

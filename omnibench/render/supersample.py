@@ -3,8 +3,9 @@
 Sub-pixel samples (docs/rendering.md "Antialiased colour"): pixel (u, v) covers the continuous ERP
 pixel square [u, u+1) x [v, v+1) (centre at +0.5, docs/design.md §3). ``N`` samples are stratified
 on an ``a x b`` grid of that square (a·b = N, as square as N allows) and jittered uniformly inside
-each stratum, independently per pixel, from ``np.random.default_rng([seed, SAMPLE_STREAM])`` (so a
-group's colour is reproducible and the depth-noise stream is untouched). Colours are averaged in
+each stratum, independently per pixel (the same pattern in every view of a group), from a PCG32
+stream per pixel seeded by (group seed, ``SAMPLE_STREAM``) (so a group's colour is reproducible
+and the depth-noise stream is untouched). Colours are averaged in
 linear light (the sRGB transfer function, IEC 61966-2-1) and encoded back to sRGB uint8. Depth,
 validity and every mask stay those of the pixel-centre ray, so ground truth never mixes two
 surfaces at an edge; a ray that misses contributes black, as a missed centre ray shows.
@@ -20,7 +21,6 @@ import math
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.geometry import erp
 
 #: Second word of the sub-pixel jitter seed (the first is the group seed).
 SAMPLE_STREAM = 0x5BB1
@@ -37,75 +37,22 @@ def strata(spp: int) -> tuple[int, int]:
     return int(spp) // b, b
 
 
-def sample_grids(height: int, spp: int, seed: int):
-    """Yield, for each of the ``spp`` samples, the camera-frame unit rays [H*W, 3] float32 through
-    one jittered point of every pixel's stratum (row-major pixels, like ``erp.ray_grid``)."""
-    a, b = strata(spp)
-    W = 2 * height
-    rng = np.random.default_rng([int(seed), SAMPLE_STREAM])
-    u0 = np.arange(W, dtype=np.float64)[None, :]
-    v0 = np.arange(height, dtype=np.float64)[:, None]
-    for k in range(spp):
-        i, j = k % a, k // a
-        ju = rng.random((height, W))
-        jv = rng.random((height, W))
-        u = u0 + (i + ju) / a
-        v = v0 + (j + jv) / b
-        yield erp.pixel_to_ray(u, v, height).reshape(-1, 3).astype(np.float32)
+def srgb_to_linear_table() -> np.ndarray:
+    """[256] float32: the linear-light value of each 8-bit sRGB code (IEC 61966-2-1)."""
+    c = np.arange(256, dtype=np.float64) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-_SRGB_TO_LINEAR = None
-
-
-def srgb_to_linear_lut() -> np.ndarray:
-    """[256] float32: the linear-light value of each sRGB code (IEC 61966-2-1)."""
-    global _SRGB_TO_LINEAR
-    if _SRGB_TO_LINEAR is None:
-        c = np.arange(256, dtype=np.float64) / 255.0
-        _SRGB_TO_LINEAR = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
-    return _SRGB_TO_LINEAR
-
-
-def linear_to_srgb_u8(lin: np.ndarray) -> np.ndarray:
-    """Linear light in [0, 1] -> sRGB uint8 (rounded)."""
-    x = np.clip(lin, 0.0, 1.0)
-    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
-    return np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
-
-
-class ColourAccumulator:
-    """Sum of sub-pixel colour samples of an [S, H, W] stack in linear light.
-
-    ``centre_rgb`` / ``centre_valid``: the pixel-centre render. A sample that missed inside a pixel
-    whose centre and four neighbours' centres hit is an Embree edge miss (the single-ray holes
-    ``postprocess.isolated_misses`` describes), not sky: it takes the centre colour instead of black."""
-
-    def __init__(self, centre_rgb: np.ndarray, centre_valid: np.ndarray):
-        self.lut = srgb_to_linear_lut()
-        self.centre = np.asarray(centre_rgb)
-        v = np.asarray(centre_valid, dtype=bool)
-        inner = v.copy()
-        inner[:, 1:] &= v[:, :-1]
-        inner[:, :-1] &= v[:, 1:]
-        inner &= np.roll(v, 1, axis=2) & np.roll(v, -1, axis=2)
-        self.inner = inner
-        self.sum = np.zeros(self.centre.shape, np.float32)
-        self.n = 0
-
-    def add(self, rgb: np.ndarray, hit: np.ndarray) -> None:
-        """One sample: rgb [S, H, W, 3] uint8, hit [S, H, W] bool (the ray hit anything)."""
-        hole = ~hit & self.inner
-        if hole.any():
-            rgb = rgb.copy()
-            rgb[hole] = self.centre[hole]
-        self.sum += self.lut[rgb]
-        self.n += 1
-
-    def result(self) -> np.ndarray:
-        """[S, H, W, 3] uint8 sRGB mean of the samples added."""
-        if self.n == 0:
-            raise ValueError("no colour samples were added")
-        return linear_to_srgb_u8(self.sum / np.float32(self.n))
+def edge_interior(valid: np.ndarray) -> np.ndarray:
+    """[S, H, W] bool: pixels whose centre ray and its four neighbours' (columns wrap) hit. A
+    sub-pixel sample that misses there is an Embree edge miss (the single-ray holes
+    ``postprocess.isolated_misses`` describes), not sky, and takes the centre colour."""
+    v = np.asarray(valid, dtype=bool)
+    inner = v.copy()
+    inner[:, 1:] &= v[:, :-1]
+    inner[:, :-1] &= v[:, 1:]
+    inner &= np.roll(v, 1, axis=2) & np.roll(v, -1, axis=2)
+    return inner
 
 
 def world_to_camera_normals(n_world: np.ndarray, T_world_cam: np.ndarray, valid: np.ndarray) -> np.ndarray:
