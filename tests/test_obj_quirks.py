@@ -133,3 +133,22 @@ def test_render_with_missing_textures_grey_is_recorded_in_the_manifest(tmp_path)
 
     rgb = open_dataset(out2)[0].views[0].rgb
     assert (rgb.reshape(-1, 3) == (51, 102, 153)).all(axis=1).any()   # the Kd colour is what shows
+
+
+def test_obj_vn_become_shading_normals_split_at_hard_edges(tmp_path):
+    # two quads sharing an edge (positions 2 and 3) with different per-face normals: a hard edge
+    (tmp_path / "n.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 1 0 -1\nv 1 1 -1\nvn 0 0 1\nvn 1 0 0\n"
+        "f 1//1 2//1 3//1 4//1\nf 2//2 5//2 6//2 3//2\n")
+    m = load_mesh_file(tmp_path / "n.obj")[0]
+    assert m.num_triangles == 4 and len(m.vertices) == 8      # the shared edge's vertices are split
+    for tri in m.faces:
+        n = m.vertex_normals[tri]
+        assert (n == n[0]).all()
+        want = [0, 0, 1] if np.allclose(m.vertices[tri][:, 2], 0) else [1, 0, 0]
+        np.testing.assert_allclose(n[0], want)
+    # without vn the same faces share vertices and have no shading normals
+    (tmp_path / "p.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 1 0 -1\nv 1 1 -1\n"
+                                    "f 1 2 3 4\nf 2 5 6 3\n")
+    p = load_mesh_file(tmp_path / "p.obj")[0]
+    assert len(p.vertices) == 6 and p.vertex_normals is None

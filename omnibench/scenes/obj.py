@@ -8,14 +8,15 @@ without one, its ``Kd`` colour. Texture coordinates are kept as written (OBJ's v
 are decoded once and shared. ``map_Kd`` options ``-o`` / ``-s`` (offset / scale of uv) are
 applied; other options are skipped. A texture shows unchanged: ``Kd`` does not tint it.
 
-Exporter quirks accepted (docs/scenes.md "OBJ as exporters write it"): faces with fewer than
-three corners and triangles with a repeated corner are skipped and counted in ONE
-:class:`~omnibench.scenes.mesh_loader.MeshWarning` per file; ``l`` / ``p`` / ``vn`` / ``s`` / ``o`` /
-``g`` lines are ignored; polygons are fan-triangulated; negative (relative) indices; CRLF line
-ends, ``\\`` line continuations, tabs as separators, comments (also after a statement) and blank lines anywhere; material
-names with spaces; several ``mtllib`` lines or files on one line; texture paths with backslashes
-and, when the exact name is missing, a case-insensitive match in the same folder (warned, naming
-both names).
+Exporter quirks accepted (docs/scenes.md "Meshes as exporters write them"): faces with fewer
+than three corners and triangles with a repeated corner are skipped and counted in ONE
+:class:`~omnibench.scenes.mesh_loader.MeshWarning` per file; ``l`` / ``p`` / ``s`` / ``o`` / ``g``
+lines are ignored; ``vn`` normals become the shading normals of a material whose faces all name
+one (a vertex is then a (position, texcoord, normal) triple); polygons are fan-triangulated;
+negative (relative) indices; CRLF line ends, ``\\`` line continuations, tabs as separators,
+comments (also after a statement) and blank lines anywhere; material names with spaces; several
+``mtllib`` lines or files on one line; texture paths with backslashes and, when the exact name is
+missing, a case-insensitive match in the same folder (warned, naming both names).
 
 An OBJ without ``mtllib`` loads grey. A referenced MTL, texture or material that does not exist is
 an InputError naming the file, unless ``missing_textures="grey"``: then a missing MTL or texture
@@ -60,6 +61,7 @@ class Material:
 class _Faces:
     v: list[np.ndarray] = field(default_factory=list)   # [n, 3] 0-based position indices
     vt: list[np.ndarray] = field(default_factory=list)  # [n, 3] 0-based texcoord indices, or -1
+    vn: list[np.ndarray | None] = field(default_factory=list)  # [n, 3] 0-based normal indices, or None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,7 +213,7 @@ def load_texture(path: Path) -> np.ndarray:
 # OBJ
 # ----------------------------------------------------------------------------------------------
 
-_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB = 1, 2, 3, 4, 5
+_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB, _K_VN = 1, 2, 3, 4, 5, 6
 
 
 _SCAN_CHUNK = 1 << 26   # bytes per newline-scan step: bounds the scan's temporary mask to 64 MiB
@@ -220,8 +222,8 @@ _SCAN_CHUNK = 1 << 26   # bytes per newline-scan step: bounds the scan's tempora
 def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(start, end, kind) of every line, from a vectorized scan for newlines and first bytes.
 
-    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 0 anything else.
-    Offsets are int32 for files under 2 GiB (int64 above); the newline scan runs in chunks so
+    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 6 ``vn``, 0 anything
+    else. Offsets are int32 for files under 2 GiB (int64 above); the newline scan runs in chunks so
     its temporary arrays stay small next to the file itself."""
     arr = np.frombuffer(data, np.uint8)
     n = len(arr)
@@ -247,6 +249,7 @@ def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     kind = np.zeros(len(starts), np.int8)
     kind[(c0 == ord("v")) & ws] = _K_V
     kind[(c0 == ord("v")) & (c1 == ord("t"))] = _K_VT
+    kind[(c0 == ord("v")) & (c1 == ord("n"))] = _K_VN
     kind[(c0 == ord("f")) & ws] = _K_F
     kind[c0 == ord("u")] = _K_USEMTL
     kind[c0 == ord("m")] = _K_MTLLIB
@@ -287,11 +290,12 @@ def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, w
     return np.asarray(rows, np.float64)
 
 
-def _faces_fast(block: bytes, n: int, nv: int, nvt: int) -> tuple[np.ndarray, np.ndarray | None] | None:
+def _faces_fast(block: bytes, n: int, nv: int, nvt: int, nvn: int):
     """Vectorized parse of n face lines if all are triangles (or all quads) in one corner format.
 
-    nv / nvt: positions / texcoords defined before these lines (for negative, relative indices).
-    Returns 0-based (v [m, 3], vt [m, 3] or None), or None to use the line-by-line path."""
+    nv / nvt / nvn: positions / texcoords / normals defined before these lines (for negative,
+    relative indices). Returns 0-based (v [m, 3], vt [m, 3] or None, vn [m, 3] or None), or None
+    to use the line-by-line path."""
     first = block.split(b"\n", 1)[0].split()[1:]
     corners = len(first)
     if corners not in (3, 4):
@@ -311,42 +315,52 @@ def _faces_fast(block: bytes, n: int, nv: int, nvt: int) -> tuple[np.ndarray, np
     idx = nums.reshape(n, corners, k).astype(np.int64)
     v = idx[:, :, 0]
     v = np.where(v > 0, v - 1, nv + v)
-    vt = None
+    vt = vn = None
     if has_vt:
         vt = idx[:, :, 1]
         vt = np.where(vt > 0, vt - 1, nvt + vt)
+    if slashes == 2:
+        vn = idx[:, :, k - 1]
+        vn = np.where(vn > 0, vn - 1, nvn + vn)
     if corners == 4:  # split quads (0, 1, 2, 3) -> (0, 1, 2), (0, 2, 3)
         v = np.concatenate([v[:, [0, 1, 2]], v[:, [0, 2, 3]]])
         if vt is not None:
             vt = np.concatenate([vt[:, [0, 1, 2]], vt[:, [0, 2, 3]]])
-    return v, vt
+        if vn is not None:
+            vn = np.concatenate([vn[:, [0, 1, 2]], vn[:, [0, 2, 3]]])
+    return v, vt, vn
 
 
-def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path,
-                skipped: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Line by line: polygons fan-triangulated; negative indices relative to nv / nvt (the counts
-    defined before these lines). Lines are face bodies without the leading ``f``; faces with
-    fewer than three corners are skipped and counted in ``skipped["short"]``."""
-    vs, ts = [], []
+def _faces_slow(lines: list[bytes], nv: int, nvt: int, nvn: int, path: Path,
+                skipped: dict[str, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Line by line: polygons fan-triangulated; negative indices relative to nv / nvt / nvn (the
+    counts defined before these lines); a missing texcoord / normal index is -1. Lines are face
+    bodies without the leading ``f``; faces with fewer than three corners are skipped and counted
+    in ``skipped["short"]``."""
+    vs, ts, ns = [], [], []
     for ln in lines:
         cs = ln.split()
         if len(cs) < 3:
             skipped["short"] = skipped.get("short", 0) + 1
             continue
-        pv, pt = [], []
+        pv, pt, pn = [], [], []
         for c in cs:
             parts = c.split(b"/")
             try:
                 a = int(parts[0])
                 b = int(parts[1]) if len(parts) > 1 and parts[1] else 0
+                d = int(parts[2]) if len(parts) > 2 and parts[2] else 0
             except ValueError:
                 raise InputError(f"OBJ file {path}: bad face line {ln[:60]!r}") from None
             pv.append(a - 1 if a > 0 else nv + a)
             pt.append((b - 1 if b > 0 else nvt + b) if b != 0 else -1)
+            pn.append((d - 1 if d > 0 else nvn + d) if d != 0 else -1)
         for j in range(1, len(cs) - 1):
             vs.append((pv[0], pv[j], pv[j + 1]))
             ts.append((pt[0], pt[j], pt[j + 1]))
-    return np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3)
+            ns.append((pn[0], pn[j], pn[j + 1]))
+    return (np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3),
+            np.asarray(ns, np.int64).reshape(-1, 3))
 
 
 def _index32(idx: np.ndarray, defined: int, path: Path) -> np.ndarray:
@@ -358,15 +372,15 @@ def _index32(idx: np.ndarray, defined: int, path: Path) -> np.ndarray:
     return idx.astype(np.int32)
 
 
-def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, skipped: dict[str, int]):
+def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, vn: np.ndarray | None, skipped: dict[str, int]):
     """Drop triangles with a repeated position index (zero area by construction), counting them."""
     bad = (v[:, 0] == v[:, 1]) | (v[:, 1] == v[:, 2]) | (v[:, 0] == v[:, 2])
     n = int(np.count_nonzero(bad))
     if n == 0:
-        return v, vt
+        return v, vt, vn
     skipped["repeated"] = skipped.get("repeated", 0) + n
     keep = ~bad
-    return v[keep], (vt[keep] if vt is not None else None)
+    return v[keep], (vt[keep] if vt is not None else None), (vn[keep] if vn is not None else None)
 
 
 def _strip_inline_comments(data: bytes, starts: np.ndarray, ends: np.ndarray, kind: np.ndarray) -> bytes:
@@ -375,7 +389,7 @@ def _strip_inline_comments(data: bytes, starts: np.ndarray, ends: np.ndarray, ki
     if hashes.size == 0:
         return data
     line = np.searchsorted(starts, hashes, side="right") - 1
-    hit = np.isin(kind[line], (_K_V, _K_VT, _K_F))
+    hit = np.isin(kind[line], (_K_V, _K_VT, _K_VN, _K_F))
     if not hit.any():
         return data
     buf = bytearray(data)
@@ -463,8 +477,8 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
             materials[n] = Material(n)
         notes.append(f"material(s) {', '.join(map(repr, undefined))} not defined in the MTL file(s): rendered grey")
 
-    nv_seen = nvt_seen = 0   # positions / texcoords defined so far (for relative indices)
-    pos_parts, col_parts, uv_parts = [], [], []
+    nv_seen = nvt_seen = nvn_seen = 0   # positions / texcoords / normals so far (relative indices)
+    pos_parts, col_parts, uv_parts, vn_parts = [], [], [], []
     faces: dict[str, _Faces] = {}
     order: list[str] = []
     for k, a, b in _runs(kind):
@@ -478,20 +492,24 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
         elif k == _K_VT:
             uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2].astype(np.float32))
             nvt_seen += n
+        elif k == _K_VN:
+            vn_parts.append(_float_run(block, n, b"vn", 3, path, "normal")[:, :3].astype(np.float32))
+            nvn_seen += n
         elif k == _K_F:
             nv_before, nvt_before = nv_seen, nvt_seen
-            fast = _faces_fast(block, n, nv_before, nvt_before)
+            fast = _faces_fast(block, n, nv_before, nvt_before, nvn_seen)
             if fast is None:
-                fv, ft = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
-                                     path, skipped)
+                fv, ft, fn = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
+                                         nvn_seen, path, skipped)
             else:
-                fv, ft = fast
-            fv, ft = _drop_degenerate(fv, ft, skipped)
+                fv, ft, fn = fast
+            fv, ft, fn = _drop_degenerate(fv, ft, fn, skipped)
             if len(fv) == 0:
                 continue
             # int32 indices: half the memory of the parse's int64; bounds are checked in _assemble
             fv = _index32(fv, nv_before, path)
             ft = None if ft is None else _index32(ft, nvt_before, path)
+            fn = None if fn is None or (fn < 0).any() else _index32(fn, nvn_seen, path)
             j = int(np.searchsorted(use_idx, a)) - 1
             key = use_names[j] if (j >= 0 and use_materials) else ""
             if key not in faces:
@@ -499,6 +517,7 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
                 order.append(key)
             faces[key].v.append(fv)
             faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
+            faces[key].vn.append(fn)
         del block
     del data, starts, ends, kind   # the text is parsed: free it before textures are decoded
     positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3), np.float32)
@@ -508,7 +527,8 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
         colors = np.concatenate(col_parts)
     uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2), np.float32)
     del uv_parts
-    meshes = _assemble(path, faces, order, materials, positions, colors, uvs)
+    normals = np.concatenate(vn_parts) if vn_parts else np.zeros((0, 3), np.float32)
+    meshes = _assemble(path, faces, order, materials, positions, colors, uvs, normals, notes)
     if skipped or notes:
         warnings.warn(_skip_message(path, skipped, notes), MeshWarning, stacklevel=2)
     return meshes
@@ -522,15 +542,26 @@ def _split_names(s: str) -> list[str]:
 
 
 def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials: dict[str, Material],
-              positions: np.ndarray, colors: np.ndarray | None, uvs: np.ndarray) -> list[SceneMesh]:
+              positions: np.ndarray, colors: np.ndarray | None, uvs: np.ndarray, normals: np.ndarray,
+              notes: list[str]) -> list[SceneMesh]:
+    """One SceneMesh per material (and per uv / no-uv part). A vertex is a distinct (position,
+    texcoord) pair, or (position, texcoord, normal) triple when every face of the material names
+    a normal (``vn``): those become the mesh's shading normals."""
     from omnibench.scenes.mesh_loader import colors_to_u8
 
-    nv, nvt = len(positions), len(uvs)
+    nv, nvt, nvn = len(positions), len(uvs), len(normals)
     tex_cache: dict[Path, np.ndarray] = {}
     meshes: list[SceneMesh] = []
     for key in order:
         fv = np.concatenate(faces[key].v)
         ft = np.concatenate(faces[key].vt)
+        fn = None
+        if nvn and all(x is not None for x in faces[key].vn):
+            fn = np.concatenate(faces[key].vn)
+            if fn.size and fn.max() >= nvn:
+                notes.append(f"material {key or '(none)'!r}: normal index {int(fn.max()) + 1} beyond the "
+                             f"{nvn} vn lines; its normals are ignored")
+                fn = None
         if fv.size and (fv.min() < 0 or fv.max() >= nv):
             raise InputError(f"OBJ file {path}: face index out of range in material {key or '(none)'!r} "
                              f"({int(fv.min()) + 1}..{int(fv.max()) + 1} for {nv} vertices)")
@@ -544,6 +575,7 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
             [(np.ones(len(fv), bool), bool(has_uv.all()) and len(ft) > 0)]
         for sel, with_uv in groups:
             gv, gt = fv[sel], ft[sel]
+            gn = None if fn is None else fn[sel]
             if len(gv) == 0:
                 continue
             textured = with_uv and mat is not None and mat.texture_path is not None
@@ -554,9 +586,14 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                 if gt.min() < 0 or gt.max() >= nvt:
                     raise InputError(f"OBJ file {path}: texture coordinate index out of range in material "
                                      f"{key!r} ({int(gt.min()) + 1}..{int(gt.max()) + 1} for {nvt} texcoords)")
-                # a vertex is a (position, texcoord) pair
+                # a vertex is a (position, texcoord) pair (+ its normal index)
                 pair = gv.astype(np.int64) * nvt + gt.astype(np.int64)
                 uniq, inv = np.unique(pair.reshape(-1), return_inverse=True)
+                pn = None
+                if gn is not None:
+                    triple = inv.astype(np.int64) * nvn + gn.reshape(-1)
+                    ut, inv = np.unique(triple, return_inverse=True)
+                    uniq, pn = uniq[ut // nvn], ut % nvn
                 pv, pt = uniq // nvt, uniq % nvt
                 uv = uvs[pt].astype(np.float64) * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
                 tex = tex_cache.get(mat.texture_path)
@@ -564,12 +601,18 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                     tex = tex_cache[mat.texture_path] = load_texture(mat.texture_path)
                 mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
                                  uv=uv.astype(np.float32), texture=tex, base_color=mat.kd)
+            elif gn is not None:
+                ut, inv = np.unique(gv.astype(np.int64).reshape(-1) * nvn + gn.reshape(-1), return_inverse=True)
+                pv, pn = ut // nvn, ut % nvn
             else:
                 uniq, inv = np.unique(gv.reshape(-1), return_inverse=True)
-                pv = uniq
+                pv, pn = uniq, None
+            if not textured:
                 base = mat.kd if mat is not None else DEFAULT_GREY
                 mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
                                  base_color=base)
+            if pn is not None:
+                mesh.vertex_normals = normals[pn].astype(np.float32)
             if colors is not None and mesh.texture is None:
                 mesh.vertex_colors = colors_to_u8(colors[pv])
             meshes.append(mesh)
