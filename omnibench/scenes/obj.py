@@ -216,7 +216,21 @@ def load_texture(path: Path) -> np.ndarray:
 _K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB, _K_VN = 1, 2, 3, 4, 5, 6
 
 
-_SCAN_CHUNK = 1 << 26   # bytes per newline-scan step: bounds the scan's temporary mask to 64 MiB
+_SCAN_CHUNK = 1 << 24   # bytes per scan step: bounds the scan's temporary mask to 16 MiB
+
+
+def _byte_positions(data: bytes, byte: int, lead: bool = False) -> np.ndarray:
+    """Offsets of every ``byte`` in ``data`` (int32 under 2 GiB, else int64), scanned in chunks so
+    the temporary mask stays at most 16 MiB; ``lead``: offsets + 1 with a leading 0 (line starts
+    for ``byte`` = newline)."""
+    arr = np.frombuffer(data, np.uint8)
+    idx = np.int32 if len(arr) < 2**31 - 2 else np.int64
+    parts = [np.zeros(1, idx)] if lead else []
+    for lo in range(0, len(arr), _SCAN_CHUNK):
+        hit = np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == byte).astype(idx)
+        hit += lo + (1 if lead else 0)
+        parts.append(hit)
+    return np.concatenate(parts) if parts else np.zeros(0, idx)
 
 
 def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,23 +241,23 @@ def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     its temporary arrays stay small next to the file itself."""
     arr = np.frombuffer(data, np.uint8)
     n = len(arr)
-    idx = np.int32 if n < 2**31 - 2 else np.int64
-    parts = [np.zeros(1, idx)]
-    for lo in range(0, n, _SCAN_CHUNK):
-        nl = np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == 10).astype(idx)
-        nl += lo + 1
-        parts.append(nl)
-    starts = np.concatenate(parts)
-    del parts
+    starts = _byte_positions(data, 10, lead=True)
     ends = np.empty_like(starts)
     ends[:-1] = starts[1:] - 1
     ends[-1] = n
-    nxt = np.minimum(starts + 1, max(n - 1, 0))
-    c0 = arr[np.minimum(starts, max(n - 1, 0))] if n else np.zeros(len(starts), np.uint8)
-    c1 = arr[nxt] if n else np.zeros(len(starts), np.uint8)
+    # first two bytes of every line; only the last two starts can reach the end of the data
+    c0 = np.full(len(starts), 10, np.uint8)
+    c1 = np.full(len(starts), 10, np.uint8)
+    k = max(len(starts) - 2, 0)
+    c0[:k] = arr[starts[:k]]
+    nxt = starts[:k] + 1                          # < n: a start before the last two has 2+ bytes after it
+    c1[:k] = arr[nxt]
     del nxt
-    c0[starts >= n] = 10                          # an empty last line
-    c1[starts + 1 >= n] = 10
+    for i in range(k, len(starts)):
+        if starts[i] < n:
+            c0[i] = arr[starts[i]]
+        if starts[i] + 1 < n:
+            c1[i] = arr[starts[i] + 1]
     c1[c0 == 10] = 10
     ws = (c1 == 32) | (c1 == 9)
     kind = np.zeros(len(starts), np.int8)
@@ -385,7 +399,7 @@ def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, vn: np.ndarray | None
 
 def _strip_inline_comments(data: bytes, starts: np.ndarray, ends: np.ndarray, kind: np.ndarray) -> bytes:
     """Blank ``# ...`` tails of ``v`` / ``vt`` / ``f`` lines (whole comment lines are kind 0 already)."""
-    hashes = np.flatnonzero(np.frombuffer(data, np.uint8) == 35)
+    hashes = _byte_positions(data, 35)
     if hashes.size == 0:
         return data
     line = np.searchsorted(starts, hashes, side="right") - 1
@@ -444,6 +458,7 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
         if stripped is not data:
             data = stripped
             starts, ends, kind = _line_kinds(data)
+        del stripped   # (a second reference to the text would keep it alive past the parse)
 
     def line(i: int) -> bytes:
         return data[starts[i]:ends[i]]
