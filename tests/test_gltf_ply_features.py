@@ -245,3 +245,17 @@ def test_ply_binary_uchar_colours(tmp_path):
     m = load_mesh_file(_ply(tmp_path / "b.ply", body, header))[0]
     assert m.num_triangles == 2
     np.testing.assert_array_equal(np.sort(m.vertex_colors[:, 0]), [1, 4, 7, 250])
+
+
+@pytest.mark.parametrize("bad", [{"count": -3}, {"count": 10**6}, {"bufferView": 99}])
+def test_crafted_accessors_are_input_errors(tmp_path, bad):
+    g = GLB()
+    pos = g.accessor(QUAD, 5126, "VEC3")
+    idx_view = g.view(np.array([1], np.uint16).tobytes())
+    val_view = g.view(np.array([[1, 0, 0]], np.float32).tobytes())
+    g.doc["accessors"][pos]["sparse"] = {"count": 1, "indices": {"bufferView": idx_view, "componentType": 5123},
+                                         "values": {"bufferView": val_view}}
+    g.doc["accessors"][pos].update(bad)
+    g.node(mesh=g.mesh([{"attributes": {"POSITION": pos}}]))
+    with pytest.raises(InputError, match="mesh file"):
+        load_mesh_file(g.write(tmp_path / "bad.glb"))

@@ -188,11 +188,17 @@ class _Buffers:
 
 def _strided(buffers: _Buffers, doc: dict, view: int, offset: int, dtype: np.dtype, width: int, count: int,
              path: Path) -> np.ndarray:
-    bv = doc["bufferViews"][view]
-    data = buffers[bv["buffer"]]
-    start = int(bv.get("byteOffset", 0)) + int(offset)
+    try:
+        bv = doc["bufferViews"][view]
+        data = buffers[bv["buffer"]]
+        start = int(bv.get("byteOffset", 0)) + int(offset)
+        stride = int(bv.get("byteStride", 0))
+    except (KeyError, IndexError, TypeError, ValueError) as e:
+        raise InputError(f"mesh file {path}: malformed buffer view {view!r} ({e!r})") from None
     item = dtype.itemsize * width
-    stride = int(bv.get("byteStride", 0)) or item
+    stride = stride or item
+    if count < 0 or stride < item:
+        raise InputError(f"mesh file {path}: buffer view {view} has a negative count or a stride below its element size")
     need = (count - 1) * stride + item if count else 0
     if start < 0 or start + need > len(data):
         raise InputError(f"mesh file {path}: accessor data runs past buffer view {view}")
@@ -216,7 +222,11 @@ def read_accessor(path: Path, doc: dict, buffers: _Buffers, index: int) -> np.nd
         arr = np.zeros((count, width), dtype)
     sp = a.get("sparse")
     if sp:
-        n = int(sp["count"])
+        try:
+            n = int(sp["count"])
+            sp["indices"]["bufferView"], sp["values"]["bufferView"], sp["indices"]["componentType"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"mesh file {path}: malformed sparse accessor {index} ({e!r})") from None
         it = sp["indices"]
         idx = _strided(buffers, doc, it["bufferView"], it.get("byteOffset", 0),
                        np.dtype(_COMPONENT[it["componentType"]]).newbyteorder("<"), 1, n, path)[:, 0]
