@@ -16,6 +16,10 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fusion", choices=("mean", "nearest", "weighted", "none"), default="mean",
                    help="how per-view predictions are fused into view 0 (default: mean, the paper's); none = "
                         "no fusion, each view scored in its own frame (the paper's No-fusion row)")
+    p.add_argument("--splat", choices=("footprint", "paper"), default="footprint",
+                   help="splatting rule of the ERP fusion: footprint (omnibench's: k from the source pixel's "
+                        "magnification, tangent-plane ranges) or paper (FastViDAR §III-C: k from distance only, "
+                        "amin depth, sum/count colour); see docs/eval.md")
     p.add_argument("--mask", choices=("per-method", "common"), default="per-method",
                    help="per-method: M = GT-valid ∧ method-available; common: one M for all --method values "
                         "per group (the paper's 'same M for all methods')")
@@ -78,7 +82,7 @@ def config_from_args(args):
     except ValueError as e:
         raise InputError(str(e)) from None
     return EvalConfig(mode=args.mode, fusion=args.fusion, mask=args.mask, align=args.align, average=args.average,
-                      split=args.split, limit=args.limit, metrics=mc)
+                      split=args.split, limit=args.limit, metrics=mc, splat=getattr(args, "splat", "footprint"))
 
 
 def method_options(args) -> dict:
@@ -86,7 +90,7 @@ def method_options(args) -> dict:
 
     options = {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo,
                "pred_dir": args.pred_dir, "device": args.device, "threads": args.threads,
-               "fusion": args.fusion, "align": args.align}
+               "fusion": args.fusion, "align": args.align, "splat": getattr(args, "splat", "footprint")}
     from omnibench.cli._args import key_values
 
     for key, value in key_values(getattr(args, "option", None), "--option").items():
@@ -115,6 +119,8 @@ def register(sub) -> None:
                         "(DIR/<method>/... with several methods), re-scorable with --method predictions")
     p.add_argument("--figures", type=int, default=0, metavar="N", help="PNG panels for the first N groups")
     p.add_argument("--export-ply", action="store_true", help="with --figures: fused coloured point clouds")
+    p.add_argument("--ply-gt", action="store_true",
+                   help="with --export-ply: also view 0's ground-truth cloud (GROUP_gt.ply, same frame and units)")
     add_method_args(p)
     add_protocol_args(p)
     # --method is required unless --list-methods: checked in run()
@@ -152,7 +158,7 @@ def run(args) -> int:
         res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
                              leaderboard=None if args.no_leaderboard else args.leaderboard,
                              save_predictions=args.save_predictions, figures=args.figures,
-                             export_ply=args.export_ply, progress=progress)
+                             export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=progress)
     finally:
         bar.close()
     from omnibench.eval.leaderboard import format_table
@@ -163,7 +169,7 @@ def run(args) -> int:
     if not args.no_leaderboard:
         print(f"leaderboard: {args.leaderboard}")
     if res.warnings:
-        print(f"{len(res.warnings)} prediction warning(s) (values treated as not predicted):")
+        print(f"{len(res.warnings)} warning(s):")
         for w in res.warnings[:10]:
             print(f"  {w}")
         if len(res.warnings) > 10:

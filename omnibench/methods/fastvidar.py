@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.base import GroupInput, Method, MethodOutput, TimingModel
+from omnibench.methods.normalization import UNIT
 from omnibench.methods.registry import register_method
 from omnibench.provenance import sha256_file
 
@@ -23,7 +24,8 @@ class FastViDARMethod(Method):
 
     name = "fastvidar"
 
-    def __init__(self, checkpoint, device: str = "cpu", fusion: str = "mean", threads: int | None = None):
+    def __init__(self, checkpoint, device: str = "cpu", fusion: str = "mean", threads: int | None = None,
+                 splat: str = "footprint"):
         import torch
 
         from omnibench.model.checkpoint import load_model, resolve_checkpoint
@@ -34,6 +36,7 @@ class FastViDARMethod(Method):
         self.model, self.config = load_model(self.path, device=device)
         self.device = device
         self.fusion = fusion
+        self.splat = splat
         self.sha256 = sha256_file(self.path)
 
     def predict(self, group: GroupInput) -> MethodOutput:
@@ -53,7 +56,8 @@ class FastViDARMethod(Method):
             from omnibench.model.fusion import fuse_views
 
             res = fuse_views(depth, torch.from_numpy(group.T_ref_cam).to(self.device), fov[0], confidence=conf,
-                             rgb=torch.from_numpy(group.rgb).to(self.device).float(), strategy=self.fusion)
+                             rgb=torch.from_numpy(group.rgb).to(self.device).float(), strategy=self.fusion,
+                             splat=self.splat)
             fused = res.depth.float().cpu().numpy()
             result.fused_depth = np.where(np.isfinite(fused) & (fused > 0), fused, 0).astype(np.float32)
             result.fused_confidence = res.confidence.float().cpu().numpy().astype(np.float32)
@@ -64,13 +68,40 @@ class FastViDARMethod(Method):
     def describe(self) -> dict:
         cfg = self.config
         return {"variant": str(cfg.get("variant", "")), "checkpoint_sha256": self.sha256,
+                "preset": str(cfg.get("preset", "")),
                 "notes": f"preset={cfg.get('preset', '')}; checkpoint={self.path.name}"}
 
 
-@register_method("fastvidar", help="FastViDAR (AHA + ERP fusion) from --checkpoint RUN_DIR|FILE")
-def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, **_options) -> Method:
+def fastvidar_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,
+                           device: str) -> TimingModel:
+    """The FastViDAR network for latency runs: ``options["checkpoint"]`` (a run directory or file)
+    or, without one, random weights of ``options["preset"]`` / ``options["variant"]`` seeded by
+    ``seed``. The network keeps its own contract (``call`` None), so it is exportable to ONNX."""
+    import torch
+
+    checkpoint = options.get("checkpoint")
+    if checkpoint:
+        from omnibench.model.checkpoint import load_model, resolve_checkpoint
+
+        path = resolve_checkpoint(checkpoint)
+        model, conf = load_model(path, device="cpu")
+        return TimingModel(model, variant=str(conf.get("variant", "")), preset=str(conf.get("preset", "")),
+                           weights=f"checkpoint:{sha256_file(path)[:12]}")
+    from omnibench.model import build_model
+
+    preset, variant = options.get("preset") or "tiny", options.get("variant") or "aha"
+    torch.manual_seed(seed)
+    return TimingModel(build_model(preset, variant), variant=variant, preset=preset, weights="random")
+
+
+@register_method("fastvidar", help="FastViDAR (AHA + ERP fusion) from --checkpoint RUN_DIR|FILE",
+                 label="FastViDAR", protocol_size=(4, 320, 640), input_norm=UNIT,
+                 timing_model=fastvidar_timing_model, exportable=True)
+def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, splat="footprint",
+                    **_options) -> Method:
     """FastViDAR from a checkpoint file or run directory (its best, else last, checkpoint)."""
     if not checkpoint:
         raise InputError("--method fastvidar needs --checkpoint RUN_DIR|FILE (a run directory of "
                          "'omnibench train' or a .safetensors checkpoint)")
-    return FastViDARMethod(checkpoint, device=device or "cpu", fusion=fusion or "mean", threads=threads)
+    return FastViDARMethod(checkpoint, device=device or "cpu", fusion=fusion or "mean", threads=threads,
+                           splat=splat or "footprint")

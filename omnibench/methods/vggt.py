@@ -30,6 +30,7 @@ numbers), ``--align median`` lets the harness rescale it per group. Only fused d
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -39,7 +40,8 @@ import numpy as np
 from omnibench.errors import DependencyError, InputError
 from omnibench.geometry.cameras import Pinhole
 from omnibench.geometry.resample import erp_to_pinhole
-from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.base import GroupInput, Method, MethodOutput, TimingModel
+from omnibench.methods.normalization import UNIT
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import check_weights, prepend_sys_path, torch_device
 
@@ -88,9 +90,10 @@ class VGGTPrediction:
     """VGGT's outputs for the N pinhole images (batch dimension removed).
 
     world_points: [N, h, w, 3] in the OpenCV camera frame of image 0 (VGGT's scale).
-    world_points_conf: [N, h, w] (>= 1 in VGGT) or None.
+    world_points_conf: [N, h, w] (>= 1 in VGGT) or None: the point head's confidence.
     depth: [N, h, w] z-depth or None; extrinsic: [N, 3, 4] camera-from-world or None;
     intrinsic: [N, 3, 3] (VGGT convention: pixel index coordinates, principal point at (w/2, h/2)) or None.
+    depth_conf: [N, h, w] the depth head's confidence (>= 1) or None: the confidence of depth-derived points.
     """
 
     world_points: np.ndarray | None
@@ -98,6 +101,7 @@ class VGGTPrediction:
     depth: np.ndarray | None = None
     extrinsic: np.ndarray | None = None
     intrinsic: np.ndarray | None = None
+    depth_conf: np.ndarray | None = None
 
 
 def unproject_depth(depth: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray) -> np.ndarray:
@@ -122,6 +126,7 @@ class VGGTMethod(Method):
 
     name = "vggt"
     fused_only = True
+    scale_free = True
 
     def __init__(self, network: Callable[[VGGTInput], VGGTPrediction], image_size: int = VGGT_TARGET_SIZE,
                  mode: str = "crop", points_from: str = "points", description: dict[str, Any] | None = None):
@@ -173,17 +178,19 @@ class VGGTMethod(Method):
             if pred.world_points is None:
                 raise InputError("vggt: the network gave no world_points (point head disabled?)")
             pts = np.asarray(pred.world_points, dtype=np.float64)
+            conf_src = pred.world_points_conf
         else:
             if pred.depth is None or pred.extrinsic is None or pred.intrinsic is None:
                 raise InputError("vggt: points_from='depth' needs depth, extrinsic and intrinsic predictions")
             pts = unproject_depth(np.asarray(pred.depth), np.asarray(pred.extrinsic, dtype=np.float64),
                                   np.asarray(pred.intrinsic, dtype=np.float64))
+            conf_src = pred.depth_conf  # the depth head's own confidence, not the point head's
         if pts.shape != (n, h, w, 3):
             raise InputError(f"vggt: predicted points have shape {pts.shape}, expected {(n, h, w, 3)}")
         # VGGT's world = pinhole 0's camera frame; pinhole 0 shares view 0's centre, so its known
         # rotation carries the points into view 0's ERP frame (the group's reference frame).
         p_ref = pts.reshape(-1, 3) @ inp.R_erp_pin[0].T
-        conf = None if pred.world_points_conf is None else np.asarray(pred.world_points_conf, np.float32).reshape(-1)
+        conf = None if conf_src is None else np.asarray(conf_src, np.float32).reshape(-1)
         keep = inp.valid.reshape(-1) & np.all(np.isfinite(p_ref), axis=-1)
         H = group.height
         from omnibench.geometry.splat import splat_to_erp
@@ -235,6 +242,7 @@ class VGGTNetwork:
         return VGGTPrediction(world_points=np_(pred.get("world_points")),
                               world_points_conf=np_(pred.get("world_points_conf")),
                               depth=None if depth is None else depth[..., 0],
+                              depth_conf=np_(pred.get("depth_conf")),
                               extrinsic=np_(extr), intrinsic=np_(intr))
 
 
@@ -252,8 +260,7 @@ def import_vggt(repo: str | None = None):
     return VGGT
 
 
-def load_vggt_state(weights_path) -> dict:
-    """State dict from ``model.pt`` (torch) or a safetensors file / folder (``model.safetensors``)."""
+def _resolve_weights_file(weights_path) -> "Path":
     from pathlib import Path
 
     p = Path(weights_path)
@@ -262,17 +269,98 @@ def load_vggt_state(weights_path) -> dict:
         if not cands:
             raise DependencyError(f"vggt: {p} holds no model.safetensors or model.pt; see baselines/README.md")
         p = cands[0]
+    return p
+
+
+def load_vggt_state(weights_path) -> dict:
+    """State dict from ``model.pt`` (torch) or a safetensors file / folder (``model.safetensors``).
+
+    ``model.pt`` is memory-mapped (``torch.load(mmap=True)``): its tensors stay backed by the file, so
+    loading them with ``assign=True`` into a model built without parameter storage
+    (:func:`parameters_on_meta`) keeps one copy of the weights in memory, not two."""
+    p = _resolve_weights_file(weights_path)
     if p.suffix == ".safetensors":
         from safetensors.torch import load_file
 
         return load_file(str(p))
     import torch
 
-    state = torch.load(str(p), map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(str(p), map_location="cpu", weights_only=True, mmap=True)
+    except RuntimeError:  # a legacy (non-zip) torch file cannot be memory-mapped
+        state = torch.load(str(p), map_location="cpu", weights_only=True)
     return state.get("model", state) if isinstance(state, dict) else state
 
 
-@register_method("vggt", help="VGGT on 8 x 100-degree pinhole views, points splatted to view 0's ERP")
+@contextlib.contextmanager
+def parameters_on_meta():
+    """While active, every parameter a module registers is replaced by an empty ``meta`` tensor of the
+    same shape (buffers stay real: VGGT's non-persistent ImageNet mean/std are not in its checkpoint).
+    Construction then allocates no weight memory and its random initialisation is a no-op; the
+    checkpoint's tensors are attached afterwards with ``load_state_dict(assign=True)``."""
+    import torch
+    import torch.nn as nn
+
+    original = nn.Module.register_parameter
+
+    def register_parameter(module, name, param):
+        original(module, name, param)
+        p = module._parameters.get(name)
+        if p is not None and p.device.type != "meta":
+            module._parameters[name] = nn.Parameter(p.to("meta"), requires_grad=p.requires_grad)
+
+    nn.Module.register_parameter = register_parameter
+    try:
+        with torch.no_grad():
+            yield
+    finally:
+        nn.Module.register_parameter = original
+
+
+def load_vggt_model(VGGT, weights_path, model_kwargs: dict | None = None):
+    """``VGGT(**model_kwargs)`` with the weights of ``weights_path`` and no second copy of them: the
+    model is built with meta parameters (:func:`parameters_on_meta`), the state dict is memory-mapped
+    (:func:`load_vggt_state`) and attached with ``assign=True``. Returns (model, note)."""
+    p = _resolve_weights_file(weights_path)
+    with parameters_on_meta():
+        model = VGGT(**(model_kwargs or {}))
+    state = load_vggt_state(p)
+    missing, unexpected = model.load_state_dict(state, strict=False, assign=True)
+    still_meta = [n for n, t in list(model.named_parameters()) + list(model.named_buffers()) if t.is_meta]
+    if missing or still_meta:
+        names = list(missing) or still_meta
+        raise InputError(f"vggt: {p} does not fit the VGGT model: {len(names)} missing keys "
+                         f"(e.g. {names[:3]}); is it the VGGT-1B checkpoint?")
+    note = "memory-mapped, assigned" if p.suffix != ".safetensors" else "safetensors, assigned"
+    if unexpected:
+        note += f"; {len(unexpected)} unused keys"
+    return model, note
+
+
+
+def vggt_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,
+                      device: str) -> TimingModel:
+    """VGGT's architecture with random weights on random [1, frames, 3, height, width] images on
+    ``device`` (latency protocol; sides must be multiples of its 14-pixel patch)."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    VGGT = import_vggt(options.get("repo"))
+    if height % VGGT_PATCH or width % VGGT_PATCH:
+        raise InputError(f"vggt needs image sides that are multiples of {VGGT_PATCH} (its patch), "
+                         f"got {height}x{width}")
+    torch.manual_seed(seed)
+    model = VGGT()
+    images = torch.rand(1, frames, 3, height, width, generator=g).to(device)
+    return TimingModel(model, variant="VGGT-1B", call=lambda m: m(images),
+                       notes={"model_only": f"VGGT forward on [1, {frames}, 3, {height}, {width}]",
+                              "variant": "VGGT-1B"})
+
+
+# timed at 518 x 518: the 512 of the paper's protocol rounded to VGGT's 14-pixel patch
+@register_method("vggt", help="VGGT on 8 x 100-degree pinhole views, points splatted to view 0's ERP",
+                 label="VGGT", protocol_size=(4, VGGT_TARGET_SIZE, VGGT_TARGET_SIZE), input_norm=UNIT,
+                 timing_model=vggt_timing_model)
 def build_vggt(**options) -> VGGTMethod:
     """Options: ``weights`` (model.pt, a .safetensors file or a folder holding it; required),
     ``repo`` (a VGGT clone, when not pip-installed), ``device`` (auto|cpu|cuda),
@@ -290,18 +378,12 @@ def build_vggt(**options) -> VGGTMethod:
     if problems:
         raise DependencyError(" | ".join(problems))
     device = torch_device(options.get("device"), "vggt")
-    model = VGGT()
-    state = load_vggt_state(checked.path)
-    missing, unexpected = model.load_state_dict(state, strict=False)
-    if missing:
-        raise InputError(f"vggt: {checked.path} does not fit the VGGT model: {len(missing)} missing keys "
-                         f"(e.g. {missing[:3]}); is it the VGGT-1B checkpoint?")
+    model, load_note = load_vggt_model(VGGT, checked.path)
     model.eval().to(device)
-    desc = {"variant": "VGGT-1B", "checkpoint_sha256": checked.sha256,
-            "notes": f"{checked.note()}; {len(unexpected)} unused keys" if unexpected else checked.note()}
+    desc = {"variant": "VGGT-1B", "checkpoint_sha256": checked.sha256, "notes": f"{checked.note()}; {load_note}"}
     return VGGTMethod(VGGTNetwork(model, device), image_size=int(options.get("vggt_size") or VGGT_TARGET_SIZE),
                       points_from=options.get("vggt_points") or "points", description=desc)
 
 
 __all__ = ["VGGTMethod", "VGGTInput", "VGGTPrediction", "VGGTNetwork", "vggt_loader_size", "unproject_depth",
-           "build_vggt", "PINHOLE_FOV_DEG", "PINHOLE_YAWS_DEG"]
+           "build_vggt", "vggt_timing_model", "PINHOLE_FOV_DEG", "PINHOLE_YAWS_DEG"]

@@ -35,6 +35,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+class MeshWarning(UserWarning):
+    """A mesh file loaded with something skipped or substituted (one warning per file, with counts)."""
+
+
 @dataclass
 class SceneMesh:
     """One material's triangles.

@@ -10,7 +10,7 @@ applied; other options are skipped. A texture shows unchanged: ``Kd`` does not t
 
 Exporter quirks accepted (docs/scenes.md "Meshes as exporters write them"): faces with fewer
 than three corners and triangles with a repeated corner are skipped and counted in ONE
-:class:`~omnibench.scenes.mesh_loader.MeshWarning` per file; ``l`` / ``p`` / ``s`` / ``o`` / ``g``
+:class:`~omnibench.scenes.base.MeshWarning` per file; ``l`` / ``p`` / ``s`` / ``o`` / ``g``
 lines are ignored; ``vn`` normals become the shading normals of a material whose faces all name
 one (a vertex is then a (position, texcoord, normal) triple); polygons are fan-triangulated;
 negative (relative) indices; CRLF line ends, ``\\`` line continuations, tabs as separators,
@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.scenes.base import SceneMesh
+from omnibench.scenes.base import MeshWarning, SceneMesh
 
 DEFAULT_GREY = (180, 180, 180)
 #: What to do when an MTL or texture file is missing: raise, or render the material's Kd colour.
@@ -428,9 +428,7 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
     """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame.
 
     missing_textures: ``"error"`` or ``"grey"`` (see the module docstring). Skipped faces and
-    every substitution are reported in one :class:`~omnibench.scenes.mesh_loader.MeshWarning`."""
-    from omnibench.scenes.mesh_loader import MeshWarning
-
+    every substitution are reported in one :class:`~omnibench.scenes.base.MeshWarning`."""
     path = Path(path)
     if missing_textures not in MISSING_TEXTURES:
         raise InputError(f"missing_textures must be one of {', '.join(MISSING_TEXTURES)}, got {missing_textures!r}")
@@ -562,7 +560,7 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
     """One SceneMesh per material (and per uv / no-uv part). A vertex is a distinct (position,
     texcoord) pair, or (position, texcoord, normal) triple when every face of the material names
     a normal (``vn``): those become the mesh's shading normals."""
-    from omnibench.scenes.mesh_loader import colors_to_u8
+    from omnibench.scenes.colors import colors_to_u8
 
     nv, nvt, nvn = len(positions), len(uvs), len(normals)
     tex_cache: dict[Path, np.ndarray] = {}
