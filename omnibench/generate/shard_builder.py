@@ -130,11 +130,14 @@ def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
     world Z-up, metres; depth is range in metres, 0 = invalid)."""
     from omnibench.render.base import RenderConfig
     from omnibench.rigs import sample_group_poses
+    from omnibench.rigs.raycast import caster_for_renderer
 
     s = cache.settings
     scene, renderer = cache.scene_and_renderer(task)
     seed = group_seed(s.seed, task.scene_id, index)
-    poses = sample_group_poses(scene, cache.rig(), seed, placement=_placement(s))
+    # placement casts in the renderer's own scene when it lends one (no second BVH; same poses)
+    poses = sample_group_poses(scene, cache.rig(), seed, placement=_placement(s),
+                               caster=caster_for_renderer(renderer))
     T = np.asarray(poses.T_world_cam, dtype=np.float64)
     config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise)
     rendered = renderer.render([T[i] for i in range(T.shape[0])], config, seed=seed)

@@ -183,6 +183,7 @@ class MitsubaRenderer:
         params.update()
         self.num_triangles = len(F)
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
+        self._mesh = mesh
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
         self._records = mi.UInt32(records.ravel())
@@ -341,6 +342,16 @@ class MitsubaRenderer:
         dr.eval(packed)
         return rng, packed
 
+    def intersection_scene(self):
+        """``(mitsuba, drjit, mi.Scene, V [N, 3] float32, F [M, 3] uint32)``: the loaded one-mesh
+        scene (world frame, metres; ``prim_index`` is the face index) and its mesh arrays (views of
+        Dr.Jit memory), lent to free-space placement (``omnibench.rigs.raycast.caster_for_renderer``)
+        so that it casts in this BVH instead of building a second one."""
+        params = self._mi.traverse(self._mesh)
+        V = params["vertex_positions"].numpy().reshape(-1, 3)
+        F = params["faces"].numpy().reshape(-1, 3)
+        return self._mi, self._dr, self._scene, V, F
+
     # -- protocol ---------------------------------------------------------------------------------
     def render(self, T_world_cam: Sequence[np.ndarray], config: RenderConfig = RenderConfig(),
                seed: int = 0) -> list[RenderedView]:
@@ -400,4 +411,6 @@ class MitsubaRenderer:
 
     def close(self) -> None:
         self._scene = None
+        self._mesh = None
+        self._placement_caster = None
         self._grids.clear()

@@ -20,6 +20,7 @@ each, world metres; the procedural ``demo`` scenes provide them) when the scene 
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -107,26 +108,85 @@ def _sample_in_boxes(rng: np.random.Generator, boxes: np.ndarray, n: int) -> np.
     return boxes[k, 0] + rng.random((n, 3)) * (boxes[k, 1] - boxes[k, 0])
 
 
+def _rotations_z(angles: np.ndarray) -> np.ndarray:
+    """[n, 3, 3] stack of ``poses.rot_z`` (same entries: ``math`` cos/sin of each angle)."""
+    c = np.array([math.cos(a) for a in angles])
+    s = np.array([math.sin(a) for a in angles])
+    R = np.zeros((len(angles), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
 def _rig_rotation(rng: np.random.Generator, n: int, max_tilt_deg: float) -> np.ndarray:
+    """[n, 3, 3] ``rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)`` (rig -> world), built as whole stacks."""
     yaw = rng.uniform(0.0, 2.0 * math.pi, n)
     tilt = math.radians(max_tilt_deg)
     pitch = rng.uniform(-tilt, tilt, n) if tilt > 0 else np.zeros(n)
     roll = rng.uniform(-tilt, tilt, n) if tilt > 0 else np.zeros(n)
-    return np.stack([poses.rot_z(y) @ poses.rot_y(p) @ poses.rot_x(r) for y, p, r in zip(yaw, pitch, roll)])
+    Rz = _rotations_z(yaw)
+    if tilt == 0:
+        return Rz   # rot_y(0) and rot_x(0) are identities: the product is Rz, bit for bit
+    Ry = np.stack([poses.rot_y(a) for a in pitch])
+    Rx = np.stack([poses.rot_x(a) for a in roll])
+    return np.matmul(np.matmul(Rz, Ry), Rx)
+
+
+_BOUNDS: dict[int, tuple[weakref.ref, tuple, np.ndarray]] = {}
+
+
+def _scene_bounds(scene: Scene) -> np.ndarray:
+    """``scene.bounds()`` as float64, cached while the scene and its vertex arrays are the same
+    objects (concatenating a million-vertex scene per group would cost more than the placement)."""
+    key = id(scene)
+    stamp = tuple((id(m.vertices), np.shape(m.vertices)) for m in scene.meshes)
+    entry = _BOUNDS.get(key)
+    if entry is not None and entry[0]() is scene and entry[1] == stamp:
+        return entry[2]
+    bounds = scene.bounds().astype(np.float64)
+    try:
+        ref = weakref.ref(scene, lambda _r, k=key: _BOUNDS.pop(k, None))
+    except TypeError:
+        return bounds
+    _BOUNDS[key] = (ref, stamp, bounds)
+    return bounds
+
+
+#: Candidates whose clearance rays go into one batch, in order: a first candidate passes most of the
+#: time in a furnished room, so the first batch is small and later ones grow (the decision is the
+#: first passing candidate in draw order whatever the batching, see :func:`place_rig`).
+_CLEARANCE_BATCHES = (2, 6, 24)
+
+
+def _clearance_chunks(m: int):
+    """Consecutive [start, stop) ranges covering ``range(m)``, sized by ``_CLEARANCE_BATCHES``
+    (the last size repeats)."""
+    start, k = 0, 0
+    while start < m:
+        size = _CLEARANCE_BATCHES[min(k, len(_CLEARANCE_BATCHES) - 1)]
+        yield start, min(m, start + size)
+        start += size
+        k += 1
 
 
 def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
-              placement: PlacementConfig | None = None) -> np.ndarray:
+              placement: PlacementConfig | None = None, caster=None) -> np.ndarray:
     """Find ``T_world_rig`` (4x4 float64, rig Z-up -> world Z-up, metres) in free space.
 
+    ``caster``: the ray caster to use (``omnibench.rigs.raycast.caster_for_renderer`` lends the
+    renderer's loaded scene); default: one built for ``scene`` and cached.
+
+    Candidates are drawn 64 at a time (positions, heights, rotations, in that order, from ``rng``)
+    and the first one in draw order that passes every test is returned; the tests run in batches of
+    a few candidates (all their clearance rays in one cast) and stop at the first batch holding a
+    passing candidate, so the result does not depend on the batching.
     Raises PlacementError naming the scene and the reasons candidates failed when none of
     ``placement.max_tries`` candidates passes (rules in the module docstring).
     """
     cfg = placement or PlacementConfig()
     cfg.validate()
     indoor = scene.indoor if cfg.indoor is None else bool(cfg.indoor)
-    caster = get_caster(scene)
-    bounds = scene.bounds().astype(np.float64)
+    caster = caster if caster is not None else get_caster(scene)
+    bounds = _scene_bounds(scene)
     boxes = _free_boxes(scene, bounds)
     if boxes is not None and boxes.shape[0] == 1 and np.array_equal(boxes[0], bounds) and (
             not indoor or bounds[1, 2] - bounds[0, 2] < 1e-6):
@@ -149,9 +209,10 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
         heights = rng.uniform(cfg.height_range[0], cfg.height_range[1], n)
         R = _rig_rotation(rng, n, cfg.max_tilt_deg)
 
-        # Stage 1: floor / ceiling along the vertical through the sampled point.
-        t_dn, _ = caster.cast(p, np.broadcast_to(-up, p.shape).copy())
-        t_up, _ = caster.cast(p, np.broadcast_to(up, p.shape).copy())
+        # Stage 1: floor / ceiling along the vertical through the sampled point (one cast, down then up).
+        vertical = np.concatenate([np.broadcast_to(-up, p.shape), np.broadcast_to(up, p.shape)])
+        t_vert, _ = caster.cast(np.concatenate([p, p]), vertical)
+        t_dn, t_up = t_vert[:n], t_vert[n:]
         has_floor, has_ceil = np.isfinite(t_dn), np.isfinite(t_up)
         floor_z = np.where(has_floor, p[:, 2] - np.where(has_floor, t_dn, 0.0), bounds[0, 2])
         q = p.copy()
@@ -167,35 +228,35 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
             ok &= room
         if not ok.any():
             continue
-        idx = np.nonzero(ok)[0]
+        survivors = np.nonzero(ok)[0]
 
-        # Stage 2: clearance from the rig origin and every camera centre along evenly spread rays.
-        centres = q[idx, None, :] + np.einsum("nij,sj->nsi", R[idx], c_rig)        # [m, S, 3]
-        pts = np.concatenate([q[idx, None, :], centres], axis=1)                     # [m, 1+S, 3]
-        m, P = pts.shape[:2]
-        o = np.repeat(pts.reshape(-1, 3), len(dirs), axis=0)
-        d = np.tile(dirs, (m * P, 1))
-        t, back = caster.cast(o, d)
-        t = t.reshape(m, P, len(dirs))
-        back = back.reshape(m, P, len(dirs))
-        need = np.full(P, cfg.clearance)
+        # Stage 2: clearance from the rig origin and every camera centre along evenly spread rays,
+        # for a few candidates at a time in draw order.
+        need = np.full(1 + len(c_rig), cfg.clearance)
         need[0] = extent + cfg.clearance
-        clear = np.all(t.min(axis=2) >= need[None, :], axis=1)
-        reasons["too close to geometry"] += int((~clear).sum())
-        good = clear
-        if indoor:
-            hits0 = np.isfinite(t[:, 0])
-            enclosed = hits0.mean(axis=1) >= cfg.min_enclosed
-            reasons["not enclosed (outside the scene)"] += int((good & ~enclosed).sum())
-            good &= enclosed
-            if cfg.max_backface is not None:
-                frac_back = (back[:, 0] & hits0).sum(1) / np.maximum(hits0.sum(1), 1)
-                outside_obj = frac_back <= cfg.max_backface
-                reasons["inside an object (back faces)"] += int((good & ~outside_obj).sum())
-                good &= outside_obj
-        if good.any():
-            j = idx[int(np.argmax(good))]
-            return poses.se3(R[j], q[j])
+        for a, b in _clearance_chunks(len(survivors)):
+            idx = survivors[a:b]
+            centres = q[idx, None, :] + np.einsum("nij,sj->nsi", R[idx], c_rig)        # [m, S, 3]
+            pts = np.concatenate([q[idx, None, :], centres], axis=1)                     # [m, 1+S, 3]
+            m, P = pts.shape[:2]
+            st = caster.clearance_stats(pts.reshape(-1, 3), dirs)
+            nearest = st.nearest.reshape(m, P)
+            clear = np.all(nearest >= need[None, :], axis=1)
+            reasons["too close to geometry"] += int((~clear).sum())
+            good = clear
+            if indoor:
+                hits0 = st.hits.reshape(m, P)[:, 0]
+                enclosed = hits0 / len(dirs) >= cfg.min_enclosed
+                reasons["not enclosed (outside the scene)"] += int((good & ~enclosed).sum())
+                good &= enclosed
+                if cfg.max_backface is not None:
+                    frac_back = st.back_hits.reshape(m, P)[:, 0] / np.maximum(hits0, 1)
+                    outside_obj = frac_back <= cfg.max_backface
+                    reasons["inside an object (back faces)"] += int((good & ~outside_obj).sum())
+                    good &= outside_obj
+            if good.any():
+                j = idx[int(np.argmax(good))]
+                return poses.se3(R[j], q[j])
     why = ", ".join(f"{k}: {v}" for k, v in reasons.items() if v)
     raise PlacementError(
         f"scene {scene.scene_id!r} ({scene.source or scene.dataset}): no free space for rig "
@@ -206,15 +267,18 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
 
 
 def sample_group_poses(scene: Scene, rig_sampler: RigSampler, seed: int,
-                       placement: PlacementConfig | None = None) -> GroupPoses:
+                       placement: PlacementConfig | None = None, caster=None) -> GroupPoses:
     """Draw a rig from ``rig_sampler`` and place it in ``scene``, all from ``np.random.default_rng(seed)``.
+
+    ``caster``: see :func:`place_rig` (pass ``caster_for_renderer(renderer)`` to reuse the
+    renderer's loaded scene; the poses are the same either way).
 
     Returns world poses of every camera (``T_world_cam = T_world_rig @ T_rig_cam``; OpenCV camera
     frame, Z-up world, metres), their FOVs (degrees) and the rig description for the manifest.
     """
     rng = np.random.default_rng(seed)
     spec = rig_sampler.sample(rng)
-    T_world_rig = place_rig(scene, spec, rng, placement)
+    T_world_rig = place_rig(scene, spec, rng, placement, caster)
     T_world_cam = np.einsum("ij,sjk->sik", T_world_rig, spec.T_rig_cam)
     rig = {"name": rig_sampler.name, "params": rig_sampler.params, "T_world_rig": poses.to_flat16(T_world_rig)}
     return GroupPoses(T_world_cam=T_world_cam, fov_deg=spec.fov_deg, rig=rig, T_world_rig=T_world_rig)

@@ -2,13 +2,21 @@
 
 Frames/units: world frame (Z-up, metres); directions must be unit length so ``t`` is a distance.
 Uses Mitsuba's ``ray_intersect_preliminary`` (Embree on CPU), so placement needs what the default
-renderer needs (LLVM >= 17 or CUDA; ``check_llvm`` explains a missing one). One caster per scene
-object is cached while the scene is alive.
+renderer needs (LLVM >= 17 or CUDA; ``check_llvm`` explains a missing one). The Mitsuba renderer
+lends its own loaded scene (:func:`caster_for_renderer`), so placement builds no second BVH; without
+one, a caster per scene object is built and cached while the scene is alive.
+
+:meth:`_Caster.clearance_stats` casts many points x directions in one batch and reduces each point's
+rays inside Dr.Jit (nearest hit, hit count, back-face hit count): only three numbers per point come
+back to numpy. The kernel depends on nothing scene-specific but the Embree handle, so a new scene of
+the same process reuses the compiled kernels.
 """
 
 from __future__ import annotations
 
+import functools
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,8 +31,25 @@ def _scene_arrays(scene: Scene):
     return meshes
 
 
+@dataclass
+class ClearanceStats:
+    """Per point, over its rays: ``nearest`` [M] float64 distance to the first hit (m, inf = no ray
+    hit), ``hits`` [M] int64 rays that hit, ``back_hits`` [M] int64 hits on a triangle's back side."""
+
+    nearest: np.ndarray
+    hits: np.ndarray
+    back_hits: np.ndarray
+
+
 class _Caster:
-    normals: np.ndarray  # [F, 3] unit face normals (front = counter-clockwise side), global face order
+    """Subclasses set ``_mi``, ``_dr``, ``_scene`` (a Mitsuba scene), ``normals`` [F, 3] float64 unit
+    face normals (front = counter-clockwise side) in the order :meth:`_face_index` numbers faces."""
+
+    normals: np.ndarray
+
+    def _face_index(self, pi):
+        """Global face index (Dr.Jit UInt32) of a preliminary intersection."""
+        return pi.prim_index
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """origins, dirs [N, 3] (world, unit dirs) -> (t [N] float64, inf = miss; backface [N] bool,
@@ -34,6 +59,81 @@ class _Caster:
         back = np.zeros(len(t), dtype=bool)
         back[hit] = np.einsum("ij,ij->i", dirs[hit], self.normals[face[hit]]) > 0
         return t, back
+
+    def _first_hits(self, origins, dirs):
+        mi, dr = self._mi, self._dr
+        ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(origins.T, dtype=np.float32)),
+                       mi.Vector3f(np.ascontiguousarray(dirs.T, dtype=np.float32)))
+        pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
+        hit = pi.is_valid()
+        face = self._face_index(pi)
+        t = dr.select(hit, pi.t, dr.inf)
+        dr.eval(t, face)
+        return t.numpy().astype(np.float64), face.numpy().astype(np.int64)
+
+    def _device_normals(self):
+        if getattr(self, "_normals_dr", None) is None:
+            mi, dr = self._mi, self._dr
+            F64 = self._float64()
+            self._normals_dr = tuple(F64(np.ascontiguousarray(self.normals[:, i])) for i in range(3))
+            dr.eval(*self._normals_dr)
+        return self._normals_dr
+
+    def _float64(self):
+        return getattr(self._dr, self._mi.variant().split("_")[0]).ad.Float64
+
+    def _device_dirs(self, dirs: np.ndarray):
+        """``dirs`` as Dr.Jit arrays: float32 for the rays, float64 for the back-face test (the
+        same values :meth:`cast` uses); the last set is cached (placement reuses one set)."""
+        cached = getattr(self, "_dirs_cache", None)
+        if cached is not None and cached[0].shape == dirs.shape and np.array_equal(cached[0], dirs):
+            return cached[1]
+        mi, dr = self._mi, self._dr
+        F64 = self._float64()
+        arrs = (tuple(mi.Float(np.ascontiguousarray(dirs[:, i], dtype=np.float32)) for i in range(3)),
+                tuple(F64(np.ascontiguousarray(dirs[:, i], dtype=np.float64)) for i in range(3)))
+        dr.eval(*arrs[0], *arrs[1])
+        self._dirs_cache = (np.array(dirs, dtype=np.float64), arrs)
+        return arrs
+
+    def clearance_stats(self, points: np.ndarray, dirs: np.ndarray) -> ClearanceStats:
+        """Cast every direction of ``dirs`` [D, 3] (unit, world) from every point of ``points``
+        [M, 3] (world, metres) in one batch; see :class:`ClearanceStats`.
+
+        Same rays and the same back-face test as :meth:`cast` of the M·D pairs (float32 rays,
+        float64 dot product with the face normal), reduced per point in Dr.Jit."""
+        mi, dr = self._mi, self._dr
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        M, D = len(points), len(dirs)
+        if M == 0:
+            z = np.zeros(0, dtype=np.int64)
+            return ClearanceStats(np.zeros(0), z, z.copy())
+        (dx, dy, dz), (ex, ey, ez) = self._device_dirs(dirs)
+        nx, ny, nz = self._device_normals()
+        ox, oy, oz = (mi.Float(np.ascontiguousarray(points[:, i], dtype=np.float32)) for i in range(3))
+        idx = dr.arange(mi.UInt32, M * D)
+        pt = idx // D
+        k = idx - pt * D
+        ray = mi.Ray3f(mi.Point3f(dr.gather(mi.Float, ox, pt), dr.gather(mi.Float, oy, pt), dr.gather(mi.Float, oz, pt)),
+                       mi.Vector3f(dr.gather(mi.Float, dx, k), dr.gather(mi.Float, dy, k), dr.gather(mi.Float, dz, k)))
+        pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
+        hit = pi.is_valid()
+        face = self._face_index(pi)
+        F64 = self._float64()
+        dot = (dr.gather(F64, ex, k) * dr.gather(F64, nx, face, hit)
+               + dr.gather(F64, ey, k) * dr.gather(F64, ny, face, hit)
+               + dr.gather(F64, ez, k) * dr.gather(F64, nz, face, hit))
+        t = dr.select(hit, pi.t, dr.inf)
+        nhit = dr.select(hit, mi.UInt32(1), mi.UInt32(0))
+        nback = dr.select(hit & (dot > 0), mi.UInt32(1), mi.UInt32(0))
+        dr.eval(t, nhit, nback)
+        nearest = dr.block_reduce(dr.ReduceOp.Min, t, D, mode="evaluated")
+        hits = dr.block_reduce(dr.ReduceOp.Add, nhit, D, mode="evaluated")
+        backs = dr.block_reduce(dr.ReduceOp.Add, nback, D, mode="evaluated")
+        dr.eval(nearest, hits, backs)
+        return ClearanceStats(nearest.numpy().astype(np.float64), hits.numpy().astype(np.int64),
+                              backs.numpy().astype(np.int64))
 
 
 def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -69,17 +169,37 @@ class MitsubaCaster(_Caster):
         self._offset_of_shape = mi.UInt32(lut)
         self.normals = np.concatenate(normals)
 
-    def _first_hits(self, origins, dirs):
+    def _face_index(self, pi):
         mi, dr = self._mi, self._dr
-        ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(origins.T, dtype=np.float32)),
-                       mi.Vector3f(np.ascontiguousarray(dirs.T, dtype=np.float32)))
-        pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
-        hit = pi.is_valid()
         sid = dr.reinterpret_array(mi.UInt32, pi.shape)
-        face = dr.gather(mi.UInt32, self._offset_of_shape, sid, hit) + pi.prim_index
-        t = dr.select(hit, pi.t, dr.inf)
-        dr.eval(t, face)
-        return t.numpy().astype(np.float64), face.numpy().astype(np.int64)
+        return dr.gather(mi.UInt32, self._offset_of_shape, sid, pi.is_valid()) + pi.prim_index
+
+
+class SceneCaster(_Caster):
+    """A caster over an already loaded one-mesh Mitsuba scene (the renderer's): ``prim_index`` is
+    the face index; ``V`` [N, 3] float32 and ``F`` [M, 3] are that mesh's vertices and faces."""
+
+    def __init__(self, mi, dr, mi_scene, V: np.ndarray, F: np.ndarray):
+        self._mi, self._dr, self._scene = mi, dr, mi_scene
+        self.normals = _face_normals(np.asarray(V, np.float32), np.asarray(F).astype(np.int64))
+
+
+def caster_for_renderer(renderer) -> _Caster | None:
+    """The caster that ray-casts in ``renderer``'s own loaded scene (None when the renderer
+    offers none, e.g. pyrender): built once and kept on the renderer."""
+    cached = getattr(renderer, "_placement_caster", None)
+    if cached is not None:
+        return cached
+    lend = getattr(renderer, "intersection_scene", None)
+    if lend is None:
+        return None
+    mi, dr, mi_scene, V, F = lend()
+    caster = SceneCaster(mi, dr, mi_scene, V, F)
+    try:
+        renderer._placement_caster = caster
+    except AttributeError:
+        pass
+    return caster
 
 
 _CACHE: dict[int, tuple[weakref.ref, _Caster]] = {}
@@ -101,7 +221,12 @@ def get_caster(scene: Scene) -> _Caster:
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
-    """[n, 3] unit vectors spread evenly over the sphere (Fibonacci lattice)."""
+    """[n, 3] unit vectors spread evenly over the sphere (Fibonacci lattice); a fresh array each call."""
+    return _fibonacci_directions(int(n)).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _fibonacci_directions(n: int) -> np.ndarray:
     i = np.arange(n, dtype=np.float64) + 0.5
     z = 1.0 - 2.0 * i / n
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
