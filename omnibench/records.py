@@ -21,6 +21,8 @@ class View:
     valid: [H, W] bool, True where ``depth`` holds a hit.
     fov_deg: the camera's field of view (degrees); its FOV mask is derived from it.
     T_world_cam: [4, 4] float64 pose of this camera in the world.
+    depth_half: optional [H, W] float16 equal to ``depth.astype(np.float16)`` (from the renderer, so
+        that writing ``half`` depth cells needs no second cast); None when not computed.
     """
 
     rgb: np.ndarray
@@ -28,6 +30,7 @@ class View:
     valid: np.ndarray
     fov_deg: float
     T_world_cam: np.ndarray
+    depth_half: np.ndarray | None = None
 
     @property
     def height(self) -> int:

@@ -78,25 +78,59 @@ def encode_png(rgb: np.ndarray, level: int = PNG_LEVEL_LOOSE) -> bytes:
     return buf.tobytes()
 
 
-def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+def _checksums():
+    """(crc32, adler32) with zlib's signatures: ISA-L's when the ``isal`` package is installed
+    (same values, ~5-15x faster on a 600 KB cell), else zlib's."""
+    isal_zlib = _isal_zlib()
+    if isal_zlib is not None:
+        return isal_zlib.crc32, isal_zlib.adler32
+    return zlib.crc32, zlib.adler32
+
+
+def _png_chunk(kind: bytes, data) -> bytes:
+    return b"".join(_png_chunk_parts(kind, data))
+
+
+def _png_chunk_parts(kind: bytes, data) -> tuple:
+    """A PNG chunk as (length + type, data, CRC-32) pieces, so a large ``data`` buffer is copied
+    only once, by the final join."""
+    crc32 = _checksums()[0]
+    return struct.pack(">I", len(data)) + kind, data, struct.pack(">I", crc32(data, crc32(kind)))
 
 
 def _stored_png(rgb: np.ndarray) -> bytes:
     """A standard PNG (RGB8, filter type 0 on every row) whose zlib stream uses stored blocks.
 
-    Written here rather than by OpenCV: libpng walks the rows and computes the checksums in
-    small pieces (~1.7 ms per 640x320 view); one vectorised copy to prepend the filter bytes plus
-    ``zlib.compress(level=0)`` (stored blocks + Adler-32) and ``zlib.crc32`` take ~0.6 ms. The
-    bytes follow the PNG specification (IHDR, one IDAT, IEND), so any decoder reads them.
+    Written here rather than by OpenCV (libpng walks the rows and computes the checksums in small
+    pieces, ~1.7 ms per 640x320 view): each image row is one stored deflate block, so the whole
+    zlib stream is ONE strided numpy copy of the pixels into rows of [5-byte block header, filter
+    byte 0, row bytes], plus the Adler-32 of the rows (each row's filter byte + pixels is
+    contiguous there) and the chunk's CRC-32. The bytes follow the PNG specification (IHDR, one
+    IDAT, IEND) and RFC 1950/1951 (stored blocks of <= 65535 bytes), so any decoder reads them.
     """
     h, w, _ = rgb.shape
-    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
-    rows[:, 0] = 0  # filter type None
-    rows[:, 1:] = rgb.reshape(h, 3 * w)
+    row_len = 1 + 3 * w                                   # filter byte + pixels: one block's payload
+    if row_len > 0xFFFF:                                  # a stored block holds at most 65535 bytes
+        rows = np.zeros((h, row_len), dtype=np.uint8)
+        rows[:, 1:] = rgb.reshape(h, 3 * w)
+        idat = zlib.compress(rows, 0)
+    else:
+        crc32, adler32 = _checksums()
+        stream = np.empty(2 + h * (5 + row_len) + 4, dtype=np.uint8)
+        stream[:2] = (0x78, 0x01)                         # zlib header: deflate, 32 K window, no dict
+        body = stream[2:-4].reshape(h, 5 + row_len)
+        header = np.frombuffer(struct.pack("<BHHB", 0, row_len, row_len ^ 0xFFFF, 0), dtype=np.uint8)
+        body[:, :6] = header                              # BFINAL=0 BTYPE=00, LEN, NLEN, filter 0
+        body[-1, 0] = 1                                   # BFINAL on the last row's block
+        body[:, 6:] = rgb.reshape(h, 3 * w)
+        adler = 1
+        for r in range(h):
+            adler = adler32(body[r, 5:], adler)
+        stream[-4:] = np.frombuffer(struct.pack(">I", adler), dtype=np.uint8)
+        idat = stream
     ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, deflate, adaptive, no interlace
-    return b"".join((_PNG_SIGNATURE, _png_chunk(b"IHDR", ihdr),
-                     _png_chunk(b"IDAT", zlib.compress(rows, 0)), _png_chunk(b"IEND", b"")))
+    return b"".join((_PNG_SIGNATURE, _png_chunk(b"IHDR", ihdr), *_png_chunk_parts(b"IDAT", idat),
+                     _png_chunk(b"IEND", b"")))
 
 
 def decode_png(data: bytes) -> np.ndarray:

@@ -69,11 +69,21 @@ def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
         "fov_deg": [float(f) for f in group.fov_deg],
         "T_world_cam": [float(x) for x in T.reshape(-1)],
         "rgb": [codecs.encode_png(v.rgb, codecs.PNG_LEVEL) for v in group.views],
-        "depth": [codecs.encode_exr(v.depth, depth_dtype) for v in group.views],
+        "depth": [codecs.encode_exr(_depth_to_encode(v, depth_dtype), depth_dtype) for v in group.views],
         "rig": json.dumps(group.rig, sort_keys=True, separators=(",", ":")),
         "seed": int(group.seed),
         "renderer": group.renderer,
     }
+
+
+def _depth_to_encode(view: View, depth_dtype: str) -> np.ndarray:
+    """The view's range map for a ``depth_dtype`` cell: the renderer's half copy when it has one
+    (the same values as casting ``depth``), else ``depth``."""
+    half = view.depth_half
+    if depth_dtype in ("half", "float16") and half is not None and half.dtype == np.float16 \
+            and half.shape == view.depth.shape:
+        return half
+    return view.depth
 
 
 def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:

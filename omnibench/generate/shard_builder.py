@@ -142,7 +142,7 @@ def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
     config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise)
     rendered = renderer.render([T[i] for i in range(T.shape[0])], config, seed=seed)
     views = [View(rgb=rv.rgb, depth=rv.depth, valid=rv.valid, fov_deg=float(poses.fov_deg[i]),
-                  T_world_cam=T[i]) for i, rv in enumerate(rendered)]
+                  T_world_cam=T[i], depth_half=getattr(rv, "depth_half", None)) for i, rv in enumerate(rendered)]
     return Group(group_id=f"{task.scene_id}/{index}", dataset=task.dataset, scene_id=task.scene_id,
                  split=task.split, views=views, rig=dict(poses.rig), seed=seed,
                  renderer=getattr(renderer, "name", s.renderer))

@@ -30,11 +30,16 @@ class RenderConfig:
 
 @dataclass
 class RenderedView:
-    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool."""
+    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool.
+
+    depth_half: optional [H, W] float16, exactly ``depth.astype(np.float16)`` (round to nearest
+    even), when the backend computed it alongside (writers of ``half`` depth cells use it instead
+    of casting again); None otherwise."""
 
     rgb: np.ndarray
     depth: np.ndarray
     valid: np.ndarray
+    depth_half: np.ndarray | None = None
 
 
 class Renderer(Protocol):

@@ -186,6 +186,7 @@ class MitsubaRenderer:
         self._mesh = mesh
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
+        self._Float16 = backend.Float16
         self._records = mi.UInt32(records.ravel())
         self._texels = mi.UInt32(texels)
         self._grids: dict[int, tuple] = {}
@@ -372,16 +373,26 @@ class MitsubaRenderer:
         valid = rng > 0.0
         dr.eval(rng, code, valid)
         words = self.rgb_words(code)
-        dr.eval(words)
+        # the half copy of the range for half depth cells: Dr.Jit's float32 -> float16 conversion
+        # rounds to nearest even like numpy's cast (bit-identical), on both threads
+        half = self._Float16(rng) if config.depth_noise == 0 else None
+        dr.eval(words, half)
         depth = rng.numpy().reshape(S, H, W)                      # zero-copy views of Dr.Jit memory
         valid = valid.numpy().reshape(S, H, W)
         rgb = words.numpy().view(np.uint8)[:S * H * W * 3].reshape(S, H, W, 3)
+        depth_half = half.numpy().reshape(S, H, W) if half is not None else None
         if np.count_nonzero(valid) < valid.size:                  # a closed scene skips the miss scan
             c = code.numpy()                                      # 0 exactly where the ray missed
             s, v, u = isolated_among(np.flatnonzero(c == 0), lambda i: c[i] != 0, (S, H, W))
             self._recast(T, H, (s, v, u), depth, rgb, config.max_range)
             valid[s, v, u] = depth[s, v, u] > 0
-        return finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+            if depth_half is not None:
+                depth_half[s, v, u] = depth[s, v, u].astype(np.float16)
+        views = finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+        if depth_half is not None:
+            for k, view in enumerate(views):
+                view.depth_half = depth_half[k]
+        return views
 
     def _fill_edge_misses(self, T: np.ndarray, H: int, hit: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
                           max_range: float) -> None:
