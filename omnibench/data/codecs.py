@@ -134,14 +134,58 @@ def _stored_png(rgb: np.ndarray) -> bytes:
 
 
 def decode_png(data: bytes) -> np.ndarray:
-    """Decode PNG bytes to an [H, W, 3] uint8 RGB array (grey or RGBA files are converted)."""
+    """Decode PNG bytes to an [H, W, 3] uint8 RGB array (grey or RGBA files are converted).
+
+    A cell laid out exactly as :func:`_stored_png` writes it (checked byte for byte, CRCs and
+    Adler-32 included) is read back by one strided copy; any other PNG, and any cell failing a
+    check, goes to OpenCV (which reports the corruption)."""
     if not bytes(data[:8]) == _PNG_SIGNATURE:
         raise InputError("cell is not a PNG file (bad signature)")
+    fast = _read_stored_png(data)
+    if fast is not None:
+        return fast
     cv2 = _cv2()
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    rgb_flag = getattr(cv2, "IMREAD_COLOR_RGB", None)
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR if rgb_flag is None else rgb_flag)
     if img is None:
         raise InputError("corrupt PNG cell: OpenCV could not decode it")
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return img if rgb_flag is not None else np.ascontiguousarray(img[:, :, ::-1])
+
+
+def _read_stored_png(data) -> np.ndarray | None:
+    """Pixels of a PNG in exactly :func:`_stored_png`'s layout (one stored deflate block per row,
+    filter 0), or None when ``data`` is laid out any other way or fails a checksum."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    if len(buf) < 57 or bytes(buf[8:16]) != b"\x00\x00\x00\x0dIHDR":
+        return None
+    w, h = struct.unpack(">II", bytes(buf[16:24]))
+    row_len = 1 + 3 * w
+    if bytes(buf[24:29]) != b"\x08\x02\x00\x00\x00" or not (0 < w and row_len <= 0xFFFF and 0 < h):
+        return None
+    stream_len = 2 + h * (5 + row_len) + 4
+    if len(buf) != 33 + 8 + stream_len + 4 + 12:
+        return None
+    crc32, adler32 = _checksums()
+    if struct.unpack(">I", bytes(buf[29:33]))[0] != crc32(bytes(buf[12:29])):
+        return None
+    if struct.unpack(">I", bytes(buf[33:37]))[0] != stream_len or bytes(buf[37:41]) != b"IDAT":
+        return None
+    stream = buf[41:41 + stream_len]
+    if struct.unpack(">I", bytes(buf[41 + stream_len:45 + stream_len]))[0] != crc32(stream, crc32(b"IDAT")):
+        return None
+    if bytes(buf[45 + stream_len:]) != _png_chunk(b"IEND", b"") or bytes(stream[:2]) != b"\x78\x01":
+        return None
+    body = stream[2:-4].reshape(h, 5 + row_len)
+    header = np.frombuffer(struct.pack("<BHHB", 0, row_len, row_len ^ 0xFFFF, 0), dtype=np.uint8)
+    if not (np.array_equal(body[:-1, :6], np.broadcast_to(header, (h - 1, 6)))
+            and body[-1, 0] == 1 and np.array_equal(body[-1, 1:6], header[1:])):
+        return None
+    adler = 1
+    for r in range(h):
+        adler = adler32(body[r, 5:], adler)
+    if struct.unpack(">I", bytes(stream[-4:]))[0] != adler:
+        return None
+    return body[:, 6:].reshape(h, w, 3).copy()
 
 
 def _exr_compression(name: str):
@@ -218,6 +262,21 @@ def _exr_attr(name: str, kind: str, value: bytes) -> bytes:
     return name.encode() + b"\0" + kind.encode() + b"\0" + struct.pack("<i", len(value)) + value
 
 
+def _zip_exr_header(w: int, h: int, dtype) -> bytes:
+    """The header :func:`_zip_exr` writes for a w x h image of ``dtype`` (float16 / float32)."""
+    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
+    chlist = DEPTH_CHANNEL.encode() + b"\0" + struct.pack("<iB3xii", _EXR_PIXEL_TYPE[np.dtype(dtype)], 0, 1, 1) + b"\0"
+    return b"".join((_EXR_MAGIC, struct.pack("<i", 2),
+                     _exr_attr("channels", "chlist", chlist),
+                     _exr_attr("compression", "compression", b"\x03"),  # ZIP_COMPRESSION
+                     _exr_attr("dataWindow", "box2i", box), _exr_attr("displayWindow", "box2i", box),
+                     _exr_attr("lineOrder", "lineOrder", b"\x00"),  # INCREASING_Y
+                     _exr_attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
+                     _exr_attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
+                     _exr_attr("screenWindowWidth", "float", struct.pack("<f", 1.0)),
+                     _exr_attr("type", "string", b"scanlineimage"), b"\0"))
+
+
 def _zip_exr(arr: np.ndarray, level: int) -> bytes:
     """A single-part scanline OpenEXR file, one channel ``Z`` (half or float), ZIP compression.
 
@@ -230,17 +289,7 @@ def _zip_exr(arr: np.ndarray, level: int) -> bytes:
     """
     isal_zlib = _isal_zlib()
     h, w = arr.shape
-    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
-    chlist = DEPTH_CHANNEL.encode() + b"\0" + struct.pack("<iB3xii", _EXR_PIXEL_TYPE[arr.dtype], 0, 1, 1) + b"\0"
-    header = b"".join((_EXR_MAGIC, struct.pack("<i", 2),
-                       _exr_attr("channels", "chlist", chlist),
-                       _exr_attr("compression", "compression", b"\x03"),  # ZIP_COMPRESSION
-                       _exr_attr("dataWindow", "box2i", box), _exr_attr("displayWindow", "box2i", box),
-                       _exr_attr("lineOrder", "lineOrder", b"\x00"),  # INCREASING_Y
-                       _exr_attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
-                       _exr_attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
-                       _exr_attr("screenWindowWidth", "float", struct.pack("<f", 1.0)),
-                       _exr_attr("type", "string", b"scanlineimage"), b"\0"))
+    header = _zip_exr_header(w, h, arr.dtype)
     raw = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<")).view(np.uint8).reshape(h, -1)
     lv = min(max(int(level), 0), 3)
     full = h // _EXR_ZIP_LINES * _EXR_ZIP_LINES

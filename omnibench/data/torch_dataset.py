@@ -71,16 +71,20 @@ def group_to_tensors(group: Group, resize=None) -> dict:
         imgs.append(rgb)
         depths.append(depth)
         fovs.append(_cached_fov_mask(rgb.shape[0], float(v.fov_deg)))
-    rgb = np.stack(imgs)                                        # [S, H, W, 3] uint8
-    depth = np.stack(depths).astype(np.float32)                 # [S, H, W]
+    depth = np.stack(depths).astype(np.float32, copy=False)     # [S, H, W]
     fov = np.stack(fovs)                                        # [S, H, W]
-    images = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
-    fov_t = torch.from_numpy(fov.copy())
-    images = images * fov_t[:, None].to(images.dtype)          # zero outside each camera's FOV
+    # Channel-planar uint8 with the pixels outside each FOV zeroed, in one strided pass per view,
+    # then one contiguous float conversion: the same values as float(rgb) / 255 * mask (x * 0 / 255
+    # is +0 like x / 255 * 0), at a fraction of the cost of converting the permuted stack.
+    planar = np.empty((len(imgs), 3) + imgs[0].shape[:2], dtype=np.uint8)
+    for s, (im, m) in enumerate(zip(imgs, fovs)):
+        np.multiply(im.transpose(2, 0, 1), m[None], out=planar[s])
+    images = torch.from_numpy(planar).float().div_(255.0)     # [S, 3, H, W] float32 in [0, 1]
+    fov_t = torch.from_numpy(fov)
     T = group.T_ref_cam.astype(np.float32)
     T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
     return {
-        "images": images.contiguous(),
+        "images": images,
         "depth": torch.from_numpy(depth),
         "valid": torch.from_numpy(depth > 0),
         "fov_mask": fov_t,

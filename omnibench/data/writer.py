@@ -20,9 +20,11 @@ from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, META_CONFIG, MET
 
 #: Hard cap on the in-memory size of one row group (docs/design.md §4: <= ~128 MB).
 ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
-#: Target size: a random-access read of one group decodes a whole row group's column chunks, so
-#: small row groups (a few 640x320 groups) keep training-time reads cheap; footers stay tiny.
-ROW_GROUP_BYTES = 8 * 1024 * 1024
+#: Target size (encoded cells): a random-access read of one group decodes its whole row group's
+#: column chunks, so a shuffled training read pays for every group sharing it. 1 MiB puts each
+#: 640x320 group (~2.8 MB of cells) in a row group of its own and ~8 groups of 64x128 together;
+#: footers stay small (one entry per row group).
+ROW_GROUP_BYTES = 1024 * 1024
 TEMP_SUFFIX = ".tmp"
 #: Parquet page compression of the blob columns: ``rgb`` cells are stored PNGs (codecs.PNG_LEVEL = 0)
 #: that zstd's fast level -1 shrinks ~35 % at ~1.7 ms per 640x320 view (level 1: same size, slower;

@@ -365,6 +365,74 @@ def _make_executor(job: RenderJob, settings: WorkerSettings, shards_dir: Path):
     return LocalPoolExecutor(settings, job.workers, shards_dir)
 
 
+def _worker_settings(job: RenderJob, plan: RenderPlan) -> WorkerSettings:
+    """What every worker needs to rebuild scenes, rig and renderer on its own."""
+    return WorkerSettings(
+        scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
+        depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
+        config_sha256=plan.config_sha256, placement=dict(job.placement),
+        render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
+
+
+class _ShardRun:
+    """Executes the shards still to do and records each outcome: a finished shard is committed
+    (renamed or written atomically into place) and the manifest saved; a failed one marks its scene
+    failed (once), cancels that scene's other shards and takes back its groups from the progress.
+    Progress events count groups and shards of this run only (not the reused ones)."""
+
+    def __init__(self, plan: RenderPlan, state: _ManifestState, shards_dir: Path, total_groups: int,
+                 total_shards: int, progress: Callable[[ProgressEvent], None] | None):
+        self.plan, self.state, self.shards_dir = plan, state, shards_dir
+        self.total_groups, self.total_shards, self.progress = total_groups, total_shards, progress
+        self.done_groups = self.done_shards = self.rendered_groups = 0
+        self.scenes_by_id = {s.scene_id: s for s in plan.scenes}
+        self.failed_ids: set[str] = set()
+        self.groups_seen: dict[str, int] = {}   # shard name -> groups reported so far
+
+    def emit(self, kind: str, message: str = "") -> None:
+        if self.progress is not None:
+            self.progress(ProgressEvent(kind, self.done_groups, self.total_groups, self.done_shards,
+                                        self.total_shards, message))
+
+    def on_group(self, name: str) -> None:
+        self.done_groups += 1
+        self.groups_seen[name] = self.groups_seen.get(name, 0) + 1
+        self.emit("group")
+
+    def execute(self, executor, todo: list[ShardTask]) -> None:
+        try:
+            for ev in executor.run(todo, self.on_group):
+                if isinstance(ev, ShardDone):
+                    self.commit(ev)
+                else:
+                    assert isinstance(ev, ShardFailed)
+                    self.fail(ev, executor)
+        finally:
+            executor.close()
+
+    def commit(self, ev: ShardDone) -> None:
+        final = self.shards_dir / ev.task.name
+        if ev.temp_path is not None:
+            commit_temp(Path(ev.temp_path), final)
+        else:
+            atomic_write_bytes(final, ev.data)
+        self.state.add_shard(ev.task, ev.info)
+        self.state.save()
+        self.done_shards += 1
+        self.rendered_groups += ev.info.rows
+        self.emit("shard", ev.task.name)
+
+    def fail(self, ev: ShardFailed, executor) -> None:
+        sid = ev.task.scene_id
+        self.done_groups -= self.groups_seen.pop(ev.task.name, 0)   # reported, but lost with the shard
+        if sid not in self.failed_ids:
+            self.failed_ids.add(sid)
+            executor.cancel_scene(sid)
+            self.state.add_failure(self.scenes_by_id[sid], ev.error, ev.traceback, ev.task.name)
+            self.state.save()
+        self.emit("failed", f"{sid}: {ev.error}")
+
+
 def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | None = None,
                    plan: RenderPlan | None = None) -> RenderSummary:
     """Render (or finish rendering) the dataset described by ``job`` into ``job.out``.
@@ -411,65 +479,16 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         todo.append(task)
     state.save()
 
-    total_groups = sum(t.count for t in todo)
-    done_groups = 0
-    done_shards = 0
-    rendered_groups = 0
-
-    def emit(kind: str, message: str = "") -> None:
-        if progress is not None:
-            progress(ProgressEvent(kind, done_groups, total_groups, done_shards, len(todo), message))
-
-    emit("start")
-    settings = WorkerSettings(
-        scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
-        depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
-        config_sha256=plan.config_sha256, placement=dict(job.placement),
-        render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
-    scenes_by_id = {s.scene_id: s for s in plan.scenes}
-    failed_ids: set[str] = set()
-    groups_seen: dict[str, int] = {}
-
-    def on_group(name: str) -> None:
-        nonlocal done_groups
-        done_groups += 1
-        groups_seen[name] = groups_seen.get(name, 0) + 1
-        emit("group")
-
+    run = _ShardRun(plan, state, shards_dir, sum(t.count for t in todo), len(todo), progress)
+    run.emit("start")
     if todo:
-        executor = _make_executor(job, settings, shards_dir)
-        try:
-            for ev in executor.run(todo, on_group):
-                if isinstance(ev, ShardDone):
-                    final = shards_dir / ev.task.name
-                    if ev.temp_path is not None:
-                        commit_temp(Path(ev.temp_path), final)
-                    else:
-                        atomic_write_bytes(final, ev.data)
-                    state.add_shard(ev.task, ev.info)
-                    state.save()
-                    done_shards += 1
-                    rendered_groups += ev.info.rows
-                    emit("shard", ev.task.name)
-                else:
-                    assert isinstance(ev, ShardFailed)
-                    sid = ev.task.scene_id
-                    # groups of this shard that were reported but are lost with it
-                    done_groups -= groups_seen.pop(ev.task.name, 0)
-                    if sid not in failed_ids:
-                        failed_ids.add(sid)
-                        executor.cancel_scene(sid)
-                        state.add_failure(scenes_by_id[sid], ev.error, ev.traceback, ev.task.name)
-                        state.save()
-                    emit("failed", f"{sid}: {ev.error}")
-        finally:
-            executor.close()
+        run.execute(_make_executor(job, _worker_settings(job, plan), shards_dir), todo)
     state.save()
-    emit("end")
+    run.emit("end")
     m = state.data
     return RenderSummary(
-        out=str(root), groups_total=plan.num_groups, groups_rendered=rendered_groups,
-        groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
+        out=str(root), groups_total=plan.num_groups, groups_rendered=run.rendered_groups,
+        groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=run.done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
         rerendered=rerendered, manifest_path=str(root / "manifest.json"))
