@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -165,17 +166,18 @@ def bench_in_process(spec: str, height: int, groups: int, rounds: int, tmpdir: P
     return {"spec": spec, "triangles": scene.num_triangles, "ms": med}
 
 
-def run_cli(pythonpath: str, spec: str, n: int, height: int, out: Path) -> float:
-    """Wall seconds of ``omnibench render`` (a fresh process) rendering ``n`` groups of ``spec``."""
+def run_cli(pythonpath: str, spec: str, n: int, height: int, out: Path) -> tuple[float, float]:
+    """(wall s, CPU s of the child over all its threads) of ``omnibench render`` (a fresh process)
+    rendering ``n`` groups of ``spec``."""
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=pythonpath)
     cmd = [sys.executable, "-m", "omnibench", "render", "--scenes", spec, "--groups-per-scene", str(n),
            "--height", str(height), "--no-progress", "--out", str(out)]
-    t0 = time.perf_counter()
+    r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
     subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    t = time.perf_counter() - t0
+    t, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
     shutil.rmtree(out, ignore_errors=True)
-    return t
+    return t, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def bench_cli(codes: dict[str, str], spec: str, lengths: tuple[int, int], height: int, rounds: int,
@@ -189,9 +191,14 @@ def bench_cli(codes: dict[str, str], spec: str, lengths: tuple[int, int], height
                 times[(c, n)].append(run_cli(codes[c], spec, n, height, tmpdir / f"cli-{c}"))
     out = {}
     for c in codes:
-        per = [(b - a) / (n2 - n1) * 1e3 for a, b in zip(times[(c, n1)], times[(c, n2)])]
+        per = [(b[0] - a[0]) / (n2 - n1) * 1e3 for a, b in zip(times[(c, n1)], times[(c, n2)])]
+        cpu = [(b[1] - a[1]) / (n2 - n1) * 1e3 for a, b in zip(times[(c, n1)], times[(c, n2)])]
+        wall1 = statistics.median(t[0] for t in times[(c, n1)])
+        cpu1 = statistics.median(t[1] for t in times[(c, n1)])
         out[c] = {"per_group_ms": statistics.median(per), "per_group_runs": per,
-                  "startup_s": statistics.median(times[(c, n1)]) - n1 * statistics.median(per) / 1e3}
+                  "per_group_cpu_ms": statistics.median(cpu),
+                  "startup_s": wall1 - n1 * statistics.median(per) / 1e3,
+                  "startup_cpu_s": cpu1 - n1 * statistics.median(cpu) / 1e3}
     return out
 
 
@@ -249,14 +256,16 @@ def main(argv=None) -> int:
         print(f"| {name} | {r['triangles']:,} | {rw:.1f} ({rc:.1f}) | {pw:.2f} ({pc:.2f}) | "
               f"**{pw / rw:.3f}** | {et:.1f} | **{et / rc:.3f}** |")
     if not args.skip_cli:
-        print("\n| scene | code | `omnibench render` ms/group (runs) | start-up s | end to end / render | groups/s |")
-        print("|---|---|---|---|---|---|")
+        print("\n| scene | code | `omnibench render` ms/group wall (runs) | CPU ms/group | start-up s wall (CPU) | "
+              "end to end / render | groups/s |")
+        print("|---|---|---|---|---|---|---|")
         for r in results:
             rw = r["ms"]["render"][0]
             name = "demo:0" if r["spec"] == "demo:0" else "demo:0 subdivided (GLB)"
             for c, v in r["cli"].items():
                 runs = ", ".join(f"{x:.0f}" for x in v["per_group_runs"])
-                print(f"| {name} | {c} | {v['per_group_ms']:.1f} ({runs}) | {v['startup_s']:.1f} | "
+                print(f"| {name} | {c} | {v['per_group_ms']:.1f} ({runs}) | {v['per_group_cpu_ms']:.1f} | "
+                      f"{v['startup_s']:.1f} ({v['startup_cpu_s']:.1f}) | "
                       f"**{v['per_group_ms'] / rw:.2f}** | {1e3 / v['per_group_ms']:.1f} |")
     print("\ntargets: placement / render <= 0.3 (demo:0), <= 0.5 (big); encode+write / render CPU <= 0.5; "
           "end to end / render <= 2")
