@@ -40,7 +40,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+# --before runs the in-process part of this script again on an older checkout: its code goes first
+CODE = Path(os.environ.get("BENCH_THROUGHPUT_CODE", str(ROOT)))
+sys.path.insert(0, str(CODE))
 
 from omnibench.data.schema import group_to_row  # noqa: E402
 from omnibench.data.writer import ShardWriter, atomic_write_bytes  # noqa: E402
@@ -106,10 +108,17 @@ def write_big_glb(path: Path, min_triangles: int) -> int:
 
 def _timed(fn):
     """(wall s, process CPU s over all threads, this thread's CPU s) of one call, and its result."""
-    c0, t0, th0 = os.times(), time.perf_counter(), time.thread_time()
+    c0, t0, th0 = time.process_time(), time.perf_counter(), time.thread_time()
     out = fn()
-    c1, t1, th1 = os.times(), time.perf_counter(), time.thread_time()
-    return (t1 - t0, (c1.user - c0.user) + (c1.system - c0.system), th1 - th0), out
+    c1, t1, th1 = time.process_time(), time.perf_counter(), time.thread_time()
+    return (t1 - t0, c1 - c0, th1 - th0), out
+
+
+def _half_of(rendered_view) -> dict:
+    """The renderer's half depth for View(), as the pipeline passes it (older code has none)."""
+    if "depth_half" in getattr(View, "__dataclass_fields__", {}):
+        return {"depth_half": getattr(rendered_view, "depth_half", None)}
+    return {}
 
 
 def _load() -> str:
@@ -129,6 +138,24 @@ def bench_in_process(spec: str, height: int, groups: int, rounds: int, tmpdir: P
         kw = {"caster": caster} if caster is not None else {}
         return [sample_group_poses(scene, rig, s, **kw) for s in seeds]
 
+    # first call on this scene: lending the scene, first kernels (compiled, from Dr.Jit's disk
+    # cache, or reused from an earlier scene of this process)
+    import drjit as dr
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history_clear()
+    t0 = time.perf_counter()
+    kw0 = {"caster": caster} if caster is not None else {}
+    sample_group_poses(scene, rig, seeds[0], **kw0)
+    first_ms = (time.perf_counter() - t0) * 1e3
+    hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    first = {"ms": first_ms, "kernels": len(hist),
+             "compiled": sum(1 for k in hist if not k.get("cache_hit")),
+             "from_disk": sum(1 for k in hist if k.get("cache_hit") and k.get("cache_disk")),
+             "memory_hits": sum(1 for k in hist if k.get("cache_hit") and not k.get("cache_disk")),
+             "compile_ms": sum(k.get("codegen_time", 0) + k.get("backend_time", 0) for k in hist
+                               if not k.get("cache_hit"))}
     poses = place_all()                      # warm: kernels, caster, bounds cache
     renderer.render(list(poses[0].T_world_cam), cfg)
 
@@ -139,7 +166,7 @@ def bench_in_process(spec: str, height: int, groups: int, rounds: int, tmpdir: P
         return [Group(group_id=f"{scene.scene_id}/{i}", dataset=scene.dataset, scene_id=scene.scene_id,
                       split=scene.split, seed=s, renderer="mitsuba", rig=dict(p.rig),
                       views=[View(rgb=v.rgb, depth=v.depth, valid=v.valid, fov_deg=float(p.fov_deg[k]),
-                                  T_world_cam=p.T_world_cam[k]) for k, v in enumerate(rv)])
+                                  T_world_cam=p.T_world_cam[k], **_half_of(v)) for k, v in enumerate(rv)])
                 for i, (p, s, rv) in enumerate(zip(poses, seeds, rendered))]
 
     def encode_write(gs):
@@ -148,6 +175,7 @@ def bench_in_process(spec: str, height: int, groups: int, rounds: int, tmpdir: P
             w.add_row(group_to_row(g, "half"))
         atomic_write_bytes(tmpdir / "bench.parquet", w.finish())
 
+    encode_write(groups_of(render_all()))    # warm: codec imports, writer set-up
     res = {k: [] for k in ("place", "render", "encode")}
     for r in range(rounds):
         order = ["place", "render", "encode"] if r % 2 == 0 else ["encode", "render", "place"]
@@ -163,7 +191,7 @@ def bench_in_process(spec: str, height: int, groups: int, rounds: int, tmpdir: P
             res[k].append(t)
     med = {k: tuple(statistics.median(x[i] for x in v) / groups * 1e3 for i in range(3)) for k, v in res.items()}
     renderer.close()
-    return {"spec": spec, "triangles": scene.num_triangles, "ms": med}
+    return {"spec": spec, "triangles": scene.num_triangles, "ms": med, "first_placement": first}
 
 
 def run_cli(pythonpath: str, spec: str, n: int, height: int, out: Path) -> tuple[float, float]:
@@ -202,6 +230,19 @@ def bench_cli(codes: dict[str, str], spec: str, lengths: tuple[int, int], height
     return out
 
 
+def _in_process_before(args, spec: str, tmpdir: Path) -> dict:
+    """Placement / render / encode of ``spec`` measured by this script on the ``--before`` code."""
+    out = tmpdir / "before.json"
+    cmd = [sys.executable, __file__, "--in-process-only", "--skip-big", "--skip-cli", "--json", str(out),
+           "--groups", str(args.groups), "--rounds", str(args.rounds), "--height", str(args.height)]
+    env = dict(os.environ, BENCH_THROUGHPUT_CODE=str(Path(args.before).resolve()),
+               PYTHONPATH=str(Path(args.before).resolve()))
+    if spec != "demo:0":
+        cmd += ["--spec", spec]
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    return json.loads(out.read_text())[0]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--groups", type=int, default=8, help="groups per in-process measurement")
@@ -212,9 +253,11 @@ def main(argv=None) -> int:
     ap.add_argument("--before", help="checkout of older code to run `omnibench render` from as well")
     ap.add_argument("--big-triangles", type=int, default=1_000_000)
     ap.add_argument("--skip-big", action="store_true")
+    ap.add_argument("--spec", help="measure only this scene spec (instead of demo:0 and the big GLB)")
     ap.add_argument("--skip-cli", action="store_true")
     ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "omnibench-bench"))
     ap.add_argument("--json", help="also write the results here")
+    ap.add_argument("--in-process-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     lengths = tuple(int(x) for x in args.lengths.split(","))
     if len(lengths) != 2 or not 0 < lengths[0] < lengths[1]:
@@ -224,8 +267,8 @@ def main(argv=None) -> int:
 
     print(f"# bench_throughput  {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}  cpus={os.cpu_count()}  "
           f"load before {_load()}")
-    specs = ["demo:0"]
-    if not args.skip_big:
+    specs = [args.spec] if args.spec else ["demo:0"]
+    if not args.skip_big and not args.spec:
         glb = Path(args.cache) / f"demo0-subdiv-{args.big_triangles}.glb"
         if not glb.exists():
             t0 = time.perf_counter()
@@ -238,8 +281,14 @@ def main(argv=None) -> int:
     results = []
     with tempfile.TemporaryDirectory(prefix="bench-throughput-") as td:
         tmpdir = Path(td)
+        if args.in_process_only:
+            out = [bench_in_process(spec, args.height, args.groups, args.rounds, tmpdir) for spec in specs]
+            Path(args.json).write_text(json.dumps(out))
+            return 0
         for spec in specs:
             r = bench_in_process(spec, args.height, args.groups, args.rounds, tmpdir)
+            if args.before:
+                r["before"] = _in_process_before(args, spec, tmpdir)
             if not args.skip_cli:
                 r["cli"] = bench_cli(codes, spec, lengths, args.height, args.cli_rounds, tmpdir)
             results.append(r)
@@ -255,6 +304,20 @@ def main(argv=None) -> int:
         name = "demo:0" if r["spec"] == "demo:0" else "demo:0 subdivided (GLB)"
         print(f"| {name} | {r['triangles']:,} | {rw:.1f} ({rc:.1f}) | {pw:.2f} ({pc:.2f}) | "
               f"**{pw / rw:.3f}** | {et:.1f} | **{et / rc:.3f}** |")
+        if "before" in r:
+            (rw, rc, _), (pw, pc, _), (_, _, et) = (r["before"]["ms"][k] for k in ("render", "place", "encode"))
+            print(f"| {name}, before | {r['triangles']:,} | {rw:.1f} ({rc:.1f}) | {pw:.2f} ({pc:.2f}) | "
+                  f"{pw / rw:.3f} | {et:.1f} | {et / rc:.3f} |")
+    print("\nFirst placement call per scene, in scene order in one process (the lent scene is built and "
+          "the kernels are compiled, loaded from Dr.Jit's disk cache, or reused from the earlier scene):\n")
+    print("| scene | first call ms | steady ms | JIT kernels launched | compiled | loaded from disk cache | "
+          "reused in memory | codegen + compile/load ms |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in results:
+        f = r["first_placement"]
+        name = "demo:0" if r["spec"] == "demo:0" else "demo:0 subdivided (GLB)"
+        print(f"| {name} | {f['ms']:.1f} | {r['ms']['place'][0]:.2f} | {f['kernels']} | {f['compiled']} | "
+              f"{f['from_disk']} | {f['memory_hits']} | {f['compile_ms']:.1f} |")
     if not args.skip_cli:
         print("\n| scene | code | `omnibench render` ms/group wall (runs) | CPU ms/group | start-up s wall (CPU) | "
               "end to end / render | groups/s |")
