@@ -66,3 +66,22 @@ def test_renderer_half_depth_is_numpys_cast_and_is_what_the_cell_holds():
                                                 for v, T in zip(views, poses.T_world_cam)])
     assert group_to_row(g)["depth"] == group_to_row(plain)["depth"]
     renderer.close()
+
+
+def test_dataset_images_equal_the_plain_formula():
+    """OmniDataset's planar uint8 path gives exactly float(rgb) / 255 * FOV mask (and the unmasked
+    images exactly float(rgb) / 255)."""
+    import torch
+
+    from omnibench.data.torch_dataset import _cached_fov_mask, group_to_tensors
+    from omnibench.records import Group, View
+
+    rng = np.random.default_rng(5)
+    views = [View(rng.integers(0, 256, (16, 32, 3), dtype=np.uint8), rng.uniform(0, 5, (16, 32)).astype(np.float32),
+                  None, fov, np.eye(4)) for fov in (90.0, 185.0, 360.0)]
+    item = group_to_tensors(Group("s/0", "demo", "s", "train", views), unmasked_rgb=True)
+    full = torch.from_numpy(np.stack([v.rgb for v in views])).permute(0, 3, 1, 2).float().div_(255.0)
+    mask = torch.from_numpy(np.stack([_cached_fov_mask(16, v.fov_deg) for v in views]))
+    expected = full * mask[:, None].to(full.dtype)
+    assert item["images"].is_contiguous() and torch.equal(item["images"], expected)
+    assert torch.equal(item["images_unmasked"], full)
