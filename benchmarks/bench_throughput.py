@@ -202,7 +202,8 @@ def run_cli(pythonpath: str, spec: str, n: int, height: int, out: Path) -> tuple
     cmd = [sys.executable, "-m", "omnibench", "render", "--scenes", spec, "--groups-per-scene", str(n),
            "--height", str(height), "--no-progress", "--out", str(out)]
     r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # cwd = the code's root: ``python -m`` puts the working directory first on sys.path
+    subprocess.run(cmd, env=env, cwd=pythonpath, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     t, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
     shutil.rmtree(out, ignore_errors=True)
     return t, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
