@@ -34,7 +34,7 @@ import torch  # noqa: E402
 
 from omnibench.data import codecs  # noqa: E402
 from omnibench.data.torch_dataset import OmniDataset, group_to_tensors  # noqa: E402
-from omnibench.data.schema import row_to_group  # noqa: E402
+from omnibench.data.schema import cell_bytes, row_to_group  # noqa: E402
 from omnibench.generate.pipeline import RenderJob, render_dataset  # noqa: E402
 
 
@@ -67,7 +67,7 @@ def one_worker(path: Path, rounds: int) -> dict:
         t0 = time.perf_counter()
         row = reader.row(int(i))
         t1 = time.perf_counter()
-        [codecs.decode_png(c) for c in row["rgb"]]
+        [codecs.decode_png(cell_bytes(c)) for c in row["rgb"]]
         t2 = time.perf_counter()
         [codecs.decode_exr(c) for c in row["depth"]]
         t3 = time.perf_counter()

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 import json
+
+from omnibench.cli._style import add_output_options, hidden_alias, show_progress
 
 ORDER = 30
 
@@ -11,11 +12,10 @@ ORDER = 30
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "train", help="train FastViDAR (AHA) on a rendered dataset",
-        description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10 percent warm-up, "
+        description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10% warm-up, "
                     "cosine), AMP on CUDA, gradient clipping, per-epoch CSV log and checkpoints in --out "
                     "(last.safetensors, best.safetensors when validated, config.json, log.csv). Under torchrun "
-                    "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).")
     p.add_argument("--data", required=True, help="training dataset folder (manifest.json + shards/)")
     p.add_argument("--val-data", default=None, help="validation dataset folder; without it validation is "
                                                     "skipped unless --val-fraction holds out training scenes")
@@ -25,14 +25,15 @@ def register(subparsers) -> None:
                         "augmentation); prints what the paper leaves open and what was chosen. Options given "
                         "explicitly override it")
     p.add_argument("--out", required=True, help="run directory for checkpoints and logs")
-    p.add_argument("--preset", default=None, choices=["tiny", "small", "base"], help="model size (default tiny; "
-                                                                                   "base with --recipe paper)")
-    p.add_argument("--variant", default=None, choices=["aha", "no-global", "window", "full"], help="default aha")
-    p.add_argument("--epochs", type=int, default=None, help="default 20")
+    p.add_argument("--model-size", default=None, choices=["tiny", "small", "base"],
+                   help="FastViDAR size, widths and depths of docs/model.md (default tiny; base with --recipe paper)")
+    p.add_argument("--variant", default=None, choices=["aha", "no-global", "window", "full"],
+                   help="attention variant: aha (the paper's; default), no-global, window or full")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of the one-cycle schedule (default 20)")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size (groups per step, all processes; "
                                                                 "default 20)")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate of the one-cycle schedule (default 1e-4)")
-    p.add_argument("--weight-decay", type=float, default=0.05)
+    p.add_argument("--weight-decay", type=float, default=0.05, help="AdamW weight decay")
     p.add_argument("--height", type=int, default=None, help="resize groups to this ERP height (default: as stored)")
     p.add_argument("--val-fraction", type=float, default=None,
                    help="share of training scenes held out for validation when --val-data is absent (default 0: "
@@ -42,10 +43,10 @@ def register(subparsers) -> None:
                    help="do not weight the loss by the predicted confidence (and drop its -alpha log C term; "
                         "always so with --recipe paper)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentations")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this many minutes")
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
-    p.add_argument("--num-workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0: load in the main process)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
@@ -59,6 +60,9 @@ def register(subparsers) -> None:
                         "mirror,color; none with --recipe paper)")
     p.add_argument("--override", action="append", default=[], metavar="KEY=JSON",
                    help="model setting override, e.g. --override channels=24 (repeatable)")
+    add_output_options(p)
+    hidden_alias(p, "--model-size", "--preset")
+    hidden_alias(p, "--workers", "--num-workers")
     p.set_defaults(func=run)
 
 
@@ -81,8 +85,10 @@ _DEFAULTS = dict(preset="tiny", variant="aha", epochs=20, batch_size=20, lr=1e-4
 
 def _explicit(args) -> dict:
     """The recipe-covered TrainConfig fields the command line gave explicitly."""
-    given = {k: getattr(args, k) for k in ("preset", "variant", "epochs", "batch_size", "lr", "val_fraction",
-                                           "loss_space") if getattr(args, k) is not None}
+    given = {k: getattr(args, a) for k, a in (("preset", "model_size"), ("variant", "variant"), ("epochs", "epochs"),
+                                              ("batch_size", "batch_size"), ("lr", "lr"),
+                                              ("val_fraction", "val_fraction"), ("loss_space", "loss_space"))
+             if getattr(args, a) is not None}
     if args.augment is not None:
         given["augment"] = tuple(a for a in args.augment.split(",") if a and a != "none")
     if args.no_confidence_loss:
@@ -106,7 +112,7 @@ def config_from_args(args):
         settings["huber_delta"] = 0.1 if settings["loss_space"] == "log" else 1.0
     return TrainConfig(data=args.data, val_data=args.val_data, out=args.out, weight_decay=args.weight_decay,
                        height=args.height, grad_weight=args.grad_weight, resume=args.resume, seed=args.seed,
-                       max_minutes=args.max_minutes, max_steps=args.max_steps, num_workers=args.num_workers,
+                       max_minutes=args.max_minutes, max_steps=args.max_steps, num_workers=args.workers,
                        num_threads=args.threads, device=args.device, amp=not args.no_amp,
                        model_overrides=_overrides(args.override), **settings)
 
@@ -120,13 +126,13 @@ def run(args) -> int:
 
     cfg = config_from_args(args)
     main = int(os.environ.get("RANK", "0")) == 0
-    if args.recipe and main:
+    if args.recipe and main and not args.quiet:
         from omnibench.recipes import get_recipe, recipe_report
 
         recipe = get_recipe(args.recipe)
         over = {k: v for k, v in _explicit(args).items() if k in recipe.settings and recipe.settings[k] != v}
         print(recipe_report(recipe, over), flush=True)
-    bar = tqdm(total=None, unit="step", disable=not main, dynamic_ncols=True)
+    bar = tqdm(total=None, unit="step", disable=not (main and show_progress(args)), dynamic_ncols=True)
 
     def progress(ev):
         if ev["event"] == "step":
@@ -136,17 +142,19 @@ def run(args) -> int:
             bar.refresh()
         elif ev["event"] == "epoch":
             va = ev.get("val_abs_rel")
-            bar.write(f"epoch {ev['epoch']}: loss {ev['train_loss']:.4f}"
-                      + (f", val AbsRel {va:.4f} RMSE {ev['val_rmse']:.3f} d1 {ev['val_delta1']:.3f}"
-                         if va not in ("", None) else ""))
+            if main and not args.quiet:
+                bar.write(f"epoch {ev['epoch']}: loss {ev['train_loss']:.4f}"
+                          + (f", val AbsRel {va:.4f} RMSE {ev['val_rmse']:.3f} d1 {ev['val_delta1']:.3f}"
+                             if va not in ("", None) else ""))
 
     res = train(cfg, progress=progress)
     bar.close()
-    if main:
+    if main and not args.quiet:
         print(f"validation: {res.validation}")
         state = "stopped early (resume with --resume)" if res.stopped_early else "finished"
         print(f"{state}: {res.steps}/{res.total_steps} steps, {res.epochs_done} epochs logged in {res.run_dir}/log.csv")
         if res.best_abs_rel is not None:
             print(f"best val AbsRel {res.best_abs_rel:.4f} -> {res.best_checkpoint}")
+    if main:
         print(f"last checkpoint: {res.last_checkpoint}")
     return 0

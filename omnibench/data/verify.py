@@ -4,7 +4,8 @@ Per shard listed in the manifest: the file exists, its size, sha256 and row coun
 schema is the shard schema, its footer names it, its group ids are the expected consecutive
 ``<scene_id>/<index>``, and every PNG / EXR cell decodes to the stated size with finite, non-negative
 depth. Shards the plan lists but the manifest does not (interrupted or failed scenes) are reported
-as missing; ``*.parquet`` files the manifest does not know and stale temp files are reported too.
+as missing, and so are recorded shards whose file is gone (MISSING, not CORRUPT); ``*.parquet`` files
+the manifest does not know and stale temp files are reported too.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import pyarrow.parquet as pq
 
 from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
-from omnibench.data.schema import META_SHARD, SCHEMA
+from omnibench.data.schema import META_SHARD, SCHEMAS, cell_bytes
 from omnibench.data.writer import is_temp_name
 from omnibench.provenance import sha256_file
 from omnibench.errors import InputError
@@ -76,7 +77,7 @@ def _check_rows(table, name: str, rec: dict, decode: bool, report: VerifyReport)
             continue
         for k in range(s):
             try:
-                rgb = codecs.decode_png(d["rgb"][r][k])
+                rgb = codecs.decode_png(cell_bytes(d["rgb"][r][k]))
                 if rgb.shape != (h, w, 3):
                     problems.append(f"{gid} view {k}: PNG is {rgb.shape}, expected {(h, w, 3)}")
                 depth = codecs.decode_exr(d["depth"][r][k])
@@ -115,7 +116,7 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
             progress(name)
         p = shards_dir / name
         if not p.exists():
-            report.corrupt.append(ShardProblem(name, "file is missing"))
+            report.missing.append(name)
             continue
         size = p.stat().st_size
         problems = []
@@ -128,7 +129,7 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
             pf = pq.ParquetFile(p)
             if pf.metadata.num_rows != rec.get("rows"):
                 problems.append(f"{pf.metadata.num_rows} rows, manifest says {rec.get('rows')}")
-            if not pf.schema_arrow.remove_metadata().equals(SCHEMA):
+            if not any(pf.schema_arrow.remove_metadata().equals(s) for s in SCHEMAS):
                 problems.append("schema differs from the omnibench shard schema")
             kv = pf.schema_arrow.metadata or {}
             if kv.get(META_SHARD, name.encode()).decode() != name:

@@ -21,6 +21,7 @@ from typing import Mapping
 import numpy as np
 
 from omnibench.errors import DependencyError
+from omnibench.eval.metrics import DELTA_BASE
 
 DARK_BLUE = np.array([0, 0, 139], dtype=np.uint8)  # RGB of δ < 1.25 pixels
 NO_PRED_GREY = np.array([96, 96, 96], dtype=np.uint8)
@@ -48,12 +49,13 @@ def panel_scores(pred: np.ndarray, gt: np.ndarray, metrics_config=None) -> str:
     """``AbsRel a  d1 b`` of one panel (range maps in metres), on the pixels where both are valid
     (:func:`omnibench.eval.metrics.compute_metrics` under the run's metric settings); "no overlap" when
     there are none. ``d1`` is δ<1.25 (the label font has no Greek letters)."""
-    from omnibench.eval.metrics import compute_metrics
+    from omnibench.eval.metrics import compute_metrics, format_metric, metric_specs
 
     m = compute_metrics(np.asarray(pred, np.float32), np.asarray(gt, np.float32), config=metrics_config)
     if not m["n_pixels"]:
         return "no overlap"
-    return f"AbsRel {m['abs_rel']:.3f}  d1 {m['delta1']:.3f}"
+    label = metric_specs()["abs_rel"].label
+    return f"{label} {format_metric('abs_rel', m['abs_rel'])}  d1 {format_metric('delta1', m['delta1'])}"
 
 
 def error_map(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -68,7 +70,7 @@ def error_map(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     both = gv & pv
     gs = np.where(both, g, 1.0)
     ps = np.where(both, p, 1.0)
-    inlier = both & (np.maximum(ps / gs, gs / ps) < 1.25)
+    inlier = both & (np.maximum(ps / gs, gs / ps) < DELTA_BASE)  # the δ1 inliers of the metric
     rel = np.clip((np.abs(ps - gs) / gs - 0.25) / 0.75, 0, 1)
     # COLORMAP_AUTUMN runs red→yellow; flip so small errors are yellow and large are red
     bgr = cv2.applyColorMap(((1 - rel) * 255).astype(np.uint8), cv2.COLORMAP_AUTUMN)

@@ -25,24 +25,38 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
-from omnibench.errors import InputError, OmnibenchError
-from omnibench.eval.metrics import METRIC_KEYS, compute_metrics
+from omnibench.errors import InputError, OmnibenchError, PredictionWarning  # noqa: F401 (alias: its old home)
+from omnibench.eval.metrics import compute_metrics, metric_keys, metric_specs
 from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
                                      summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
+_ROW_KEYS = ("method", "group_id", "scene_id", "view")
 #: ``runtime_s``: wall seconds of the method's ``predict`` on the whole group (every view row of a
 #: group repeats it; input adapters included, fusion and metrics not). ``scale``: ``metric``,
 #: ``median-aligned`` (``--align median``) or ``scale-free-unaligned`` (an up-to-scale method scored raw).
-PER_GROUP_COLUMNS = ("method", "group_id", "scene_id", "view", *METRIC_KEYS, "runtime_s", "scale")
-#: The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "").
-LEGACY_PER_GROUP_COLUMNS = PER_GROUP_COLUMNS[:-2]
+_RUN_KEYS = ("runtime_s", "scale")
+
+
+def per_group_columns() -> tuple[str, ...]:
+    """per_group.csv's header: the row keys, every registered metric (docs/design.md §7), runtime, scale."""
+    return (*_ROW_KEYS, *metric_keys(), *_RUN_KEYS)
+
+
+def legacy_per_group_columns() -> tuple[str, ...]:
+    """The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "")."""
+    return (*_ROW_KEYS, *metric_keys())
+
+
+def __getattr__(name: str):
+    if name == "PER_GROUP_COLUMNS":
+        return per_group_columns()
+    if name == "LEGACY_PER_GROUP_COLUMNS":
+        return legacy_per_group_columns()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
-
-
-class PredictionWarning(UserWarning):
-    """A prediction had values treated as "not predicted" (NaN, inf, negative) or another fixable fault."""
 
 
 @dataclass
@@ -159,14 +173,14 @@ def read_per_group(path: Path) -> list[dict[str, Any]]:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         fields = tuple(reader.fieldnames or ())
-        if fields not in (PER_GROUP_COLUMNS, LEGACY_PER_GROUP_COLUMNS):
+        if fields not in (per_group_columns(), legacy_per_group_columns()):
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
-        legacy = fields == LEGACY_PER_GROUP_COLUMNS
+        legacy = fields == legacy_per_group_columns()
         for r in reader:
             try:
-                d: dict[str, Any] = {k: r[k] for k in ("method", "group_id", "scene_id", "view")}
-                for k in METRIC_KEYS:
-                    d[k] = int(r[k]) if k == "n_pixels" else float(r[k])
+                d: dict[str, Any] = {k: r[k] for k in _ROW_KEYS}
+                for k, spec in metric_specs().items():
+                    d[k] = int(r[k]) if spec.integer else float(r[k])
                 d["runtime_s"] = float("nan") if legacy else float(r["runtime_s"])
                 d["scale"] = "" if legacy else r["scale"]
                 if d["scale"] is None:
@@ -181,9 +195,10 @@ def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(PER_GROUP_COLUMNS)
+        columns = per_group_columns()
+        w.writerow(columns)
         for r in rows:
-            w.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+            w.writerow([_fmt(r[k]) for k in columns])
     os.replace(tmp, path)
 
 
@@ -349,11 +364,11 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                          else "scale-free-unaligned" if name in scale_free else "metric")
                 for k, lab in enumerate(view_labels):
                     rows.append({"method": name, "group_id": group.group_id, "scene_id": group.scene_id,
-                                 "view": lab, **{m_: met[m_][k].item() for m_ in METRIC_KEYS},
+                                 "view": lab, **{m_: met[m_][k].item() for m_ in metric_keys()},
                                  "runtime_s": runtime[name], "scale": scale})
             if not done:
                 for r in rows:
-                    writer.writerow([_fmt(r[k]) for k in PER_GROUP_COLUMNS])
+                    writer.writerow([_fmt(r[k]) for k in per_group_columns()])
                     existing[(r["method"], r["group_id"], r["view"])] = r
                 fh.flush()
                 os.fsync(fh.fileno())

@@ -32,11 +32,12 @@ import pyarrow.parquet as pq
 
 from omnibench import provenance
 from omnibench.data import codecs
-from omnibench.generate.executors import InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
+from omnibench.generate.executors import EXECUTORS, InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, \
     ShardFailed
 from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, content_sha256, load_manifest, \
     save_manifest
 from omnibench.generate.presets import get_preset, resolve_scene_template
+from omnibench.data.card import write_dataset_card
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
@@ -114,8 +115,12 @@ class RenderJob:
             raise InputError(f"--seed must be >= 0, got {job.seed}")
         if job.depth_dtype not in codecs.DEPTH_DTYPES:
             raise InputError(f"--depth-dtype {job.depth_dtype!r}: choose one of {', '.join(codecs.DEPTH_DTYPES)}")
-        if job.executor not in ("local", "ray"):
-            raise InputError(f"--executor {job.executor!r}: choose local or ray")
+        if job.executor not in EXECUTORS:
+            raise InputError(f"--executor {job.executor!r}: choose {' or '.join(EXECUTORS)}")
+        from omnibench.render.registry import available_renderers
+
+        if job.renderer not in available_renderers():
+            raise InputError(f"--renderer {job.renderer!r}: choose one of {', '.join(available_renderers())}")
         if job.up not in ("y", "z"):
             raise InputError(f"--up {job.up!r}: choose y or z")
         if not job.max_range > 0:
@@ -188,6 +193,8 @@ class RenderSummary:
     cleared_temps: list[str]
     rerendered: list[str]
     manifest_path: str
+    #: the dataset card written (None: a README.md not written by omnibench was kept)
+    card_path: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -488,6 +495,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
     if todo:
         run.execute(_make_executor(job, _worker_settings(job, plan), shards_dir), todo)
     state.save()
+    card = write_dataset_card(root, state.data)
     run.emit("end")
     m = state.data
     return RenderSummary(
@@ -495,4 +503,5 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=run.done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
-        rerendered=rerendered, manifest_path=str(root / "manifest.json"))
+        rerendered=rerendered, manifest_path=str(root / "manifest.json"),
+        card_path=None if card is None else str(card))
