@@ -35,13 +35,18 @@ class RenderConfig:
 
 @dataclass
 class RenderedView:
-    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool;
-    normals [H, W, 3] float32 unit vectors in the camera frame (OpenCV), facing the camera, zero
+    """rgb [H, W, 3] uint8 sRGB; depth [H, W] float32 range (m), 0 = no hit; valid [H, W] bool.
+
+    depth_half: optional [H, W] float16, exactly ``depth.astype(np.float16)`` (round to nearest
+    even), when the backend computed it alongside (writers of ``half`` depth cells use it instead
+    of casting again); None otherwise.
+    normals: [H, W, 3] float32 unit vectors in the camera frame (OpenCV), facing the camera, zero
     where not valid — or None when not requested."""
 
     rgb: np.ndarray
     depth: np.ndarray
     valid: np.ndarray
+    depth_half: np.ndarray | None = None
     normals: np.ndarray | None = None
 
 
