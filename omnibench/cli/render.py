@@ -38,6 +38,9 @@ def register(sub) -> None:
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
     p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
+    p.add_argument("--texture-max-size", type=int, metavar="N",
+                   help="shrink textures whose longer side exceeds N pixels to fit (area filter; less "
+                        "memory and load time, less texture detail; recorded in the manifest). Default: off")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -70,7 +73,8 @@ def run(args) -> int:
                     height=args.height, seed=args.seed, workers=args.workers, renderer=args.renderer,
                     depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
                     executor=args.executor, ray_address=args.ray_address, up=args.up,
-                    max_range=args.max_range, max_scenes=args.max_scenes)
+                    max_range=args.max_range, max_scenes=args.max_scenes,
+                    texture_max_size=args.texture_max_size)
     plan = plan_render(job)
     j = plan.job
     if args.dry_run:

@@ -83,6 +83,7 @@ class RenderJob:
     max_scenes: int | None = None
     placement: dict[str, Any] = field(default_factory=dict)
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
+    texture_max_size: int | None = None
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -114,13 +115,17 @@ class RenderJob:
             raise InputError(f"--executor {job.executor!r}: choose local or ray")
         if job.up not in ("y", "z"):
             raise InputError(f"--up {job.up!r}: choose y or z")
+        if job.texture_max_size is not None and (not isinstance(job.texture_max_size, int)
+                                                 or job.texture_max_size < 1):
+            raise InputError(f"--texture-max-size must be an integer >= 1 (pixels), got {job.texture_max_size!r}")
         if not job.max_range > 0:
             raise InputError(f"max_range must be > 0 m, got {job.max_range}")
         return job
 
     def data_config(self) -> dict[str, Any]:
-        """The fields that define the data (hashed; a resumed run must match them exactly)."""
-        return {
+        """The fields that define the data (hashed; a resumed run must match them exactly).
+        ``texture_max_size`` appears only when set, so datasets rendered without it keep their hash."""
+        config = {
             "format_version": FORMAT_VERSION,
             "scenes": self.scenes, "up": self.up, "max_scenes": self.max_scenes, "rig": self.rig,
             "groups_per_scene": self.groups_per_scene, "groups_by_scene_suffix": self.groups_by_scene_suffix,
@@ -131,6 +136,9 @@ class RenderJob:
                        "depth": f"exr {self.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
                                 f"{codecs.DEPTH_CHANNEL}"},
         }
+        if self.texture_max_size is not None:
+            config["texture_max_size"] = int(self.texture_max_size)
+        return config
 
 
 @dataclass
@@ -424,7 +432,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
     settings = WorkerSettings(
         scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
         depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
-        config_sha256=plan.config_sha256, placement=dict(job.placement),
+        config_sha256=plan.config_sha256, placement=dict(job.placement), texture_max_size=job.texture_max_size,
         render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
     scenes_by_id = {s.scene_id: s for s in plan.scenes}
     failed_ids: set[str] = set()

@@ -68,6 +68,7 @@ class WorkerSettings:
     config_sha256: str
     placement: dict[str, Any] = field(default_factory=dict)
     render_threads: int = 0  # 0 = the renderer's default
+    texture_max_size: int | None = None  # longer texture side cap (area filter); None = as stored
 
 
 class SceneCache:
@@ -105,6 +106,10 @@ class SceneCache:
         from omnibench.render import make_renderer
 
         scene = refs[task.scene_index].load()
+        if self.settings.texture_max_size is not None:
+            from omnibench.scenes.texture_image import limit_scene_textures
+
+            limit_scene_textures(scene, self.settings.texture_max_size)
         renderer = make_renderer(self.settings.renderer, scene)
         self._loaded = (task.scene_id, scene, renderer)
         return scene, renderer

@@ -48,6 +48,7 @@ from omnibench.geometry import erp
 from omnibench.render.base import RenderConfig, RenderedView
 from omnibench.render.postprocess import finish_views, isolated_among, isolated_misses, validate_config, validate_poses
 from omnibench.scenes.base import Scene
+from omnibench.scenes.texture_image import TextureImage, pack_rgb_into
 
 _MI = None  # (mitsuba, drjit) once imported with a variant
 
@@ -101,43 +102,62 @@ def _pack_rgb(rgb: np.ndarray) -> np.ndarray:
     return rgb[..., 0] | (rgb[..., 1] << 8) | (rgb[..., 2] << 16)
 
 
+def _texture_hw(texture, where: str) -> tuple[int, int]:
+    """(height, width) of a SceneMesh texture (array or TextureImage) without decoding it."""
+    if isinstance(texture, TextureImage):
+        w, h = texture.size
+    else:
+        t = np.asarray(texture)
+        if t.ndim not in (2, 3) or t.shape[0] < 1 or t.shape[1] < 1:
+            raise InputError(f"{where}: texture must be [h, w] or [h, w, 3], got shape {t.shape}")
+        h, w = t.shape[:2]
+    if not (0 < h < 65536 and 0 < w < 65536):
+        raise InputError(f"{where}: texture {w}x{h} must be between 1 and 65535 pixels a side")
+    return int(h), int(w)
+
+
 def _face_records(meshes, scene_id: str):
     """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
 
-    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, texels [K] uint32)``.
+    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, textures, n_texels)`` where
+    ``textures`` lists ``(texel offset, texture)`` once per distinct texture object, in atlas order.
     Record of a textured face: words 0-5 the float32 bits of its corner UVs u0 v0 u1 v1 u2 v2,
-    word 6 the offset of its texture in ``texels``, word 7 width | height << 16. Any other face:
-    words 0-2 its packed corner colours (vertex colours, else the base colour three times),
-    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture array
-    shared by several meshes is stored once.
+    word 6 the offset of its texture in the texel atlas, word 7 width | height << 16. Any other
+    face: words 0-2 its packed corner colours (vertex colours, else the base colour three times),
+    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture
+    shared by several meshes is stored once. No texture is decoded here (see ``_TexelAtlas``).
     """
-    verts, faces, records, texels = [], [], [], []
-    tex_at: dict[int, tuple[int, int]] = {}   # id(texture array) -> (texel offset, w | h << 16)
-    n_vert = n_texels = 0
+    n_faces = n_verts = 0
+    for m in meshes:
+        V, F = np.asarray(m.vertices), np.asarray(m.faces)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
+        n_faces += len(F)
+        n_verts += len(V)
+    if n_verts >= 2**32:
+        raise InputError(f"scene {scene_id!r} has {n_verts} vertices, more than one Mitsuba mesh can index")
+    verts = np.empty((n_verts, 3), np.float32)
+    faces = np.empty((n_faces, 3), np.uint32)
+    records = np.zeros((n_faces, 8), np.uint32)
+    textures: list[tuple[int, object]] = []
+    tex_at: dict[int, tuple[int, int]] = {}   # id(texture) -> (texel offset, w | h << 16)
+    n_vert = n_face = n_texels = 0
     for m in meshes:
         V = np.asarray(m.vertices, dtype=np.float32)
         F = np.asarray(m.faces)
-        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
         if not np.all(np.isfinite(V)):
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
         if F.min() < 0 or F.max() >= len(V):
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
         F = F.astype(np.int64)
-        rec = np.zeros((len(F), 8), dtype=np.uint32)
+        rec = records[n_face:n_face + len(F)]
         if m.texture is not None and m.uv is not None:
             key = id(m.texture)
             if key not in tex_at:
-                tex = np.asarray(m.texture)
-                if tex.ndim == 2:
-                    tex = np.repeat(tex[..., None], 3, axis=2)
-                tex = tex[..., :3].astype(np.uint8)
-                if not (0 < tex.shape[0] < 65536 and 0 < tex.shape[1] < 65536):
-                    raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: texture {tex.shape[1]}x"
-                                     f"{tex.shape[0]} must be between 1 and 65535 pixels a side")
-                tex_at[key] = (n_texels, tex.shape[1] | (tex.shape[0] << 16))
-                texels.append(_pack_rgb(tex).ravel())
-                n_texels += tex.shape[0] * tex.shape[1]
+                h, w = _texture_hw(m.texture, f"mesh {m.name!r} of scene {scene_id!r}")
+                tex_at[key] = (n_texels, w | (h << 16))
+                textures.append((n_texels, m.texture))
+                n_texels += h * w
             uv = np.ascontiguousarray(np.asarray(m.uv, dtype=np.float32)[F].reshape(-1, 6))
             rec[:, :6] = uv.view(np.uint32)
             rec[:, 6], rec[:, 7] = tex_at[key]
@@ -145,14 +165,120 @@ def _face_records(meshes, scene_id: str):
             rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[F]
         else:
             rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
-        verts.append(V)
-        faces.append((F + n_vert).astype(np.uint32))
-        records.append(rec)
+        verts[n_vert:n_vert + len(V)] = V
+        faces[n_face:n_face + len(F)] = F + n_vert
         n_vert += len(V)
-    if n_vert >= 2**32:
-        raise InputError(f"scene {scene_id!r} has {n_vert} vertices, more than one Mitsuba mesh can index")
-    return (np.concatenate(verts), np.concatenate(faces), np.concatenate(records),
-            np.concatenate(texels) if texels else np.zeros(1, dtype=np.uint32))
+        n_face += len(F)
+    return verts, faces, records, textures, n_texels
+
+
+def _array_texels(texture) -> np.ndarray:
+    """An in-memory texture as uint8 [h, w, 3] (grey replicated, alpha dropped)."""
+    tex = np.asarray(texture)
+    if tex.ndim == 2:
+        tex = np.repeat(tex[..., None], 3, axis=2)
+    return tex[..., :3].astype(np.uint8, copy=False)
+
+
+class _TexelAtlas:
+    """Fills one Dr.Jit UInt32 array with the packed texels (r | g << 8 | b << 16) of every texture.
+
+    Each texture is decoded (a TextureImage) or packed (an array) straight into its slot: on the
+    LLVM backend into the Dr.Jit array's own memory through its numpy view, elsewhere through one
+    texture-sized staging buffer scattered into it. Decoding runs on up to ``threads`` threads
+    (PIL and numpy release the GIL), at most ``threads`` textures in flight, so the transient
+    memory is a few textures, never a second copy of the atlas.
+    """
+
+    def __init__(self, mi, dr, n_texels: int):
+        self._mi, self._dr = mi, dr
+        self.array = dr.empty(mi.UInt32, max(1, int(n_texels)))   # every texel is written below
+        dr.make_opaque(self.array)
+        self._view = self.array.numpy() if mi.variant().startswith("llvm") else None
+        if self._view is not None and not self._view.flags.writeable:
+            self._view = None
+
+    @staticmethod
+    def _pack(texture, out: np.ndarray) -> None:
+        if isinstance(texture, TextureImage):
+            texture.decode_packed_into(out)
+        else:
+            pack_rgb_into(_array_texels(texture), out)
+
+    def _fill_one(self, offset: int, texture, n: int):
+        if self._view is not None:
+            self._pack(texture, self._view[offset:offset + n])
+            return None
+        buf = np.empty(n, np.uint32)
+        self._pack(texture, buf)
+        return buf
+
+    def _store(self, offset: int, buf: np.ndarray) -> None:
+        mi, dr = self._mi, self._dr
+        idx = dr.arange(mi.UInt32, len(buf)) + dr.opaque(mi.UInt32, offset)
+        dr.scatter(self.array, mi.UInt32(buf), idx)
+        dr.eval(self.array)
+
+    def fill(self, textures, threads: int) -> None:
+        """Write every ``(offset, texture)`` of ``textures`` into the atlas."""
+        jobs = [(off, tex, int(np.prod(_texture_hw(tex, "texture")))) for off, tex in textures]
+        lazy = any(isinstance(t, TextureImage) for _, t, _ in jobs)
+        if threads <= 1 or len(jobs) <= 1 or not lazy:
+            for off, tex, n in jobs:
+                buf = self._fill_one(off, tex, n)
+                if buf is not None:
+                    self._store(off, buf)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="omnibench-texture") as pool:
+            pending: list = []
+            it = iter(jobs)
+            for off, tex, n in it:
+                pending.append((off, pool.submit(self._fill_one, off, tex, n)))
+                if len(pending) >= threads:
+                    break
+            try:
+                while pending:
+                    off, fut = pending.pop(0)
+                    buf = fut.result()
+                    if buf is not None:
+                        self._store(off, buf)
+                    del buf
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        pending.append((nxt[0], pool.submit(self._fill_one, *nxt)))
+            finally:
+                for _, fut in pending:
+                    fut.cancel()
+
+
+def _release_freed_memory() -> None:
+    """Collect garbage cycles and hand freed heap pages back to the OS (glibc ``malloc_trim``), so
+    that a scene's load transients do not add to the renderer's peak RSS."""
+    import gc
+
+    gc.collect()
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def texture_threads() -> int:
+    """Threads that decode textures (``OMNIBENCH_TEXTURE_THREADS``, default: the usable CPUs, at most 8)."""
+    env = os.environ.get("OMNIBENCH_TEXTURE_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise InputError(f"OMNIBENCH_TEXTURE_THREADS must be an integer, got {env!r}") from None
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:
+        n = os.cpu_count() or 1
+    return max(1, min(8, n))
 
 
 class MitsubaRenderer:
@@ -172,23 +298,38 @@ class MitsubaRenderer:
             raise InputError(f"texture_filter must be 'bilinear' or 'nearest', got {texture_filter!r}")
         self.texture_filter = texture_filter
 
-        V, F, records, texels = _face_records(meshes, scene.scene_id)
-        if len(texels) >= 2**31 - 1 or 2 * len(F) >= 2**32:
-            raise InputError(f"scene {scene.scene_id!r}: {len(F)} faces / {len(texels)} texels exceed the 32-bit "
+        self._build_scene(meshes, scene.scene_id)
+        self._grids: dict[int, tuple] = {}
+
+    def _build_scene(self, meshes, scene_id: str) -> None:
+        """The Mitsuba mesh + BVH, the face records and the texel atlas (textures decoded into it
+        one by one, see ``_TexelAtlas``); each numpy staging copy is dropped once Dr.Jit holds it."""
+        mi, dr = self._mi, self._dr
+        _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
+        V, F, records, textures, n_texels = _face_records(meshes, scene_id)
+        if n_texels >= 2**31 - 1 or 2 * len(F) >= 2**32:
+            raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
                              "indices of the colour tables (at most 2**31 - 1 faces and 2**31 - 2 texels)")
+        self.num_triangles = len(F)
+        self.texel_count = int(n_texels)
+        self._records = mi.UInt32(records.ravel())
+        dr.eval(self._records)
+        del records
+        atlas = _TexelAtlas(mi, dr, n_texels)
+        atlas.fill(textures, texture_threads())
+        self._texels = atlas.array
+        del atlas, textures
         mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
         params = mi.traverse(mesh)
         params["vertex_positions"] = mi.Float(V.ravel())
+        del V
         params["faces"] = mi.UInt32(F.ravel())
+        del F
         params.update()
-        self.num_triangles = len(F)
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
-        self._records = mi.UInt32(records.ravel())
-        self._texels = mi.UInt32(texels)
-        self._grids: dict[int, tuple] = {}
-        dr.eval(self._records, self._texels)
+        dr.eval(self._texels)
 
     # -- building blocks ------------------------------------------------------------------------
     def _grid(self, height: int):

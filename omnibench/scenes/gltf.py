@@ -119,8 +119,78 @@ def check_gltf_textures(path: Path) -> None:
                              f"(mimeType {mime or 'unset'})")
 
 
-def material_texture(material, path: Path) -> tuple[np.ndarray | None, tuple[int, int, int]]:
-    """(texture uint8 [h, w, 3] with the base colour factor baked in, or None; base colour)."""
+def image_regions(path: Path) -> list[tuple[Path, int, int]]:
+    """(file, byte offset, length) of every image of a .glb/.gltf stored in a file: a bufferView of
+    the GLB binary chunk or an external ``uri`` file (``data:`` URIs have none)."""
+    from urllib.parse import unquote
+
+    data_start = None
+    with open(path, "rb") as fh:
+        head = fh.read(20)
+        if head[:4] == _GLB_MAGIC and len(head) == 20:
+            clen = struct.unpack_from("<I", head, 12)[0]
+            data_start = 20 + clen + 8                      # JSON chunk, then the BIN chunk's header
+            try:
+                doc = json.loads(fh.read(clen).decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise InputError(f"mesh file {path}: malformed GLB JSON chunk ({e})") from e
+        else:
+            doc, _ = read_gltf_json(path)
+    views = doc.get("bufferViews", [])
+    out = []
+    for img in doc.get("images", []):
+        uri = img.get("uri")
+        if uri is not None and not uri.startswith("data:"):
+            f = path.parent / unquote(uri)
+            if f.is_file():
+                out.append((f, 0, f.stat().st_size))
+        elif uri is None and "bufferView" in img and data_start is not None:
+            bv = views[img["bufferView"]]
+            if int(bv.get("buffer", 0)) == 0 and "uri" not in (doc.get("buffers") or [{}])[0]:
+                out.append((path, data_start + int(bv.get("byteOffset", 0)), int(bv["byteLength"])))
+    return out
+
+
+def _lazy_image(tex_img, path: Path, regions, factor) -> "TextureImage | np.ndarray":
+    """A TextureImage for the (still undecoded) PIL image trimesh made: read back from the file
+    region holding the same bytes when there is one, else from its compressed bytes in memory.
+    An image PIL has already decoded is converted now (no source to re-read)."""
+    from omnibench.scenes.texture_image import TextureImage
+
+    fp = getattr(tex_img, "fp", None)
+    blob = fp.getbuffer() if hasattr(fp, "getbuffer") else None
+    label = f"a texture of mesh file {path}"
+    if blob is None:
+        try:
+            arr = np.asarray(tex_img.convert("RGB"), dtype=np.uint8)
+        except Exception as e:
+            raise InputError(f"mesh file {path}: cannot decode a texture ({type(e).__name__}: {e})") from e
+        if factor is not None and np.any(factor < 254.5):
+            arr = np.clip(np.rint(arr.astype(np.float32) * (factor / 255.0)), 0, 255).astype(np.uint8)
+        return np.ascontiguousarray(arr)
+    n = blob.nbytes
+    candidates = [r for r in regions or () if r[2] == n]
+    for f, off, length in candidates:
+        with open(f, "rb") as fh:
+            if len(candidates) == 1:   # the only image of this length: its ends must match
+                k = min(n, 4096)
+                fh.seek(off)
+                same = fh.read(k) == blob[:k]
+                fh.seek(off + n - k)
+                same = same and fh.read(k) == blob[n - k:]
+            else:
+                fh.seek(off)
+                same = fh.read(length) == blob
+        if same:
+            where = f"image at byte {off} of mesh file {f}" if f == path else f"texture file {f}"
+            return TextureImage.from_region(f, off, length, where, factor)
+    return TextureImage.from_bytes(blob, label, factor)
+
+
+def material_texture(material, path: Path, regions=None) -> tuple[object | None, tuple[int, int, int]]:
+    """(texture with the base colour factor baked in, or None; base colour). The texture is a
+    :class:`~omnibench.scenes.texture_image.TextureImage` decoded on demand (``regions``: see
+    :func:`image_regions`), or a uint8 [h, w, 3] array when trimesh had already decoded it."""
     tex_img, factor = None, None
     if material is None:
         return None, (180, 180, 180)
@@ -136,13 +206,7 @@ def material_texture(material, path: Path) -> tuple[np.ndarray | None, tuple[int
     base = tuple(int(c) for c in np.clip(np.rint(f), 0, 255))
     if tex_img is None:
         return None, base  # type: ignore[return-value]
-    try:
-        arr = np.asarray(tex_img.convert("RGB"), dtype=np.uint8)
-    except Exception as e:
-        raise InputError(f"mesh file {path}: cannot decode a texture ({type(e).__name__}: {e})") from e
-    if np.any(f < 254.5):
-        arr = np.clip(np.rint(arr.astype(np.float32) * (f / 255.0)), 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(arr), (255, 255, 255)
+    return _lazy_image(tex_img, path, regions, f if np.any(f < 254.5) else None), (255, 255, 255)
 
 
 def load_gltf(path: str | Path) -> list[SceneMesh]:
@@ -156,6 +220,7 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
         scene = trimesh.load(str(path), force="scene", process=False)
     except Exception as e:
         raise InputError(f"mesh file {path}: cannot read glTF ({type(e).__name__}: {e})") from e
+    regions = image_regions(path)
     groups: dict = {}
     order: list = []
     for node in scene.graph.nodes_geometry:
@@ -176,7 +241,7 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
             uv = visual.uv
             key = ("mat", id(material))
             if key not in groups:
-                tex, base = material_texture(material, path)
+                tex, base = material_texture(material, path, regions)
                 groups[key] = dict(name=getattr(material, "name", None) or f"material{len(order)}",
                                    tex=tex, base=base, parts=[], vc=None)
                 order.append(key)

@@ -19,6 +19,7 @@ import numpy as np
 from omnibench.errors import InputError
 from omnibench.geometry.poses import R_ZUP_FROM_YUP
 from omnibench.scenes.base import SceneMesh
+from omnibench.scenes.texture_image import TextureImage
 
 SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
@@ -98,7 +99,7 @@ def validate_meshes(meshes: list[SceneMesh], source: str) -> list[SceneMesh]:
                 raise InputError(f"{where}: texture coordinates contain NaN or infinite values")
             m.uv = np.ascontiguousarray(uv, dtype=np.float32)
         if m.texture is not None:
-            t = np.asarray(m.texture)
+            t = m.texture if isinstance(m.texture, TextureImage) else np.asarray(m.texture)  # no decode
             if t.ndim != 3 or t.shape[2] != 3 or t.dtype != np.uint8 or t.shape[0] < 1 or t.shape[1] < 1:
                 raise InputError(f"{where}: texture must be uint8 [h, w, 3], got {t.dtype} {t.shape}")
             if m.uv is None:

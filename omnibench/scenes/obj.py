@@ -27,6 +27,7 @@ import numpy as np
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import SceneMesh
+from omnibench.scenes.texture_image import TextureImage
 
 DEFAULT_GREY = (180, 180, 180)
 
@@ -393,7 +394,7 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                 uv = uvs[pt] * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
                 tex = tex_cache.get(mat.texture_path)
                 if tex is None:
-                    tex = tex_cache[mat.texture_path] = load_texture(mat.texture_path)
+                    tex = tex_cache[mat.texture_path] = TextureImage.from_file(mat.texture_path)  # decoded on demand
                 mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
                                  uv=uv.astype(np.float32), texture=tex, base_color=mat.kd)
             else:

@@ -1,0 +1,244 @@
+"""Paper-scale scenes: load + renderer build vs the decode/BVH floor, peak RSS vs texel bytes,
+placement and render per group, end-to-end ``omnibench render`` groups/s, and the projected wall
+time of ``--preset hm3d-train``.
+
+Scenes: ``benchmarks/synthetic_scenes.py`` (an HM3D-sized GLB: 985,680 triangles, 40 x 2048^2 PNG;
+a 2D-3D-S-sized OBJ: 5,061,888 triangles, 104 x 1024^2 PNG), built into ``--folder`` (default
+/tmp/omnibench_paper_scale) and reused. Every case runs in a fresh Python subprocess, so each peak
+RSS (``ru_maxrss``) is that case's own; cases alternate over ``--repeats`` rounds and the medians
+are printed side by side.
+
+* ``floor``: decode every texture of the scene with PIL, one after another, into a numpy array
+  (dropped at once), then build Mitsuba's mesh and BVH from the scene's geometry (already in
+  memory): what loading cannot avoid.
+* ``load``: the documented API: ``parse_scene_spec("mesh:PATH")[0].load()`` then
+  ``MitsubaRenderer(scene)``; then ``--groups`` groups of placement (``sample_group_poses``) and
+  render (``renderer.render``), timed separately (the first group, with kernel compilation,
+  reported apart).
+* ``cli``: ``omnibench render --scenes mesh:PATH --groups-per-scene G --workers 1`` in a
+  subprocess: wall time, groups/s including load, peak RSS of the process tree's largest process.
+
+Run it under the heavy lock (GBs of memory):
+``flock /work/locks/heavy.lock python benchmarks/bench_paper_scale.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+MB = 1e6
+
+
+def _rss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _scene(path: str, texture_max_size: int | None = None):
+    from omnibench.scenes.spec import parse_scene_spec
+    from omnibench.scenes.texture_image import limit_scene_textures
+
+    scene = parse_scene_spec(f"mesh:{path}")[0].load()
+    return limit_scene_textures(scene, texture_max_size)
+
+
+def _distinct_textures(scene):
+    seen, out = set(), []
+    for m in scene.meshes:
+        if m.texture is not None and id(m.texture) not in seen:
+            seen.add(id(m.texture))
+            out.append(m.texture)
+    return out
+
+
+def case_floor(path: str, **_) -> dict:
+    import numpy as np
+    from PIL import Image
+
+    from omnibench.render.mitsuba_backend import _face_records, import_mitsuba
+
+    mi, dr = import_mitsuba()
+    scene = _scene(path)
+    textures = _distinct_textures(scene)
+    V, F, _, _, _ = _face_records([m for m in scene.meshes if m.num_triangles], scene.scene_id)
+    t0 = time.perf_counter()
+    texel_bytes = 0
+    for tex in textures:                       # the bare decode: PIL straight to numpy
+        with tex._opener() as fh, Image.open(fh) as im:
+            arr = np.asarray(im.convert("RGB") if im.mode != "RGB" else im)
+        texel_bytes += arr.nbytes
+        del arr
+    t_decode = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(V.ravel())
+    params["faces"] = mi.UInt32(F.ravel())
+    params.update()
+    mi_scene = mi.load_dict({"type": "scene", "mesh": mesh})
+    dr.eval()
+    t_bvh = time.perf_counter() - t0
+    del mi_scene
+    return {"decode_s": t_decode, "bvh_s": t_bvh, "floor_s": t_decode + t_bvh, "texel_bytes": texel_bytes,
+            "triangles": int(len(F)), "textures": len(textures)}
+
+
+def case_load(path: str, groups: int = 6, height: int = 320, texture_max_size: int | None = None, **_) -> dict:
+    import numpy as np
+
+    from omnibench.render.base import RenderConfig
+    from omnibench.render.mitsuba_backend import MitsubaRenderer, import_mitsuba
+    from omnibench.rigs import load_rig, sample_group_poses
+    from omnibench.scenes.texture_image import texture_nbytes
+
+    import_mitsuba()
+    rss0 = _rss_bytes()
+    t0 = time.perf_counter()
+    scene = _scene(path, texture_max_size)
+    t_load = time.perf_counter() - t0
+    rss_load = _rss_bytes()
+    t0 = time.perf_counter()
+    renderer = MitsubaRenderer(scene)
+    t_build = time.perf_counter() - t0
+    rss_build = _rss_bytes()
+    texel_bytes = sum(texture_nbytes(t) for t in _distinct_textures(scene))
+    rig = load_rig("random")
+    config = RenderConfig(height=height)
+    place, render = [], []
+    for g in range(groups):
+        t0 = time.perf_counter()
+        poses = sample_group_poses(scene, rig, 1000 + g)
+        t1 = time.perf_counter()
+        T = np.asarray(poses.T_world_cam, np.float64)
+        views = renderer.render([T[i] for i in range(T.shape[0])], config, seed=g)
+        t2 = time.perf_counter()
+        assert np.mean([v.valid.mean() for v in views]) > 0.99, "a closed room must be hit everywhere"
+        place.append(t1 - t0)
+        render.append(t2 - t1)
+        del views
+    return {"load_s": t_load, "build_s": t_build, "load_build_s": t_load + t_build, "texel_bytes": texel_bytes,
+            "rss_start": rss0, "rss_after_load": rss_load, "rss_after_build": rss_build, "rss_peak": _rss_bytes(),
+            "place_first_s": place[0], "render_first_s": render[0],
+            "place_s": statistics.median(place[1:]), "render_s": statistics.median(render[1:]),
+            "triangles": renderer.num_triangles}
+
+
+def case_cli(path: str, groups: int = 6, height: int = 320, texture_max_size: int | None = None, **_) -> dict:
+    with tempfile.TemporaryDirectory(prefix="omnibench-paper-") as out:
+        cmd = [sys.executable, "-m", "omnibench", "render", "--scenes", f"mesh:{path}", "--groups-per-scene",
+               str(groups), "--height", str(height), "--workers", "1", "--out", out, "--no-progress"]
+        if texture_max_size:
+            cmd += ["--texture-max-size", str(texture_max_size)]
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if r.returncode != 0:
+            raise RuntimeError(f"omnibench render failed: {r.stderr[-2000:]}")
+    return {"wall_s": wall, "groups_per_s": groups / wall,
+            "rss_peak": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024}
+
+
+CASES = {"floor": case_floor, "load": case_load, "cli": case_cli}
+
+
+def run_case(name: str, path: str, **kw) -> dict:
+    """Run one case in a fresh interpreter and return its JSON result."""
+    args = [sys.executable, str(Path(__file__).resolve()), "--case", name, "--path", path,
+            "--groups", str(kw.get("groups", 6)), "--height", str(kw.get("height", 320))]
+    if kw.get("texture_max_size"):
+        args += ["--texture-max-size", str(kw["texture_max_size"])]
+    r = subprocess.run(args, capture_output=True, text=True, env=dict(os.environ))
+    if r.returncode != 0:
+        raise RuntimeError(f"case {name} on {path} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _median(rows: list[dict], key: str) -> float:
+    return statistics.median(r[key] for r in rows)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--folder", default="/tmp/omnibench_paper_scale", help="where the synthetic scenes go")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--groups", type=int, default=6, help="groups per case (the first is reported apart)")
+    ap.add_argument("--height", type=int, default=320, help="ERP height (hm3d-train: 320)")
+    ap.add_argument("--texture-max-size", type=int, default=None)
+    ap.add_argument("--scenes", default="hm3d,s2d3ds", help="which synthetic scenes: hm3d, s2d3ds")
+    ap.add_argument("--json", help="also write all results to this file")
+    ap.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)
+    ap.add_argument("--path", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.case:
+        res = CASES[a.case](a.path, groups=a.groups, height=a.height, texture_max_size=a.texture_max_size)
+        print(json.dumps(res))
+        return 0
+
+    import synthetic_scenes as ss
+
+    builders = {"hm3d": ss.hm3d_like_glb, "s2d3ds": ss.s2d3ds_like_obj}
+    load_avg = os.getloadavg()
+    print(f"machine: {os.cpu_count()} CPUs, load average at start {load_avg[0]:.2f} {load_avg[1]:.2f} "
+          f"{load_avg[2]:.2f}; {a.repeats} rounds, {a.groups} groups/case at {2 * a.height}x{a.height}")
+    results = {}
+    for key in a.scenes.split(","):
+        path = str(builders[key](a.folder))
+        kw = dict(groups=a.groups, height=a.height, texture_max_size=a.texture_max_size)
+        rows: dict[str, list[dict]] = {"floor": [], "load": [], "cli": []}
+        for _ in range(a.repeats):
+            for name in rows:
+                rows[name].append(run_case(name, path, **kw))
+        fl, ld, cl = rows["floor"], rows["load"], rows["cli"]
+        texel = ld[0]["texel_bytes"]
+        floor_s, lb_s = _median(fl, "floor_s"), _median(ld, "load_build_s")
+        rss_api, rss_cli = _median(ld, "rss_peak"), _median(cl, "rss_peak")
+        render_s, place_s = _median(ld, "render_s"), _median(ld, "place_s")
+        per_group_cli = (_median(cl, "wall_s") - lb_s) / a.groups
+        print(f"\n== {key}: {path}: {ld[0]['triangles']:,} triangles, {fl[0]['textures']} textures, "
+              f"{texel / MB:.0f} MB decoded texels (RGB)")
+        print(f"  floor (PIL decode {_median(fl, 'decode_s'):.2f} s + mesh/BVH {_median(fl, 'bvh_s'):.2f} s): "
+              f"{floor_s:.2f} s")
+        print(f"  load {_median(ld, 'load_s'):.2f} s + renderer build {_median(ld, 'build_s'):.2f} s = {lb_s:.2f} s"
+              f"  -> {lb_s / floor_s:.2f}x the floor (target <= 2x)")
+        print(f"  peak RSS, API: {rss_api / MB:.0f} MB = {rss_api / texel:.2f}x texels; "
+              f"(RSS - 300 MB) / texels = {(rss_api - 300 * MB) / texel:.2f} (target <= 2)")
+        print(f"  peak RSS, omnibench render: {rss_cli / MB:.0f} MB = {rss_cli / texel:.2f}x texels; "
+              f"(RSS - 300 MB) / texels = {(rss_cli - 300 * MB) / texel:.2f}")
+        print(f"  per group: placement {place_s * 1e3:.0f} ms, render {render_s * 1e3:.0f} ms "
+              f"(placement/render {place_s / render_s:.2f}); first group: placement "
+              f"{_median(ld, 'place_first_s') * 1e3:.0f} ms, render {_median(ld, 'render_first_s') * 1e3:.0f} ms")
+        print(f"  omnibench render, {a.groups} groups incl. load: {_median(cl, 'wall_s'):.1f} s = "
+              f"{_median(cl, 'groups_per_s'):.2f} groups/s; steady state ~{per_group_cli:.2f} s/group "
+              f"(incl. encode)")
+        results[key] = {"rows": rows, "floor_s": floor_s, "load_build_s": lb_s, "texel_bytes": texel,
+                        "rss_api": rss_api, "rss_cli": rss_cli, "place_s": place_s, "render_s": render_s,
+                        "per_group_cli_s": per_group_cli}
+    if "hm3d" in results:
+        r = results["hm3d"]
+        scenes, per_scene = 800, 526
+        scene_s = r["load_build_s"] + per_scene * r["per_group_cli_s"]
+        print(f"\n--preset hm3d-train projection (800 scenes x 526 groups; each worker with this machine's "
+              f"per-scene cost: {scene_s:.0f} s a scene, {r['rss_cli'] / MB:.0f} MB peak RSS):")
+        for w in (1, 2, 4, 8, 16, 32, 64):
+            hours = scenes * scene_s / w / 3600
+            print(f"  {w:>3} workers: {hours:8.1f} h wall, {w * r['rss_cli'] / 1e9:6.1f} GB RAM "
+                  f"(needs {2 * w} vCPUs like this machine's per worker)")
+    print(f"\nload average at end {os.getloadavg()[0]:.2f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
