@@ -1,0 +1,167 @@
+"""Textures decoded on demand into the renderer's atlas give exactly what eagerly decoded arrays give.
+
+The scenes are small versions of the paper-scale synthetic scenes (``benchmarks/synthetic_scenes.py``):
+a GLB with embedded PNGs and an OBJ + MTL with external PNGs. The independent reference decodes
+every texture with PIL directly from the file and hands the renderer plain arrays (what the loaders
+did before textures became lazy).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from omnibench.cli import main as cli
+from omnibench.errors import InputError
+from omnibench.render import RenderConfig
+from omnibench.render.mitsuba_backend import MitsubaRenderer, _pack_rgb, _TexelAtlas, import_mitsuba
+from omnibench.rigs import load_rig, sample_group_poses
+from omnibench.scenes.spec import parse_scene_spec
+from omnibench.scenes.texture_image import TextureImage, fit_size, limit_scene_textures, pack_rgb_into
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import synthetic_scenes as ss  # noqa: E402
+
+SMALL_GLB = replace(ss.HM3D_LAYOUT, quads=6, texture_size=48)
+SMALL_OBJ = replace(ss.S2D3DS_LAYOUT, quads=3, texture_size=40, floor_grid=(3, 2), wall_cols=(3, 2), wall_rows=1)
+
+
+@pytest.fixture(scope="module")
+def scene_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("paper_small")
+    return {"glb": ss.hm3d_like_glb(d, SMALL_GLB), "obj": ss.s2d3ds_like_obj(d, SMALL_OBJ)}
+
+
+def _eager_reference(scene, kind: str, path: Path):
+    """The scene with every texture replaced by a PIL decode of its own image bytes."""
+    if kind == "obj":
+        for m in scene.meshes:
+            tex_file = path.parent / f"{path.stem}_textures" / f"{m.name}.png"
+            m.texture = np.asarray(Image.open(tex_file).convert("RGB"))
+        return scene
+    doc_len = int.from_bytes(path.read_bytes()[12:16], "little")
+    doc = json.loads(path.read_bytes()[20:20 + doc_len])
+    binary = path.read_bytes()[20 + doc_len + 8:]
+    images = []
+    for img in doc["images"]:
+        bv = doc["bufferViews"][img["bufferView"]]
+        blob = binary[bv["byteOffset"]: bv["byteOffset"] + bv["byteLength"]]
+        images.append(np.asarray(Image.open(io.BytesIO(blob)).convert("RGB")))
+    for m in scene.meshes:   # one material "panelK" per panel, image K
+        m.texture = images[int(m.name.removeprefix("panel").split("#")[0])]
+    return scene
+
+
+def _views(scene, filt: str, height: int = 24):
+    rig = load_rig("random")
+    renderer = MitsubaRenderer(scene, texture_filter=filt)
+    out = []
+    for g in range(2):
+        T = np.asarray(sample_group_poses(scene, rig, 7 + g).T_world_cam)
+        out.append(renderer.render([T[i] for i in range(len(T))], RenderConfig(height=height), seed=g))
+    renderer.close()
+    return out
+
+
+@pytest.mark.parametrize("kind", ["glb", "obj"])
+@pytest.mark.parametrize("filt", ["nearest", "bilinear"])
+def test_lazy_textures_render_identically(scene_files, kind, filt):
+    path = scene_files[kind]
+    lazy = parse_scene_spec(f"mesh:{path}")[0].load()
+    assert all(isinstance(m.texture, TextureImage) for m in lazy.meshes)   # nothing decoded at load
+    eager = _eager_reference(parse_scene_spec(f"mesh:{path}")[0].load(), kind, path)
+    assert all(isinstance(m.texture, np.ndarray) for m in eager.meshes)
+    a, b = _views(lazy, filt), _views(eager, filt)
+    textured = 0
+    for ga, gb in zip(a, b):
+        for va, vb in zip(ga, gb):
+            assert np.array_equal(va.rgb, vb.rgb)
+            assert np.array_equal(va.depth, vb.depth) and np.array_equal(va.valid, vb.valid)
+            textured += len(np.unique(va.rgb.reshape(-1, 3), axis=0))
+    assert textured > 100   # the textures really show (not one flat colour)
+
+
+def test_texture_image_decodes_like_pil(scene_files):
+    scene = parse_scene_spec(f"mesh:{scene_files['obj']}")[0].load()
+    tex = scene.meshes[0].texture
+    ref = np.asarray(Image.open(tex.label.removeprefix("texture file ")).convert("RGB"))
+    assert tex.shape == ref.shape and np.array_equal(np.asarray(tex), ref)
+    out = np.empty(ref.shape[0] * ref.shape[1], np.uint32)
+    tex.decode_packed_into(out)
+    assert np.array_equal(out, _pack_rgb(ref).ravel())
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 2), (3, 5), (17, 9)])
+def test_pack_rgb_into_matches_pack(shape):
+    rgb = np.random.default_rng(1).integers(0, 256, (*shape, 3), dtype=np.uint8)
+    for img in (rgb, rgb[:, ::-1]):   # contiguous and strided
+        out = np.empty(shape[0] * shape[1], np.uint32)
+        pack_rgb_into(img, out)
+        assert np.array_equal(out, _pack_rgb(img).ravel())
+
+
+def test_staged_scatter_path_matches_direct_view(scene_files):
+    """The backend-independent path (staging buffer + scatter, used off LLVM) fills the same atlas."""
+    mi, dr = import_mitsuba()
+    scene = parse_scene_spec(f"mesh:{scene_files['glb']}")[0].load()
+    texs = [m.texture for m in scene.meshes]
+    offs = np.cumsum([0] + [t.size[0] * t.size[1] for t in texs])
+    jobs = list(zip(offs[:-1].tolist(), texs))
+    direct = _TexelAtlas(mi, dr, int(offs[-1]))
+    direct.fill(jobs, threads=3)
+    staged = _TexelAtlas(mi, dr, int(offs[-1]))
+    staged._view = None
+    staged.fill(jobs, threads=1)
+    ref = np.concatenate([_pack_rgb(np.asarray(t)).ravel() for t in texs])
+    assert np.array_equal(direct.array.numpy(), ref) and np.array_equal(staged.array.numpy(), ref)
+
+
+def test_texture_max_size_area_filter(scene_files):
+    scene = parse_scene_spec(f"mesh:{scene_files['glb']}")[0].load()
+    full = np.asarray(scene.meshes[0].texture)
+    limit_scene_textures(scene, 20)
+    small = scene.meshes[0].texture
+    assert small.shape == (20, 20, 3) and fit_size(48, 30, 20) == (20, 12) and fit_size(10, 8, 20) == (10, 8)
+    box = np.asarray(Image.fromarray(full).resize((20, 20), Image.Resampling.BOX))
+    assert np.array_equal(np.asarray(small), box)
+    # arrays (procedural scenes) shrink the same way and stay shared between meshes
+    demo = parse_scene_spec("demo:0")[0].load()
+    before = {id(m.texture) for m in demo.meshes if m.texture is not None}
+    limit_scene_textures(demo, 8)
+    after = [m.texture for m in demo.meshes if m.texture is not None]
+    assert all(max(t.shape[:2]) <= 8 for t in after) and len({id(t) for t in after}) <= len(before)
+
+
+def test_texture_max_size_cli_records_it(scene_files, tmp_path, capsys):
+    base = ["render", "--scenes", f"mesh:{scene_files['glb']}", "--groups-per-scene", "1", "--height", "16",
+            "--no-progress"]
+    assert cli([*base, "--out", str(tmp_path / "small"), "--texture-max-size", "8"]) == 0
+    assert cli([*base, "--out", str(tmp_path / "full")]) == 0
+    small = json.loads((tmp_path / "small" / "manifest.json").read_text())
+    full = json.loads((tmp_path / "full" / "manifest.json").read_text())
+    assert small["config"]["texture_max_size"] == 8 and "texture_max_size" not in full["config"]
+    assert cli([*base, "--out", str(tmp_path / "bad"), "--texture-max-size", "0"]) != 0
+    assert "--texture-max-size must be an integer >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_broken_texture_is_an_error_naming_it(scene_files, tmp_path):
+    import shutil
+
+    folder = tmp_path / "broken"
+    shutil.copytree(scene_files["obj"].parent, folder, ignore=shutil.ignore_patterns("*.glb*"))
+    tex = folder / "s2d3ds_like_textures" / "panel002.png"
+    tex.write_bytes(tex.read_bytes()[:200])              # truncated: header fine, pixel data missing
+    scene = parse_scene_spec(f"mesh:{folder / 's2d3ds_like.obj'}")[0].load()
+    with pytest.raises(InputError, match="panel002.png"):
+        MitsubaRenderer(scene)
+    tex.write_bytes(b"not an image")
+    with pytest.raises(InputError, match="panel002.png"):
+        parse_scene_spec(f"mesh:{folder / 's2d3ds_like.obj'}")[0].load()
