@@ -59,8 +59,30 @@ def _fmt_seconds(s: float) -> str:
     return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
 
 
+def _print_dry_run(d) -> None:
+    print(f"dry run: {d.num_scenes} scenes, {d.num_groups} groups, {d.num_shards} shards -> {d.out}")
+    print(f"  rig={d.rig} views/group={d.views_per_group} height={d.height} width={d.width} "
+          f"renderer={d.renderer} depth={d.depth_dtype} seed={d.seed} groups/shard={d.groups_per_shard}"
+          + (f" texture-max-size={d.texture_max_size}" if d.texture_max_size else ""))
+    for s in d.scenes[:20]:
+        print(f"  {s.scene_id:<40} {s.dataset:<8} groups={s.num_groups:<6} triangles={s.triangles:<9,} "
+              f"textures={s.textures:<4} texels={_fmt_bytes(s.texel_bytes)}")
+    if len(d.scenes) > 20:
+        print(f"  ... and {len(d.scenes) - 20} more scenes")
+    print(f"  every scene file's header read and checked: {d.triangles_total:,} triangles, "
+          f"{_fmt_bytes(d.texel_bytes_total)} of decoded textures")
+    print(f"  estimated size: {_fmt_bytes(d.bytes_total)} ({_fmt_bytes(d.bytes_per_group)}/group)")
+    print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (rates of the 2-vCPU dev machine), "
+          f"~{_fmt_seconds(d.wall_seconds)} wall with --workers {d.workers}")
+    machine = f" of this machine's {_fmt_bytes(d.machine_bytes)}" if d.machine_bytes else ""
+    print(f"  estimated memory: ~{_fmt_bytes(d.worker_bytes)} per worker (largest scene), "
+          f"~{_fmt_bytes(d.workers * d.worker_bytes)} for --workers {d.workers}{machine}")
+    for w in d.warnings:
+        print(f"  WARNING: {w}")
+
+
 def run(args) -> int:
-    from omnibench.generate.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
+    from omnibench.generate.pipeline import RenderJob, plan_render, render_dataset
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
 
@@ -78,20 +100,9 @@ def run(args) -> int:
     plan = plan_render(job)
     j = plan.job
     if args.dry_run:
-        est = estimate_plan(plan)
-        print(f"dry run: {len(plan.scenes)} scenes, {plan.num_groups} groups, {len(plan.shards)} shards "
-              f"-> {j.out}")
-        print(f"  rig={j.rig} views/group={est['views_per_group']} height={j.height} width={2 * j.height} "
-              f"renderer={j.renderer} depth={j.depth_dtype} seed={j.seed} groups/shard={j.groups_per_shard}")
-        for s in plan.scenes[:20]:
-            print(f"  {s.scene_id:<40} {s.dataset:<8} split={s.split:<6} groups={s.num_groups:<6} "
-                  f"shards={len(s.shards)}")
-        if len(plan.scenes) > 20:
-            print(f"  ... and {len(plan.scenes) - 20} more scenes")
-        print(f"  estimated size: {_fmt_bytes(est['bytes'])} ({_fmt_bytes(est['bytes_per_group'])}/group)")
-        print(f"  estimated CPU time: {_fmt_seconds(est['cpu_seconds'])} of one core at the demo-scene rate "
-              f"of the 2-vCPU dev machine, ~{_fmt_seconds(est['cpu_seconds'] / max(1, j.workers))} wall with "
-              f"--workers {j.workers} (photo textures and large meshes are slower)")
+        from omnibench.generate.dryrun import dry_run
+
+        _print_dry_run(dry_run(plan))
         return 0
 
     bar = None

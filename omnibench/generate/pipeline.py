@@ -46,14 +46,6 @@ from omnibench.errors import InputError
 __all__ = ["RenderJob", "RenderPlan", "RenderSummary", "ProgressEvent", "plan_render", "render_dataset",
            "group_seed", "shard_name", "estimate_plan"]
 
-# Measured on the 2-vCPU dev machine by benchmarks/bench_write.py on demo scenes at 640x320
-# (stored PNG + zstd-1 ~2.0 B/pixel, EXR half ZIP ~0.3 B/pixel, float32 ZIP ~3.6 B/pixel; render +
-# encode ~0.25 core-seconds per megapixel of views; ~0.5 s to build a demo scene): used only by
-# --dry-run to size the paper-scale presets. Photographic textures and big meshes cost more.
-_EST_PNG_BYTES_PER_PIXEL = 2.0
-_EST_EXR_BYTES_PER_PIXEL = {"float32": 3.6, "half": 0.3}
-_EST_CPU_S_PER_MEGAPIXEL = 0.25
-_EST_CPU_S_PER_SCENE = 0.5
 
 
 @dataclass
@@ -253,19 +245,13 @@ def plan_render(job: RenderJob) -> RenderPlan:
 
 
 def estimate_plan(plan: RenderPlan) -> dict[str, float]:
-    """Rough bytes and single-core-equivalent CPU seconds of a plan (for ``--dry-run``)."""
-    from omnibench.rigs import load_rig
+    """Bytes and single-core-equivalent CPU seconds of a plan (the summary of
+    ``omnibench.generate.dryrun.dry_run``, which also checks every scene file's header)."""
+    from omnibench.generate.dryrun import dry_run
 
-    try:
-        views = int(getattr(load_rig(plan.job.rig), "num_cameras", 0) or 4)
-    except Exception:
-        views = 4
-    h = plan.job.height
-    pixels = views * h * 2 * h
-    per_group = pixels * (_EST_PNG_BYTES_PER_PIXEL + _EST_EXR_BYTES_PER_PIXEL[plan.job.depth_dtype])
-    return {"views_per_group": views, "bytes_per_group": per_group, "bytes": per_group * plan.num_groups,
-            "cpu_seconds": plan.num_groups * pixels / 1e6 * _EST_CPU_S_PER_MEGAPIXEL
-            + len(plan.scenes) * _EST_CPU_S_PER_SCENE}
+    d = dry_run(plan)
+    return {"views_per_group": d.views_per_group, "bytes_per_group": d.bytes_per_group, "bytes": d.bytes_total,
+            "cpu_seconds": d.cpu_seconds}
 
 
 # -- resume -----------------------------------------------------------------------------------

@@ -1,0 +1,371 @@
+"""``render --dry-run``: check a render job without rendering, and estimate its bytes, time and memory.
+
+It loads the rig and reads the header of every scene file (GLB/glTF JSON chunk and image headers,
+OBJ face count + MTL + texture headers, PLY header) without building any scene, so it fails
+(InputError naming the file) on what the render would fail on before any geometry is processed:
+a rig that does not load, a missing or malformed mesh file, a Basis/KTX2 or Draco/meshopt glTF, a
+missing MTL or texture, a texture that is not an image, a file without triangles.
+
+Estimates, from per-scene costs (triangles, decoded texel bytes) and constants measured on the
+2-vCPU dev machine (benchmarks/RESULTS.md, "Paper-scale scenes" and "Dry-run estimates"):
+
+* bytes: per view, ``B/pixel(H) * H * 2H`` with the measured bytes per pixel of a whole shard at ERP
+  height H (stored-PNG colour + EXR depth cells after Parquet's zstd, row metadata included),
+  interpolated in log H, + a per-shard and a manifest constant. Within 25% of the written size for
+  demo and mesh scenes (tests/test_dry_run.py checks it).
+* time (single-core-equivalent seconds): per scene ``load + build`` from its triangles and texel
+  bytes, per group the render + encode rate per megapixel of views.
+* memory of one render worker: a fixed interpreter + libraries part, 4 bytes per texel of its
+  largest scene's atlas plus the texture decodes in flight, and bytes per triangle (scene
+  arrays, renderer copies, BVH). ``--workers`` x that above the machine's RAM is a warning.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import struct
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from omnibench.errors import InputError
+
+# -- measured constants (see the module docstring) --------------------------------------------
+# bytes per view pixel of whole shards (4-view groups, 4 groups/shard), demo + textured mesh mean
+_BYTES_PER_PIXEL = {
+    "half": ((16, 6.12), (32, 4.56), (64, 3.90), (128, 3.21), (256, 2.49), (512, 1.78)),
+    "float32": ((16, 8.60), (32, 7.24), (64, 6.85), (128, 6.48), (256, 5.95), (512, 5.30)),
+}
+_SHARD_OVERHEAD_BYTES = 0          # Parquet footers: inside the rates above (4 groups a shard)
+_MANIFEST_BYTES = 3_000
+_CPU_S_PER_MEGAPIXEL = 0.25          # render + placement + encode, per megapixel of views
+_SCENE_FIXED_S = 0.3
+_S_PER_TEXEL_BYTE = 1.2e-8           # PIL decode (PNG/JPEG) + packing, per decoded RGB byte
+_S_PER_TRIANGLE = 1.5e-6             # parse + Mitsuba mesh + BVH
+_WORKER_FIXED_BYTES = 350_000_000    # interpreter, numpy/pyarrow/Mitsuba/Dr.Jit, kernels
+_ATLAS_BYTES_PER_TEXEL_BYTE = 4 / 3  # 4-byte texel words for 3 decoded bytes
+_BYTES_PER_TRIANGLE = 400
+_DECODE_IN_FLIGHT = 3                # transient copies per texture being decoded
+_DEMO_TRIANGLES = 11_000             # demo rooms: 6.7k triangles and 3.9 MB of texels on average
+_DEMO_TEXEL_BYTES = 4_915_200        # (maxima used: a worker's peak is its largest scene)
+_DEMO_LOAD_S = 0.65
+
+
+@dataclass
+class SceneCost:
+    """What one scene costs, read from its file headers (``triangles`` counts faces; n-gons count once)."""
+
+    scene_id: str
+    dataset: str
+    source: str
+    num_groups: int
+    triangles: int
+    textures: int
+    texel_bytes: int            # decoded RGB bytes of its distinct textures (after --texture-max-size)
+    largest_texture_bytes: int
+    file_bytes: int
+    load_seconds: float         # estimated load + renderer build, single core
+    worker_bytes: int           # estimated peak RSS of a worker holding this scene
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class DryRunPlan:
+    """Everything ``render --dry-run`` reports (``to_dict()`` is its JSON form)."""
+
+    out: str
+    num_scenes: int
+    num_groups: int
+    num_shards: int
+    rig: str
+    views_per_group: int
+    height: int
+    width: int
+    renderer: str
+    depth_dtype: str
+    seed: int
+    groups_per_shard: int
+    workers: int
+    texture_max_size: int | None
+    bytes_per_group: float
+    bytes_total: float
+    cpu_seconds: float
+    wall_seconds: float         # cpu_seconds over min(workers, this machine's CPUs)
+    worker_bytes: int           # the largest scene's estimated worker peak RSS
+    machine_bytes: int | None   # this machine's physical memory
+    triangles_total: int
+    texel_bytes_total: int
+    warnings: list[str] = field(default_factory=list)
+    scenes: list[SceneCost] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["scenes"] = [s.to_dict() for s in self.scenes]
+        return d
+
+
+def machine_memory_bytes() -> int | None:
+    """Physical memory of this machine (bytes), or None when the OS does not say."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def bytes_per_pixel(height: int, depth_dtype: str) -> float:
+    """Measured shard bytes per view pixel at ERP height ``height`` (log-linear between the
+    measured heights, the nearest end outside them)."""
+    table = _BYTES_PER_PIXEL[depth_dtype]
+    if height <= table[0][0]:
+        return table[0][1]
+    if height >= table[-1][0]:
+        return table[-1][1]
+    for (h0, b0), (h1, b1) in zip(table, table[1:]):
+        if h0 <= height <= h1:
+            t = (math.log(height) - math.log(h0)) / (math.log(h1) - math.log(h0))
+            return b0 + t * (b1 - b0)
+    return table[-1][1]
+
+
+# -- scene headers ----------------------------------------------------------------------------
+
+@dataclass
+class _Header:
+    triangles: int
+    texture_sizes: list[tuple[int, int]]   # (w, h) of each distinct texture
+    file_bytes: int
+
+
+def _image_size(tex) -> tuple[int, int]:
+    return tex.size
+
+
+def _gltf_header(path: Path) -> _Header:
+    from urllib.parse import unquote
+
+    from omnibench.scenes.gltf import _BASIS_EXTENSIONS, _image_kind, basis_error, read_gltf_json
+    from omnibench.scenes.texture_image import TextureImage
+
+    if path.name.lower().endswith(".basis.glb"):
+        raise basis_error(path)
+    with open(path, "rb") as fh:
+        head = fh.read(20)
+        if head[:4] == b"glTF":
+            if len(head) < 20:
+                raise InputError(f"mesh file {path}: truncated GLB header")
+            _, version, _ = struct.unpack_from("<4sII", head, 0)
+            if version != 2:
+                raise InputError(f"mesh file {path}: GLB version {version} (only glTF 2.0 is supported)")
+            clen, ctype = struct.unpack_from("<II", head, 12)
+            if ctype != 0x4E4F534A:
+                raise InputError(f"mesh file {path}: GLB does not start with a JSON chunk")
+            try:
+                doc = json.loads(fh.read(clen).decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise InputError(f"mesh file {path}: malformed GLB JSON chunk ({e})") from e
+            data_start = 20 + clen + 8
+        else:
+            doc, _ = read_gltf_json(path)
+            data_start = None
+    if not isinstance(doc, dict):
+        raise InputError(f"mesh file {path}: glTF JSON is not an object")
+    used = set(doc.get("extensionsUsed", [])) | set(doc.get("extensionsRequired", []))
+    if used & _BASIS_EXTENSIONS:
+        raise basis_error(path, "uses " + ", ".join(sorted(used & _BASIS_EXTENSIONS)))
+    compressed = used & {"KHR_draco_mesh_compression", "EXT_meshopt_compression"}
+    if compressed:
+        raise InputError(f"mesh file {path}: geometry compressed with {', '.join(sorted(compressed))}, which "
+                         "omnibench cannot decode; re-export it uncompressed (e.g. gltf-transform copy)")
+    accessors, views = doc.get("accessors", []), doc.get("bufferViews", [])
+    try:
+        instances: dict[int, int] = {}
+        for node in doc.get("nodes", []):
+            if "mesh" in node:
+                instances[int(node["mesh"])] = instances.get(int(node["mesh"]), 0) + 1
+        triangles = 0
+        for mi_, mesh in enumerate(doc.get("meshes", [])):
+            for prim in mesh.get("primitives", []):
+                mode = int(prim.get("mode", 4))
+                acc = prim.get("indices", prim.get("attributes", {}).get("POSITION"))
+                n = int(accessors[acc]["count"]) if acc is not None else 0
+                per = n // 3 if mode == 4 else max(0, n - 2) if mode in (5, 6) else 0
+                triangles += per * instances.get(mi_, 0)
+    except (KeyError, IndexError, TypeError, ValueError) as e:
+        raise InputError(f"mesh file {path}: malformed glTF meshes/accessors ({type(e).__name__}: {e})") from e
+    if triangles == 0:
+        raise InputError(f"mesh file {path}: empty mesh (no triangles)")
+    sizes = []
+    for i, img in enumerate(doc.get("images", [])):
+        label = f"image {i} of mesh file {path}"
+        mime = str(img.get("mimeType", "")).lower()
+        uri = img.get("uri")
+        if mime in ("image/ktx2", "image/basis") or (uri or "").lower().endswith((".ktx2", ".basis")):
+            raise basis_error(path, f"image {i} is {mime or uri}")
+        if uri is not None and not uri.startswith("data:"):
+            f = path.parent / unquote(uri)
+            if not f.is_file():
+                raise InputError(f"texture file {f} not found (image {i} of mesh file {path})")
+            tex = TextureImage.from_file(f)
+        elif uri is None and "bufferView" in img and data_start is not None:
+            bv = views[img["bufferView"]]
+            off, length = data_start + int(bv.get("byteOffset", 0)), int(bv["byteLength"])
+            with open(path, "rb") as fh:
+                fh.seek(off)
+                kind = _image_kind(fh.read(16))
+            if kind in ("ktx2", "basis"):
+                raise basis_error(path, f"image {i} holds {kind} data")
+            if kind is None:
+                raise InputError(f"mesh file {path}: texture image {i} is not a PNG/JPEG/WebP image "
+                                 f"(mimeType {mime or 'unset'})")
+            tex = TextureImage.from_region(path, off, length, label)
+        else:
+            continue   # data: URIs are decoded at load; not counted
+        sizes.append(tex.size)
+    return _Header(triangles, sizes, path.stat().st_size)
+
+
+def _count_obj(path: Path) -> tuple[int, list[bytes]]:
+    """(face lines, mtllib arguments) of an OBJ, read in 64 MB chunks cut at line ends."""
+    faces, mtllibs = 0, []
+
+    def scan(block: bytes) -> None:   # block starts with the newline that ends the previous line
+        nonlocal faces
+        faces += block.count(b"\nf ") + block.count(b"\nf\t")
+        mtllibs.extend(m.group(1).strip() for m in re.finditer(rb"\nmtllib[ \t]+([^\r\n]+)", block))
+
+    buf = b"\n"
+    with open(path, "rb") as fh:
+        while True:
+            chunk = fh.read(64 << 20)
+            if not chunk:
+                break
+            buf += chunk
+            cut = buf.rfind(b"\n")
+            if cut > 0:
+                scan(buf[:cut])
+                buf = buf[cut:]
+    scan(buf)
+    return faces, mtllibs
+
+
+def _obj_header(path: Path) -> _Header:
+    from omnibench.scenes.obj import _split_names, parse_mtl
+    from omnibench.scenes.texture_image import TextureImage
+
+    faces, mtllibs = _count_obj(path)
+    if faces == 0:
+        raise InputError(f"OBJ file {path}: empty mesh (no faces)")
+    textures: dict[Path, tuple[int, int]] = {}
+    for arg in mtllibs:
+        lib = arg.decode("utf-8", "replace")
+        for name in [lib] if (path.parent / lib).is_file() else _split_names(lib):
+            mtl = path.parent / name.replace("\\", "/")
+            if not mtl.is_file():
+                raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path})")
+            for mat in parse_mtl(mtl).values():
+                if mat.texture_path is not None and mat.texture_path not in textures:
+                    textures[mat.texture_path] = TextureImage.from_file(mat.texture_path).size
+    return _Header(faces, list(textures.values()), path.stat().st_size)
+
+
+def _ply_header(path: Path) -> _Header:
+    from omnibench.scenes.texture_image import TextureImage
+
+    faces, sizes = None, []
+    with open(path, "rb") as fh:
+        if fh.readline().strip() != b"ply":
+            raise InputError(f"mesh file {path}: not a PLY file (no 'ply' magic)")
+        for _ in range(10_000):
+            line = fh.readline()
+            if not line:
+                break
+            words = line.split()
+            if words[:1] == [b"end_header"]:
+                break
+            if words[:2] == [b"element", b"face"] and len(words) > 2:
+                faces = int(words[2])
+            if words[:2] == [b"comment", b"TextureFile"] and len(words) > 2:
+                f = path.parent / b" ".join(words[2:]).decode("utf-8", "replace")
+                if not f.is_file():
+                    raise InputError(f"texture file {f} not found (TextureFile of mesh file {path})")
+                sizes.append(TextureImage.from_file(f).size)
+        else:
+            raise InputError(f"mesh file {path}: PLY header has no end_header")
+    if not faces:
+        raise InputError(f"mesh file {path}: empty mesh (no faces; a point cloud is not a mesh)")
+    return _Header(faces, sizes, path.stat().st_size)
+
+
+def scene_header(ref) -> _Header:
+    """Triangles and texture sizes of a SceneRef, from its file headers (nothing is built)."""
+    if ref.dataset == "demo":
+        side = int(math.sqrt(_DEMO_TEXEL_BYTES / 3))
+        return _Header(_DEMO_TRIANGLES, [(side, side)], 0)
+    path = Path(ref.source)
+    if not path.is_file():
+        raise InputError(f"mesh file {path}: not found (scene {ref.scene_id})")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".glb", ".gltf"):
+            return _gltf_header(path)
+        if suffix == ".obj":
+            return _obj_header(path)
+        if suffix == ".ply":
+            return _ply_header(path)
+    except OSError as e:
+        raise InputError(f"mesh file {path}: cannot read it ({e})") from e
+    raise InputError(f"mesh file {path}: unknown format {suffix or '(no suffix)'!r}")
+
+
+# -- the plan -----------------------------------------------------------------------------------
+
+def dry_run(plan) -> DryRunPlan:
+    """Check ``plan`` (a ``RenderPlan``) and estimate it; raises InputError on what would fail."""
+    from omnibench.rigs import load_rig
+    from omnibench.scenes.spec import parse_scene_spec
+    from omnibench.scenes.texture_image import fit_size
+
+    job = plan.job
+    rig = load_rig(job.rig)               # a rig that does not load fails here, as the render would
+    views = int(getattr(rig, "num_cameras", 0) or len(getattr(rig, "cameras", []) or []) or 4)
+    refs = {r.scene_id: r for r in parse_scene_spec(job.scenes, up=job.up)}
+    h, w = job.height, 2 * job.height
+    per_group = views * h * w * bytes_per_pixel(h, job.depth_dtype)
+    mpix = views * h * w / 1e6
+    costs = []
+    for s in plan.scenes:
+        hd = scene_header(refs[s.scene_id])
+        sizes = [fit_size(tw, th, job.texture_max_size) for tw, th in hd.texture_sizes]
+        texel = sum(3 * a * b for a, b in sizes)
+        largest = max((3 * a * b for a, b in sizes), default=0)
+        if s.dataset == "demo":
+            load_s = _DEMO_LOAD_S
+        else:
+            load_s = _SCENE_FIXED_S + texel * _S_PER_TEXEL_BYTE + hd.triangles * _S_PER_TRIANGLE
+        worker = int(_WORKER_FIXED_BYTES + texel * _ATLAS_BYTES_PER_TEXEL_BYTE + _DECODE_IN_FLIGHT * largest
+                     + hd.triangles * _BYTES_PER_TRIANGLE)
+        costs.append(SceneCost(s.scene_id, s.dataset, s.source, s.num_groups, hd.triangles, len(sizes), texel,
+                               largest, hd.file_bytes, load_s, worker))
+    cpu = sum(c.load_seconds + c.num_groups * mpix * _CPU_S_PER_MEGAPIXEL for c in costs)
+    worker_bytes = max(c.worker_bytes for c in costs)
+    machine = machine_memory_bytes()
+    warnings = []
+    if machine is not None and job.workers * worker_bytes > machine:
+        fit = max(1, machine // worker_bytes)
+        gb = 2 ** 30
+        warnings.append(f"--workers {job.workers} x ~{worker_bytes / gb:.1f} GB per worker (largest scene) = "
+                        f"{job.workers * worker_bytes / gb:.1f} GB exceeds this machine's "
+                        f"{machine / gb:.1f} GB of RAM: use --workers {fit} or less, or --texture-max-size")
+    total = per_group * plan.num_groups + _SHARD_OVERHEAD_BYTES * len(plan.shards) + _MANIFEST_BYTES
+    return DryRunPlan(
+        out=str(job.out), num_scenes=len(plan.scenes), num_groups=plan.num_groups, num_shards=len(plan.shards),
+        rig=str(job.rig), views_per_group=views, height=h, width=w, renderer=job.renderer,
+        depth_dtype=job.depth_dtype, seed=job.seed, groups_per_shard=job.groups_per_shard, workers=job.workers,
+        texture_max_size=job.texture_max_size, bytes_per_group=per_group, bytes_total=total, cpu_seconds=cpu,
+        wall_seconds=cpu / max(1, min(job.workers, os.cpu_count() or 1)), worker_bytes=worker_bytes, machine_bytes=machine,
+        triangles_total=sum(c.triangles for c in costs), texel_bytes_total=sum(c.texel_bytes for c in costs),
+        warnings=warnings, scenes=costs)
