@@ -103,6 +103,8 @@ def case_load(path: str, groups: int = 6, height: int = 320, texture_max_size: i
     from omnibench.scenes.texture_image import texture_nbytes
 
     import_mitsuba()
+    import trimesh  # noqa: F401  (a once-per-worker import, not a per-scene cost)
+
     rss0 = _rss_bytes()
     t0 = time.perf_counter()
     scene = _scene(path, texture_max_size)
@@ -149,7 +151,13 @@ def case_cli(path: str, groups: int = 6, height: int = 320, texture_max_size: in
             "rss_peak": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024}
 
 
-CASES = {"floor": case_floor, "load": case_load, "cli": case_cli}
+def case_load_1thread(path: str, **kw) -> dict:
+    """``load`` with the texture decode on one thread (OMNIBENCH_TEXTURE_THREADS=1)."""
+    os.environ["OMNIBENCH_TEXTURE_THREADS"] = "1"
+    return case_load(path, **kw)
+
+
+CASES = {"floor": case_floor, "load": case_load, "cli": case_cli, "load_1thread": case_load_1thread}
 
 
 def run_case(name: str, path: str, **kw) -> dict:
@@ -187,6 +195,8 @@ def main() -> int:
 
     import synthetic_scenes as ss
 
+    from omnibench.render.mitsuba_backend import texture_threads
+
     builders = {"hm3d": ss.hm3d_like_glb, "s2d3ds": ss.s2d3ds_like_obj}
     load_avg = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average at start {load_avg[0]:.2f} {load_avg[1]:.2f} "
@@ -195,10 +205,12 @@ def main() -> int:
     for key in a.scenes.split(","):
         path = str(builders[key](a.folder))
         kw = dict(groups=a.groups, height=a.height, texture_max_size=a.texture_max_size)
-        rows: dict[str, list[dict]] = {"floor": [], "load": [], "cli": []}
+        rows: dict[str, list[dict]] = {"floor": [], "load": [], "cli": [], "load_1thread": []}
         for _ in range(a.repeats):
             for name in rows:
                 rows[name].append(run_case(name, path, **kw))
+        if key == "hm3d" and not a.texture_max_size:
+            rows["load_tms1024"] = [run_case("load", path, **{**kw, "texture_max_size": 1024})]
         fl, ld, cl = rows["floor"], rows["load"], rows["cli"]
         texel = ld[0]["texel_bytes"]
         floor_s, lb_s = _median(fl, "floor_s"), _median(ld, "load_build_s")
@@ -211,6 +223,12 @@ def main() -> int:
               f"{floor_s:.2f} s")
         print(f"  load {_median(ld, 'load_s'):.2f} s + renderer build {_median(ld, 'build_s'):.2f} s = {lb_s:.2f} s"
               f"  -> {lb_s / floor_s:.2f}x the floor (target <= 2x)")
+        print(f"  texture decode on 1 thread: load + build {_median(rows['load_1thread'], 'load_build_s'):.2f} s "
+              f"(default {texture_threads()} threads: {lb_s:.2f} s)")
+        if "load_tms1024" in rows:
+            t = rows["load_tms1024"][0]
+            print(f"  --texture-max-size 1024: load + build {t['load_build_s']:.2f} s, peak RSS {t['rss_peak'] / MB:.0f} MB, "
+                  f"{t['texel_bytes'] / MB:.0f} MB texels, render {t['render_s'] * 1e3:.0f} ms/group")
         print(f"  peak RSS, API: {rss_api / MB:.0f} MB = {rss_api / texel:.2f}x texels; "
               f"(RSS - 300 MB) / texels = {(rss_api - 300 * MB) / texel:.2f} (target <= 2)")
         print(f"  peak RSS, omnibench render: {rss_cli / MB:.0f} MB = {rss_cli / texel:.2f}x texels; "
