@@ -157,7 +157,7 @@ def _png_bytes(img: np.ndarray) -> bytes:
 def _fresh(path: Path, params: dict) -> bool:
     side = path.with_name(path.name + ".params.json")
     try:
-        return path.is_file() and json.loads(side.read_text()) == params
+        return path.is_file() and json.loads(side.read_text()) == json.loads(json.dumps(params, sort_keys=True))
     except (OSError, ValueError):
         return False
 
