@@ -21,10 +21,10 @@ from PIL import Image
 from omnibench.cli import main as cli
 from omnibench.errors import InputError
 from omnibench.render import RenderConfig
-from omnibench.render.mitsuba_backend import MitsubaRenderer, _pack_rgb, _TexelAtlas, import_mitsuba
+from omnibench.render.mitsuba_backend import MitsubaRenderer, _TexelAtlas, atlas_words, import_mitsuba
 from omnibench.rigs import load_rig, sample_group_poses
 from omnibench.scenes.spec import parse_scene_spec
-from omnibench.scenes.texture_image import TextureImage, fit_size, limit_scene_textures, pack_rgb_into
+from omnibench.scenes.texture_image import TextureImage, fit_size, limit_scene_textures
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import synthetic_scenes as ss  # noqa: E402
@@ -93,34 +93,35 @@ def test_texture_image_decodes_like_pil(scene_files):
     tex = scene.meshes[0].texture
     ref = np.asarray(Image.open(tex.label.removeprefix("texture file ")).convert("RGB"))
     assert tex.shape == ref.shape and np.array_equal(np.asarray(tex), ref)
-    out = np.empty(ref.shape[0] * ref.shape[1], np.uint32)
-    tex.decode_packed_into(out)
-    assert np.array_equal(out, _pack_rgb(ref).ravel())
-
-
-@pytest.mark.parametrize("shape", [(1, 1), (1, 2), (3, 5), (17, 9)])
-def test_pack_rgb_into_matches_pack(shape):
-    rgb = np.random.default_rng(1).integers(0, 256, (*shape, 3), dtype=np.uint8)
-    for img in (rgb, rgb[:, ::-1]):   # contiguous and strided
-        out = np.empty(shape[0] * shape[1], np.uint32)
-        pack_rgb_into(img, out)
-        assert np.array_equal(out, _pack_rgb(img).ravel())
 
 
 def test_staged_scatter_path_matches_direct_view(scene_files):
-    """The backend-independent path (staging buffer + scatter, used off LLVM) fills the same atlas."""
+    """The atlas holds every texture's RGB bytes at byte 3 x its (word-aligned) texel offset, both
+    through the Dr.Jit array's own memory (LLVM) and through the staging + scatter path used elsewhere."""
     mi, dr = import_mitsuba()
     scene = parse_scene_spec(f"mesh:{scene_files['glb']}")[0].load()
-    texs = [m.texture for m in scene.meshes]
-    offs = np.cumsum([0] + [t.size[0] * t.size[1] for t in texs])
-    jobs = list(zip(offs[:-1].tolist(), texs))
-    direct = _TexelAtlas(mi, dr, int(offs[-1]))
+    texs = [m.texture for m in scene.meshes][:7]
+    texs[2] = np.asarray(texs[2])[:5, :7]            # odd sizes: textures end mid-word
+    texs[4] = np.asarray(texs[4])[:3, :3, 0]         # a grey array
+    offs, n = [], 0
+    for t in texs:
+        n = (n + 3) & ~3
+        offs.append(n)
+        n += int(np.prod(np.asarray(t).shape[:2]))
+    jobs = list(zip(offs, texs))
+    direct = _TexelAtlas(mi, dr, n)
     direct.fill(jobs, threads=3)
-    staged = _TexelAtlas(mi, dr, int(offs[-1]))
-    staged._view = None
+    staged = _TexelAtlas(mi, dr, n)
+    staged._bytes = None
     staged.fill(jobs, threads=1)
-    ref = np.concatenate([_pack_rgb(np.asarray(t)).ravel() for t in texs])
-    assert np.array_equal(direct.array.numpy(), ref) and np.array_equal(staged.array.numpy(), ref)
+    for atlas in (direct, staged):
+        words = atlas.array.numpy()
+        assert len(words) == atlas_words(n)
+        raw = words.view(np.uint8)
+        for off, t in jobs:
+            rgb = np.asarray(t)
+            rgb = np.repeat(rgb[..., None], 3, axis=2) if rgb.ndim == 2 else rgb
+            assert np.array_equal(raw[3 * off:3 * off + rgb.size], rgb.reshape(-1))
 
 
 def test_texture_max_size_area_filter(scene_files):

@@ -9,7 +9,8 @@ How it is fast (benchmarks/bench_render.py, benchmarks/RESULTS.md (Rendering)):
   face; a per-face 32-byte record (``_face_records``) holds what colour needs: the corner UVs +
   texel offset + texture size of textured faces, or the three packed corner colours (vertex
   colours, or the base colour thrice) of the others. All textures (each distinct array once) are
-  packed as 32-bit RGB texels into one buffer (an atlas addressed by per-face offsets).
+  stored as 3-byte RGB texels in one UInt32 buffer (an atlas addressed by per-face offsets; 3 bytes,
+  not 4, as the atlas is most of a paper-scale scene's memory), each decoded straight into it.
 * Per group there is ONE ray batch of S·H·W rays in view-major order and two kernels. Kernel 1:
   ``ray_intersect_preliminary(coherent=True)`` (Embree is called inside the kernel), two 4-word
   packet gathers of the face record, the UV interpolation and texel address (or the blended
@@ -48,7 +49,7 @@ from omnibench.geometry import erp
 from omnibench.render.base import RenderConfig, RenderedView
 from omnibench.render.postprocess import finish_views, isolated_among, isolated_misses, validate_config, validate_poses
 from omnibench.scenes.base import Scene
-from omnibench.scenes.texture_image import TextureImage, pack_rgb_into
+from omnibench.scenes.texture_image import TextureImage
 
 _MI = None  # (mitsuba, drjit) once imported with a variant
 
@@ -93,6 +94,7 @@ def import_mitsuba(variant: str | None = None):
     return _MI
 
 
+_MAX_TEXELS = (2**32 - 16) // 3   # texel k is at byte 3k of the atlas: 3k must fit 32 bits
 _HIT = 0xFF000000  # alpha byte of a packed colour: "the ray hit something" (before the range cap)
 
 
@@ -120,7 +122,8 @@ def _face_records(meshes, scene_id: str):
     """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
 
     Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, textures, n_texels)`` where
-    ``textures`` lists ``(texel offset, texture)`` once per distinct texture object, in atlas order.
+    ``textures`` lists ``(texel offset, texture)`` once per distinct texture object, in atlas order
+    (offsets are multiples of 4, so every texture starts on a 32-bit word of the 3-byte atlas).
     Record of a textured face: words 0-5 the float32 bits of its corner UVs u0 v0 u1 v1 u2 v2,
     word 6 the offset of its texture in the texel atlas, word 7 width | height << 16. Any other
     face: words 0-2 its packed corner colours (vertex colours, else the base colour three times),
@@ -155,6 +158,7 @@ def _face_records(meshes, scene_id: str):
             key = id(m.texture)
             if key not in tex_at:
                 h, w = _texture_hw(m.texture, f"mesh {m.name!r} of scene {scene_id!r}")
+                n_texels = (n_texels + 3) & ~3     # a texture starts on a word: 4 texels = 3 words
                 tex_at[key] = (n_texels, w | (h << 16))
                 textures.append((n_texels, m.texture))
                 n_texels += h * w
@@ -180,42 +184,47 @@ def _array_texels(texture) -> np.ndarray:
     return tex[..., :3].astype(np.uint8, copy=False)
 
 
-class _TexelAtlas:
-    """Fills one Dr.Jit UInt32 array with the packed texels (r | g << 8 | b << 16) of every texture.
+def atlas_words(n_texels: int) -> int:
+    """32-bit words of an atlas of ``n_texels`` 3-byte texels (+1, so a texel's second word exists)."""
+    return (3 * int(n_texels) + 3) // 4 + 1
 
-    Each texture is decoded (a TextureImage) or packed (an array) straight into its slot: on the
+
+class _TexelAtlas:
+    """Fills one Dr.Jit UInt32 array with the RGB bytes of every texture, 3 bytes a texel
+    (texel k at bytes 3k..3k+2, r first; see ``MitsubaRenderer._fetch_texel``).
+
+    Each texture is decoded (a TextureImage) or copied (an array) straight into its slot: on the
     LLVM backend into the Dr.Jit array's own memory through its numpy view, elsewhere through one
-    texture-sized staging buffer scattered into it. Decoding runs on up to ``threads`` threads
-    (PIL and numpy release the GIL), at most ``threads`` textures in flight, so the transient
-    memory is a few textures, never a second copy of the atlas.
+    texture-sized staging buffer scattered into it (textures start on a word, see
+    ``_face_records``). Decoding runs on up to ``threads`` threads (PIL and numpy release the GIL),
+    at most ``threads`` textures in flight, so the transient memory is a few textures, never a
+    second copy of the atlas.
     """
 
     def __init__(self, mi, dr, n_texels: int):
         self._mi, self._dr = mi, dr
-        self.array = dr.empty(mi.UInt32, max(1, int(n_texels)))   # every texel is written below
+        self.array = dr.empty(mi.UInt32, atlas_words(n_texels))   # every texture's bytes are written below
         dr.make_opaque(self.array)
-        self._view = self.array.numpy() if mi.variant().startswith("llvm") else None
-        if self._view is not None and not self._view.flags.writeable:
-            self._view = None
+        view = self.array.numpy() if mi.variant().startswith("llvm") else None
+        self._bytes = view.view(np.uint8) if view is not None and view.flags.writeable else None
 
     @staticmethod
-    def _pack(texture, out: np.ndarray) -> None:
-        if isinstance(texture, TextureImage):
-            texture.decode_packed_into(out)
-        else:
-            pack_rgb_into(_array_texels(texture), out)
+    def _write(texture, out: np.ndarray) -> None:
+        """The texture's RGB bytes into uint8 ``out`` [3·h·w]."""
+        rgb = texture.decode() if isinstance(texture, TextureImage) else _array_texels(texture)
+        np.copyto(out, rgb.reshape(-1))
 
     def _fill_one(self, offset: int, texture, n: int):
-        if self._view is not None:
-            self._pack(texture, self._view[offset:offset + n])
+        if self._bytes is not None:
+            self._write(texture, self._bytes[3 * offset:3 * (offset + n)])
             return None
-        buf = np.empty(n, np.uint32)
-        self._pack(texture, buf)
+        buf = np.zeros((3 * n + 3) // 4, np.uint32)
+        self._write(texture, buf.view(np.uint8)[:3 * n])
         return buf
 
     def _store(self, offset: int, buf: np.ndarray) -> None:
         mi, dr = self._mi, self._dr
-        idx = dr.arange(mi.UInt32, len(buf)) + dr.opaque(mi.UInt32, offset)
+        idx = dr.arange(mi.UInt32, len(buf)) + dr.opaque(mi.UInt32, 3 * offset // 4)
         dr.scatter(self.array, mi.UInt32(buf), idx)
         dr.eval(self.array)
 
@@ -307,9 +316,10 @@ class MitsubaRenderer:
         mi, dr = self._mi, self._dr
         _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
         V, F, records, textures, n_texels = _face_records(meshes, scene_id)
-        if n_texels >= 2**31 - 1 or 2 * len(F) >= 2**32:
+        if n_texels > _MAX_TEXELS or 2 * len(F) >= 2**32:
             raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
-                             "indices of the colour tables (at most 2**31 - 1 faces and 2**31 - 2 texels)")
+                             f"indices of the colour tables (at most 2**31 - 1 faces and {_MAX_TEXELS} texels; "
+                             "--texture-max-size shrinks the textures)")
         self.num_triangles = len(F)
         self.texel_count = int(n_texels)
         self._records = mi.UInt32(records.ravel())
@@ -374,9 +384,20 @@ class MitsubaRenderer:
         mi = self._mi
         return (mi.Float(c & 0xFF), mi.Float((c >> 8) & 0xFF), mi.Float((c >> 16) & 0xFF))
 
-    def _texel(self, off, w, ix, iy, active):
+    def _fetch_texel(self, k, active):
+        """Packed colour r | g << 8 | b << 16 of texel ``k`` (UInt32) of the 3-byte atlas: bytes
+        3k..3k+2, from word 3k/4 and, when they straddle it, the next word (fetched only then)."""
         mi, dr = self._mi, self._dr
-        return self._unpack(dr.gather(mi.UInt32, self._texels, off + mi.UInt32(iy) * w + mi.UInt32(ix), active))
+        b = k * 3
+        w = b >> 2
+        s = (b & 3) << 3                                  # 0, 8, 16 or 24: where the texel starts
+        lo = dr.gather(mi.UInt32, self._texels, w, active)
+        hi = dr.gather(mi.UInt32, self._texels, w + 1, active & (s >= 16))   # 0 where not fetched
+        return ((lo >> s) | (hi << ((32 - s) & 31))) & 0xFFFFFF
+
+    def _texel(self, off, w, ix, iy, active):
+        mi = self._mi
+        return self._unpack(self._fetch_texel(off + mi.UInt32(iy) * w + mi.UInt32(ix), active))
 
     def shade(self, ray, max_range: float = float("inf")):
         """Cast ``ray`` (world frame, unit directions); lazy Dr.Jit arrays ``(range, code)``.
@@ -451,7 +472,7 @@ class MitsubaRenderer:
             return code
         mi, dr = self._mi, self._dr
         textured = (code - 1) < 0x7FFFFFFF                # 1 <= code < 2**31 (a miss, 0, wraps around)
-        tex = dr.gather(mi.UInt32, self._texels, code - 1, textured)
+        tex = self._fetch_texel(code - 1, textured)
         return dr.select(textured, tex | _HIT, code)
 
     def rgb_words(self, code):

@@ -4,8 +4,7 @@ A paper-scale scene carries hundreds of MB of decoded texels (HM3D: tens of 2k-4
 ``SceneMesh.texture`` may therefore be a :class:`TextureImage` instead of an array: it knows its
 size from the image header and decodes only when asked, each time from its source (an image file,
 a byte range of a GLB, or compressed bytes in memory), keeping nothing decoded. The Mitsuba
-backend decodes each one straight into its texel atlas (``decode_packed_into``), several at a time
-on threads; every other consumer calls ``np.asarray(texture)`` and gets the uint8 ``[h, w, 3]``
+backend decodes each one straight into its texel atlas, several at a time on threads; every other consumer calls ``np.asarray(texture)`` and gets the uint8 ``[h, w, 3]``
 array it always did (``__array__``).
 
 Pixels: sRGB uint8, row 0 at the top (the ``SceneMesh.texture`` convention), alpha dropped;
@@ -35,27 +34,6 @@ def fit_size(width: int, height: int, max_size: int | None) -> tuple[int, int]:
         return int(width), int(height)
     s = max_size / max(width, height)
     return max(1, int(round(width * s))), max(1, int(round(height * s)))
-
-
-def pack_rgb_into(rgb: np.ndarray, out: np.ndarray) -> None:
-    """Write uint8 ``rgb`` [h, w, 3] into uint32 ``out`` [h*w] as r | g << 8 | b << 16 (the
-    renderer's texel words), in place: no temporary wider than ``out`` itself."""
-    n = rgb.shape[0] * rgb.shape[1]
-    if rgb.dtype == np.uint8 and rgb.flags.c_contiguous and n > 1 and out.dtype == np.uint32:
-        # one pass: pixel i's bytes r, g, b (+ the next pixel's r) read as one little-endian word
-        # (an unaligned view with a 3-byte stride), the 4th byte masked off; the last pixel apart,
-        # as its word would reach one byte past the image
-        b = rgb.reshape(-1)
-        words = np.ndarray((n - 1,), dtype="<u4", buffer=b, strides=(3,))
-        np.bitwise_and(words, 0xFFFFFF, out=out[:n - 1])
-        out[n - 1] = int(b[-3]) | int(b[-2]) << 8 | int(b[-1]) << 16
-        return
-    flat = rgb.reshape(-1, 3)
-    np.copyto(out, flat[:, 2], casting="unsafe")
-    out <<= 8
-    out |= flat[:, 1]
-    out <<= 8
-    out |= flat[:, 0]
 
 
 class TextureImage:
@@ -172,10 +150,6 @@ class TextureImage:
         if not arr.flags.writeable or not arr.flags.c_contiguous:
             arr = np.array(arr, order="C")
         return arr
-
-    def decode_packed_into(self, out: np.ndarray) -> None:
-        """Decode into uint32 ``out`` [h*w] as r | g << 8 | b << 16 (see :func:`pack_rgb_into`)."""
-        pack_rgb_into(self.decode(), out)
 
     def __array__(self, dtype=None, copy=None):
         arr = self.decode()
