@@ -157,7 +157,13 @@ def case_load_1thread(path: str, **kw) -> dict:
     return case_load(path, **kw)
 
 
-CASES = {"floor": case_floor, "load": case_load, "cli": case_cli, "load_1thread": case_load_1thread}
+def case_cli_long(path: str, groups: int = 6, **kw) -> dict:
+    """``cli`` with 3x the groups: the difference to ``cli`` is the marginal cost of a group."""
+    return case_cli(path, groups=3 * groups, **kw)
+
+
+CASES = {"floor": case_floor, "load": case_load, "cli": case_cli, "load_1thread": case_load_1thread,
+         "cli_long": case_cli_long}
 
 
 def run_case(name: str, path: str, **kw) -> dict:
@@ -205,7 +211,7 @@ def main() -> int:
     for key in a.scenes.split(","):
         path = str(builders[key](a.folder))
         kw = dict(groups=a.groups, height=a.height, texture_max_size=a.texture_max_size)
-        rows: dict[str, list[dict]] = {"floor": [], "load": [], "cli": [], "load_1thread": []}
+        rows: dict[str, list[dict]] = {"floor": [], "load": [], "cli": [], "load_1thread": [], "cli_long": []}
         for _ in range(a.repeats):
             for name in rows:
                 rows[name].append(run_case(name, path, **kw))
@@ -216,7 +222,8 @@ def main() -> int:
         floor_s, lb_s = _median(fl, "floor_s"), _median(ld, "load_build_s")
         rss_api, rss_cli = _median(ld, "rss_peak"), _median(cl, "rss_peak")
         render_s, place_s = _median(ld, "render_s"), _median(ld, "place_s")
-        per_group_cli = (_median(cl, "wall_s") - lb_s) / a.groups
+        per_group_cli = (_median(rows["cli_long"], "wall_s") - _median(cl, "wall_s")) / (2 * a.groups)
+        first_extra = (_median(ld, "place_first_s") + _median(ld, "render_first_s") - place_s - render_s)
         print(f"\n== {key}: {path}: {ld[0]['triangles']:,} triangles, {fl[0]['textures']} textures, "
               f"{texel / MB:.0f} MB decoded texels (RGB)")
         print(f"  floor (PIL decode {_median(fl, 'decode_s'):.2f} s + mesh/BVH {_median(fl, 'bvh_s'):.2f} s): "
@@ -236,18 +243,21 @@ def main() -> int:
         print(f"  per group: placement {place_s * 1e3:.0f} ms, render {render_s * 1e3:.0f} ms "
               f"(placement/render {place_s / render_s:.2f}); first group: placement "
               f"{_median(ld, 'place_first_s') * 1e3:.0f} ms, render {_median(ld, 'render_first_s') * 1e3:.0f} ms")
-        print(f"  omnibench render, {a.groups} groups incl. load: {_median(cl, 'wall_s'):.1f} s = "
-              f"{_median(cl, 'groups_per_s'):.2f} groups/s; steady state ~{per_group_cli:.2f} s/group "
-              f"(incl. encode)")
+        print(f"  omnibench render incl. start-up and load: {a.groups} groups {_median(cl, 'wall_s'):.1f} s = "
+              f"{_median(cl, 'groups_per_s'):.2f} groups/s, {3 * a.groups} groups "
+              f"{_median(rows['cli_long'], 'wall_s'):.1f} s = {_median(rows['cli_long'], 'groups_per_s'):.2f} groups/s;"
+              f" marginal {per_group_cli:.3f} s/group = {1 / per_group_cli:.2f} groups/s (placement + render + "
+              f"encode + write)")
         results[key] = {"rows": rows, "floor_s": floor_s, "load_build_s": lb_s, "texel_bytes": texel,
                         "rss_api": rss_api, "rss_cli": rss_cli, "place_s": place_s, "render_s": render_s,
-                        "per_group_cli_s": per_group_cli}
+                        "per_group_cli_s": per_group_cli, "first_extra_s": first_extra}
     if "hm3d" in results:
         r = results["hm3d"]
         scenes, per_scene = 800, 526
-        scene_s = r["load_build_s"] + per_scene * r["per_group_cli_s"]
+        scene_s = r["load_build_s"] + r["first_extra_s"] + per_scene * r["per_group_cli_s"]
         print(f"\n--preset hm3d-train projection (800 scenes x 526 groups; each worker with this machine's "
-              f"per-scene cost: {scene_s:.0f} s a scene, {r['rss_cli'] / MB:.0f} MB peak RSS):")
+              f"per-scene cost: load + build + first-group compilation + 526 x the marginal group = "
+              f"{scene_s:.0f} s a scene, {r['rss_cli'] / MB:.0f} MB peak RSS):")
         for w in (1, 2, 4, 8, 16, 32, 64):
             hours = scenes * scene_s / w / 3600
             print(f"  {w:>3} workers: {hours:8.1f} h wall, {w * r['rss_cli'] / 1e9:6.1f} GB RAM "

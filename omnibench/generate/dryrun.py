@@ -15,7 +15,7 @@ Estimates, from per-scene costs (triangles, decoded texel bytes) and constants m
   demo and mesh scenes (tests/test_dry_run.py checks it).
 * time (single-core-equivalent seconds): per scene ``load + build`` from its triangles and texel
   bytes, per group the render + encode rate per megapixel of views.
-* memory of one render worker: a fixed interpreter + libraries part, 4 bytes per texel of its
+* memory of one render worker: a fixed interpreter + libraries part, 3 bytes per texel of its
   largest scene's atlas plus the texture decodes in flight, and bytes per triangle (scene
   arrays, renderer copies, BVH). ``--workers`` x that above the machine's RAM is a warning.
 """
@@ -42,11 +42,11 @@ _SHARD_OVERHEAD_BYTES = 0          # Parquet footers: inside the rates above (4 
 _MANIFEST_BYTES = 3_000
 _CPU_S_PER_MEGAPIXEL = 0.25          # render + placement + encode, per megapixel of views
 _SCENE_FIXED_S = 0.3
-_S_PER_TEXEL_BYTE = 1.2e-8           # PIL decode (PNG/JPEG) + packing, per decoded RGB byte
-_S_PER_TRIANGLE = 1.5e-6             # parse + Mitsuba mesh + BVH
-_WORKER_FIXED_BYTES = 350_000_000    # interpreter, numpy/pyarrow/Mitsuba/Dr.Jit, kernels
+_S_PER_TEXEL_BYTE = 1.0e-8           # PIL decode (PNG) into the atlas, per decoded RGB byte, one thread
+_S_PER_TRIANGLE = 1.56e-6            # parse + Mitsuba mesh + BVH (fitted on the two paper-scale scenes)
+_WORKER_FIXED_BYTES = 475_000_000    # interpreter + libraries + load transients (fitted, see below)
 _ATLAS_BYTES_PER_TEXEL_BYTE = 1.0    # the texel atlas stores 3 bytes a texel, as decoded
-_BYTES_PER_TRIANGLE = 400
+_BYTES_PER_TRIANGLE = 260           # scene arrays, renderer + placement copies, two BVHs (fitted)
 _DECODE_IN_FLIGHT = 3                # transient copies per texture being decoded
 _DEMO_TRIANGLES = 11_000             # demo rooms: 6.7k triangles and 3.9 MB of texels on average
 _DEMO_TEXEL_BYTES = 4_915_200        # (maxima used: a worker's peak is its largest scene)
