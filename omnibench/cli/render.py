@@ -23,24 +23,32 @@ def register(sub) -> None:
     p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
     p.add_argument("--seed", type=int, default=0, help="global seed")
     p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
-    p.add_argument("--renderer", choices=["mitsuba", "pyrender"], default="mitsuba", help="render backend")
+    from omnibench.generate.executors import EXECUTORS
+    from omnibench.render.registry import DEFAULT_RENDERER, available_renderers
+
+    p.add_argument("--renderer", choices=list(available_renderers()), default=DEFAULT_RENDERER,
+                   help="render backend (registered renderers, plugins included)")
     p.add_argument("--depth-dtype", choices=["float32", "half"], default="half",
                    help="EXR pixel type of depth cells (half: <= 0.025%% relative error, 10x smaller; "
                         "float32: lossless)")
     p.add_argument("--groups-per-shard", type=int, default=64, help="groups per Parquet shard")
     p.add_argument("--preset", help="dataset preset (see --list-presets); explicit options override it")
     p.add_argument("--list-presets", action="store_true", help="list the dataset presets and exit")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
+    p.add_argument("--executor", choices=list(EXECUTORS), default="local",
                    help="local process pool, or one Ray task per shard")
     p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
     p.add_argument("--dry-run", action="store_true",
-                   help="print scenes, groups, shards, estimated bytes and CPU time; render nothing")
+                   help="check the rig and every scene file's header, print scenes, groups, shards and the "
+                        "estimated bytes, time and per-worker memory (warns when --workers x memory exceeds "
+                        "RAM); render nothing")
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
     p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
     p.add_argument("--texture-max-size", type=int, metavar="N",
                    help="shrink textures whose longer side exceeds N pixels to fit (area filter; less "
                         "memory and load time, less texture detail; recorded in the manifest). Default: off")
+    p.add_argument("--extra-scenes", metavar="SPEC", help="scenes added to the preset's or --scenes (any spec, "
+                                                          "e.g. mesh:exports/*.glb for your own Blender glTF exports)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -95,7 +103,7 @@ def run(args) -> int:
                     height=args.height, seed=args.seed, workers=args.workers, renderer=args.renderer,
                     depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
                     executor=args.executor, ray_address=args.ray_address, up=args.up,
-                    max_range=args.max_range, max_scenes=args.max_scenes,
+                    max_range=args.max_range, max_scenes=args.max_scenes, extra_scenes=args.extra_scenes,
                     texture_max_size=args.texture_max_size)
     plan = plan_render(job)
     j = plan.job

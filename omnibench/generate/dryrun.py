@@ -51,6 +51,7 @@ _DECODE_IN_FLIGHT = 3                # transient copies per texture being decode
 _DEMO_TRIANGLES = 11_000             # demo rooms: 6.7k triangles and 3.9 MB of texels on average
 _DEMO_TEXEL_BYTES = 4_915_200        # (maxima used: a worker's peak is its largest scene)
 _DEMO_LOAD_S = 0.65
+_FILE_DATASETS = ("mesh", "hm3d", "s2d3ds")
 
 
 @dataclass
@@ -302,10 +303,11 @@ def _ply_header(path: Path) -> _Header:
 
 def scene_header(ref) -> _Header:
     """Triangles and texture sizes of a SceneRef, from its file headers (nothing is built)."""
-    if ref.dataset == "demo":
+    path = Path(ref.source)
+    if ref.dataset == "demo" or (ref.dataset not in _FILE_DATASETS and not path.is_file()):
+        # procedural (or a plugin's non-file) scenes: the demo rooms' costs
         side = int(math.sqrt(_DEMO_TEXEL_BYTES / 3))
         return _Header(_DEMO_TRIANGLES, [(side, side)], 0)
-    path = Path(ref.source)
     if not path.is_file():
         raise InputError(f"mesh file {path}: not found (scene {ref.scene_id})")
     suffix = path.suffix.lower()
@@ -342,7 +344,7 @@ def dry_run(plan) -> DryRunPlan:
         sizes = [fit_size(tw, th, job.texture_max_size) for tw, th in hd.texture_sizes]
         texel = sum(3 * a * b for a, b in sizes)
         largest = max((3 * a * b for a, b in sizes), default=0)
-        if s.dataset == "demo":
+        if hd.file_bytes == 0:
             load_s = _DEMO_LOAD_S
         else:
             load_s = _SCENE_FIXED_S + texel * _S_PER_TEXEL_BYTE + hd.triangles * _S_PER_TRIANGLE

@@ -34,12 +34,12 @@ from typing import Any, Callable
 import numpy as np
 
 from omnibench.errors import DependencyError, InputError
+from omnibench.methods.base import TimingModel
+from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import (StereoConfig, StereoMethod, StereoPairInput, check_weights,
                                              checkout_path, prepend_sys_path, torch_device)
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 PAD_MULTIPLE = 32
 OPENSTEREO_URL = "https://github.com/XiandaGuo/OpenStereo (branch v2)"
 LIGHTSTEREO_FILE = "stereo/modeling/models/lightstereo/lightstereo.py"
@@ -61,6 +61,19 @@ def pad_right_top(x, multiple: int = PAD_MULTIPLE):
     return x, pt, pr
 
 
+def torchvision_fix() -> str:
+    """The command that installs the torchvision built for the importable torch (CPU or CUDA)."""
+    import torch
+
+    base = torch.__version__.split("+")[0]
+    major, minor = (int(x) for x in base.split(".")[:2])
+    # torchvision 0.(N + 15) pairs with torch 2.N (0.15 <-> 2.0 ... 0.28 <-> 2.13)
+    tv = f"0.{minor + 15}.*" if major == 2 else "the torchvision release paired with your torch"
+    flavour = (torch.version.cuda and f"cu{torch.version.cuda.replace('.', '')}") or "cpu"
+    return (f"pip install --no-deps 'torchvision=={tv}' --index-url https://download.pytorch.org/whl/{flavour} "
+            f"(torch {torch.__version__})")
+
+
 class LightStereoMatcher:
     """Stereo matcher around a LightStereo-like network (see the module docstring).
 
@@ -75,7 +88,7 @@ class LightStereoMatcher:
     def to_tensor(self, img: np.ndarray):
         import torch
 
-        x = (img.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+        x = IMAGENET.apply(img)
         return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].to(self.device)
 
     def __call__(self, inp: StereoPairInput) -> np.ndarray:
@@ -124,16 +137,36 @@ def _register_package(name: str, path: Path) -> None:
         setattr(sys.modules[parent], child, mod)
 
 
+def _restore_act1(model):
+    """Give a timm ``features_only`` EfficientNet/MobileNet the separate ``act1`` that LightStereo's
+    backbone reads (``self.act1 = model.act1``; forward ``act1(bn1(conv_stem(x)))``).
+
+    timm < 0.6 builds the stem as ``bn1`` (BatchNorm2d) then ``act1`` (ReLU6 for MobileNetV2); timm >= 0.6
+    folds the activation into ``bn1`` (``BatchNormAct2d``) and drops ``act1``. With the activation
+    already inside ``bn1``, an identity ``act1`` gives the same function and the same state-dict keys
+    (``bn1.weight`` / ``bn1.bias`` / ``bn1.running_*``), so checkpoints of either timm load unchanged."""
+    import torch.nn as nn
+
+    if hasattr(model, "bn1") and not hasattr(model, "act1"):
+        if not isinstance(getattr(model.bn1, "act", None), nn.Module):
+            raise DependencyError(f"lightstereo: this timm's {type(model).__name__} has neither 'act1' nor an "
+                                  f"activation inside 'bn1'; install a timm whose stem is bn1 + act1 "
+                                  f"(< 0.6) or BatchNormAct2d (>= 0.6)")
+        model.act1 = nn.Identity()
+    return model
+
+
 @contextlib.contextmanager
-def _timm_without_downloads():
-    """timm.create_model with pretrained=False (the checkpoint supplies the backbone weights)."""
+def _timm_for_lightstereo():
+    """timm.create_model with pretrained=False (the checkpoint supplies the backbone weights, nothing
+    is downloaded) and, on timm >= 0.6, the ``act1`` LightStereo expects (:func:`_restore_act1`)."""
     import timm
 
     original = timm.create_model
 
     def create_model(*args, **kwargs):
         kwargs["pretrained"] = False
-        return original(*args, **kwargs)
+        return _restore_act1(original(*args, **kwargs))
 
     timm.create_model = create_model
     try:
@@ -146,9 +179,16 @@ def import_lightstereo(repo: Path):
     """The ``LightStereo`` class from an OpenStereo checkout, bypassing the failing package inits."""
     try:
         import timm  # noqa: F401
-    except ImportError:
-        raise DependencyError("lightstereo needs the 'timm' package (OpenStereo's backbone): "
-                              "pip install timm; see baselines/README.md") from None
+    except ImportError as e:
+        raise DependencyError(f"lightstereo needs the 'timm' package (OpenStereo's backbone; {e}): "
+                              f"pip install --no-deps timm, with a torchvision built for this torch "
+                              f"({torchvision_fix()}); see baselines/README.md") from None
+    except RuntimeError as e:  # PyPI's CUDA torchvision on a CPU torch: its C++ ops fail to register
+        if "torchvision" not in str(e):
+            raise
+        raise DependencyError(f"lightstereo: importing timm failed in torchvision ({e}): this torchvision "
+                              f"was not built for the installed torch; {torchvision_fix()}; "
+                              f"see baselines/README.md") from None
     prepend_sys_path(repo)
     _register_package("stereo", repo / "stereo")
     _register_package("stereo.modeling", repo / "stereo" / "modeling")
@@ -199,7 +239,7 @@ def build_lightstereo_model(repo: Path, weights: Path | None, config: str | None
     """LightStereo from the checkout; ``weights`` None leaves random weights (shape tests, timing)."""
     LightStereo = import_lightstereo(repo)
     cfg = lightstereo_config(repo, config)
-    with _timm_without_downloads():
+    with _timm_for_lightstereo():
         model = LightStereo(cfg)
     if weights is not None:
         state = load_state(weights)
@@ -220,7 +260,34 @@ def _truthy(v) -> bool | None:
     return str(v).strip().lower() in ("1", "true", "yes", "y", "on")
 
 
-@register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs")
+def lightstereo_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,
+                             device: str) -> TimingModel:
+    """LightStereo's architecture with random weights, called once per adjacent pair of the ring
+    (``frames`` pairs) on random [1, 3, height, width] inputs on ``device`` (latency protocol)."""
+    import torch
+
+    from omnibench.methods.stereo_common import ring_pairs
+
+    g = torch.Generator().manual_seed(seed)
+    repo = checkout_path(options.get("repo"), "lightstereo", "OMNIBENCH_OPENSTEREO_REPO", LIGHTSTEREO_FILE,
+                         OPENSTEREO_URL)
+    torch.manual_seed(seed)
+    model, lcfg = build_lightstereo_model(repo, None, options.get("lightstereo_config"), "cpu")
+    pairs = len(ring_pairs(frames))
+    left = torch.rand(1, 3, height, width, generator=g).to(device)
+    right = torch.rand(1, 3, height, width, generator=g).to(device)
+
+    def call(m):
+        return [m({"left": left, "right": right}) for _ in range(pairs)]
+
+    return TimingModel(model, variant=f"LightStereo ({lcfg.get('BACKBONE', 'MobileNetv2')})", call=call,
+                       notes={"model_only": f"{pairs} LightStereo pair forwards on [1, 3, {height}, {width}] "
+                                            f"(the ring's adjacent pairs of {frames} views)"})
+
+
+@register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs",
+                 label="LightStereo", protocol_size=(4, 512, 512), input_norm=IMAGENET,
+                 timing_model=lightstereo_timing_model)
 def build_lightstereo(**options) -> StereoMethod:
     """Options: ``repo`` (OpenStereo v2 checkout, or $OMNIBENCH_OPENSTEREO_REPO), ``weights``
     (checkpoint), ``device``, ``lightstereo_config`` (yaml, default LightStereo-M SceneFlow),
@@ -261,4 +328,4 @@ def build_lightstereo(**options) -> StereoMethod:
 
 
 __all__ = ["LightStereoMatcher", "pad_right_top", "build_lightstereo", "build_lightstereo_model",
-           "import_lightstereo", "load_state", "IMAGENET_MEAN", "IMAGENET_STD"]
+           "import_lightstereo", "lightstereo_timing_model", "load_state", "IMAGENET_MEAN", "IMAGENET_STD"]
