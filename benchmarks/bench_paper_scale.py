@@ -254,9 +254,12 @@ def main() -> int:
     if "hm3d" in results:
         r = results["hm3d"]
         scenes, per_scene = 800, 526
-        scene_s = r["load_build_s"] + r["first_extra_s"] + per_scene * r["per_group_cli_s"]
+        # per group: placement + render of the API run (encoding runs on a background thread beside
+        # the next render); the CLI's marginal group cost (difference of two noisy walls) is printed
+        # above for reference only
+        scene_s = r["load_build_s"] + r["first_extra_s"] + per_scene * (r["place_s"] + r["render_s"])
         print(f"\n--preset hm3d-train projection (800 scenes x 526 groups; each worker with this machine's "
-              f"per-scene cost: load + build + first-group compilation + 526 x the marginal group = "
+              f"per-scene cost: load + build + first-group compilation + 526 x (placement + render) = "
               f"{scene_s:.0f} s a scene, {r['rss_cli'] / MB:.0f} MB peak RSS):")
         for w in (1, 2, 4, 8, 16, 32, 64):
             hours = scenes * scene_s / w / 3600
