@@ -14,7 +14,8 @@ Estimates, from per-scene costs (triangles, decoded texel bytes) and constants m
   interpolated in log H, + a per-shard and a manifest constant. Within 25% of the written size for
   demo and mesh scenes (tests/test_dry_run.py checks it).
 * time (single-core-equivalent seconds): per scene ``load + build`` from its triangles and texel
-  bytes, per group the render + encode rate per megapixel of views.
+  bytes, per group the render + encode rate per megapixel of views (+ placement, from the
+  triangles, for mesh-file scenes).
 * memory of one render worker: a fixed interpreter + libraries part, 3 bytes per texel of its
   largest scene's atlas plus the texture decodes in flight, and bytes per triangle (scene
   arrays, renderer copies, BVH). ``--workers`` x that above the machine's RAM is a warning.
@@ -42,6 +43,10 @@ _SHARD_OVERHEAD_BYTES = 0          # Parquet footers: inside the rates above (4 
 _MANIFEST_BYTES = 3_000
 _CPU_S_PER_MEGAPIXEL = 0.25          # render + placement + encode, per megapixel of views
 _SCENE_FIXED_S = 0.3
+# mesh-file scenes: placement (ray casts against the scene) per group, core-seconds, fitted on the
+# paper-scale scenes (0.15 s at 1 M triangles, 0.24 s at 5 M); the demo rate above includes it
+_PLACE_S_PER_GROUP = 0.12
+_PLACE_S_PER_GROUP_PER_MTRI = 0.025
 _S_PER_TEXEL_BYTE = 1.0e-8           # PIL decode (PNG) into the atlas, per decoded RGB byte, one thread
 _S_PER_TRIANGLE = 1.56e-6            # parse + Mitsuba mesh + BVH (fitted on the two paper-scale scenes)
 _WORKER_FIXED_BYTES = 475_000_000    # interpreter + libraries + load transients (fitted, see below)
@@ -95,7 +100,7 @@ class DryRunPlan:
     bytes_per_group: float
     bytes_total: float
     cpu_seconds: float
-    wall_seconds: float         # cpu_seconds over min(workers, this machine's CPUs)
+    wall_seconds: float         # cpu_seconds over this machine's CPUs (a worker's renders use every CPU)
     worker_bytes: int           # the largest scene's estimated worker peak RSS
     machine_bytes: int | None   # this machine's physical memory
     triangles_total: int
@@ -352,7 +357,9 @@ def dry_run(plan) -> DryRunPlan:
                      + hd.triangles * _BYTES_PER_TRIANGLE)
         costs.append(SceneCost(s.scene_id, s.dataset, s.source, s.num_groups, hd.triangles, len(sizes), texel,
                                largest, hd.file_bytes, load_s, worker))
-    cpu = sum(c.load_seconds + c.num_groups * mpix * _CPU_S_PER_MEGAPIXEL for c in costs)
+    cpu = sum(c.load_seconds + c.num_groups * (mpix * _CPU_S_PER_MEGAPIXEL + (
+        _PLACE_S_PER_GROUP + _PLACE_S_PER_GROUP_PER_MTRI * c.triangles / 1e6 if c.file_bytes else 0.0))
+        for c in costs)
     worker_bytes = max(c.worker_bytes for c in costs)
     machine = machine_memory_bytes()
     warnings = []
@@ -368,6 +375,6 @@ def dry_run(plan) -> DryRunPlan:
         rig=str(job.rig), views_per_group=views, height=h, width=w, renderer=job.renderer,
         depth_dtype=job.depth_dtype, seed=job.seed, groups_per_shard=job.groups_per_shard, workers=job.workers,
         texture_max_size=job.texture_max_size, bytes_per_group=per_group, bytes_total=total, cpu_seconds=cpu,
-        wall_seconds=cpu / max(1, min(job.workers, os.cpu_count() or 1)), worker_bytes=worker_bytes, machine_bytes=machine,
+        wall_seconds=cpu / max(1, os.cpu_count() or 1), worker_bytes=worker_bytes, machine_bytes=machine,
         triangles_total=sum(c.triangles for c in costs), texel_bytes_total=sum(c.texel_bytes for c in costs),
         warnings=warnings, scenes=costs)
