@@ -88,6 +88,15 @@ def test_lazy_textures_render_identically(scene_files, kind, filt):
     assert textured > 100   # the textures really show (not one flat colour)
 
 
+def test_scenes_with_lazy_textures_pickle(scene_files):
+    import pickle
+
+    for key in ("glb", "obj"):
+        scene = parse_scene_spec(f"mesh:{scene_files[key]}")[0].load()
+        back = pickle.loads(pickle.dumps(scene))
+        assert np.array_equal(np.asarray(back.meshes[1].texture), np.asarray(scene.meshes[1].texture))
+
+
 def test_texture_image_decodes_like_pil(scene_files):
     scene = parse_scene_spec(f"mesh:{scene_files['obj']}")[0].load()
     tex = scene.meshes[0].texture

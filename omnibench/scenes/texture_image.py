@@ -36,6 +36,27 @@ def fit_size(width: int, height: int, max_size: int | None) -> tuple[int, int]:
     return max(1, int(round(width * s))), max(1, int(round(height * s)))
 
 
+class _ImageSource:
+    """Where a texture's compressed bytes are: a whole file, a byte range of a file, or bytes in
+    memory. Calling it opens them (``limit``: at most that many bytes, for a header). A plain object,
+    so scenes holding TextureImages pickle."""
+
+    def __init__(self, path: Path | None = None, offset: int = 0, length: int | None = None,
+                 data: bytes | None = None):
+        self.path, self.offset, self.length, self.data = path, int(offset), length, data
+
+    def __call__(self, limit: int | None = None):
+        if self.data is not None:
+            return io.BytesIO(self.data if limit is None else self.data[:limit])
+        if self.length is None and limit is None:
+            return open(self.path, "rb")
+        n = self.length if self.length is not None else limit
+        n = n if limit is None else min(n, limit)
+        with open(self.path, "rb") as fh:
+            fh.seek(self.offset)
+            return io.BytesIO(fh.read(n))
+
+
 class TextureImage:
     """One texture image, decoded on demand (see the module docstring).
 
@@ -57,23 +78,14 @@ class TextureImage:
         image is an InputError here, at scene load; a truncated one fails when decoded."""
         path = Path(path)
         label = label or f"texture file {path}"
-
-        def opener():
-            return open(path, "rb")
-
+        opener = _ImageSource(path)
         return cls(opener, label, _header_size(opener, label, missing=f"texture file {path} not found"))
 
     @classmethod
     def from_region(cls, path: str | Path, offset: int, length: int, label: str,
                     factor: np.ndarray | None = None) -> "TextureImage":
         """``length`` bytes at ``offset`` of ``path`` (an image embedded in a GLB's binary chunk)."""
-        path = Path(path)
-
-        def opener(limit: int = length):
-            with open(path, "rb") as fh:
-                fh.seek(offset)
-                return io.BytesIO(fh.read(min(limit, length)))
-
+        opener = _ImageSource(Path(path), offset, int(length))
         try:  # the header is near the start: read a little of the image for its size
             size = _header_size(lambda: opener(1 << 18), label)
         except InputError:
@@ -83,11 +95,7 @@ class TextureImage:
     @classmethod
     def from_bytes(cls, data: bytes, label: str, factor: np.ndarray | None = None) -> "TextureImage":
         """Compressed image bytes held in memory (e.g. a glTF ``data:`` URI)."""
-        data = bytes(data)
-
-        def opener():
-            return io.BytesIO(data)
-
+        opener = _ImageSource(data=bytes(data))
         return cls(opener, label, _header_size(opener, label), factor)
 
     def with_max_size(self, max_size: int | None) -> "TextureImage":
