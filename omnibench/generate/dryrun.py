@@ -146,10 +146,6 @@ class _Header:
     file_bytes: int
 
 
-def _image_size(tex) -> tuple[int, int]:
-    return tex.size
-
-
 def _gltf_header(path: Path) -> _Header:
     from urllib.parse import unquote
 
