@@ -50,7 +50,7 @@ def test_estimated_bytes_within_25_percent(rooms, tmp_path, spec, height, groups
     assert cli(["render", "--scenes", spec, "--groups-per-scene", str(groups), "--height", str(height),
                 "--no-progress", "--out", str(out)]) == 0
     real = _written_bytes(out)
-    assert abs(est.bytes_total - real) / real <= 0.25, (est.bytes_total, real)
+    assert abs(est.bytes - real) / real <= 0.25, (est.bytes, real)
 
 
 def test_headers_match_the_loaded_scenes(rooms):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+
+from omnibench.cli._style import add_output_options, info, print_json, show_progress
 
 ORDER = 10
 
@@ -13,13 +15,12 @@ def register(sub) -> None:
         description="Render groups of S ERP views (whole-sphere RGB + range depth) of randomly placed "
                     "rigs in scenes, into DIR/manifest.json + DIR/shards/*.parquet. Deterministic "
                     "(seeds from --seed, scene id and group index), resumable (re-run the same command "
-                    "after an interruption) and parallel (--workers, --executor ray).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "after an interruption) and parallel (--workers, --executor ray).")
     p.add_argument("--scenes", help="scene spec: demo, demo:train, demo:test, demo:N, mesh:PATH, "
                                     "hm3d:ROOT:val, s2d3ds:ROOT:area_1, comma lists, @FILE")
     p.add_argument("--rig", help="rig preset name (rigs/*.yaml), YAML path or Kalibr camchain (default random)")
     p.add_argument("--groups-per-scene", type=int, help="groups (rig placements) per scene")
-    p.add_argument("--out", help="output dataset folder")
+    p.add_argument("--out", help="output dataset folder (required unless --list-presets)")
     p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
     p.add_argument("--seed", type=int, default=0, help="global seed")
     p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
@@ -41,6 +42,8 @@ def register(sub) -> None:
                    help="check the rig and every scene file's header, print scenes, groups, shards and the "
                         "estimated bytes, time and per-worker memory (warns when --workers x memory exceeds "
                         "RAM); render nothing")
+    p.add_argument("--json", action="store_true",
+                   help="print the --dry-run plan, the --list-presets table or the render summary as JSON")
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
     p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
@@ -49,7 +52,7 @@ def register(sub) -> None:
                         "memory and load time, less texture detail; recorded in the manifest). Default: off")
     p.add_argument("--extra-scenes", metavar="SPEC", help="scenes added to the preset's or --scenes (any spec, "
                                                           "e.g. mesh:exports/*.glb for your own Blender glTF exports)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_output_options(p)
     p.set_defaults(func=run)
 
 
@@ -79,7 +82,7 @@ def _print_dry_run(d) -> None:
         print(f"  ... and {len(d.scenes) - 20} more scenes")
     print(f"  every scene file's header read and checked: {d.triangles_total:,} triangles, "
           f"{_fmt_bytes(d.texel_bytes_total)} of decoded textures")
-    print(f"  estimated size: {_fmt_bytes(d.bytes_total)} ({_fmt_bytes(d.bytes_per_group)}/group)")
+    print(f"  estimated size: {_fmt_bytes(d.bytes)} ({_fmt_bytes(d.bytes_per_group)}/group)")
     print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (rates of the 2-vCPU dev machine), "
           f"~{_fmt_seconds(d.wall_seconds)} wall with --workers {d.workers}")
     machine = f" of this machine's {_fmt_bytes(d.machine_bytes)}" if d.machine_bytes else ""
@@ -89,13 +92,25 @@ def _print_dry_run(d) -> None:
         print(f"  WARNING: {w}")
 
 
+def plan_json(plan, dry) -> dict:
+    """The render plan (job, config, scenes, shards) and its dry-run estimate (``DryRunPlan.to_dict()``)
+    as JSON-ready data."""
+    return {**dataclasses.asdict(plan), "num_groups": plan.num_groups, "estimate": dry.to_dict()}
+
+
 def run(args) -> int:
     from omnibench.generate.pipeline import RenderJob, plan_render, render_dataset
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
 
     if args.list_presets:
-        print(format_presets())
+        if args.json:
+            from omnibench.generate.presets import PRESETS
+
+            print_json({name: {"description": p.description, "fields": p.fields,
+                               "expected_groups": p.expected_groups} for name, p in PRESETS.items()})
+        else:
+            print(format_presets())
         return 0
     if not args.out:
         raise InputError("pass --out DIR (the dataset folder to write)")
@@ -106,15 +121,18 @@ def run(args) -> int:
                     max_range=args.max_range, max_scenes=args.max_scenes, extra_scenes=args.extra_scenes,
                     texture_max_size=args.texture_max_size)
     plan = plan_render(job)
-    j = plan.job
     if args.dry_run:
         from omnibench.generate.dryrun import dry_run
 
-        _print_dry_run(dry_run(plan))
+        dry = dry_run(plan)
+        if args.json:
+            print_json(plan_json(plan, dry))
+            return 0
+        _print_dry_run(dry)
         return 0
 
     bar = None
-    if not args.no_progress:
+    if show_progress(args):
         from tqdm import tqdm
 
         def progress(ev):
@@ -140,14 +158,22 @@ def run(args) -> int:
         if bar is not None:
             bar.close()
     s = summary
-    print(f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
+    if args.json:
+        print_json(dataclasses.asdict(s))
+        return 1 if s.failed_scenes else 0
+    info(args, f"rendered {s.groups_rendered} groups in {s.shards_rendered} shards in {_fmt_seconds(s.seconds)} "
           f"({s.groups_per_second:.2f} groups/s); reused {s.groups_reused} groups in {s.shards_reused} shards")
-    print(f"dataset: {s.out}: {s.groups_total} groups planned, "
+    info(args, f"dataset: {s.out}: {s.groups_total} groups planned, "
           f"{s.shards_total} shards planned, {_fmt_bytes(s.bytes_total)} on disk")
+    if s.card_path is None:
+        import sys
+
+        print(f"note: {s.out}/README.md was not written by omnibench and was kept; no dataset card written "
+              "(move it away and re-run to get one)", file=sys.stderr)
     if s.cleared_temps:
-        print(f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
+        info(args, f"cleared {len(s.cleared_temps)} stale temp file(s) from an interrupted run")
     if s.rerendered:
-        print(f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
+        info(args, f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
     if s.failed_scenes:
         print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")
         for f in s.failed_scenes:

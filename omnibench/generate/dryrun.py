@@ -98,7 +98,7 @@ class DryRunPlan:
     workers: int
     texture_max_size: int | None
     bytes_per_group: float
-    bytes_total: float
+    bytes: float                # estimated bytes written (shards + manifest)
     cpu_seconds: float
     wall_seconds: float         # cpu_seconds over this machine's CPUs (a worker's renders use every CPU)
     worker_bytes: int           # the largest scene's estimated worker peak RSS
@@ -370,7 +370,7 @@ def dry_run(plan) -> DryRunPlan:
         out=str(job.out), num_scenes=len(plan.scenes), num_groups=plan.num_groups, num_shards=len(plan.shards),
         rig=str(job.rig), views_per_group=views, height=h, width=w, renderer=job.renderer,
         depth_dtype=job.depth_dtype, seed=job.seed, groups_per_shard=job.groups_per_shard, workers=job.workers,
-        texture_max_size=job.texture_max_size, bytes_per_group=per_group, bytes_total=total, cpu_seconds=cpu,
+        texture_max_size=job.texture_max_size, bytes_per_group=per_group, bytes=total, cpu_seconds=cpu,
         wall_seconds=cpu / max(1, os.cpu_count() or 1), worker_bytes=worker_bytes, machine_bytes=machine,
         triangles_total=sum(c.triangles for c in costs), texel_bytes_total=sum(c.texel_bytes for c in costs),
         warnings=warnings, scenes=costs)

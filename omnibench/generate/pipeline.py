@@ -37,6 +37,7 @@ from omnibench.generate.executors import EXECUTORS, InProcessExecutor, LocalPool
 from omnibench.data.manifest import FORMAT_NAME, SHARDS_DIR, config_sha256, content_sha256, load_manifest, \
     save_manifest
 from omnibench.generate.presets import get_preset, resolve_scene_template
+from omnibench.data.card import write_dataset_card
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
@@ -192,6 +193,8 @@ class RenderSummary:
     cleared_temps: list[str]
     rerendered: list[str]
     manifest_path: str
+    #: the dataset card written (None: a README.md not written by omnibench was kept)
+    card_path: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -258,7 +261,7 @@ def estimate_plan(plan: RenderPlan) -> dict[str, float]:
     from omnibench.generate.dryrun import dry_run
 
     d = dry_run(plan)
-    return {"views_per_group": d.views_per_group, "bytes_per_group": d.bytes_per_group, "bytes": d.bytes_total,
+    return {"views_per_group": d.views_per_group, "bytes_per_group": d.bytes_per_group, "bytes": d.bytes,
             "cpu_seconds": d.cpu_seconds}
 
 
@@ -467,6 +470,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         finally:
             executor.close()
     state.save()
+    card = write_dataset_card(root, state.data)
     emit("end")
     m = state.data
     return RenderSummary(
@@ -474,4 +478,5 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
         groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
-        rerendered=rerendered, manifest_path=str(root / "manifest.json"))
+        rerendered=rerendered, manifest_path=str(root / "manifest.json"),
+        card_path=None if card is None else str(card))
