@@ -337,8 +337,10 @@ class MitsubaRenderer:
         del F
         params.update()
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
+        self._mesh = mesh
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
+        self._Float16 = backend.Float16
         dr.eval(self._texels)
 
     # -- building blocks ------------------------------------------------------------------------
@@ -503,6 +505,16 @@ class MitsubaRenderer:
         dr.eval(packed)
         return rng, packed
 
+    def intersection_scene(self):
+        """``(mitsuba, drjit, mi.Scene, V [N, 3] float32, F [M, 3] uint32)``: the loaded one-mesh
+        scene (world frame, metres; ``prim_index`` is the face index) and its mesh arrays (views of
+        Dr.Jit memory), lent to free-space placement (``omnibench.rigs.raycast.caster_for_renderer``)
+        so that it casts in this BVH instead of building a second one."""
+        params = self._mi.traverse(self._mesh)
+        V = params["vertex_positions"].numpy().reshape(-1, 3)
+        F = params["faces"].numpy().reshape(-1, 3)
+        return self._mi, self._dr, self._scene, V, F
+
     # -- protocol ---------------------------------------------------------------------------------
     def render(self, T_world_cam: Sequence[np.ndarray], config: RenderConfig = RenderConfig(),
                seed: int = 0) -> list[RenderedView]:
@@ -523,16 +535,26 @@ class MitsubaRenderer:
         valid = rng > 0.0
         dr.eval(rng, code, valid)
         words = self.rgb_words(code)
-        dr.eval(words)
+        # the half copy of the range for half depth cells: Dr.Jit's float32 -> float16 conversion
+        # rounds to nearest even like numpy's cast (bit-identical), on both threads
+        half = self._Float16(rng) if config.depth_noise == 0 else None
+        dr.eval(words, half)
         depth = rng.numpy().reshape(S, H, W)                      # zero-copy views of Dr.Jit memory
         valid = valid.numpy().reshape(S, H, W)
         rgb = words.numpy().view(np.uint8)[:S * H * W * 3].reshape(S, H, W, 3)
+        depth_half = half.numpy().reshape(S, H, W) if half is not None else None
         if np.count_nonzero(valid) < valid.size:                  # a closed scene skips the miss scan
             c = code.numpy()                                      # 0 exactly where the ray missed
             s, v, u = isolated_among(np.flatnonzero(c == 0), lambda i: c[i] != 0, (S, H, W))
             self._recast(T, H, (s, v, u), depth, rgb, config.max_range)
             valid[s, v, u] = depth[s, v, u] > 0
-        return finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+            if depth_half is not None:
+                depth_half[s, v, u] = depth[s, v, u].astype(np.float16)
+        views = finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+        if depth_half is not None:
+            for k, view in enumerate(views):
+                view.depth_half = depth_half[k]
+        return views
 
     def _recast(self, T: np.ndarray, H: int, holes, depth: np.ndarray, rgb: np.ndarray, max_range: float) -> None:
         """Re-cast the pixels ``holes`` = (s, v, u) index arrays (Embree edge misses) with rays
@@ -556,4 +578,6 @@ class MitsubaRenderer:
 
     def close(self) -> None:
         self._scene = None
+        self._mesh = None
+        self._placement_caster = None
         self._grids.clear()
