@@ -47,14 +47,6 @@ from omnibench.errors import InputError
 __all__ = ["RenderJob", "RenderPlan", "RenderSummary", "ProgressEvent", "plan_render", "render_dataset",
            "group_seed", "shard_name", "estimate_plan"]
 
-# Measured on the 2-vCPU dev machine by benchmarks/bench_write.py on demo scenes at 640x320
-# (stored PNG + zstd-1 ~2.0 B/pixel, EXR half ZIP ~0.3 B/pixel, float32 ZIP ~3.6 B/pixel; render +
-# encode ~0.25 core-seconds per megapixel of views; ~0.5 s to build a demo scene): used only by
-# --dry-run to size the paper-scale presets. Photographic textures and big meshes cost more.
-_EST_PNG_BYTES_PER_PIXEL = 2.0
-_EST_EXR_BYTES_PER_PIXEL = {"float32": 3.6, "half": 0.3}
-_EST_CPU_S_PER_MEGAPIXEL = 0.25
-_EST_CPU_S_PER_SCENE = 0.5
 
 
 @dataclass
@@ -93,6 +85,7 @@ class RenderJob:
     normals: bool | None = None
     #: a scene spec appended to the preset's or ``scenes`` (e.g. the user's own glTF exports)
     extra_scenes: str | None = None
+    texture_max_size: int | None = None
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -146,13 +139,17 @@ class RenderJob:
             raise InputError(f"--renderer {job.renderer!r}: choose one of {', '.join(available_renderers())}")
         if job.up not in ("y", "z"):
             raise InputError(f"--up {job.up!r}: choose y or z")
+        if job.texture_max_size is not None and (not isinstance(job.texture_max_size, int)
+                                                 or job.texture_max_size < 1):
+            raise InputError(f"--texture-max-size must be an integer >= 1 (pixels), got {job.texture_max_size!r}")
         if not job.max_range > 0:
             raise InputError(f"max_range must be > 0 m, got {job.max_range}")
         return job
 
     def data_config(self) -> dict[str, Any]:
-        """The fields that define the data (hashed; a resumed run must match them exactly)."""
-        return {
+        """The fields that define the data (hashed; a resumed run must match them exactly).
+        ``texture_max_size`` appears only when set, so datasets rendered without it keep their hash."""
+        config = {
             "format_version": FORMAT_VERSION,
             "scenes": self.scenes, "up": self.up, "max_scenes": self.max_scenes, "rig": self.rig,
             "groups_per_scene": self.groups_per_scene, "groups_by_scene_suffix": self.groups_by_scene_suffix,
@@ -168,6 +165,9 @@ class RenderJob:
             **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}
                if self.normals else {}),
         }
+        if self.texture_max_size is not None:
+            config["texture_max_size"] = int(self.texture_max_size)
+        return config
 
 
 @dataclass
@@ -284,19 +284,13 @@ def plan_render(job: RenderJob) -> RenderPlan:
 
 
 def estimate_plan(plan: RenderPlan) -> dict[str, float]:
-    """Rough bytes and single-core-equivalent CPU seconds of a plan (for ``--dry-run``)."""
-    from omnibench.rigs import load_rig
+    """Bytes and single-core-equivalent CPU seconds of a plan (the summary of
+    ``omnibench.generate.dryrun.dry_run``, which also checks every scene file's header)."""
+    from omnibench.generate.dryrun import dry_run
 
-    try:
-        views = int(getattr(load_rig(plan.job.rig), "num_cameras", 0) or 4)
-    except Exception:
-        views = 4
-    h = plan.job.height
-    pixels = views * h * 2 * h
-    per_group = pixels * (_EST_PNG_BYTES_PER_PIXEL + _EST_EXR_BYTES_PER_PIXEL[plan.job.depth_dtype])
-    return {"views_per_group": views, "bytes_per_group": per_group, "bytes": per_group * plan.num_groups,
-            "cpu_seconds": plan.num_groups * pixels / 1e6 * _EST_CPU_S_PER_MEGAPIXEL
-            + len(plan.scenes) * _EST_CPU_S_PER_SCENE}
+    d = dry_run(plan)
+    return {"views_per_group": d.views_per_group, "bytes_per_group": d.bytes_per_group, "bytes": d.bytes,
+            "cpu_seconds": d.cpu_seconds}
 
 
 # -- resume -----------------------------------------------------------------------------------
@@ -415,7 +409,7 @@ def _worker_settings(job: RenderJob, plan: RenderPlan) -> WorkerSettings:
         scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
         depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
         config_sha256=plan.config_sha256, placement=dict(job.placement), missing_textures=job.missing_textures,
-        spp=job.spp, normals=job.normals,
+        spp=job.spp, normals=job.normals, texture_max_size=job.texture_max_size,
         render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
 
 

@@ -71,6 +71,7 @@ class WorkerSettings:
     missing_textures: str = "error"
     spp: int = 1          # colour samples per pixel
     normals: bool = False  # write per-view normal cells
+    texture_max_size: int | None = None  # longer texture side cap (area filter); None = as stored
 
 
 class SceneCache:
@@ -119,6 +120,10 @@ class SceneCache:
         for w in caught:  # anything else goes on to the usual warning filters
             if not issubclass(w.category, MeshWarning):
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if self.settings.texture_max_size is not None:
+            from omnibench.scenes.texture_image import limit_scene_textures
+
+            limit_scene_textures(scene, self.settings.texture_max_size)
         renderer = make_renderer(self.settings.renderer, scene)
         self._loaded = (task.scene_id, scene, renderer)
         return scene, renderer

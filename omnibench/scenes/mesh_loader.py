@@ -20,6 +20,7 @@ from omnibench.errors import InputError
 from omnibench.geometry.poses import R_ZUP_FROM_YUP
 from omnibench.scenes.base import MeshWarning, SceneMesh  # noqa: F401 (MeshWarning also imported from here)
 from omnibench.scenes.colors import colors_to_u8  # noqa: F401 (also imported from here)
+from omnibench.scenes.texture_image import TextureImage
 
 SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
@@ -105,7 +106,7 @@ def validate_meshes(meshes: list[SceneMesh], source: str) -> list[SceneMesh]:
                 raise InputError(f"{where}: texture coordinates contain NaN or infinite values")
             m.uv = np.ascontiguousarray(uv, dtype=np.float32)
         if m.texture is not None:
-            t = np.asarray(m.texture)
+            t = m.texture if isinstance(m.texture, TextureImage) else np.asarray(m.texture)  # no decode
             if t.ndim != 3 or t.shape[2] != 3 or t.dtype != np.uint8 or t.shape[0] < 1 or t.shape[1] < 1:
                 raise InputError(f"{where}: texture must be uint8 [h, w, 3], got {t.dtype} {t.shape}")
             if m.uv is None:
