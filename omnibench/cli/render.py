@@ -39,7 +39,9 @@ def register(sub) -> None:
                    help="local process pool, or one Ray task per shard")
     p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
     p.add_argument("--dry-run", action="store_true",
-                   help="print scenes, groups, shards, estimated bytes and CPU time; render nothing")
+                   help="check the rig and every scene file's header, print scenes, groups, shards and the "
+                        "estimated bytes, time and per-worker memory (warns when --workers x memory exceeds "
+                        "RAM); render nothing")
     p.add_argument("--json", action="store_true",
                    help="print the --dry-run plan, the --list-presets table or the render summary as JSON")
     p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
@@ -48,6 +50,22 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true",
                    help="re-render the scenes whose mesh/texture files changed since their shards were "
                         "rendered (without it such a resume stops with an error)")
+    p.add_argument("--placement", action="append", metavar="KEY=VALUE",
+                   help="rig placement rule, repeatable: indoor=true|false|auto (auto, the default for "
+                        "mesh: scenes, probes each scene for a ceiling), clearance=M, height_range=MIN,MAX "
+                        "(metres above the surface below), max_tilt_deg=D, max_tries=N, num_directions=N, "
+                        "min_enclosed=F, max_backface=F|none; overrides the preset and the rig YAML")
+    p.add_argument("--missing-textures", choices=["error", "grey"],
+                   help="OBJ: a missing MTL or texture file is an error (default), or renders the "
+                        "material's Kd colour (recorded in the manifest)")
+    p.add_argument("--spp", type=int,
+                   help="colour samples per pixel (stratified, averaged in linear light); depth, "
+                        "validity and masks stay those of the pixel-centre ray (default 1)")
+    p.add_argument("--normals", action="store_true",
+                   help="also write a per-view surface-normal cell (camera frame, EXR half X Y Z)")
+    p.add_argument("--texture-max-size", type=int, metavar="N",
+                   help="shrink textures whose longer side exceeds N pixels to fit (area filter; less "
+                        "memory and load time, less texture detail; recorded in the manifest). Default: off")
     p.add_argument("--extra-scenes", metavar="SPEC", help="scenes added to the preset's or --scenes (any spec, "
                                                           "e.g. mesh:exports/*.glb for your own Blender glTF exports)")
     add_output_options(p)
@@ -68,15 +86,39 @@ def _fmt_seconds(s: float) -> str:
     return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
 
 
-def plan_json(plan, estimate: dict) -> dict:
-    """The render plan (job, config, scenes, shards) and its estimate as JSON-ready data."""
-    return {**dataclasses.asdict(plan), "num_groups": plan.num_groups, "estimate": estimate}
+def _print_dry_run(d) -> None:
+    print(f"dry run: {d.num_scenes} scenes, {d.num_groups} groups, {d.num_shards} shards -> {d.out}")
+    print(f"  rig={d.rig} views/group={d.views_per_group} height={d.height} width={d.width} "
+          f"renderer={d.renderer} depth={d.depth_dtype} seed={d.seed} groups/shard={d.groups_per_shard}"
+          + (f" texture-max-size={d.texture_max_size}" if d.texture_max_size else ""))
+    for s in d.scenes[:20]:
+        print(f"  {s.scene_id:<40} {s.dataset:<8} groups={s.num_groups:<6} triangles={s.triangles:<9,} "
+              f"textures={s.textures:<4} texels={_fmt_bytes(s.texel_bytes)}")
+    if len(d.scenes) > 20:
+        print(f"  ... and {len(d.scenes) - 20} more scenes")
+    print(f"  every scene file's header read and checked: {d.triangles_total:,} triangles, "
+          f"{_fmt_bytes(d.texel_bytes_total)} of decoded textures")
+    print(f"  estimated size: {_fmt_bytes(d.bytes)} ({_fmt_bytes(d.bytes_per_group)}/group)")
+    print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (rates of the 2-vCPU dev machine), "
+          f"~{_fmt_seconds(d.wall_seconds)} wall with --workers {d.workers}")
+    machine = f" of this machine's {_fmt_bytes(d.machine_bytes)}" if d.machine_bytes else ""
+    print(f"  estimated memory: ~{_fmt_bytes(d.worker_bytes)} per worker (largest scene), "
+          f"~{_fmt_bytes(d.workers * d.worker_bytes)} for --workers {d.workers}{machine}")
+    for w in d.warnings:
+        print(f"  WARNING: {w}")
+
+
+def plan_json(plan, dry) -> dict:
+    """The render plan (job, config, scenes, shards) and its dry-run estimate (``DryRunPlan.to_dict()``)
+    as JSON-ready data."""
+    return {**dataclasses.asdict(plan), "num_groups": plan.num_groups, "estimate": dry.to_dict()}
 
 
 def run(args) -> int:
-    from omnibench.generate.pipeline import RenderJob, estimate_plan, plan_render, render_dataset
+    from omnibench.generate.pipeline import RenderJob, plan_render, render_dataset
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
+    from omnibench.cli._args import key_values
 
     if args.list_presets:
         if args.json:
@@ -94,27 +136,19 @@ def run(args) -> int:
                     depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
                     executor=args.executor, ray_address=args.ray_address, up=args.up,
                     max_range=args.max_range, max_scenes=args.max_scenes, extra_scenes=args.extra_scenes,
+                    placement=key_values(args.placement, "--placement"),
+                    missing_textures=args.missing_textures, spp=args.spp, normals=args.normals or None,
+                    texture_max_size=args.texture_max_size,
                     force=args.force)
     plan = plan_render(job)
-    j = plan.job
     if args.dry_run:
-        est = estimate_plan(plan)
+        from omnibench.generate.dryrun import dry_run
+
+        dry = dry_run(plan)
         if args.json:
-            print_json(plan_json(plan, est))
+            print_json(plan_json(plan, dry))
             return 0
-        print(f"dry run: {len(plan.scenes)} scenes, {plan.num_groups} groups, {len(plan.shards)} shards "
-              f"-> {j.out}")
-        print(f"  rig={j.rig} views/group={est['views_per_group']} height={j.height} width={2 * j.height} "
-              f"renderer={j.renderer} depth={j.depth_dtype} seed={j.seed} groups/shard={j.groups_per_shard}")
-        for s in plan.scenes[:20]:
-            print(f"  {s.scene_id:<40} {s.dataset:<8} split={s.split:<6} groups={s.num_groups:<6} "
-                  f"shards={len(s.shards)}")
-        if len(plan.scenes) > 20:
-            print(f"  ... and {len(plan.scenes) - 20} more scenes")
-        print(f"  estimated size: {_fmt_bytes(est['bytes'])} ({_fmt_bytes(est['bytes_per_group'])}/group)")
-        print(f"  estimated CPU time: {_fmt_seconds(est['cpu_seconds'])} of one core at the demo-scene rate "
-              f"of the 2-vCPU dev machine, ~{_fmt_seconds(est['cpu_seconds'] / max(1, j.workers))} wall with "
-              f"--workers {j.workers} (photo textures and large meshes are slower)")
+        _print_dry_run(dry)
         return 0
 
     bar = None

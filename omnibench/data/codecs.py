@@ -78,36 +78,114 @@ def encode_png(rgb: np.ndarray, level: int = PNG_LEVEL_LOOSE) -> bytes:
     return buf.tobytes()
 
 
-def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+def _checksums():
+    """(crc32, adler32) with zlib's signatures: ISA-L's when the ``isal`` package is installed
+    (same values, ~5-15x faster on a 600 KB cell), else zlib's."""
+    isal_zlib = _isal_zlib()
+    if isal_zlib is not None:
+        return isal_zlib.crc32, isal_zlib.adler32
+    return zlib.crc32, zlib.adler32
+
+
+def _png_chunk(kind: bytes, data) -> bytes:
+    return b"".join(_png_chunk_parts(kind, data))
+
+
+def _png_chunk_parts(kind: bytes, data) -> tuple:
+    """A PNG chunk as (length + type, data, CRC-32) pieces, so a large ``data`` buffer is copied
+    only once, by the final join."""
+    crc32 = _checksums()[0]
+    return struct.pack(">I", len(data)) + kind, data, struct.pack(">I", crc32(data, crc32(kind)))
 
 
 def _stored_png(rgb: np.ndarray) -> bytes:
     """A standard PNG (RGB8, filter type 0 on every row) whose zlib stream uses stored blocks.
 
-    Written here rather than by OpenCV: libpng walks the rows and computes the checksums in
-    small pieces (~1.7 ms per 640x320 view); one vectorised copy to prepend the filter bytes plus
-    ``zlib.compress(level=0)`` (stored blocks + Adler-32) and ``zlib.crc32`` take ~0.6 ms. The
-    bytes follow the PNG specification (IHDR, one IDAT, IEND), so any decoder reads them.
+    Written here rather than by OpenCV (libpng walks the rows and computes the checksums in small
+    pieces, ~1.7 ms per 640x320 view): each image row is one stored deflate block, so the whole
+    zlib stream is ONE strided numpy copy of the pixels into rows of [5-byte block header, filter
+    byte 0, row bytes], plus the Adler-32 of the rows (each row's filter byte + pixels is
+    contiguous there) and the chunk's CRC-32. The bytes follow the PNG specification (IHDR, one
+    IDAT, IEND) and RFC 1950/1951 (stored blocks of <= 65535 bytes), so any decoder reads them.
     """
     h, w, _ = rgb.shape
-    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
-    rows[:, 0] = 0  # filter type None
-    rows[:, 1:] = rgb.reshape(h, 3 * w)
+    row_len = 1 + 3 * w                                   # filter byte + pixels: one block's payload
+    if row_len > 0xFFFF:                                  # a stored block holds at most 65535 bytes
+        rows = np.zeros((h, row_len), dtype=np.uint8)
+        rows[:, 1:] = rgb.reshape(h, 3 * w)
+        idat = zlib.compress(rows, 0)
+    else:
+        crc32, adler32 = _checksums()
+        stream = np.empty(2 + h * (5 + row_len) + 4, dtype=np.uint8)
+        stream[:2] = (0x78, 0x01)                         # zlib header: deflate, 32 K window, no dict
+        body = stream[2:-4].reshape(h, 5 + row_len)
+        header = np.frombuffer(struct.pack("<BHHB", 0, row_len, row_len ^ 0xFFFF, 0), dtype=np.uint8)
+        body[:, :6] = header                              # BFINAL=0 BTYPE=00, LEN, NLEN, filter 0
+        body[-1, 0] = 1                                   # BFINAL on the last row's block
+        body[:, 6:] = rgb.reshape(h, 3 * w)
+        adler = 1
+        for r in range(h):
+            adler = adler32(body[r, 5:], adler)
+        stream[-4:] = np.frombuffer(struct.pack(">I", adler), dtype=np.uint8)
+        idat = stream
     ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, deflate, adaptive, no interlace
-    return b"".join((_PNG_SIGNATURE, _png_chunk(b"IHDR", ihdr),
-                     _png_chunk(b"IDAT", zlib.compress(rows, 0)), _png_chunk(b"IEND", b"")))
+    return b"".join((_PNG_SIGNATURE, _png_chunk(b"IHDR", ihdr), *_png_chunk_parts(b"IDAT", idat),
+                     _png_chunk(b"IEND", b"")))
 
 
 def decode_png(data: bytes) -> np.ndarray:
-    """Decode PNG bytes to an [H, W, 3] uint8 RGB array (grey or RGBA files are converted)."""
+    """Decode PNG bytes to an [H, W, 3] uint8 RGB array (grey or RGBA files are converted).
+
+    A cell laid out exactly as :func:`_stored_png` writes it (checked byte for byte, CRCs and
+    Adler-32 included) is read back by one strided copy; any other PNG, and any cell failing a
+    check, goes to OpenCV (which reports the corruption)."""
     if not bytes(data[:8]) == _PNG_SIGNATURE:
         raise InputError("cell is not a PNG file (bad signature)")
+    fast = _read_stored_png(data)
+    if fast is not None:
+        return fast
     cv2 = _cv2()
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    rgb_flag = getattr(cv2, "IMREAD_COLOR_RGB", None)
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR if rgb_flag is None else rgb_flag)
     if img is None:
         raise InputError("corrupt PNG cell: OpenCV could not decode it")
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return img if rgb_flag is not None else np.ascontiguousarray(img[:, :, ::-1])
+
+
+def _read_stored_png(data) -> np.ndarray | None:
+    """Pixels of a PNG in exactly :func:`_stored_png`'s layout (one stored deflate block per row,
+    filter 0), or None when ``data`` is laid out any other way or fails a checksum."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    if len(buf) < 57 or bytes(buf[8:16]) != b"\x00\x00\x00\x0dIHDR":
+        return None
+    w, h = struct.unpack(">II", bytes(buf[16:24]))
+    row_len = 1 + 3 * w
+    if bytes(buf[24:29]) != b"\x08\x02\x00\x00\x00" or not (0 < w and row_len <= 0xFFFF and 0 < h):
+        return None
+    stream_len = 2 + h * (5 + row_len) + 4
+    if len(buf) != 33 + 8 + stream_len + 4 + 12:
+        return None
+    crc32, adler32 = _checksums()
+    if struct.unpack(">I", bytes(buf[29:33]))[0] != crc32(bytes(buf[12:29])):
+        return None
+    if struct.unpack(">I", bytes(buf[33:37]))[0] != stream_len or bytes(buf[37:41]) != b"IDAT":
+        return None
+    stream = buf[41:41 + stream_len]
+    if struct.unpack(">I", bytes(buf[41 + stream_len:45 + stream_len]))[0] != crc32(stream, crc32(b"IDAT")):
+        return None
+    if bytes(buf[45 + stream_len:]) != _png_chunk(b"IEND", b"") or bytes(stream[:2]) != b"\x78\x01":
+        return None
+    body = stream[2:-4].reshape(h, 5 + row_len)
+    header = np.frombuffer(struct.pack("<BHHB", 0, row_len, row_len ^ 0xFFFF, 0), dtype=np.uint8)
+    if not (np.array_equal(body[:-1, :6], np.broadcast_to(header, (h - 1, 6)))
+            and body[-1, 0] == 1 and np.array_equal(body[-1, 1:6], header[1:])):
+        return None
+    adler = 1
+    for r in range(h):
+        adler = adler32(body[r, 5:], adler)
+    if struct.unpack(">I", bytes(stream[-4:]))[0] != adler:
+        return None
+    return body[:, 6:].reshape(h, w, 3).copy()
 
 
 def _exr_compression(name: str):
@@ -184,6 +262,21 @@ def _exr_attr(name: str, kind: str, value: bytes) -> bytes:
     return name.encode() + b"\0" + kind.encode() + b"\0" + struct.pack("<i", len(value)) + value
 
 
+def _zip_exr_header(w: int, h: int, dtype) -> bytes:
+    """The header :func:`_zip_exr` writes for a w x h image of ``dtype`` (float16 / float32)."""
+    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
+    chlist = DEPTH_CHANNEL.encode() + b"\0" + struct.pack("<iB3xii", _EXR_PIXEL_TYPE[np.dtype(dtype)], 0, 1, 1) + b"\0"
+    return b"".join((_EXR_MAGIC, struct.pack("<i", 2),
+                     _exr_attr("channels", "chlist", chlist),
+                     _exr_attr("compression", "compression", b"\x03"),  # ZIP_COMPRESSION
+                     _exr_attr("dataWindow", "box2i", box), _exr_attr("displayWindow", "box2i", box),
+                     _exr_attr("lineOrder", "lineOrder", b"\x00"),  # INCREASING_Y
+                     _exr_attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
+                     _exr_attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
+                     _exr_attr("screenWindowWidth", "float", struct.pack("<f", 1.0)),
+                     _exr_attr("type", "string", b"scanlineimage"), b"\0"))
+
+
 def _zip_exr(arr: np.ndarray, level: int) -> bytes:
     """A single-part scanline OpenEXR file, one channel ``Z`` (half or float), ZIP compression.
 
@@ -196,17 +289,7 @@ def _zip_exr(arr: np.ndarray, level: int) -> bytes:
     """
     isal_zlib = _isal_zlib()
     h, w = arr.shape
-    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
-    chlist = DEPTH_CHANNEL.encode() + b"\0" + struct.pack("<iB3xii", _EXR_PIXEL_TYPE[arr.dtype], 0, 1, 1) + b"\0"
-    header = b"".join((_EXR_MAGIC, struct.pack("<i", 2),
-                       _exr_attr("channels", "chlist", chlist),
-                       _exr_attr("compression", "compression", b"\x03"),  # ZIP_COMPRESSION
-                       _exr_attr("dataWindow", "box2i", box), _exr_attr("displayWindow", "box2i", box),
-                       _exr_attr("lineOrder", "lineOrder", b"\x00"),  # INCREASING_Y
-                       _exr_attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
-                       _exr_attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
-                       _exr_attr("screenWindowWidth", "float", struct.pack("<f", 1.0)),
-                       _exr_attr("type", "string", b"scanlineimage"), b"\0"))
+    header = _zip_exr_header(w, h, arr.dtype)
     raw = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<")).view(np.uint8).reshape(h, -1)
     lv = min(max(int(level), 0), 3)
     full = h // _EXR_ZIP_LINES * _EXR_ZIP_LINES
@@ -281,3 +364,40 @@ def half_quantization_bound(depth: np.ndarray) -> np.ndarray:
     """Largest error (metres) round-to-nearest binary16 makes for each value: half a ulp."""
     d = np.abs(np.asarray(depth, dtype=np.float32)).astype(np.float16)
     return (np.spacing(d).astype(np.float32) / 2.0)
+
+
+#: Channel names of a normal-map cell (camera-frame x, y, z of a unit normal).
+NORMAL_CHANNELS = ("X", "Y", "Z")
+
+
+def encode_normals_exr(normals: np.ndarray) -> bytes:
+    """Encode [H, W, 3] unit normals (camera frame, 0 = invalid) as a half-float OpenEXR file with
+    channels X, Y, Z (ZIP). Half keeps a unit vector's components to 2^-12 (<= 2.5e-4)."""
+    import OpenEXR
+
+    n = np.asarray(normals)
+    if n.ndim != 3 or n.shape[2] != 3:
+        raise InputError(f"encode_normals_exr expects [H, W, 3] normals, got shape {n.shape}")
+    half = n.astype(np.float16)
+    header = {"compression": _exr_compression("zip"), "type": OpenEXR.scanlineimage}
+    chans = {c: np.ascontiguousarray(half[..., i]) for i, c in enumerate(NORMAL_CHANNELS)}
+    f = OpenEXR.File(header, chans, num_threads=1) if _FILE_TAKES_THREADS else OpenEXR.File(header, chans)
+    out = io.BytesIO()
+    f.write(out)
+    return out.getvalue()
+
+
+def decode_normals_exr(data: bytes) -> np.ndarray:
+    """Decode a normal-map cell to [H, W, 3] float32 (camera-frame X, Y, Z)."""
+    import OpenEXR
+
+    if bytes(data[:4]) != _EXR_MAGIC:
+        raise InputError("normals cell is not an OpenEXR file (bad magic number)")
+    try:
+        f = OpenEXR.File(io.BytesIO(bytes(data)), separate_channels=True)
+        channels = f.channels()
+    except Exception as e:
+        raise InputError(f"corrupt EXR normals cell: {e}") from e
+    if not all(c in channels for c in NORMAL_CHANNELS):
+        raise InputError(f"EXR normals cell has channels {sorted(channels)}; expected X, Y, Z")
+    return np.ascontiguousarray(np.stack([channels[c].pixels for c in NORMAL_CHANNELS], axis=-1), dtype=np.float32)

@@ -52,7 +52,7 @@ SCHEMA = pa.schema([
 
 #: The format 1 schema (``rgb`` cells as plain PNG bytes); its shards are still read and verified.
 SCHEMA_V1 = SCHEMA.set(SCHEMA.get_field_index("rgb"), pa.field("rgb", pa.list_(pa.large_binary()), nullable=False))
-SCHEMAS = (SCHEMA, SCHEMA_V1)
+SCHEMAS = (SCHEMA, SCHEMA_V1)   # + SCHEMA_WITH_NORMALS below
 
 #: The ``huggingface`` schema metadata of every shard: the features ``datasets`` applies to the
 #: columns. ``Sequence`` (not ``List``) so that datasets 2.x/3.x read it too; 4.x maps it to List.
@@ -65,6 +65,19 @@ HF_METADATA = {META_HUGGINGFACE: json.dumps({"info": {"features": HF_FEATURES}},
 def cell_bytes(cell) -> bytes:
     """The file bytes of an ``rgb`` or ``depth`` cell (an rgb cell is ``{bytes, path}`` from format 2)."""
     return cell["bytes"] if isinstance(cell, dict) else cell
+
+
+#: Optional column (``render --normals``): per view an EXR half file, channels X Y Z, unit surface
+#: normals in the camera frame (OpenCV), facing the camera, 0 where invalid. Shards without it use
+#: :data:`SCHEMA` unchanged.
+NORMALS_FIELD = pa.field("normals", pa.list_(pa.large_binary()), nullable=True)
+SCHEMA_WITH_NORMALS = SCHEMA.append(NORMALS_FIELD)
+SCHEMAS = SCHEMAS + (SCHEMA_WITH_NORMALS,)
+
+
+def schema_for(normals: bool) -> pa.Schema:
+    """The shard schema with or without the normals column."""
+    return SCHEMA_WITH_NORMALS if normals else SCHEMA
 
 
 #: Columns holding encoded image files: no dictionary encoding (identical blobs would otherwise
@@ -94,11 +107,31 @@ def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
         "fov_deg": [float(f) for f in group.fov_deg],
         "T_world_cam": [float(x) for x in T.reshape(-1)],
         "rgb": [{"bytes": codecs.encode_png(v.rgb, codecs.PNG_LEVEL), "path": None} for v in group.views],
-        "depth": [codecs.encode_exr(v.depth, depth_dtype) for v in group.views],
+        "depth": [codecs.encode_exr(_depth_to_encode(v, depth_dtype), depth_dtype) for v in group.views],
         "rig": json.dumps(group.rig, sort_keys=True, separators=(",", ":")),
         "seed": int(group.seed),
         "renderer": group.renderer,
+        **({"normals": [codecs.encode_normals_exr(_normals_of(group, i)) for i in range(len(group.views))]}
+           if any(v.normals is not None for v in group.views) else {}),
     }
+
+
+def _normals_of(group: Group, i: int) -> np.ndarray:
+    n = group.views[i].normals
+    if n is None or n.shape != (group.height, group.width, 3):
+        raise InputError(f"group {group.group_id!r} view {i}: normals must be [{group.height}, "
+                         f"{group.width}, 3] when any view has them")
+    return n
+
+
+def _depth_to_encode(view: View, depth_dtype: str) -> np.ndarray:
+    """The view's range map for a ``depth_dtype`` cell: the renderer's half copy when it has one
+    (the same values as casting ``depth``), else ``depth``."""
+    half = view.depth_half
+    if depth_dtype in ("half", "float16") and half is not None and half.dtype == np.float16 \
+            and half.shape == view.depth.shape:
+        return half
+    return view.depth
 
 
 def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
@@ -124,8 +157,14 @@ def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
             depth = codecs.decode_exr(row["depth"][i])
         except InputError as e:
             raise InputError(f"group {gid!r} view {i}: {e}") from e
+        normals = None
+        if row.get("normals") is not None:
+            try:
+                normals = codecs.decode_normals_exr(row["normals"][i])
+            except (InputError, IndexError) as e:
+                raise InputError(f"group {gid!r} view {i}: normals: {e}") from e
         views.append(View(rgb=rgb, depth=depth, valid=depth > 0, fov_deg=float(row["fov_deg"][i]),
-                          T_world_cam=T[i]))
+                          T_world_cam=T[i], normals=normals))
     try:
         rig = json.loads(row["rig"]) if row["rig"] else {}
     except json.JSONDecodeError as e:

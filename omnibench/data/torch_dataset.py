@@ -7,6 +7,8 @@ Each item is one group as tensors (docs/design.md §3 frames and units):
 * ``valid`` [S, H, W] bool (depth > 0); ``fov_mask`` [S, H, W] bool from each view's ``fov_deg``;
 * ``T_ref_cam`` [S, 4, 4] float32 camera poses in view 0's camera frame (OpenCV), view 0 = identity;
 * ``fov_deg`` [S] float32; ``group_id``, ``scene_id``, ``split`` strings;
+* ``normals`` [S, 3, H, W] float32 unit surface normals in each view's camera frame (OpenCV),
+  0 = invalid — only for datasets rendered with ``--normals`` (resized nearest, like depth).
 * on request (``OmniDataset(world_poses=True)``): ``T_world_cam`` [S, 4, 4] float64, each camera's pose
   in the scene's world frame (Z up, metres; float64 because world coordinates can be far from 0);
 * on request (``unmasked_rgb=True``): ``images_unmasked`` [S, 3, H, W] float32 in [0, 1], the whole-sphere
@@ -72,24 +74,31 @@ def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmas
     """A decoded :class:`Group` -> the item dict documented in the module docstring (with
     ``T_world_cam`` / ``images_unmasked`` when asked)."""
     size = _target_size(resize, group.height)
-    imgs, depths, fovs = [], [], []
+    imgs, depths, fovs, normals = [], [], [], []
+    has_normals = all(v.normals is not None for v in group.views)
     for v in group.views:
         rgb, depth = v.rgb, v.depth
+        if has_normals:
+            normals.append(v.normals if size is None else _resize_nearest(v.normals, size))
         if size is not None:
             rgb, depth = resize_view(rgb, depth, size)
         imgs.append(rgb)
         depths.append(depth)
         fovs.append(_cached_fov_mask(rgb.shape[0], float(v.fov_deg)))
-    rgb = np.stack(imgs)                                        # [S, H, W, 3] uint8
-    depth = np.stack(depths).astype(np.float32)                 # [S, H, W]
+    depth = np.stack(depths).astype(np.float32, copy=False)     # [S, H, W]
     fov = np.stack(fovs)                                        # [S, H, W]
-    full = torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255.0)
-    fov_t = torch.from_numpy(fov.copy())
-    images = full * fov_t[:, None].to(full.dtype)              # zero outside each camera's FOV
+    # Channel-planar uint8 with the pixels outside each FOV zeroed, in one strided pass per view,
+    # then one contiguous float conversion: the same values as float(rgb) / 255 * mask (x * 0 / 255
+    # is +0 like x / 255 * 0), at a fraction of the cost of converting the permuted stack.
+    planar = np.empty((len(imgs), 3) + imgs[0].shape[:2], dtype=np.uint8)
+    for s, (im, m) in enumerate(zip(imgs, fovs)):
+        np.multiply(im.transpose(2, 0, 1), m[None], out=planar[s])
+    images = torch.from_numpy(planar).float().div_(255.0)     # [S, 3, H, W] float32 in [0, 1]
+    fov_t = torch.from_numpy(fov)
     T = group.T_ref_cam.astype(np.float32)
     T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
     item = {
-        "images": images.contiguous(),
+        "images": images,
         "depth": torch.from_numpy(depth),
         "valid": torch.from_numpy(depth > 0),
         "fov_mask": fov_t,
@@ -99,11 +108,21 @@ def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmas
         "scene_id": group.scene_id,
         "split": group.split,
     }
+    if has_normals:
+        item["normals"] = torch.from_numpy(np.stack(normals).astype(np.float32)).permute(0, 3, 1, 2).contiguous()
     if world_poses:
         item["T_world_cam"] = torch.from_numpy(np.ascontiguousarray(group.T_world_cam, dtype=np.float64))
     if unmasked_rgb:
-        item["images_unmasked"] = full.contiguous()
+        unmasked = np.ascontiguousarray(np.stack(imgs).transpose(0, 3, 1, 2))
+        item["images_unmasked"] = torch.from_numpy(unmasked).float().div_(255.0)
     return item
+
+
+def _resize_nearest(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    h, w = size
+    return img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
 class OmniDataset(torch.utils.data.Dataset):

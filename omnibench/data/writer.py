@@ -8,27 +8,30 @@ The writes go through :mod:`omnibench.fs.atomic`: temp names are hidden and end 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, HF_METADATA, META_CONFIG, META_FORMAT, \
-    META_SHARD, SCALAR_COLUMNS, SCHEMA, cell_bytes
+    META_SHARD, SCALAR_COLUMNS, SCHEMA, SCHEMA_WITH_NORMALS, cell_bytes, \
+    schema_for
 # the one atomic-write implementation; re-exported here for the shard writers' callers
 from omnibench.fs.atomic import TEMP_SUFFIX, atomic_write_bytes, clear_temps, commit_temp, fsync_dir, \
     is_temp_name, temp_path_for, write_temp  # noqa: F401
 
 #: Hard cap on the in-memory size of one row group (docs/design.md §4: <= ~128 MB).
 ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
-#: Target size: a random-access read of one group decodes a whole row group's column chunks, so
-#: small row groups (a few 640x320 groups) keep training-time reads cheap; footers stay tiny.
-ROW_GROUP_BYTES = 8 * 1024 * 1024
+#: Target size (encoded cells): a random-access read of one group decodes its whole row group's
+#: column chunks, so a shuffled training read pays for every group sharing it. 1 MiB puts each
+#: 640x320 group (~2.8 MB of cells) in a row group of its own and ~8 groups of 64x128 together;
+#: footers stay small (one entry per row group).
+ROW_GROUP_BYTES = 1024 * 1024
 #: Parquet page compression of the blob columns: ``rgb`` cells are stored PNGs (codecs.PNG_LEVEL = 0)
 #: that zstd's fast level -1 shrinks ~35 % at ~1.7 ms per 640x320 view (level 1: same size, slower;
 #: level -5 / lz4: ~10 % larger for ~0.3 ms less; uncompressed: +0.9 MB per group, and no faster
 #: end to end here once the larger file is written; benchmarks/RESULTS.md (Dataset writing));
 #: ``depth`` cells are ZIP EXRs already.
-BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None)}
+BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None), "normals": ("none", None)}
 
 
 @dataclass(frozen=True)
@@ -39,12 +42,14 @@ class ShardInfo:
     rows: int
     bytes: int
     sha256: str
+    #: JSON-able facts about the shard's scene for the manifest (placement decision, load warnings)
+    scene: dict = field(default_factory=dict)
 
 
 def _leaves(name: str) -> list[str]:
     """Parquet leaf column paths of column ``name`` (a list's values live in "<name>.list.element",
     a struct's in "<...>.<child>")."""
-    t = SCHEMA.field(name).type
+    t = SCHEMA_WITH_NORMALS.field(name).type
     if not pa.types.is_list(t):
         return [name]
     v = t.value_type
@@ -63,16 +68,19 @@ class ShardWriter:
     Row-group boundaries depend only on the cells' sizes, so the bytes are deterministic.
     """
 
-    def __init__(self, config_sha256: str, shard_name: str, row_group_bytes: int = ROW_GROUP_BYTES):
+    def __init__(self, config_sha256: str, shard_name: str, row_group_bytes: int = ROW_GROUP_BYTES,
+                 normals: bool = False):
         meta = {META_FORMAT: str(FORMAT_VERSION).encode(), META_CONFIG: config_sha256.encode(),
                 META_SHARD: shard_name.encode(), **HF_METADATA}
-        self.schema = SCHEMA.with_metadata(meta)
+        self.schema = schema_for(normals).with_metadata(meta)
         self.row_group_bytes = min(row_group_bytes, ROW_GROUP_MAX_BYTES)
         self._sink = pa.BufferOutputStream()
         # keys are leaf column paths (_leaves)
         compression = {leaf: "zstd" for c in SCALAR_COLUMNS for leaf in _leaves(c)}
         level = {leaf: 1 for c in SCALAR_COLUMNS for leaf in _leaves(c)}
         for c, (codec, lvl) in BLOB_COMPRESSION.items():
+            if c not in self.schema.names:
+                continue
             for leaf in _leaves(c):
                 compression[leaf] = codec
                 if lvl is not None:
@@ -86,7 +94,8 @@ class ShardWriter:
 
     def add_row(self, row: dict) -> None:
         self._pending.append(row)
-        self._pending_bytes += sum(len(cell_bytes(c)) for c in row["rgb"]) + sum(len(c) for c in row["depth"])
+        self._pending_bytes += sum(len(cell_bytes(c)) for c in row["rgb"]) + sum(len(c) for c in row["depth"]) \
+            + sum(len(c) for c in row.get("normals") or ())
         self.rows += 1
         if self._pending_bytes >= self.row_group_bytes:
             self._flush()

@@ -54,14 +54,6 @@ from omnibench.fs.lock import folder_lock
 __all__ = ["RenderJob", "RenderPlan", "RenderSummary", "ProgressEvent", "plan_render", "render_dataset",
            "group_seed", "shard_name", "estimate_plan"]
 
-# Measured on the 2-vCPU dev machine by benchmarks/bench_write.py on demo scenes at 640x320
-# (stored PNG + zstd-1 ~2.0 B/pixel, EXR half ZIP ~0.3 B/pixel, float32 ZIP ~3.6 B/pixel; render +
-# encode ~0.25 core-seconds per megapixel of views; ~0.5 s to build a demo scene): used only by
-# --dry-run to size the paper-scale presets. Photographic textures and big meshes cost more.
-_EST_PNG_BYTES_PER_PIXEL = 2.0
-_EST_EXR_BYTES_PER_PIXEL = {"float32": 3.6, "half": 0.3}
-_EST_CPU_S_PER_MEGAPIXEL = 0.25
-_EST_CPU_S_PER_SCENE = 0.5
 
 
 @dataclass
@@ -70,6 +62,10 @@ class RenderJob:
 
     height: ERP height in pixels (width = 2·height); depth_dtype: ``float32`` | ``half``;
     max_range: range cap in metres; up: the source meshes' up axis (``z`` or ``y``).
+    placement: ``PlacementConfig`` fields (``--placement KEY=VALUE``); they override a preset's,
+    which override a ``placement:`` mapping in the rig YAML. missing_textures: ``error`` | ``grey``
+    (OBJ). spp: colour samples per pixel (1 = the pixel-centre ray only). normals: also write
+    a per-view camera-frame surface-normal cell.
     """
 
     out: str
@@ -91,10 +87,14 @@ class RenderJob:
     max_scenes: int | None = None
     placement: dict[str, Any] = field(default_factory=dict)
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
+    missing_textures: str | None = None
     #: re-render the scenes whose input files changed since their shards were made (else: an error)
     force: bool = False
+    spp: int | None = None
+    normals: bool | None = None
     #: a scene spec appended to the preset's or ``scenes`` (e.g. the user's own glTF exports)
     extra_scenes: str | None = None
+    texture_max_size: int | None = None
 
     def resolved(self) -> "RenderJob":
         """A copy with the preset and defaults filled in and every value checked."""
@@ -107,11 +107,27 @@ class RenderJob:
             if not job.groups_by_scene_suffix:
                 job.groups_by_scene_suffix = dict(p.groups_by_scene_suffix)
             job.scenes = resolve_scene_template(job.scenes, job.preset)
+            preset_placement = p.fields.get("placement") or {}
+        else:
+            preset_placement = {}
         if job.extra_scenes:
             job.scenes = f"{job.scenes},{job.extra_scenes}" if job.scenes else job.extra_scenes
         job.rig = job.rig or "random"
         job.up = job.up or "z"
         job.height = 320 if job.height is None else job.height
+        job.missing_textures = job.missing_textures or "error"
+        job.spp = 1 if job.spp is None else job.spp
+        job.normals = bool(job.normals)
+        from omnibench.rigs.loader import rig_placement
+        from omnibench.rigs.placement_options import merged, parse_placement, to_json
+
+        job.placement = to_json(merged(rig_placement(job.rig),
+                                       parse_placement(preset_placement, f"preset {job.preset!r} placement"),
+                                       parse_placement(job.placement)))
+        if job.missing_textures not in ("error", "grey"):
+            raise InputError(f"--missing-textures {job.missing_textures!r}: choose error or grey")
+        if not isinstance(job.spp, int) or isinstance(job.spp, bool) or not 1 <= job.spp <= 256:
+            raise InputError(f"--spp must be an integer in 1..256, got {job.spp!r}")
         if not job.scenes:
             raise InputError("no scenes: pass --scenes SPEC (e.g. demo:train) or --preset NAME")
         if job.groups_per_scene is None:
@@ -132,13 +148,17 @@ class RenderJob:
             raise InputError(f"--renderer {job.renderer!r}: choose one of {', '.join(available_renderers())}")
         if job.up not in ("y", "z"):
             raise InputError(f"--up {job.up!r}: choose y or z")
+        if job.texture_max_size is not None and (not isinstance(job.texture_max_size, int)
+                                                 or job.texture_max_size < 1):
+            raise InputError(f"--texture-max-size must be an integer >= 1 (pixels), got {job.texture_max_size!r}")
         if not job.max_range > 0:
             raise InputError(f"max_range must be > 0 m, got {job.max_range}")
         return job
 
     def data_config(self) -> dict[str, Any]:
-        """The fields that define the data (hashed; a resumed run must match them exactly)."""
-        return {
+        """The fields that define the data (hashed; a resumed run must match them exactly).
+        ``texture_max_size`` appears only when set, so datasets rendered without it keep their hash."""
+        config = {
             "format_version": FORMAT_VERSION,
             "scenes": self.scenes, "up": self.up, "max_scenes": self.max_scenes, "rig": self.rig,
             "groups_per_scene": self.groups_per_scene, "groups_by_scene_suffix": self.groups_by_scene_suffix,
@@ -148,7 +168,15 @@ class RenderJob:
             "codecs": {"rgb": f"png zlib level {codecs.PNG_LEVEL}, parquet column zstd level -1",
                        "depth": f"exr {self.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
                                 f"{codecs.DEPTH_CHANNEL}"},
+            # non-default settings only, so datasets rendered before these options resume unchanged
+            **({"missing_textures": self.missing_textures} if self.missing_textures not in (None, "error") else {}),
+            **({"spp": self.spp} if self.spp not in (None, 1) else {}),
+            **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}
+               if self.normals else {}),
         }
+        if self.texture_max_size is not None:
+            config["texture_max_size"] = int(self.texture_max_size)
+        return config
 
 
 @dataclass
@@ -202,10 +230,10 @@ class RenderSummary:
     cleared_temps: list[str]
     rerendered: list[str]
     manifest_path: str
-    #: shards re-rendered because their scene's input files changed (``force``)
-    outdated: list[str] = field(default_factory=list)
     #: the dataset card written (None: a README.md not written by omnibench was kept)
     card_path: str | None = None
+    #: shards re-rendered because their scene's input files changed (``force``)
+    outdated: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -267,19 +295,13 @@ def plan_render(job: RenderJob) -> RenderPlan:
 
 
 def estimate_plan(plan: RenderPlan) -> dict[str, float]:
-    """Rough bytes and single-core-equivalent CPU seconds of a plan (for ``--dry-run``)."""
-    from omnibench.rigs import load_rig
+    """Bytes and single-core-equivalent CPU seconds of a plan (the summary of
+    ``omnibench.generate.dryrun.dry_run``, which also checks every scene file's header)."""
+    from omnibench.generate.dryrun import dry_run
 
-    try:
-        views = int(getattr(load_rig(plan.job.rig), "num_cameras", 0) or 4)
-    except Exception:
-        views = 4
-    h = plan.job.height
-    pixels = views * h * 2 * h
-    per_group = pixels * (_EST_PNG_BYTES_PER_PIXEL + _EST_EXR_BYTES_PER_PIXEL[plan.job.depth_dtype])
-    return {"views_per_group": views, "bytes_per_group": per_group, "bytes": per_group * plan.num_groups,
-            "cpu_seconds": plan.num_groups * pixels / 1e6 * _EST_CPU_S_PER_MEGAPIXEL
-            + len(plan.scenes) * _EST_CPU_S_PER_SCENE}
+    d = dry_run(plan)
+    return {"views_per_group": d.views_per_group, "bytes_per_group": d.bytes_per_group, "bytes": d.bytes,
+            "cpu_seconds": d.cpu_seconds}
 
 
 # -- resume -----------------------------------------------------------------------------------
@@ -346,7 +368,8 @@ class _ManifestState:
     def add_shard(self, task: ShardTask, info: ShardInfo) -> None:
         self.data["shards"][task.name] = {"scene_id": task.scene_id, "split": task.split,
                                           "first_group": task.first, "rows": info.rows,
-                                          "bytes": info.bytes, "sha256": info.sha256}
+                                          "bytes": info.bytes, "sha256": info.sha256,
+                                          **({"scene": info.scene} if info.scene else {})}
 
     def add_failure(self, scene: PlannedScene, error: str, tb: str, shard: str) -> None:
         self.data["failed_scenes"].append({"scene_id": scene.scene_id, "dataset": scene.dataset,
@@ -360,8 +383,12 @@ class _ManifestState:
         for s in self.plan.scenes:
             done = sum(1 for n in s.shards if n in shards)
             status = "failed" if s.scene_id in failed else ("done" if done == len(s.shards) else "pending")
-            scenes.append({"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
-                           "groups": s.num_groups, "shards": s.shards, "status": status})
+            entry = {"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
+                     "groups": s.num_groups, "shards": s.shards, "status": status}
+            facts = next((shards[n]["scene"] for n in s.shards if n in shards and shards[n].get("scene")), None)
+            if facts:
+                entry.update(facts)   # placement (indoor decision), load_warnings
+            scenes.append(entry)
         self.data["scenes"] = scenes
         groups = sum(r["rows"] for r in shards.values())
         splits: dict[str, int] = {}
@@ -385,6 +412,76 @@ def _make_executor(job: RenderJob, settings: WorkerSettings, shards_dir: Path):
     if job.workers == 1:
         return InProcessExecutor(settings)
     return LocalPoolExecutor(settings, job.workers, shards_dir)
+
+
+def _worker_settings(job: RenderJob, plan: RenderPlan) -> WorkerSettings:
+    """What every worker needs to rebuild scenes, rig and renderer on its own."""
+    return WorkerSettings(
+        scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
+        depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
+        config_sha256=plan.config_sha256, placement=dict(job.placement), missing_textures=job.missing_textures,
+        spp=job.spp, normals=job.normals, texture_max_size=job.texture_max_size,
+        render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
+
+
+class _ShardRun:
+    """Executes the shards still to do and records each outcome: a finished shard is committed
+    (renamed or written atomically into place) and the manifest saved; a failed one marks its scene
+    failed (once), cancels that scene's other shards and takes back its groups from the progress.
+    Progress events count groups and shards of this run only (not the reused ones)."""
+
+    def __init__(self, plan: RenderPlan, state: _ManifestState, shards_dir: Path, total_groups: int,
+                 total_shards: int, progress: Callable[[ProgressEvent], None] | None):
+        self.plan, self.state, self.shards_dir = plan, state, shards_dir
+        self.total_groups, self.total_shards, self.progress = total_groups, total_shards, progress
+        self.done_groups = self.done_shards = self.rendered_groups = 0
+        self.scenes_by_id = {s.scene_id: s for s in plan.scenes}
+        self.failed_ids: set[str] = set()
+        self.groups_seen: dict[str, int] = {}   # shard name -> groups reported so far
+
+    def emit(self, kind: str, message: str = "") -> None:
+        if self.progress is not None:
+            self.progress(ProgressEvent(kind, self.done_groups, self.total_groups, self.done_shards,
+                                        self.total_shards, message))
+
+    def on_group(self, name: str) -> None:
+        self.done_groups += 1
+        self.groups_seen[name] = self.groups_seen.get(name, 0) + 1
+        self.emit("group")
+
+    def execute(self, executor, todo: list[ShardTask]) -> None:
+        try:
+            for ev in executor.run(todo, self.on_group):
+                if isinstance(ev, ShardDone):
+                    self.commit(ev)
+                else:
+                    assert isinstance(ev, ShardFailed)
+                    self.fail(ev, executor)
+        finally:
+            executor.close()
+
+    def commit(self, ev: ShardDone) -> None:
+        final = self.shards_dir / ev.task.name
+        if ev.temp_path is not None:
+            commit_temp(Path(ev.temp_path), final)
+        else:
+            atomic_write_bytes(final, ev.data)
+        fault_point("shard-renamed")  # tests: a kill here leaves a shard the manifest lacks
+        self.state.add_shard(ev.task, ev.info)
+        self.state.save()
+        self.done_shards += 1
+        self.rendered_groups += ev.info.rows
+        self.emit("shard", ev.task.name)
+
+    def fail(self, ev: ShardFailed, executor) -> None:
+        sid = ev.task.scene_id
+        self.done_groups -= self.groups_seen.pop(ev.task.name, 0)   # reported, but lost with the shard
+        if sid not in self.failed_ids:
+            self.failed_ids.add(sid)
+            executor.cancel_scene(sid)
+            self.state.add_failure(self.scenes_by_id[sid], ev.error, ev.traceback, ev.task.name)
+            self.state.save()
+        self.emit("failed", f"{sid}: {ev.error}")
 
 
 def _scene_inputs(plan: RenderPlan, previous: dict | None) -> dict[str, dict[str, dict]]:
@@ -463,7 +560,8 @@ def _resume(plan: RenderPlan, root: Path, previous: dict | None):
             todo.append(task)
             continue
         if rec is not None and rec.get("rows") == task.count and _shard_matches(path, rec):
-            state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"]))
+            state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"],
+                                            scene=rec.get("scene") or {}))
             reused_groups += task.count
             continue
         if path.exists():
@@ -509,68 +607,17 @@ def _render_locked(plan: RenderPlan, root: Path, previous: dict | None,
     job = plan.job
     shards_dir = root / SHARDS_DIR
     state, todo, rerendered, reused_groups, cleared, outdated = _resume(plan, root, previous)
-
-    total_groups = sum(t.count for t in todo)
-    done_groups = 0
-    done_shards = 0
-    rendered_groups = 0
-
-    def emit(kind: str, message: str = "") -> None:
-        if progress is not None:
-            progress(ProgressEvent(kind, done_groups, total_groups, done_shards, len(todo), message))
-
-    emit("start")
-    settings = WorkerSettings(
-        scenes=job.scenes, up=job.up, rig=job.rig, renderer=job.renderer, height=job.height, seed=job.seed,
-        depth_dtype=job.depth_dtype, max_range=job.max_range, depth_noise=job.depth_noise,
-        config_sha256=plan.config_sha256, placement=dict(job.placement),
-        render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
-    scenes_by_id = {s.scene_id: s for s in plan.scenes}
-    failed_ids: set[str] = set()
-    groups_seen: dict[str, int] = {}
-
-    def on_group(name: str) -> None:
-        nonlocal done_groups
-        done_groups += 1
-        groups_seen[name] = groups_seen.get(name, 0) + 1
-        emit("group")
-
+    run = _ShardRun(plan, state, shards_dir, sum(t.count for t in todo), len(todo), progress)
+    run.emit("start")
     if todo:
-        executor = _make_executor(job, settings, shards_dir)
-        try:
-            for ev in executor.run(todo, on_group):
-                if isinstance(ev, ShardDone):
-                    final = shards_dir / ev.task.name
-                    if ev.temp_path is not None:
-                        commit_temp(Path(ev.temp_path), final)
-                    else:
-                        atomic_write_bytes(final, ev.data)
-                    fault_point("shard-renamed")  # tests: a kill here leaves a shard the manifest lacks
-                    state.add_shard(ev.task, ev.info)
-                    state.save()
-                    done_shards += 1
-                    rendered_groups += ev.info.rows
-                    emit("shard", ev.task.name)
-                else:
-                    assert isinstance(ev, ShardFailed)
-                    sid = ev.task.scene_id
-                    # groups of this shard that were reported but are lost with it
-                    done_groups -= groups_seen.pop(ev.task.name, 0)
-                    if sid not in failed_ids:
-                        failed_ids.add(sid)
-                        executor.cancel_scene(sid)
-                        state.add_failure(scenes_by_id[sid], ev.error, ev.traceback, ev.task.name)
-                        state.save()
-                    emit("failed", f"{sid}: {ev.error}")
-        finally:
-            executor.close()
+        run.execute(_make_executor(job, _worker_settings(job, plan), shards_dir), todo)
     state.save()
     card = write_dataset_card(root, state.data)
-    emit("end")
+    run.emit("end")
     m = state.data
     return RenderSummary(
-        out=str(root), groups_total=plan.num_groups, groups_rendered=rendered_groups,
-        groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=done_shards,
+        out=str(root), groups_total=plan.num_groups, groups_rendered=run.rendered_groups,
+        groups_reused=reused_groups, shards_total=len(plan.shards), shards_rendered=run.done_shards,
         shards_reused=len(plan.shards) - len(todo), bytes_total=m["counts"]["bytes"],
         seconds=time.perf_counter() - t0, failed_scenes=list(m["failed_scenes"]), cleared_temps=cleared,
         rerendered=rerendered, manifest_path=str(root / "manifest.json"), outdated=outdated,

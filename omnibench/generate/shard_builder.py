@@ -68,6 +68,10 @@ class WorkerSettings:
     config_sha256: str
     placement: dict[str, Any] = field(default_factory=dict)
     render_threads: int = 0  # 0 = the renderer's default
+    missing_textures: str = "error"
+    spp: int = 1          # colour samples per pixel
+    normals: bool = False  # write per-view normal cells
+    texture_max_size: int | None = None  # longer texture side cap (area filter); None = as stored
 
 
 class SceneCache:
@@ -79,6 +83,7 @@ class SceneCache:
         self._refs = None
         self._rig = None
         self._loaded: tuple[str, Any, Any] | None = None  # (scene_id, scene, renderer)
+        self.load_warnings: list[str] = []  # warnings raised while loading the current scene
 
     def refs(self):
         if self._refs is None:
@@ -104,7 +109,21 @@ class SceneCache:
                              f"{task.scene_id!r} at position {task.scene_index}")
         from omnibench.render import make_renderer
 
-        scene = refs[task.scene_index].load()
+        import warnings
+
+        from omnibench.scenes.mesh_loader import MeshWarning
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MeshWarning)
+            scene = refs[task.scene_index].load(missing_textures=self.settings.missing_textures)
+        self.load_warnings = [str(w.message) for w in caught if issubclass(w.category, MeshWarning)]
+        for w in caught:  # anything else goes on to the usual warning filters
+            if not issubclass(w.category, MeshWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if self.settings.texture_max_size is not None:
+            from omnibench.scenes.texture_image import limit_scene_textures
+
+            limit_scene_textures(scene, self.settings.texture_max_size)
         renderer = make_renderer(self.settings.renderer, scene)
         self._loaded = (task.scene_id, scene, renderer)
         return scene, renderer
@@ -120,9 +139,21 @@ class SceneCache:
 def _placement(settings: WorkerSettings):
     if not settings.placement:
         return None
-    from omnibench.rigs import PlacementConfig
+    from omnibench.rigs.placement_options import make_config
 
-    return PlacementConfig(**settings.placement)
+    return make_config(settings.placement)
+
+
+def scene_facts(cache: SceneCache, task: ShardTask) -> dict[str, Any]:
+    """What the manifest records about the task's (loaded) scene: how placement decided indoor /
+    open, and the loader's warnings (skipped faces, substituted textures)."""
+    from omnibench.rigs.placement import PlacementConfig, resolve_indoor
+
+    scene, _ = cache.scene_and_renderer(task)
+    facts: dict[str, Any] = {"placement": resolve_indoor(scene, _placement(cache.settings) or PlacementConfig())}
+    if cache.load_warnings:
+        facts["load_warnings"] = list(cache.load_warnings)
+    return facts
 
 
 def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
@@ -130,16 +161,21 @@ def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
     world Z-up, metres; depth is range in metres, 0 = invalid)."""
     from omnibench.render.base import RenderConfig
     from omnibench.rigs import sample_group_poses
+    from omnibench.rigs.raycast import caster_for_renderer
 
     s = cache.settings
     scene, renderer = cache.scene_and_renderer(task)
     seed = group_seed(s.seed, task.scene_id, index)
-    poses = sample_group_poses(scene, cache.rig(), seed, placement=_placement(s))
+    # placement casts in the renderer's own scene when it lends one (no second BVH; same poses)
+    poses = sample_group_poses(scene, cache.rig(), seed, placement=_placement(s),
+                               caster=caster_for_renderer(renderer))
     T = np.asarray(poses.T_world_cam, dtype=np.float64)
-    config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise)
+    config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise, spp=s.spp,
+                          normals=s.normals)
     rendered = renderer.render([T[i] for i in range(T.shape[0])], config, seed=seed)
     views = [View(rgb=rv.rgb, depth=rv.depth, valid=rv.valid, fov_deg=float(poses.fov_deg[i]),
-                  T_world_cam=T[i]) for i, rv in enumerate(rendered)]
+                  T_world_cam=T[i], depth_half=getattr(rv, "depth_half", None), normals=rv.normals)
+                  for i, rv in enumerate(rendered)]
     return Group(group_id=f"{task.scene_id}/{index}", dataset=task.dataset, scene_id=task.scene_id,
                  split=task.split, views=views, rig=dict(poses.rig), seed=seed,
                  renderer=getattr(renderer, "name", s.renderer))
@@ -153,7 +189,7 @@ def build_shard(cache: SceneCache, task: ShardTask,
     renders the next group: the codecs are single-threaded, so done in line they would leave a
     core idle while Dr.Jit waits. One thread keeps rows in order; at most two groups wait for it.
     """
-    writer = ShardWriter(cache.settings.config_sha256, task.name)
+    writer = ShardWriter(cache.settings.config_sha256, task.name, normals=cache.settings.normals)
     dtype = cache.settings.depth_dtype
 
     def encode(group: Group) -> None:
@@ -178,4 +214,5 @@ def build_shard(cache: SceneCache, task: ShardTask,
             for f in pending:
                 f.cancel()
     data = writer.finish()
-    return data, ShardInfo(name=task.name, rows=writer.rows, bytes=len(data), sha256=sha256_bytes(data))
+    return data, ShardInfo(name=task.name, rows=writer.rows, bytes=len(data), sha256=sha256_bytes(data),
+                           scene=scene_facts(cache, task))

@@ -9,7 +9,8 @@ How it is fast (benchmarks/bench_render.py, benchmarks/RESULTS.md (Rendering)):
   face; a per-face 32-byte record (``_face_records``) holds what colour needs: the corner UVs +
   texel offset + texture size of textured faces, or the three packed corner colours (vertex
   colours, or the base colour thrice) of the others. All textures (each distinct array once) are
-  packed as 32-bit RGB texels into one buffer (an atlas addressed by per-face offsets).
+  stored as 3-byte RGB texels in one UInt32 buffer (an atlas addressed by per-face offsets; 3 bytes,
+  not 4, as the atlas is most of a paper-scale scene's memory), each decoded straight into it.
 * Per group there is ONE ray batch of S·H·W rays in view-major order and two kernels. Kernel 1:
   ``ray_intersect_preliminary(coherent=True)`` (Embree is called inside the kernel), two 4-word
   packet gathers of the face record, the UV interpolation and texel address (or the blended
@@ -48,6 +49,7 @@ from omnibench.geometry import erp
 from omnibench.render.base import RenderConfig, RenderedView
 from omnibench.render.postprocess import finish_views, isolated_among, isolated_misses, validate_config, validate_poses
 from omnibench.scenes.base import Scene
+from omnibench.scenes.texture_image import TextureImage
 
 _MI = None  # (mitsuba, drjit) once imported with a variant
 
@@ -92,6 +94,7 @@ def import_mitsuba(variant: str | None = None):
     return _MI
 
 
+_MAX_TEXELS = (2**32 - 16) // 3   # texel k is at byte 3k of the atlas: 3k must fit 32 bits
 _HIT = 0xFF000000  # alpha byte of a packed colour: "the ray hit something" (before the range cap)
 
 
@@ -101,43 +104,64 @@ def _pack_rgb(rgb: np.ndarray) -> np.ndarray:
     return rgb[..., 0] | (rgb[..., 1] << 8) | (rgb[..., 2] << 16)
 
 
+def _texture_hw(texture, where: str) -> tuple[int, int]:
+    """(height, width) of a SceneMesh texture (array or TextureImage) without decoding it."""
+    if isinstance(texture, TextureImage):
+        w, h = texture.size
+    else:
+        t = np.asarray(texture)
+        if t.ndim not in (2, 3) or t.shape[0] < 1 or t.shape[1] < 1:
+            raise InputError(f"{where}: texture must be [h, w] or [h, w, 3], got shape {t.shape}")
+        h, w = t.shape[:2]
+    if not (0 < h < 65536 and 0 < w < 65536):
+        raise InputError(f"{where}: texture {w}x{h} must be between 1 and 65535 pixels a side")
+    return int(h), int(w)
+
+
 def _face_records(meshes, scene_id: str):
     """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
 
-    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, texels [K] uint32)``.
+    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, textures, n_texels)`` where
+    ``textures`` lists ``(texel offset, texture)`` once per distinct texture object, in atlas order
+    (offsets are multiples of 4, so every texture starts on a 32-bit word of the 3-byte atlas).
     Record of a textured face: words 0-5 the float32 bits of its corner UVs u0 v0 u1 v1 u2 v2,
-    word 6 the offset of its texture in ``texels``, word 7 width | height << 16. Any other face:
-    words 0-2 its packed corner colours (vertex colours, else the base colour three times),
-    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture array
-    shared by several meshes is stored once.
+    word 6 the offset of its texture in the texel atlas, word 7 width | height << 16. Any other
+    face: words 0-2 its packed corner colours (vertex colours, else the base colour three times),
+    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture
+    shared by several meshes is stored once. No texture is decoded here (see ``_TexelAtlas``).
     """
-    verts, faces, records, texels = [], [], [], []
-    tex_at: dict[int, tuple[int, int]] = {}   # id(texture array) -> (texel offset, w | h << 16)
-    n_vert = n_texels = 0
+    n_faces = n_verts = 0
+    for m in meshes:
+        V, F = np.asarray(m.vertices), np.asarray(m.faces)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
+        n_faces += len(F)
+        n_verts += len(V)
+    if n_verts >= 2**32:
+        raise InputError(f"scene {scene_id!r} has {n_verts} vertices, more than one Mitsuba mesh can index")
+    verts = np.empty((n_verts, 3), np.float32)
+    faces = np.empty((n_faces, 3), np.uint32)
+    records = np.zeros((n_faces, 8), np.uint32)
+    textures: list[tuple[int, object]] = []
+    tex_at: dict[int, tuple[int, int]] = {}   # id(texture) -> (texel offset, w | h << 16)
+    n_vert = n_face = n_texels = 0
     for m in meshes:
         V = np.asarray(m.vertices, dtype=np.float32)
         F = np.asarray(m.faces)
-        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
         if not np.all(np.isfinite(V)):
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
         if F.min() < 0 or F.max() >= len(V):
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
         F = F.astype(np.int64)
-        rec = np.zeros((len(F), 8), dtype=np.uint32)
+        rec = records[n_face:n_face + len(F)]
         if m.texture is not None and m.uv is not None:
             key = id(m.texture)
             if key not in tex_at:
-                tex = np.asarray(m.texture)
-                if tex.ndim == 2:
-                    tex = np.repeat(tex[..., None], 3, axis=2)
-                tex = tex[..., :3].astype(np.uint8)
-                if not (0 < tex.shape[0] < 65536 and 0 < tex.shape[1] < 65536):
-                    raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: texture {tex.shape[1]}x"
-                                     f"{tex.shape[0]} must be between 1 and 65535 pixels a side")
-                tex_at[key] = (n_texels, tex.shape[1] | (tex.shape[0] << 16))
-                texels.append(_pack_rgb(tex).ravel())
-                n_texels += tex.shape[0] * tex.shape[1]
+                h, w = _texture_hw(m.texture, f"mesh {m.name!r} of scene {scene_id!r}")
+                n_texels = (n_texels + 3) & ~3     # a texture starts on a word: 4 texels = 3 words
+                tex_at[key] = (n_texels, w | (h << 16))
+                textures.append((n_texels, m.texture))
+                n_texels += h * w
             uv = np.ascontiguousarray(np.asarray(m.uv, dtype=np.float32)[F].reshape(-1, 6))
             rec[:, :6] = uv.view(np.uint32)
             rec[:, 6], rec[:, 7] = tex_at[key]
@@ -145,14 +169,125 @@ def _face_records(meshes, scene_id: str):
             rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[F]
         else:
             rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
-        verts.append(V)
-        faces.append((F + n_vert).astype(np.uint32))
-        records.append(rec)
+        verts[n_vert:n_vert + len(V)] = V
+        faces[n_face:n_face + len(F)] = F + n_vert
         n_vert += len(V)
-    if n_vert >= 2**32:
-        raise InputError(f"scene {scene_id!r} has {n_vert} vertices, more than one Mitsuba mesh can index")
-    return (np.concatenate(verts), np.concatenate(faces), np.concatenate(records),
-            np.concatenate(texels) if texels else np.zeros(1, dtype=np.uint32))
+        n_face += len(F)
+    return verts, faces, records, textures, n_texels
+
+
+def _array_texels(texture) -> np.ndarray:
+    """An in-memory texture as uint8 [h, w, 3] (grey replicated, alpha dropped)."""
+    tex = np.asarray(texture)
+    if tex.ndim == 2:
+        tex = np.repeat(tex[..., None], 3, axis=2)
+    return tex[..., :3].astype(np.uint8, copy=False)
+
+
+def atlas_words(n_texels: int) -> int:
+    """32-bit words of an atlas of ``n_texels`` 3-byte texels (+1, so a texel's second word exists)."""
+    return (3 * int(n_texels) + 3) // 4 + 1
+
+
+class _TexelAtlas:
+    """Fills one Dr.Jit UInt32 array with the RGB bytes of every texture, 3 bytes a texel
+    (texel k at bytes 3k..3k+2, r first; see ``MitsubaRenderer._fetch_texel``).
+
+    Each texture is decoded (a TextureImage) or copied (an array) straight into its slot: on the
+    LLVM backend into the Dr.Jit array's own memory through its numpy view, elsewhere through one
+    texture-sized staging buffer scattered into it (textures start on a word, see
+    ``_face_records``). Decoding runs on up to ``threads`` threads (PIL and numpy release the GIL),
+    at most ``threads`` textures in flight, so the transient memory is a few textures, never a
+    second copy of the atlas.
+    """
+
+    def __init__(self, mi, dr, n_texels: int):
+        self._mi, self._dr = mi, dr
+        self.array = dr.empty(mi.UInt32, atlas_words(n_texels))   # every texture's bytes are written below
+        dr.make_opaque(self.array)
+        view = self.array.numpy() if mi.variant().startswith("llvm") else None
+        self._bytes = view.view(np.uint8) if view is not None and view.flags.writeable else None
+
+    @staticmethod
+    def _write(texture, out: np.ndarray) -> None:
+        """The texture's RGB bytes into uint8 ``out`` [3·h·w]."""
+        rgb = texture.decode() if isinstance(texture, TextureImage) else _array_texels(texture)
+        np.copyto(out, rgb.reshape(-1))
+
+    def _fill_one(self, offset: int, texture, n: int):
+        if self._bytes is not None:
+            self._write(texture, self._bytes[3 * offset:3 * (offset + n)])
+            return None
+        buf = np.zeros((3 * n + 3) // 4, np.uint32)
+        self._write(texture, buf.view(np.uint8)[:3 * n])
+        return buf
+
+    def _store(self, offset: int, buf: np.ndarray) -> None:
+        mi, dr = self._mi, self._dr
+        idx = dr.arange(mi.UInt32, len(buf)) + dr.opaque(mi.UInt32, 3 * offset // 4)
+        dr.scatter(self.array, mi.UInt32(buf), idx)
+        dr.eval(self.array)
+
+    def fill(self, textures, threads: int) -> None:
+        """Write every ``(offset, texture)`` of ``textures`` into the atlas."""
+        jobs = [(off, tex, int(np.prod(_texture_hw(tex, "texture")))) for off, tex in textures]
+        lazy = any(isinstance(t, TextureImage) for _, t, _ in jobs)
+        if threads <= 1 or len(jobs) <= 1 or not lazy:
+            for off, tex, n in jobs:
+                buf = self._fill_one(off, tex, n)
+                if buf is not None:
+                    self._store(off, buf)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="omnibench-texture") as pool:
+            pending: list = []
+            it = iter(jobs)
+            for off, tex, n in it:
+                pending.append((off, pool.submit(self._fill_one, off, tex, n)))
+                if len(pending) >= threads:
+                    break
+            try:
+                while pending:
+                    off, fut = pending.pop(0)
+                    buf = fut.result()
+                    if buf is not None:
+                        self._store(off, buf)
+                    del buf
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        pending.append((nxt[0], pool.submit(self._fill_one, *nxt)))
+            finally:
+                for _, fut in pending:
+                    fut.cancel()
+
+
+def _release_freed_memory() -> None:
+    """Collect garbage cycles and hand freed heap pages back to the OS (glibc ``malloc_trim``), so
+    that a scene's load transients do not add to the renderer's peak RSS."""
+    import gc
+
+    gc.collect()
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def texture_threads() -> int:
+    """Threads that decode textures (``OMNIBENCH_TEXTURE_THREADS``, default: the usable CPUs, at most 8)."""
+    env = os.environ.get("OMNIBENCH_TEXTURE_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise InputError(f"OMNIBENCH_TEXTURE_THREADS must be an integer, got {env!r}") from None
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:
+        n = os.cpu_count() or 1
+    return max(1, min(8, n))
 
 
 class MitsubaRenderer:
@@ -172,23 +307,43 @@ class MitsubaRenderer:
             raise InputError(f"texture_filter must be 'bilinear' or 'nearest', got {texture_filter!r}")
         self.texture_filter = texture_filter
 
-        V, F, records, texels = _face_records(meshes, scene.scene_id)
-        if len(texels) >= 2**31 - 1 or 2 * len(F) >= 2**32:
-            raise InputError(f"scene {scene.scene_id!r}: {len(F)} faces / {len(texels)} texels exceed the 32-bit "
-                             "indices of the colour tables (at most 2**31 - 1 faces and 2**31 - 2 texels)")
+        self._build_scene(meshes, scene.scene_id)
+        self._grids: dict[int, tuple] = {}
+
+    def _build_scene(self, meshes, scene_id: str) -> None:
+        """The Mitsuba mesh + BVH, the face records and the texel atlas (textures decoded into it
+        one by one, see ``_TexelAtlas``); each numpy staging copy is dropped once Dr.Jit holds it."""
+        mi, dr = self._mi, self._dr
+        _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
+        V, F, records, textures, n_texels = _face_records(meshes, scene_id)
+        if n_texels > _MAX_TEXELS or 2 * len(F) >= 2**32:
+            raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
+                             f"indices of the colour tables (at most 2**31 - 1 faces and {_MAX_TEXELS} texels; "
+                             "--texture-max-size shrinks the textures)")
+        self.num_triangles = len(F)
+        self.texel_count = int(n_texels)
+        self._records = mi.UInt32(records.ravel())
+        dr.eval(self._records)
+        del records
+        atlas = _TexelAtlas(mi, dr, n_texels)
+        atlas.fill(textures, texture_threads())
+        self._texels = atlas.array
+        del atlas, textures
         mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
         params = mi.traverse(mesh)
         params["vertex_positions"] = mi.Float(V.ravel())
+        del V
         params["faces"] = mi.UInt32(F.ravel())
+        del F
         params.update()
-        self.num_triangles = len(F)
+        self._meshes = meshes          # face order of the Mitsuba mesh, for the normal table
+        self._normal_table = None      # built on the first render with normals
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
+        self._mesh = mesh
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
-        self._records = mi.UInt32(records.ravel())
-        self._texels = mi.UInt32(texels)
-        self._grids: dict[int, tuple] = {}
-        dr.eval(self._records, self._texels)
+        self._Float16 = backend.Float16
+        dr.eval(self._texels)
 
     # -- building blocks ------------------------------------------------------------------------
     def _grid(self, height: int):
@@ -201,22 +356,36 @@ class MitsubaRenderer:
             self._grids[height] = arrs
         return self._grids[height]
 
-    def erp_rays(self, T: np.ndarray, height: int):
+    def erp_rays(self, T: np.ndarray, height: int, grid=None):
         """Dr.Jit rays for all S views of ``T`` [S,4,4] (camera OpenCV -> world Z-up) as one batch:
         index i = s·H·W + v·W + u; world frame, unit directions R_world_cam·ray_grid, origin the
-        camera centre.
+        camera centre. ``grid``: three Dr.Jit Float arrays of H·W camera-frame directions to use
+        instead of the pixel-centre grid (sub-pixel colour samples).
 
         The grid comes from the cached ERP grid (one gather per axis); the pose entries are opaque
         scalars picked per lane by the view index (S - 1 selects per entry, no gathers), so a new
         pose does not recompile the kernel (a new S does, once)."""
         mi, dr = self._mi, self._dr
-        gx, gy, gz = self._grid(height)
+        gx, gy, gz = self._grid(height) if grid is None else grid
         hw = 2 * height * height
         S = T.shape[0]
         idx = dr.arange(mi.UInt32, S * hw)
         view = idx // hw
         pix = idx - view * hw
         x, y, z = (dr.gather(mi.Float, g, pix) for g in (gx, gy, gz))
+        e = self._pose_entries(T, hw)
+        d = mi.Vector3f(e[0] * x + e[1] * y + e[2] * z,
+                        e[4] * x + e[5] * y + e[6] * z,
+                        e[8] * x + e[9] * y + e[10] * z)
+        return mi.Ray3f(mi.Point3f(e[3], e[7], e[11]), d)
+
+    def _pose_entries(self, T: np.ndarray, hw: int) -> list:
+        """The 12 entries of ``T[s, :3, :4]`` (row-major) per lane of an S·hw batch in view-major
+        order: opaque scalars selected by the view index (no gathers; a new pose recompiles
+        nothing)."""
+        mi, dr = self._mi, self._dr
+        S = T.shape[0]
+        view = dr.arange(mi.UInt32, S * hw) // hw
         Rt = np.asarray(T, dtype=np.float32)[:, :3, :4].reshape(S, 12)
         e = []
         for j in range(12):
@@ -224,18 +393,26 @@ class MitsubaRenderer:
             for s in range(1, S):
                 val = dr.select(view >= s, dr.opaque(mi.Float, float(Rt[s, j])), val)
             e.append(val)
-        d = mi.Vector3f(e[0] * x + e[1] * y + e[2] * z,
-                        e[4] * x + e[5] * y + e[6] * z,
-                        e[8] * x + e[9] * y + e[10] * z)
-        return mi.Ray3f(mi.Point3f(e[3], e[7], e[11]), d)
+        return e
 
     def _unpack(self, c):
         mi = self._mi
         return (mi.Float(c & 0xFF), mi.Float((c >> 8) & 0xFF), mi.Float((c >> 16) & 0xFF))
 
-    def _texel(self, off, w, ix, iy, active):
+    def _fetch_texel(self, k, active):
+        """Packed colour r | g << 8 | b << 16 of texel ``k`` (UInt32) of the 3-byte atlas: bytes
+        3k..3k+2, from word 3k/4 and, when they straddle it, the next word (fetched only then)."""
         mi, dr = self._mi, self._dr
-        return self._unpack(dr.gather(mi.UInt32, self._texels, off + mi.UInt32(iy) * w + mi.UInt32(ix), active))
+        b = k * 3
+        w = b >> 2
+        s = (b & 3) << 3                                  # 0, 8, 16 or 24: where the texel starts
+        lo = dr.gather(mi.UInt32, self._texels, w, active)
+        hi = dr.gather(mi.UInt32, self._texels, w + 1, active & (s >= 16))   # 0 where not fetched
+        return ((lo >> s) | (hi << ((32 - s) & 31))) & 0xFFFFFF
+
+    def _texel(self, off, w, ix, iy, active):
+        mi = self._mi
+        return self._unpack(self._fetch_texel(off + mi.UInt32(iy) * w + mi.UInt32(ix), active))
 
     def shade(self, ray, max_range: float = float("inf")):
         """Cast ``ray`` (world frame, unit directions); lazy Dr.Jit arrays ``(range, code)``.
@@ -310,7 +487,7 @@ class MitsubaRenderer:
             return code
         mi, dr = self._mi, self._dr
         textured = (code - 1) < 0x7FFFFFFF                # 1 <= code < 2**31 (a miss, 0, wraps around)
-        tex = dr.gather(mi.UInt32, self._texels, code - 1, textured)
+        tex = self._fetch_texel(code - 1, textured)
         return dr.select(textured, tex | _HIT, code)
 
     def rgb_words(self, code):
@@ -341,6 +518,16 @@ class MitsubaRenderer:
         dr.eval(packed)
         return rng, packed
 
+    def intersection_scene(self):
+        """``(mitsuba, drjit, mi.Scene, V [N, 3] float32, F [M, 3] uint32)``: the loaded one-mesh
+        scene (world frame, metres; ``prim_index`` is the face index) and its mesh arrays (views of
+        Dr.Jit memory), lent to free-space placement (``omnibench.rigs.raycast.caster_for_renderer``)
+        so that it casts in this BVH instead of building a second one."""
+        params = self._mi.traverse(self._mesh)
+        V = params["vertex_positions"].numpy().reshape(-1, 3)
+        F = params["faces"].numpy().reshape(-1, 3)
+        return self._mi, self._dr, self._scene, V, F
+
     # -- protocol ---------------------------------------------------------------------------------
     def render(self, T_world_cam: Sequence[np.ndarray], config: RenderConfig = RenderConfig(),
                seed: int = 0) -> list[RenderedView]:
@@ -361,16 +548,126 @@ class MitsubaRenderer:
         valid = rng > 0.0
         dr.eval(rng, code, valid)
         words = self.rgb_words(code)
-        dr.eval(words)
+        # the half copy of the range for half depth cells: Dr.Jit's float32 -> float16 conversion
+        # rounds to nearest even like numpy's cast (bit-identical), on both threads
+        half = self._Float16(rng) if config.depth_noise == 0 else None
+        dr.eval(words, half)
         depth = rng.numpy().reshape(S, H, W)                      # zero-copy views of Dr.Jit memory
         valid = valid.numpy().reshape(S, H, W)
         rgb = words.numpy().view(np.uint8)[:S * H * W * 3].reshape(S, H, W, 3)
+        depth_half = half.numpy().reshape(S, H, W) if half is not None else None
         if np.count_nonzero(valid) < valid.size:                  # a closed scene skips the miss scan
             c = code.numpy()                                      # 0 exactly where the ray missed
             s, v, u = isolated_among(np.flatnonzero(c == 0), lambda i: c[i] != 0, (S, H, W))
             self._recast(T, H, (s, v, u), depth, rgb, config.max_range)
             valid[s, v, u] = depth[s, v, u] > 0
-        return finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+            if depth_half is not None:
+                depth_half[s, v, u] = depth[s, v, u].astype(np.float16)
+        views = finish_views(depth, rgb, config, seed, capped=True, valid=valid)
+        if depth_half is not None:
+            for k, view in enumerate(views):
+                view.depth_half = depth_half[k]
+        if config.spp > 1:
+            self._antialias(T, H, views, config, seed)
+        if config.normals:
+            self._attach_normals(T, H, views)
+        return views
+
+    def _antialias(self, T: np.ndarray, H: int, views: list[RenderedView], config: RenderConfig, seed: int) -> None:
+        """Replace each view's colour by the linear-light mean of ``config.spp`` stratified
+        sub-pixel samples (``omnibench.render.supersample``); depth and valid are untouched.
+
+        Per sample one ray batch like the centre render's; the jitter (Dr.Jit PCG32, one stream
+        per pixel, seeded by ``seed``), the ERP directions, the sRGB decode and the running sum
+        stay in Dr.Jit, so only the final bytes come back to numpy."""
+        from omnibench.render.supersample import SAMPLE_STREAM, edge_interior, srgb_to_linear_table, strata
+
+        mi, dr = self._mi, self._dr
+        S, W = T.shape[0], 2 * H
+        a, b = strata(config.spp)
+        hw = H * W
+        centre = np.stack([v.rgb for v in views]).astype(np.uint32)
+        inner = edge_interior(np.stack([v.valid for v in views]))
+        # centre colour where a sample miss is an Embree edge miss (see edge_interior), else 0
+        fill = np.where(inner, centre[..., 0] | (centre[..., 1] << 8) | (centre[..., 2] << 16) | _HIT, 0)
+        fill = mi.UInt32(np.ascontiguousarray(fill.reshape(-1), dtype=np.uint32))
+        pix = dr.arange(mi.UInt32, hw)
+        u0, v0 = mi.Float(pix % W), mi.Float(pix // W)
+        rng = mi.PCG32(size=hw, initstate=mi.UInt64(int(seed) & 0xFFFFFFFFFFFFFFFF),
+                       initseq=mi.UInt64(SAMPLE_STREAM))
+        acc = [dr.zeros(mi.Float, S * hw) for _ in range(3)]
+        to_linear = mi.Float(srgb_to_linear_table())   # 256 entries: a cached gather beats pow()
+        for k in range(config.spp):
+            i, j = k % a, k // a
+            u = u0 + (i + rng.next_float32()) / a
+            v = v0 + (j + rng.next_float32()) / b
+            lon = (2.0 * np.pi) * (u / W - 0.5)
+            lat = np.pi * (0.5 - v / H)
+            cl = dr.cos(lat)
+            grid = (dr.sin(lon) * cl, -dr.sin(lat), dr.cos(lon) * cl)   # erp.angles_to_ray
+            dr.eval(*grid)
+            _, code = self.shade(self.erp_rays(T, H, grid), config.max_range)
+            dr.eval(code)
+            packed = self.resolve(code)
+            packed = dr.select((packed >> 24) == 0, fill, packed)       # edge misses take the centre colour
+            for ch in range(3):
+                acc[ch] += dr.gather(mi.Float, to_linear, (packed >> (8 * ch)) & 0xFF)
+            dr.eval(*acc)
+        out = mi.UInt32(_HIT)
+        for ch in range(3):
+            x = dr.clip(acc[ch] / config.spp, 0.0, 1.0)
+            s = dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(x, 1.0 / 2.4) - 0.055)
+            out = out | (mi.UInt32(dr.clip(dr.round(s * 255.0), 0.0, 255.0)) << (8 * ch))
+        dr.eval(out)
+        words = self.rgb_words(out)
+        dr.eval(words)
+        rgb = words.numpy().view(np.uint8)[:S * hw * 3].reshape(S, H, W, 3)
+        for s_, view in enumerate(views):
+            view.rgb = rgb[s_]
+
+    def _attach_normals(self, T: np.ndarray, H: int, views: list[RenderedView]) -> None:
+        """Set each view's ``normals`` from its pixel-centre rays (the same rays as its depth; the
+        pixels the render re-cast with nudged rays are re-cast the same way here)."""
+        from omnibench.render.supersample import world_to_camera_normals
+
+        S, W = T.shape[0], 2 * H
+        n, hit = self._world_normals(self.erp_rays(T, H), T, H)
+        n, hit = n.reshape(S, H, W, 3), hit.reshape(S, H, W)
+        valid = np.stack([v.valid for v in views])
+        holes = np.nonzero(valid & ~hit)
+        if holes[0].size:
+            world, _ = self._world_normals(self._nudged_rays(T, H, holes))
+            n[holes] = world_to_camera_normals(world[:, None, None, :], T[holes[0]], np.ones((len(world), 1, 1), bool))[:, 0, 0]
+        n[~valid] = 0.0
+        for s, v in enumerate(views):
+            v.normals = n[s]
+
+    def _world_normals(self, ray, T: np.ndarray | None = None, H: int | None = None):
+        """(normals [N, 3] float32, hit [N] bool) of ``ray``: the barycentric blend of the hit
+        face's corner normals (``supersample.corner_normals``), unit length, turned to face the
+        ray origin; world frame, or each view's camera frame (n_cam = R_world_cam^T n) when ``T``
+        [S,4,4] and ``H`` say the rays are an ``erp_rays`` batch."""
+        from omnibench.render.supersample import corner_normals
+
+        mi, dr = self._mi, self._dr
+        if self._normal_table is None:
+            self._normal_table = mi.Float(np.ascontiguousarray(corner_normals(self._meshes).ravel()))
+            dr.eval(self._normal_table)
+        pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
+        hit = pi.is_valid()
+        base = pi.prim_index * 9
+        c = [dr.gather(mi.Float, self._normal_table, base + k, hit) for k in range(9)]
+        b1, b2 = pi.prim_uv.x, pi.prim_uv.y
+        b0 = 1.0 - b1 - b2
+        n = [b0 * c[k] + b1 * c[3 + k] + b2 * c[6 + k] for k in range(3)]
+        facing = n[0] * ray.d.x + n[1] * ray.d.y + n[2] * ray.d.z
+        scale = dr.select(facing > 0, -1.0, 1.0) * dr.rsqrt(dr.maximum(n[0] * n[0] + n[1] * n[1] + n[2] * n[2], 1e-30))
+        n = [dr.select(hit, x * scale, 0.0) for x in n]
+        if T is not None:
+            e = self._pose_entries(T, 2 * H * H)
+            n = [e[0 + r] * n[0] + e[4 + r] * n[1] + e[8 + r] * n[2] for r in range(3)]   # R^T n
+        dr.eval(*n, hit)
+        return np.stack([x.numpy() for x in n], axis=-1), hit.numpy().astype(bool)
 
     def _recast(self, T: np.ndarray, H: int, holes, depth: np.ndarray, rgb: np.ndarray, max_range: float) -> None:
         """Re-cast the pixels ``holes`` = (s, v, u) index arrays (Embree edge misses) with rays
@@ -379,19 +676,25 @@ class MitsubaRenderer:
         s, v, u = holes
         if len(s) == 0:
             return
+        r, p = self.trace(self._nudged_rays(T, H, holes), max_range)
+        depth[s, v, u] = r.numpy()
+        rgb[s, v, u] = p.numpy().view(np.uint8).reshape(-1, 4)[:, :3]
+
+    def _nudged_rays(self, T: np.ndarray, H: int, holes):
+        """World rays of the pixels ``holes`` = (s, v, u), nudged by 1e-4 px off the pixel centre."""
         mi = self._mi
+        s, v, u = holes
         eps = 1e-4  # pixels: moves the ray off the edge, far below the range accuracy that matters
         d_cam = erp.pixel_to_ray(u + 0.5 + eps, v + 0.5 + eps, H).astype(np.float64)
         R = T[s, :3, :3]
         d = np.einsum("nij,nj->ni", R, d_cam)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         o = T[s, :3, 3]
-        ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T.astype(np.float32))),
-                       mi.Vector3f(np.ascontiguousarray(d.T.astype(np.float32))))
-        r, p = self.trace(ray, max_range)
-        depth[s, v, u] = r.numpy()
-        rgb[s, v, u] = p.numpy().view(np.uint8).reshape(-1, 4)[:, :3]
+        return mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T.astype(np.float32))),
+                        mi.Vector3f(np.ascontiguousarray(d.T.astype(np.float32))))
 
     def close(self) -> None:
         self._scene = None
+        self._mesh = None
+        self._placement_caster = None
         self._grids.clear()

@@ -35,6 +35,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+class MeshWarning(UserWarning):
+    """A mesh file loaded with something skipped or substituted (one warning per file, with counts)."""
+
+
 @dataclass
 class SceneMesh:
     """One material's triangles.
@@ -48,6 +52,8 @@ class SceneMesh:
     vertex_colors: [N, 3] uint8 sRGB per-vertex colours, or None.
     base_color: (3,) uint8 sRGB colour used when there is neither texture nor vertex colours
         (multiplies neither: a textured mesh shows its texture unchanged).
+    vertex_normals: [N, 3] float32 unit shading normals (world frame) as the file gives them, or
+        None (then normal maps use the geometric normal of the counter-clockwise winding).
     """
 
     name: str
@@ -57,6 +63,7 @@ class SceneMesh:
     texture: np.ndarray | None = None
     vertex_colors: np.ndarray | None = None
     base_color: tuple[int, int, int] = (180, 180, 180)
+    vertex_normals: np.ndarray | None = None
 
     @property
     def num_triangles(self) -> int:
@@ -70,7 +77,8 @@ class Scene:
     scene_id: stable id used in group ids (``<scene_id>/<index>``) and seeds.
     dataset: source name (``demo``, ``mesh``, ``hm3d``, ``s2d3ds``).
     split: the split of the scene spec that produced it (``train``, ``test``, ``val``, ``all``).
-    indoor: True when the scene is closed (placement then requires floor below and ceiling above).
+    indoor: True when the scene is closed (placement then requires floor below and ceiling above),
+        False for an open scene, ``"auto"`` to let placement probe for a ceiling (``mesh:`` files).
     source: file or generator description, for error messages and manifests.
     """
 
@@ -78,7 +86,7 @@ class Scene:
     dataset: str
     split: str
     meshes: list[SceneMesh]
-    indoor: bool = True
+    indoor: bool | str = True
     source: str = ""
     meta: dict = field(default_factory=dict)
 

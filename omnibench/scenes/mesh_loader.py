@@ -18,16 +18,21 @@ import numpy as np
 
 from omnibench.errors import InputError
 from omnibench.geometry.poses import R_ZUP_FROM_YUP
-from omnibench.scenes.base import SceneMesh
+from omnibench.scenes.base import MeshWarning, SceneMesh  # noqa: F401 (MeshWarning also imported from here)
 from omnibench.scenes.colors import colors_to_u8  # noqa: F401 (also imported from here)
+from omnibench.scenes.texture_image import TextureImage
 
 SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
 
-def load_mesh_file(path: str | Path, up: str = "z") -> list[SceneMesh]:
+
+
+def load_mesh_file(path: str | Path, up: str = "z", missing_textures: str = "error") -> list[SceneMesh]:
     """All materials of one mesh file as SceneMeshes in the world frame (metres, +Z up).
 
     up: the file's up axis for OBJ/PLY (``"z"`` or ``"y"``); ignored for glTF/GLB (always Y-up).
+    missing_textures: OBJ only: ``"error"`` (default) or ``"grey"`` (a missing MTL / texture file
+    renders the material's Kd; see ``omnibench.scenes.obj``).
     Raises InputError naming the file for: a missing file, an unknown format, an empty mesh,
     NaN/inf vertices, out-of-range face indices, a missing or undecodable texture, Basis/KTX2
     textures.
@@ -38,7 +43,7 @@ def load_mesh_file(path: str | Path, up: str = "z") -> list[SceneMesh]:
     suffix = path.suffix.lower()
     if suffix == ".obj":
         from omnibench.scenes.obj import load_obj
-        meshes, src_up = load_obj(path), up
+        meshes, src_up = load_obj(path, missing_textures=missing_textures), up
     elif suffix in (".glb", ".gltf"):
         from omnibench.scenes.gltf import load_gltf
         meshes, src_up = load_gltf(path), "y"
@@ -58,6 +63,8 @@ def to_z_up(mesh: SceneMesh) -> SceneMesh:
     """Rotate a Y-up mesh into the Z-up world: (x, y, z) -> (x, -z, y). Winding is preserved."""
     R = R_ZUP_FROM_YUP.astype(np.float32)
     mesh.vertices = np.ascontiguousarray(mesh.vertices.astype(np.float32, copy=False) @ R.T)
+    if mesh.vertex_normals is not None:
+        mesh.vertex_normals = np.ascontiguousarray(np.asarray(mesh.vertex_normals, np.float32) @ R.T)
     return mesh
 
 
@@ -99,7 +106,7 @@ def validate_meshes(meshes: list[SceneMesh], source: str) -> list[SceneMesh]:
                 raise InputError(f"{where}: texture coordinates contain NaN or infinite values")
             m.uv = np.ascontiguousarray(uv, dtype=np.float32)
         if m.texture is not None:
-            t = np.asarray(m.texture)
+            t = m.texture if isinstance(m.texture, TextureImage) else np.asarray(m.texture)  # no decode
             if t.ndim != 3 or t.shape[2] != 3 or t.dtype != np.uint8 or t.shape[0] < 1 or t.shape[1] < 1:
                 raise InputError(f"{where}: texture must be uint8 [h, w, 3], got {t.dtype} {t.shape}")
             if m.uv is None:
@@ -109,6 +116,15 @@ def validate_meshes(meshes: list[SceneMesh], source: str) -> list[SceneMesh]:
             if c.shape != (len(V), 3):
                 raise InputError(f"{where}: vertex colours must be [{len(V)}, 3], got {c.shape}")
             m.vertex_colors = np.ascontiguousarray(c, dtype=np.uint8)
+        if m.vertex_normals is not None:
+            n = np.asarray(m.vertex_normals, np.float64)
+            if n.shape != (len(V), 3):
+                raise InputError(f"{where}: vertex normals must be [{len(V)}, 3], got {n.shape}")
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            if not np.isfinite(n).all() or not (length > 0).all():
+                m.vertex_normals = None   # unusable shading normals: fall back to geometric ones
+            else:
+                m.vertex_normals = np.ascontiguousarray(n / length, dtype=np.float32)
         m.base_color = tuple(int(np.clip(c, 0, 255)) for c in m.base_color)[:3]
         out.append(m)
     if not out:
@@ -130,6 +146,27 @@ def load_ply(path: Path) -> list[SceneMesh]:
     V = np.asarray(geom.vertices, dtype=np.float64)
     F = np.asarray(geom.faces, dtype=np.int64)
     name = path.stem
+    meshes = _ply_meshes(path, geom, V, F, name)
+    n = _ply_normals(geom)
+    if n is not None and n.shape == V.shape and len(meshes) == 1:
+        m = meshes[0]
+        m.vertex_normals = n if len(m.vertices) == len(V) else n[F.reshape(-1)]
+    return meshes
+
+
+def _ply_normals(geom) -> np.ndarray | None:
+    """The file's own ``nx ny nz`` vertex properties (trimesh keeps the raw PLY elements in
+    ``metadata['_ply_raw']``), never normals trimesh would compute; None without them."""
+    raw = (getattr(geom, "metadata", None) or {}).get("_ply_raw") or {}
+    data = (raw.get("vertex") or {}).get("data")
+    try:
+        cols = [np.asarray(data[k], np.float64).reshape(-1) for k in ("nx", "ny", "nz")]
+    except (KeyError, TypeError, ValueError, IndexError):
+        return None
+    return np.stack(cols, axis=1)
+
+
+def _ply_meshes(path: Path, geom, V: np.ndarray, F: np.ndarray, name: str) -> list[SceneMesh]:
     visual = geom.visual
     kind = getattr(visual, "kind", None)
     if kind == "texture":

@@ -70,9 +70,10 @@ class MeshSource:
                                  {"format": suffix.lstrip(".")}))
         return refs
 
-    def load(self, ref: SceneRef) -> Scene:
+    def load(self, ref: SceneRef, missing_textures: str = "error") -> Scene:
+        """The mesh file as one scene; ``indoor="auto"``: placement probes it for a ceiling."""
         from omnibench.scenes.mesh_loader import load_mesh_file
 
-        meshes = load_mesh_file(ref.source, up=ref.up)
+        meshes = load_mesh_file(ref.source, up=ref.up, missing_textures=missing_textures)
         return Scene(scene_id=ref.scene_id, dataset="mesh", split=ref.split, meshes=meshes,
-                     indoor=True, source=ref.source, meta={"up": ref.up, **dict(ref.meta)})
+                     indoor="auto", source=ref.source, meta={"up": ref.up, **dict(ref.meta)})

@@ -8,8 +8,20 @@ without one, its ``Kd`` colour. Texture coordinates are kept as written (OBJ's v
 are decoded once and shared. ``map_Kd`` options ``-o`` / ``-s`` (offset / scale of uv) are
 applied; other options are skipped. A texture shows unchanged: ``Kd`` does not tint it.
 
+Exporter quirks accepted (docs/scenes.md "Meshes as exporters write them"): faces with fewer
+than three corners and triangles with a repeated corner are skipped and counted in ONE
+:class:`~omnibench.scenes.base.MeshWarning` per file; ``l`` / ``p`` / ``s`` / ``o`` / ``g``
+lines are ignored; ``vn`` normals become the shading normals of a material whose faces all name
+one (a vertex is then a (position, texcoord, normal) triple); polygons are fan-triangulated;
+negative (relative) indices; CRLF line ends, ``\\`` line continuations, tabs as separators,
+comments (also after a statement) and blank lines anywhere; material names with spaces; several
+``mtllib`` lines or files on one line; texture paths with backslashes and, when the exact name is
+missing, a case-insensitive match in the same folder (warned, naming both names).
+
 An OBJ without ``mtllib`` loads grey. A referenced MTL, texture or material that does not exist is
-an InputError naming the file, as is a face index out of range.
+an InputError naming the file, unless ``missing_textures="grey"``: then a missing MTL or texture
+renders the material's ``Kd`` (grey without an MTL) and the substitutions are listed in one
+warning. A face index out of range is always an InputError.
 
 Speed: one vectorized pass finds every line and its statement type from its first bytes; each
 run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed as one block by
@@ -19,18 +31,23 @@ Only a run of faces with mixed polygon sizes or corner formats is parsed line by
 
 from __future__ import annotations
 
+import re
 import shlex
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.scenes.base import SceneMesh
+from omnibench.scenes.base import MeshWarning, SceneMesh
+from omnibench.scenes.texture_image import TextureImage
 
 DEFAULT_GREY = (180, 180, 180)
-
-
+#: What to do when an MTL or texture file is missing: raise, or render the material's Kd colour.
+MISSING_TEXTURES = ("error", "grey")
+_WS = re.compile(rb"[ \t]+")
+_WS_STR = re.compile(r"[ \t]+")
 
 @dataclass
 class Material:
@@ -45,27 +62,33 @@ class Material:
 class _Faces:
     v: list[np.ndarray] = field(default_factory=list)   # [n, 3] 0-based position indices
     vt: list[np.ndarray] = field(default_factory=list)  # [n, 3] 0-based texcoord indices, or -1
+    vn: list[np.ndarray | None] = field(default_factory=list)  # [n, 3] 0-based normal indices, or None
 
 
 # ----------------------------------------------------------------------------------------------
 # MTL
 # ----------------------------------------------------------------------------------------------
 
-def parse_mtl(path: Path) -> dict[str, Material]:
-    """Materials of an MTL file: ``Kd`` and ``map_Kd`` (resolved to an existing file)."""
+def parse_mtl(path: Path, missing_textures: str = "error", notes: list[str] | None = None) -> dict[str, Material]:
+    """Materials of an MTL file: ``Kd`` and ``map_Kd`` (resolved to an existing file).
+
+    missing_textures: ``"error"`` (a missing texture is an InputError) or ``"grey"`` (the material
+    keeps its ``Kd``; the substitution is appended to ``notes``). Case-insensitive texture matches
+    are appended to ``notes`` too."""
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError as e:
         raise InputError(f"material file {path}: cannot read it ({e})") from e
+    notes = [] if notes is None else notes
     mats: dict[str, Material] = {}
     cur: Material | None = None
     for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
+        line = raw.split("#", 1)[0].strip() if not raw.lstrip().lower().startswith("map_") else raw.strip()
         if not line or line.startswith("#"):
             continue
-        key, _, rest = line.partition(" ")
-        key = key.lower()
-        rest = rest.strip()
+        parts = _WS_STR.split(line, maxsplit=1)
+        key = parts[0].lower()
+        rest = parts[1].strip() if len(parts) > 1 else ""
         if key == "newmtl":
             cur = Material(rest)
             mats[rest] = cur
@@ -83,7 +106,7 @@ def parse_mtl(path: Path) -> dict[str, Material]:
             name, offset, scale = _map_options(rest)
             if not name:
                 raise InputError(f"material file {path}, line {lineno}: map_Kd without a file name")
-            cur.texture_path = _resolve_texture(path, name, lineno)
+            cur.texture_path = _resolve_texture(path, name, lineno, missing_textures, notes)
             cur.uv_offset, cur.uv_scale = offset, scale
     return mats
 
@@ -123,14 +146,50 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _resolve_texture(mtl: Path, name: str, lineno: int) -> Path:
+def _resolve_texture(mtl: Path, name: str, lineno: int, missing_textures: str = "error",
+                     notes: list[str] | None = None) -> Path | None:
+    """The texture file a ``map_Kd`` names: as written (backslashes read as separators), else its
+    base name next to the MTL, else a case-insensitive match of either (noted). Missing: an
+    InputError, or None with ``missing_textures="grey"`` (noted)."""
     name = name.strip().strip('"').replace("\\", "/")
     cand = Path(name)
     tries = [cand] if cand.is_absolute() else [mtl.parent / cand, mtl.parent / cand.name]
     for t in tries:
         if t.is_file():
             return t
-    raise InputError(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno})")
+    for t in tries:
+        found = _case_insensitive(t)
+        if found is not None:
+            if notes is not None:
+                notes.append(f"texture {name!r} (map_Kd in {mtl.name}, line {lineno}) matched {found} "
+                             f"by letter case only")
+            return found
+    if missing_textures == "grey":
+        if notes is not None:
+            notes.append(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno}): rendered "
+                         f"with the material's Kd")
+        return None
+    raise InputError(f"texture file {tries[0]} not found (map_Kd in {mtl}, line {lineno}); pass "
+                     f"--missing-textures grey to render the material's Kd colour instead")
+
+
+def _case_insensitive(path: Path) -> Path | None:
+    """``path`` with every component matched case-insensitively on disk, or None (first match in
+    sorted order when several names differ only in case)."""
+    cur = Path(path.anchor) if path.is_absolute() else Path(".")
+    parts = path.parts[1:] if path.is_absolute() else path.parts
+    for i, part in enumerate(parts):
+        nxt = cur / part
+        if not nxt.exists():
+            try:
+                names = sorted(p.name for p in cur.iterdir() if p.name.lower() == part.lower())
+            except OSError:
+                return None
+            if not names:
+                return None
+            nxt = cur / names[0]
+        cur = nxt
+    return cur if cur.is_file() else None
 
 
 def load_texture(path: Path) -> np.ndarray:
@@ -155,24 +214,57 @@ def load_texture(path: Path) -> np.ndarray:
 # OBJ
 # ----------------------------------------------------------------------------------------------
 
-_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB = 1, 2, 3, 4, 5
+_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB, _K_VN = 1, 2, 3, 4, 5, 6
+
+
+_SCAN_CHUNK = 1 << 24   # bytes per scan step: bounds the scan's temporary mask to 16 MiB
+
+
+def _byte_positions(data: bytes, byte: int, lead: bool = False) -> np.ndarray:
+    """Offsets of every ``byte`` in ``data`` (int32 under 2 GiB, else int64), scanned in chunks so
+    the temporary mask stays at most 16 MiB; ``lead``: offsets + 1 with a leading 0 (line starts
+    for ``byte`` = newline)."""
+    arr = np.frombuffer(data, np.uint8)
+    idx = np.int32 if len(arr) < 2**31 - 2 else np.int64
+    parts = [np.zeros(1, idx)] if lead else []
+    for lo in range(0, len(arr), _SCAN_CHUNK):
+        hit = np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == byte).astype(idx)
+        hit += lo + (1 if lead else 0)
+        parts.append(hit)
+    return np.concatenate(parts) if parts else np.zeros(0, idx)
 
 
 def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(start, end, kind) of every line, from a vectorized scan for newlines and first bytes.
 
-    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 0 anything else."""
+    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 6 ``vn``, 0 anything
+    else. Offsets are int32 for files under 2 GiB (int64 above); the newline scan runs in chunks so
+    its temporary arrays stay small next to the file itself."""
     arr = np.frombuffer(data, np.uint8)
-    nl = np.flatnonzero(arr == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [len(data)]])
-    pad = np.concatenate([arr, np.array([10, 10], np.uint8)])
-    c0 = pad[starts]
-    c1 = pad[starts + 1]
+    n = len(arr)
+    starts = _byte_positions(data, 10, lead=True)
+    ends = np.empty_like(starts)
+    ends[:-1] = starts[1:] - 1
+    ends[-1] = n
+    # first two bytes of every line; only the last two starts can reach the end of the data
+    c0 = np.full(len(starts), 10, np.uint8)
+    c1 = np.full(len(starts), 10, np.uint8)
+    k = max(len(starts) - 2, 0)
+    c0[:k] = arr[starts[:k]]
+    nxt = starts[:k] + 1                          # < n: a start before the last two has 2+ bytes after it
+    c1[:k] = arr[nxt]
+    del nxt
+    for i in range(k, len(starts)):
+        if starts[i] < n:
+            c0[i] = arr[starts[i]]
+        if starts[i] + 1 < n:
+            c1[i] = arr[starts[i] + 1]
+    c1[c0 == 10] = 10
     ws = (c1 == 32) | (c1 == 9)
     kind = np.zeros(len(starts), np.int8)
     kind[(c0 == ord("v")) & ws] = _K_V
     kind[(c0 == ord("v")) & (c1 == ord("t"))] = _K_VT
+    kind[(c0 == ord("v")) & (c1 == ord("n"))] = _K_VN
     kind[(c0 == ord("f")) & ws] = _K_F
     kind[c0 == ord("u")] = _K_USEMTL
     kind[c0 == ord("m")] = _K_MTLLIB
@@ -213,11 +305,12 @@ def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, w
     return np.asarray(rows, np.float64)
 
 
-def _faces_fast(block: bytes, n: int, nv: int, nvt: int) -> tuple[np.ndarray, np.ndarray | None] | None:
+def _faces_fast(block: bytes, n: int, nv: int, nvt: int, nvn: int):
     """Vectorized parse of n face lines if all are triangles (or all quads) in one corner format.
 
-    nv / nvt: positions / texcoords defined before these lines (for negative, relative indices).
-    Returns 0-based (v [m, 3], vt [m, 3] or None), or None to use the line-by-line path."""
+    nv / nvt / nvn: positions / texcoords / normals defined before these lines (for negative,
+    relative indices). Returns 0-based (v [m, 3], vt [m, 3] or None, vn [m, 3] or None), or None
+    to use the line-by-line path."""
     first = block.split(b"\n", 1)[0].split()[1:]
     corners = len(first)
     if corners not in (3, 4):
@@ -237,51 +330,120 @@ def _faces_fast(block: bytes, n: int, nv: int, nvt: int) -> tuple[np.ndarray, np
     idx = nums.reshape(n, corners, k).astype(np.int64)
     v = idx[:, :, 0]
     v = np.where(v > 0, v - 1, nv + v)
-    vt = None
+    vt = vn = None
     if has_vt:
         vt = idx[:, :, 1]
         vt = np.where(vt > 0, vt - 1, nvt + vt)
+    if slashes == 2:
+        vn = idx[:, :, k - 1]
+        vn = np.where(vn > 0, vn - 1, nvn + vn)
     if corners == 4:  # split quads (0, 1, 2, 3) -> (0, 1, 2), (0, 2, 3)
         v = np.concatenate([v[:, [0, 1, 2]], v[:, [0, 2, 3]]])
         if vt is not None:
             vt = np.concatenate([vt[:, [0, 1, 2]], vt[:, [0, 2, 3]]])
-    return v, vt
+        if vn is not None:
+            vn = np.concatenate([vn[:, [0, 1, 2]], vn[:, [0, 2, 3]]])
+    return v, vt, vn
 
 
-def _faces_slow(lines: list[bytes], nv: int, nvt: int, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Line by line: polygons fan-triangulated; negative indices relative to nv / nvt (the counts
-    defined before these lines). Lines are face bodies without the leading ``f``."""
-    vs, ts = [], []
+def _faces_slow(lines: list[bytes], nv: int, nvt: int, nvn: int, path: Path,
+                skipped: dict[str, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Line by line: polygons fan-triangulated; negative indices relative to nv / nvt / nvn (the
+    counts defined before these lines); a missing texcoord / normal index is -1. Lines are face
+    bodies without the leading ``f``; faces with fewer than three corners are skipped and counted
+    in ``skipped["short"]``."""
+    vs, ts, ns = [], [], []
     for ln in lines:
         cs = ln.split()
         if len(cs) < 3:
-            raise InputError(f"OBJ file {path}: face with fewer than 3 corners: {ln[:60]!r}")
-        pv, pt = [], []
+            skipped["short"] = skipped.get("short", 0) + 1
+            continue
+        pv, pt, pn = [], [], []
         for c in cs:
             parts = c.split(b"/")
             try:
                 a = int(parts[0])
                 b = int(parts[1]) if len(parts) > 1 and parts[1] else 0
+                d = int(parts[2]) if len(parts) > 2 and parts[2] else 0
             except ValueError:
                 raise InputError(f"OBJ file {path}: bad face line {ln[:60]!r}") from None
             pv.append(a - 1 if a > 0 else nv + a)
             pt.append((b - 1 if b > 0 else nvt + b) if b != 0 else -1)
+            pn.append((d - 1 if d > 0 else nvn + d) if d != 0 else -1)
         for j in range(1, len(cs) - 1):
             vs.append((pv[0], pv[j], pv[j + 1]))
             ts.append((pt[0], pt[j], pt[j + 1]))
-    return np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3)
+            ns.append((pn[0], pn[j], pn[j + 1]))
+    return (np.asarray(vs, np.int64).reshape(-1, 3), np.asarray(ts, np.int64).reshape(-1, 3),
+            np.asarray(ns, np.int64).reshape(-1, 3))
 
 
-def load_obj(path: str | Path) -> list[SceneMesh]:
-    """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame."""
+def _index32(idx: np.ndarray, defined: int, path: Path) -> np.ndarray:
+    """0-based indices as int32; anything outside [-1, 2**31) is out of range for any real file
+    (reported against the ``defined`` count so far)."""
+    if idx.size and (idx.min() < -1 or idx.max() >= 2**31 - 1):
+        raise InputError(f"OBJ file {path}: face index out of range ({int(idx.min()) + 1}..{int(idx.max()) + 1} "
+                         f"with {defined} defined before the face)")
+    return idx.astype(np.int32)
+
+
+def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, vn: np.ndarray | None, skipped: dict[str, int]):
+    """Drop triangles with a repeated position index (zero area by construction), counting them."""
+    bad = (v[:, 0] == v[:, 1]) | (v[:, 1] == v[:, 2]) | (v[:, 0] == v[:, 2])
+    n = int(np.count_nonzero(bad))
+    if n == 0:
+        return v, vt, vn
+    skipped["repeated"] = skipped.get("repeated", 0) + n
+    keep = ~bad
+    return v[keep], (vt[keep] if vt is not None else None), (vn[keep] if vn is not None else None)
+
+
+def _strip_inline_comments(data: bytes, starts: np.ndarray, ends: np.ndarray, kind: np.ndarray) -> bytes:
+    """Blank ``# ...`` tails of ``v`` / ``vt`` / ``f`` lines (whole comment lines are kind 0 already)."""
+    hashes = _byte_positions(data, 35)
+    if hashes.size == 0:
+        return data
+    line = np.searchsorted(starts, hashes, side="right") - 1
+    hit = np.isin(kind[line], (_K_V, _K_VT, _K_VN, _K_F))
+    if not hit.any():
+        return data
+    buf = bytearray(data)
+    last_line = -1
+    for h, ln in zip(hashes[hit], line[hit]):
+        if ln != last_line:  # the first '#' of a line starts its comment
+            buf[h:ends[ln]] = b" " * (ends[ln] - h)
+            last_line = ln
+    return bytes(buf)
+
+
+def _skip_message(path: Path, skipped: dict[str, int], notes: list[str]) -> str:
+    parts = []
+    if skipped.get("short"):
+        parts.append(f"skipped {skipped['short']} face(s) with fewer than 3 corners")
+    if skipped.get("repeated"):
+        parts.append(f"skipped {skipped['repeated']} triangle(s) with a repeated corner")
+    return f"OBJ file {path}: " + "; ".join(parts + notes)
+
+
+def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMesh]:
+    """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame.
+
+    missing_textures: ``"error"`` or ``"grey"`` (see the module docstring). Skipped faces and
+    every substitution are reported in one :class:`~omnibench.scenes.base.MeshWarning`."""
     path = Path(path)
+    if missing_textures not in MISSING_TEXTURES:
+        raise InputError(f"missing_textures must be one of {', '.join(MISSING_TEXTURES)}, got {missing_textures!r}")
     try:
         data = path.read_bytes()
     except OSError as e:
         raise InputError(f"OBJ file {path}: cannot read it ({e})") from e
     if b"\r" in data:
         data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    if b"\\\n" in data:  # a backslash at the end of a line continues the statement on the next line
+        data = re.sub(rb"\\[ \t]*\n", b" ", data)
     starts, ends, kind = _line_kinds(data)
+    skipped: dict[str, int] = {}
+    notes: list[str] = []
     # statements indented by whitespace are legal but rare: check the indented lines only
     indented = np.flatnonzero(np.isin(np.frombuffer(data, np.uint8)[np.minimum(starts, max(len(data) - 1, 0))],
                                       (32, 9))) if len(data) else np.zeros(0, np.int64)
@@ -290,6 +452,12 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
             data = b"\n".join(ln.strip() for ln in data.split(b"\n"))
             starts, ends, kind = _line_kinds(data)
             break
+    if b"#" in data:
+        stripped = _strip_inline_comments(data, starts, ends, kind)
+        if stripped is not data:
+            data = stripped
+            starts, ends, kind = _line_kinds(data)
+        del stripped   # (a second reference to the text would keep it alive past the parse)
 
     def line(i: int) -> bytes:
         return data[starts[i]:ends[i]]
@@ -299,19 +467,32 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
     mtl_lines = [i for i in np.flatnonzero(kind == _K_MTLLIB) if line(i).startswith(b"mtllib")]
     for i in mtl_lines:
         lib = line(i)[6:].strip().decode("utf-8", "replace")
-        cand = [lib] if (path.parent / lib).is_file() else _split_names(lib)
+        cand = [lib] if (path.parent / lib.replace("\\", "/")).is_file() else _split_names(lib)
         for name in cand:
             mtl = path.parent / name.replace("\\", "/")
             if not mtl.is_file():
-                raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path})")
-            materials.update(parse_mtl(mtl))
+                found = _case_insensitive(mtl)
+                if found is not None:
+                    notes.append(f"material file {name!r} (mtllib) matched {found} by letter case only")
+                    mtl = found
+                elif missing_textures == "grey":
+                    notes.append(f"material file {mtl} not found (mtllib): its materials render grey")
+                    continue
+                else:
+                    raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path}); pass "
+                                     f"--missing-textures grey to render its materials grey instead")
+            materials.update(parse_mtl(mtl, missing_textures, notes))
     use_materials = bool(mtl_lines)
     use_idx = np.array([i for i in np.flatnonzero(kind == _K_USEMTL) if line(i).startswith(b"usemtl")], np.int64)
     use_names = [line(i)[6:].strip().decode("utf-8", "replace") for i in use_idx]
+    undefined = sorted({n for n in use_names if n and n not in materials}) if use_materials else []
+    if undefined and missing_textures == "grey":
+        for n in undefined:
+            materials[n] = Material(n)
+        notes.append(f"material(s) {', '.join(map(repr, undefined))} not defined in the MTL file(s): rendered grey")
 
-    cum_v = np.cumsum(kind == _K_V)
-    cum_vt = np.cumsum(kind == _K_VT)
-    pos_parts, col_parts, uv_parts = [], [], []
+    nv_seen = nvt_seen = nvn_seen = 0   # positions / texcoords / normals so far (relative indices)
+    pos_parts, col_parts, uv_parts, vn_parts = [], [], [], []
     faces: dict[str, _Faces] = {}
     order: list[str] = []
     for k, a, b in _runs(kind):
@@ -319,18 +500,30 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
         block = data[starts[a]:ends[b]]
         if k == _K_V:
             arr = _float_run(block, n, b"v", 3, path, "vertex")
-            pos_parts.append(arr[:, :3])
+            pos_parts.append(arr[:, :3].astype(np.float32))
             col_parts.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
+            nv_seen += n
         elif k == _K_VT:
-            uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2])
+            uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2].astype(np.float32))
+            nvt_seen += n
+        elif k == _K_VN:
+            vn_parts.append(_float_run(block, n, b"vn", 3, path, "normal")[:, :3].astype(np.float32))
+            nvn_seen += n
         elif k == _K_F:
-            nv_before = int(cum_v[a - 1]) if a > 0 else 0
-            nvt_before = int(cum_vt[a - 1]) if a > 0 else 0
-            fast = _faces_fast(block, n, nv_before, nvt_before)
+            nv_before, nvt_before = nv_seen, nvt_seen
+            fast = _faces_fast(block, n, nv_before, nvt_before, nvn_seen)
             if fast is None:
-                fv, ft = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before, path)
+                fv, ft, fn = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
+                                         nvn_seen, path, skipped)
             else:
-                fv, ft = fast
+                fv, ft, fn = fast
+            fv, ft, fn = _drop_degenerate(fv, ft, fn, skipped)
+            if len(fv) == 0:
+                continue
+            # int32 indices: half the memory of the parse's int64; bounds are checked in _assemble
+            fv = _index32(fv, nv_before, path)
+            ft = None if ft is None else _index32(ft, nvt_before, path)
+            fn = None if fn is None or (fn < 0).any() else _index32(fn, nvn_seen, path)
             j = int(np.searchsorted(use_idx, a)) - 1
             key = use_names[j] if (j >= 0 and use_materials) else ""
             if key not in faces:
@@ -338,12 +531,21 @@ def load_obj(path: str | Path) -> list[SceneMesh]:
                 order.append(key)
             faces[key].v.append(fv)
             faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
-    positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3))
+            faces[key].vn.append(fn)
+        del block
+    del data, starts, ends, kind   # the text is parsed: free it before textures are decoded
+    positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3), np.float32)
+    del pos_parts
     colors = None
     if col_parts and all(c is not None for c in col_parts):
         colors = np.concatenate(col_parts)
-    uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2))
-    return _assemble(path, faces, order, materials, positions, colors, uvs)
+    uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2), np.float32)
+    del uv_parts
+    normals = np.concatenate(vn_parts) if vn_parts else np.zeros((0, 3), np.float32)
+    meshes = _assemble(path, faces, order, materials, positions, colors, uvs, normals, notes)
+    if skipped or notes:
+        warnings.warn(_skip_message(path, skipped, notes), MeshWarning, stacklevel=2)
+    return meshes
 
 
 def _split_names(s: str) -> list[str]:
@@ -354,15 +556,26 @@ def _split_names(s: str) -> list[str]:
 
 
 def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials: dict[str, Material],
-              positions: np.ndarray, colors: np.ndarray | None, uvs: np.ndarray) -> list[SceneMesh]:
+              positions: np.ndarray, colors: np.ndarray | None, uvs: np.ndarray, normals: np.ndarray,
+              notes: list[str]) -> list[SceneMesh]:
+    """One SceneMesh per material (and per uv / no-uv part). A vertex is a distinct (position,
+    texcoord) pair, or (position, texcoord, normal) triple when every face of the material names
+    a normal (``vn``): those become the mesh's shading normals."""
     from omnibench.scenes.colors import colors_to_u8
 
-    nv, nvt = len(positions), len(uvs)
+    nv, nvt, nvn = len(positions), len(uvs), len(normals)
     tex_cache: dict[Path, np.ndarray] = {}
     meshes: list[SceneMesh] = []
     for key in order:
         fv = np.concatenate(faces[key].v)
         ft = np.concatenate(faces[key].vt)
+        fn = None
+        if nvn and all(x is not None for x in faces[key].vn):
+            fn = np.concatenate(faces[key].vn)
+            if fn.size and fn.max() >= nvn:
+                notes.append(f"material {key or '(none)'!r}: normal index {int(fn.max()) + 1} beyond the "
+                             f"{nvn} vn lines; its normals are ignored")
+                fn = None
         if fv.size and (fv.min() < 0 or fv.max() >= nv):
             raise InputError(f"OBJ file {path}: face index out of range in material {key or '(none)'!r} "
                              f"({int(fv.min()) + 1}..{int(fv.max()) + 1} for {nv} vertices)")
@@ -376,6 +589,7 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
             [(np.ones(len(fv), bool), bool(has_uv.all()) and len(ft) > 0)]
         for sel, with_uv in groups:
             gv, gt = fv[sel], ft[sel]
+            gn = None if fn is None else fn[sel]
             if len(gv) == 0:
                 continue
             textured = with_uv and mat is not None and mat.texture_path is not None
@@ -386,22 +600,33 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                 if gt.min() < 0 or gt.max() >= nvt:
                     raise InputError(f"OBJ file {path}: texture coordinate index out of range in material "
                                      f"{key!r} ({int(gt.min()) + 1}..{int(gt.max()) + 1} for {nvt} texcoords)")
-                # a vertex is a (position, texcoord) pair
-                pair = gv.astype(np.int64) * nvt + gt
+                # a vertex is a (position, texcoord) pair (+ its normal index)
+                pair = gv.astype(np.int64) * nvt + gt.astype(np.int64)
                 uniq, inv = np.unique(pair.reshape(-1), return_inverse=True)
+                pn = None
+                if gn is not None:
+                    triple = inv.astype(np.int64) * nvn + gn.reshape(-1)
+                    ut, inv = np.unique(triple, return_inverse=True)
+                    uniq, pn = uniq[ut // nvn], ut % nvn
                 pv, pt = uniq // nvt, uniq % nvt
-                uv = uvs[pt] * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
+                uv = uvs[pt].astype(np.float64) * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
                 tex = tex_cache.get(mat.texture_path)
                 if tex is None:
-                    tex = tex_cache[mat.texture_path] = load_texture(mat.texture_path)
+                    tex = tex_cache[mat.texture_path] = TextureImage.from_file(mat.texture_path)  # decoded on demand
                 mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
                                  uv=uv.astype(np.float32), texture=tex, base_color=mat.kd)
+            elif gn is not None:
+                ut, inv = np.unique(gv.astype(np.int64).reshape(-1) * nvn + gn.reshape(-1), return_inverse=True)
+                pv, pn = ut // nvn, ut % nvn
             else:
                 uniq, inv = np.unique(gv.reshape(-1), return_inverse=True)
-                pv = uniq
+                pv, pn = uniq, None
+            if not textured:
                 base = mat.kd if mat is not None else DEFAULT_GREY
                 mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
                                  base_color=base)
+            if pn is not None:
+                mesh.vertex_normals = normals[pn].astype(np.float32)
             if colors is not None and mesh.texture is None:
                 mesh.vertex_colors = colors_to_u8(colors[pv])
             meshes.append(mesh)

@@ -73,15 +73,16 @@ def resolve(root: Path, areas: list[str] | None, *, item: str = "") -> list[Scen
     return refs
 
 
-def load_s2d3ds_area(ref) -> Scene:
-    """Load one area's ``rgb.obj`` (Z-up, metres) with its textures."""
+def load_s2d3ds_area(ref, missing_textures: str = "error") -> Scene:
+    """Load one area's ``rgb.obj`` (Z-up, metres) with its textures (``missing_textures``: see
+    ``omnibench.scenes.obj``)."""
     from omnibench.scenes.mesh_loader import load_mesh_file
 
     path = Path(ref.source)
     if not path.is_file():
         raise InputError(f"2D-3D-S {ref.meta.get('area', ref.scene_id)}: mesh {path} not found "
                          "(expected ROOT/area_N/3d/rgb.obj with rgb.mtl and rgb_textures/)")
-    meshes = load_mesh_file(path, up="z")
+    meshes = load_mesh_file(path, up="z", missing_textures=missing_textures)
     return Scene(scene_id=ref.scene_id, dataset="s2d3ds", split=ref.split, meshes=meshes, indoor=True,
                  source=str(path), meta={"up": "z", **dict(ref.meta)})
 
@@ -110,5 +111,5 @@ class S2D3DSSource:
                              "area_1, area_2, area_3, area_4, area_5a, area_5b, area_6 (or area_5)")
         return resolve(ctx.path(root), areas, item=ctx.item)
 
-    def load(self, ref: SceneRef) -> Scene:
-        return load_s2d3ds_area(ref)
+    def load(self, ref: SceneRef, missing_textures: str = "error") -> Scene:
+        return load_s2d3ds_area(ref, missing_textures)

@@ -53,9 +53,12 @@ class SceneRef:
     up: str = "z"
     meta: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
-    def load(self) -> Scene:
-        """Load the scene (world frame: metres, +Z up) with the source that made this ref."""
-        return scene_source(self.dataset).load(self)
+    def load(self, missing_textures: str = "error") -> Scene:
+        """Load the scene (world frame: metres, +Z up) with the source that made this ref.
+
+        missing_textures: ``"error"`` or ``"grey"`` (OBJ files: a missing MTL / texture renders
+        the material's Kd); only sources whose ``load`` takes that keyword accept ``"grey"``."""
+        return load_with_options(scene_source(self.dataset), self, missing_textures)
 
     def to_dict(self) -> dict:
         """JSON-able description (for manifests and ``scenes list --json``)."""
@@ -85,6 +88,19 @@ class SpecContext:
             raise InputError(f"scene spec item {self.item!r}: missing path")
         path = Path(os.path.expanduser(p))
         return path if path.is_absolute() else (self.base / path)
+
+
+def load_with_options(source, ref: SceneRef, missing_textures: str = "error") -> Scene:
+    """``source.load(ref)``, passing ``missing_textures`` only when it is not the default (a
+    source that cannot honour it is an InputError naming the option)."""
+    if missing_textures == "error":
+        return source.load(ref)
+    import inspect
+
+    if "missing_textures" not in inspect.signature(source.load).parameters:
+        raise InputError(f"scene {ref.scene_id!r}: the {ref.dataset!r} scene source does not support "
+                         f"--missing-textures {missing_textures}")
+    return source.load(ref, missing_textures=missing_textures)
 
 
 class SceneSource(Protocol):

@@ -158,8 +158,11 @@ def _dedupe(refs: list[SceneRef]) -> list[SceneRef]:
     return out
 
 
-def load_scene(ref: SceneRef | str, up: str = "z") -> Scene:
+def load_scene(ref: SceneRef | str, up: str = "z", missing_textures: str = "error") -> Scene:
     """Load one scene: a SceneRef, or a spec string that resolves to exactly one scene.
+
+    missing_textures: ``"error"`` or ``"grey"`` (OBJ: a missing MTL / texture renders the
+    material's Kd colour; ``omnibench.scenes.obj``).
 
     The result is in the omnibench world frame (metres, +Z up), meshes grouped by material,
     validated (finite vertices, face indices in range, textures decoded). Raises InputError
@@ -174,4 +177,6 @@ def load_scene(ref: SceneRef | str, up: str = "z") -> Scene:
         source = scene_source(ref.dataset)
     except OmnibenchError as e:
         raise InputError(f"scene {ref.scene_id}: {e}") from None
-    return source.load(ref)
+    from omnibench.scenes.sources import load_with_options
+
+    return load_with_options(source, ref, missing_textures)
