@@ -152,7 +152,7 @@ def test_spec_gloss_diffuse_texture_and_factor(tmp_path):
         "diffuseTexture": {"index": "TEX"}, "diffuseFactor": [0.5, 1.0, 1.0, 1.0],
         "specularFactor": [1, 1, 1], "glossinessFactor": 0.2}}})
     assert m.texture is not None
-    assert tuple(m.texture[0, 0]) == (128, 0, 0) and tuple(m.texture[1, 1]) == (128, 255, 255)
+    assert tuple(np.asarray(m.texture)[0, 0]) == (128, 0, 0) and tuple(np.asarray(m.texture)[1, 1]) == (128, 255, 255)
     flat = _texture_glb(tmp_path, {"extensions": {"KHR_materials_pbrSpecularGlossiness": {
         "diffuseFactor": [0.0, 0.5, 1.0, 1.0]}}}, name="flat.glb")
     assert flat.texture is None and flat.base_color == (0, 128, 255)
@@ -209,7 +209,7 @@ def test_external_image_and_missing_external_image(tmp_path):
     g.node(mesh=g.mesh([{"attributes": attrs, "indices": g.accessor(QUAD_IDX.astype(np.uint16), 5123, "SCALAR"),
                          "material": 0}]))
     m = load_mesh_file(g.write(tmp_path / "ext.glb"))[0]
-    assert tuple(m.texture[0, 0]) == (10, 20, 30)
+    assert tuple(np.asarray(m.texture)[0, 0]) == (10, 20, 30)
     (tmp_path / "my tex.png").unlink()
     with pytest.raises(InputError, match="my tex.png not found"):
         load_mesh_file(tmp_path / "ext.glb")

@@ -67,7 +67,7 @@ def test_obj_with_every_quirk_loads_to_the_expected_triangle_count(tmp_path):
     # negative indices resolved against the vertices before the face: 5 6 7
     np.testing.assert_allclose(np.sort(by["red"].vertices[:, 0]), [2, 3, 3])
     floor = by["floor material"]
-    assert floor.texture is not None and floor.texture[0, 0, 0] == 200
+    assert floor.texture is not None and np.asarray(floor.texture)[0, 0, 0] == 200
     # -s 2 2 then -o 0.5 0: uv' = uv * 2 + (0.5, 0)
     np.testing.assert_allclose(floor.uv.max(0), [2.5, 2.0])
     assert by["red"].base_color == (255, 0, 0) and by["blue one"].base_color == (0, 0, 255)
