@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -249,7 +250,7 @@ class VGGTNetwork:
 def import_vggt(repo: str | None = None):
     """The ``VGGT`` class from an installed ``vggt`` package (or a clone given as ``repo``)."""
     if repo:
-        prepend_sys_path(__import__("pathlib").Path(repo).expanduser().resolve())
+        prepend_sys_path(Path(repo).expanduser().resolve())
     try:
         from vggt.models.vggt import VGGT  # noqa: F401
     except ImportError as e:
