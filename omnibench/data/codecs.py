@@ -3,27 +3,25 @@
 Every cell is a complete, standard file, so users decode it with PIL/OpenCV (PNG) or OpenEXR
 without omnibench. Depth cells hold ERP *range* in metres (0 = invalid) in one channel named ``Z``.
 
-The defaults were chosen by ``benchmarks/bench_write.py`` on rendered demo views (table in
-``benchmarks/RESULTS.md (Dataset writing)``):
+Why these defaults (the measurements are in ``benchmarks/RESULTS.md``, "Dataset writing", made by
+``benchmarks/bench_write.py`` on rendered views):
 
 * Colour: PNG written *stored* (zlib stored blocks, filter 0 on every row) by :func:`_stored_png`,
-  and the shard's ``rgb`` column zstd-compressed by Parquet (fast level -1). Deflate inside the
-  PNG costs ~7x the time of the stored file with OpenCV/libpng (adaptive filters + zlib) for ~20 %
-  fewer bytes than zstd -1 of the stored file gives; Parquet decompresses transparently, so every
-  cell a user reads is still a standard PNG. Our stored writer is ~3x faster than OpenCV's stored
-  PNG (0.6 vs 2 ms per 640x320 view): one vectorised copy + ``zlib.compress(level=0)`` +
-  ``zlib.crc32``. ``encode_png(rgb, level=N)`` with N > 0 writes a deflated PNG (OpenCV).
+  and the shard's ``rgb`` column zstd-compressed by Parquet (fast level -1): deflate inside the PNG
+  costs several times the time of the stored file for a modest size gain over zstd of the stored
+  file, and Parquet decompresses transparently, so every cell a user reads is still a standard PNG.
+  The stored writer is one vectorised copy + ``zlib.compress(level=0)`` + ``zlib.crc32``, faster
+  than a general PNG encoder. ``encode_png(rgb, level=N)`` with N > 0 writes a deflated PNG (OpenCV).
 * Depth: OpenEXR, one channel ``Z``, ``ZIP`` compression (zlib over 16-scanline blocks, docs/design.md §4).
   When the ``isal`` package (Intel ISA-L) is installed, ZIP files are written by :func:`_zip_exr`
-  (the OpenEXR layout, header byte-identical to the library's, ISA-L deflate level 1: ~1.3 ms
-  and 85 KB per half view against the binding's ~3-4 ms and 67 KB); without it, by the OpenEXR
-  binding. Both decode to the same pixels with OpenEXR.
+  (the OpenEXR layout, header byte-identical to the library's, ISA-L deflate), which is faster than
+  the OpenEXR binding at a slightly larger size; without it, by the binding. Both decode to the same
+  pixels with OpenEXR.
   ``half`` is the default: its relative spacing is 2^-11, so the error is <= 0.025 % of the range
   (<= 3.9 mm at 13 m, <= 31 mm at 100 m), far below the renderer's own accuracy (one 640x320 ERP
-  pixel spans 0.56 deg, so the range varies by >= 1 % across a pixel on any surface tilted
-  more than ~45 deg; the two backends agree to 0.5 %), and half ZIP cells are ~10x smaller and
-  ~3x faster to write than float32 ZIP, whose noisy low mantissa bits barely compress (-3 %).
-  ``float32`` stays available and is lossless.
+  pixel spans 0.56 deg, so the range varies by >= 1 % across a pixel on any surface tilted more than
+  ~45 deg), and half ZIP cells are far smaller and faster to write than float32 ZIP, whose noisy low
+  mantissa bits barely compress. ``float32`` stays available and is lossless.
 """
 
 from __future__ import annotations
@@ -39,10 +37,10 @@ from omnibench.errors import InputError
 #: zlib level of PNG colour cells in shards (0 = stored; the Parquet column is zstd-compressed).
 PNG_LEVEL = 0
 #: zlib level for PNG files meant to be opened loose (the default of ``encode_png``): level 3 is
-#: within 0.5 % of level 6's size at a third of its time on rendered views.
+#: nearly as small as level 6 and much faster on rendered views (benchmarks/RESULTS.md).
 PNG_LEVEL_LOOSE = 3
-#: Deflate level inside EXR ZIP blocks with ISA-L (0-3; level 1: 85 KB at 1.3 ms per half view,
-#: level 0: 99 KB at 1.1 ms). The OpenEXR binding offers no level and uses its default.
+#: Deflate level inside EXR ZIP blocks with ISA-L (0-3): level 1 is the size/time balance measured
+#: in benchmarks/RESULTS.md. The OpenEXR binding offers no level and uses its default.
 EXR_ZIP_LEVEL = 1
 #: Name of the single EXR channel holding range depth.
 DEPTH_CHANNEL = "Z"

@@ -27,10 +27,8 @@ ROW_GROUP_MAX_BYTES = 128 * 1024 * 1024
 #: footers stay small (one entry per row group).
 ROW_GROUP_BYTES = 1024 * 1024
 #: Parquet page compression of the blob columns: ``rgb`` cells are stored PNGs (codecs.PNG_LEVEL = 0)
-#: that zstd's fast level -1 shrinks ~35 % at ~1.7 ms per 640x320 view (level 1: same size, slower;
-#: level -5 / lz4: ~10 % larger for ~0.3 ms less; uncompressed: +0.9 MB per group, and no faster
-#: end to end here once the larger file is written; benchmarks/RESULTS.md (Dataset writing));
-#: ``depth`` cells are ZIP EXRs already.
+#: that zstd's fast level -1 shrinks well at little cost (other levels, lz4 and no compression are
+#: compared in benchmarks/RESULTS.md, "Dataset writing"); ``depth`` cells are ZIP EXRs already.
 BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None), "normals": ("none", None)}
 
 

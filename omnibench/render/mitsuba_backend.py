@@ -18,12 +18,12 @@ How it is fast (benchmarks/bench_render.py, benchmarks/RESULTS.md (Rendering)):
   filter, the default; see ``shade`` for why that is cheaper than fetching them in kernel 1) and
   writes the colours directly as the bytes of a contiguous [S, H, W, 3] uint8 image
   (``rgb_words``). Rays are made in kernel 1 from the cached ERP grid and the pose entries,
-  passed as opaque scalars (a new pose or range cap recompiles nothing). H·W lanes each casting
-  its pixel's S rays measured slower (the bare cast alone rose to 1.4-1.5x) than one lane per ray.
+  passed as opaque scalars (a new pose or range cap recompiles nothing). One lane per ray, not
+  one lane per pixel casting its S rays, because the latter is slower (benchmarks/RESULTS.md).
 * Results come back zero-copy (``.numpy()`` of a Dr.Jit LLVM array is a view); the edge-miss scan
   runs only when some pixel is invalid. Every numpy pass after the kernels is serial time during
-  which Dr.Jit's idle worker threads still burn CPU, so there are almost none left (a numpy
-  ``[..., :3]`` copy of RGBA words alone cost 3-5 ms per group).
+  which Dr.Jit's idle worker threads still burn CPU, so the colours leave the kernel already in
+  the final RGB layout instead of being sliced out of RGBA words in numpy.
 The Mitsuba scene and the tables are built once per scene, so later groups hit Dr.Jit's kernel
 cache (one kernel set per ERP height, number of views S and texture filter).
 
