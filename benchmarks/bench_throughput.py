@@ -50,31 +50,14 @@ from omnibench.generate.shard_builder import group_seed  # noqa: E402
 from omnibench.records import Group, View  # noqa: E402
 from omnibench.render import RenderConfig, make_renderer  # noqa: E402
 from omnibench.rigs import load_rig, sample_group_poses  # noqa: E402
-from omnibench.scenes.base import Scene, SceneMesh  # noqa: E402
+from omnibench.scenes.base import Scene  # noqa: E402
+from synthetic_scenes import subdivide  # noqa: E402
 from omnibench.scenes.spec import parse_scene_spec  # noqa: E402
 
 try:  # the lent-scene caster (absent in older code: placement then builds its own scene)
     from omnibench.rigs.raycast import caster_for_renderer  # noqa: E402
 except ImportError:  # pragma: no cover - older checkouts
     caster_for_renderer = None
-
-
-def subdivide(mesh: SceneMesh) -> SceneMesh:
-    """One 4-way midpoint subdivision (same surface, 4x the triangles; uv/colours interpolated)."""
-    V, F = mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64)
-    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    uniq, inv = np.unique(edges, axis=0, return_inverse=True)
-    m = inv.reshape(3, -1).T + len(V)
-    a, b, c = F.T
-    ab, bc, ca = m.T
-    F2 = np.concatenate([np.stack(x, 1) for x in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
-    mid = lambda X: np.concatenate([X, X[uniq].mean(axis=1)])  # noqa: E731
-    return SceneMesh(mesh.name, mid(V).astype(np.float32), F2.astype(np.int32),
-                     uv=None if mesh.uv is None else mid(mesh.uv.astype(np.float64)).astype(np.float32),
-                     texture=mesh.texture,
-                     vertex_colors=None if mesh.vertex_colors is None else
-                     mid(mesh.vertex_colors.astype(np.float64)).round().astype(np.uint8),
-                     base_color=mesh.base_color)
 
 
 def write_big_glb(path: Path, min_triangles: int) -> int:

@@ -296,3 +296,24 @@ if __name__ == "__main__":
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/omnibench_paper_scale")
     print(hm3d_like_glb(out), HM3D_LAYOUT.num_triangles, "triangles", HM3D_LAYOUT.num_panels, "textures")
     print(s2d3ds_like_obj(out), S2D3DS_LAYOUT.num_triangles, "triangles", S2D3DS_LAYOUT.num_panels, "textures")
+
+
+def subdivide(mesh):
+    """One 4-way midpoint subdivision of an ``omnibench.scenes.base.SceneMesh`` (same surface, 4x the
+    triangles; uv/colours interpolated; world frame and units unchanged)."""
+    from omnibench.scenes.base import SceneMesh
+
+    V, F = mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64)
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+    m = inv.reshape(3, -1).T + len(V)
+    a, b, c = F.T
+    ab, bc, ca = m.T
+    F2 = np.concatenate([np.stack(x, 1) for x in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    mid = lambda X: np.concatenate([X, X[uniq].mean(axis=1)])  # noqa: E731
+    return SceneMesh(mesh.name, mid(V).astype(np.float32), F2.astype(np.int32),
+                     uv=None if mesh.uv is None else mid(mesh.uv.astype(np.float64)).astype(np.float32),
+                     texture=mesh.texture,
+                     vertex_colors=None if mesh.vertex_colors is None else
+                     mid(mesh.vertex_colors.astype(np.float64)).round().astype(np.uint8),
+                     base_color=mesh.base_color)
