@@ -114,10 +114,12 @@ def _alive(pid):
 
 def test_kill_minus_9_then_resume_matches_uninterrupted(tmp_path, reference_data):
     out = tmp_path / "killed"
-    # one group per shard: 6 shards, so the kill lands with most of them still to do
+    # one group per shard: 6 shards, so the kill lands with most of them still to do; each commit
+    # waits 0.5 s (fault hook) so the run cannot finish between the poll below and the kill
     cmd = [sys.executable, "-m", "omnibench", "render", *BASE, "--out", str(out), "--groups-per-shard", "1",
            "--workers", "2"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {**os.environ, "OMNIBENCH_FAULT": "delay:shard-committed"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     workers = set()
     deadline = time.time() + 120
     try:

@@ -179,7 +179,9 @@ def clear_temps(directory: str | os.PathLike) -> list[str]:
 
 def fault_point(name: str) -> None:
     """Test hook: when ``$OMNIBENCH_FAULT`` is ``pause:<name>``, stop here (sleep) so a test can kill the
-    process at exactly this point; ``exit:<name>`` ends the process at once (``os._exit(97)``)."""
+    process at exactly this point; ``exit:<name>`` ends the process at once (``os._exit(97)``);
+    ``delay:<name>`` sleeps 0.5 s each time (so a test can kill a run that is still mid-way however
+    fast the machine renders)."""
     spec = os.environ.get(FAULT_ENV)
     if not spec:
         return
@@ -188,6 +190,11 @@ def fault_point(name: str) -> None:
         return
     if action == "exit":
         os._exit(97)
+    if action == "delay":
+        import time
+
+        time.sleep(0.5)
+        return
     if action == "pause":
         import time
 

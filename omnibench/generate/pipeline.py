@@ -469,6 +469,7 @@ class _ShardRun:
         fault_point("shard-renamed")  # tests: a kill here leaves a shard the manifest lacks
         self.state.add_shard(ev.task, ev.info)
         self.state.save()
+        fault_point("shard-committed")  # tests: slow the commits down so a kill lands mid-run
         self.done_shards += 1
         self.rendered_groups += ev.info.rows
         self.emit("shard", ev.task.name)
