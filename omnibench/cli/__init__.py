@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -83,6 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     except OmnibenchError as e:
         print(f"omnibench {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # whoever read our output (`| head`) has gone: stop quietly, as Unix tools do; stdout goes
+        # to /dev/null so the interpreter's final flush cannot fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as e:
         # an OS error no library call turned into a FileOperationError: still one line, naming the path
         print(f"omnibench {args.command}: error: {_os_error_line(e)}", file=sys.stderr)

@@ -1,0 +1,16 @@
+"""A reader that stops early (``omnibench ... | head -1``) ends the command quietly, as with Unix tools."""
+
+import subprocess
+import sys
+
+
+def test_closed_stdout_ends_quietly():
+    proc = subprocess.Popen([sys.executable, "-m", "omnibench", "scenes", "list", "--scenes", "demo:train"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = proc.stdout.readline()
+    proc.stdout.close()                       # the reader goes away after one line
+    err = proc.stderr.read().decode()
+    rc = proc.wait(timeout=120)
+    assert first.startswith(b"scene_id")
+    assert rc == 141
+    assert "Traceback" not in err and "error" not in err
