@@ -30,10 +30,16 @@ def add_dataset_option(parser: argparse.ArgumentParser, help: str = "dataset fol
     parser.add_argument("path", nargs="?", help=argparse.SUPPRESS)
 
 
+def option_or_positional(option_value, positional_value, flag: str, what: str, usage: str) -> str:
+    """The value of an option that replaced a positional argument (both still accepted): the one
+    given, or an InputError when both differ or neither is given (``usage`` says what to pass)."""
+    if option_value and positional_value and option_value != positional_value:
+        raise InputError(f"two {what} given: {flag} {option_value} and {positional_value}; give one")
+    if not (option_value or positional_value):
+        raise InputError(f"pass {usage}")
+    return option_value or positional_value
+
+
 def dataset_path(args) -> str:
     """The dataset folder given as ``--data DIR`` or as the positional ``DIR``."""
-    if args.data and args.path and args.data != args.path:
-        raise InputError(f"two datasets given: --data {args.data} and {args.path}; give one")
-    if not (args.data or args.path):
-        raise InputError("pass --data DIR (the dataset folder)")
-    return args.data or args.path
+    return option_or_positional(args.data, args.path, "--data", "datasets", "--data DIR (the dataset folder)")

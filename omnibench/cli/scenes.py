@@ -61,13 +61,10 @@ def _add_spec(p) -> None:
 
 
 def _spec(args) -> str:
-    from omnibench.errors import InputError
+    from omnibench.cli._args import option_or_positional
 
-    if args.scenes and args.spec and args.scenes != args.spec:
-        raise InputError(f"two scene specs given: --scenes {args.scenes} and {args.spec}; give one")
-    if not (args.scenes or args.spec):
-        raise InputError("pass --scenes SPEC (e.g. demo:0-4, mesh:room.glb, hm3d:ROOT:val)")
-    return args.scenes or args.spec
+    return option_or_positional(args.scenes, args.spec, "--scenes", "scene specs",
+                                "--scenes SPEC (e.g. demo:0-4, mesh:room.glb, hm3d:ROOT:val)")
 
 
 def _progress(args, total: int, desc: str):

@@ -70,6 +70,20 @@ def _fsync_file(path: Path) -> None:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def _temp_removed_on_error(tmp: Path, final: Path):
+    """Remove ``tmp`` if the block fails in any way (Ctrl-C included); an OS error becomes a
+    :class:`FileOperationError` naming ``final`` and the write."""
+    try:
+        yield
+    except OSError as e:
+        _unlink_quiet(tmp)
+        raise FileOperationError(final, "write", e) from e
+    except BaseException:
+        _unlink_quiet(tmp)
+        raise
+
+
 def write_temp(final: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to a fresh fsynced temp file beside ``final``; returns its path (commit it with
     :func:`commit_temp`). Nothing is left behind on error."""
@@ -79,7 +93,7 @@ def write_temp(final: str | os.PathLike, data: bytes) -> Path:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     except OSError as e:
         raise FileOperationError(final, "write", e) from e
-    try:
+    with _temp_removed_on_error(tmp, final):
         try:
             view = memoryview(data)
             while view:
@@ -88,26 +102,14 @@ def write_temp(final: str | os.PathLike, data: bytes) -> Path:
             os.fsync(fd)
         finally:
             os.close(fd)
-    except OSError as e:
-        _unlink_quiet(tmp)
-        raise FileOperationError(final, "write", e) from e
-    except BaseException:
-        _unlink_quiet(tmp)
-        raise
     return tmp
 
 
 def commit_temp(tmp: str | os.PathLike, final: str | os.PathLike) -> None:
     """Atomically move a finished temp file to ``final``; the temp is removed if that fails."""
     tmp, final = Path(tmp), Path(final)
-    try:
+    with _temp_removed_on_error(tmp, final):
         os.replace(tmp, final)
-    except OSError as e:
-        _unlink_quiet(tmp)
-        raise FileOperationError(final, "write", e) from e
-    except BaseException:
-        _unlink_quiet(tmp)
-        raise
     fsync_dir(final.parent)
 
 

@@ -23,11 +23,9 @@ Estimates, from per-scene costs (triangles, decoded texel bytes) and constants m
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
-import struct
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -149,39 +147,19 @@ class _Header:
 def _gltf_header(path: Path) -> _Header:
     from urllib.parse import unquote
 
-    from omnibench.scenes.gltf import _BASIS_EXTENSIONS, _image_kind, basis_error, read_gltf_json
+    from omnibench.scenes.gltf import _BASIS_EXTENSIONS, _image_kind, basis_error, check_compression, \
+        read_gltf_document
     from omnibench.scenes.texture_image import TextureImage
 
     if path.name.lower().endswith(".basis.glb"):
         raise basis_error(path)
-    with open(path, "rb") as fh:
-        head = fh.read(20)
-        if head[:4] == b"glTF":
-            if len(head) < 20:
-                raise InputError(f"mesh file {path}: truncated GLB header")
-            _, version, _ = struct.unpack_from("<4sII", head, 0)
-            if version != 2:
-                raise InputError(f"mesh file {path}: GLB version {version} (only glTF 2.0 is supported)")
-            clen, ctype = struct.unpack_from("<II", head, 12)
-            if ctype != 0x4E4F534A:
-                raise InputError(f"mesh file {path}: GLB does not start with a JSON chunk")
-            try:
-                doc = json.loads(fh.read(clen).decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise InputError(f"mesh file {path}: malformed GLB JSON chunk ({e})") from e
-            data_start = 20 + clen + 8
-        else:
-            doc, _ = read_gltf_json(path)
-            data_start = None
+    doc, data_start = read_gltf_document(path)
     if not isinstance(doc, dict):
         raise InputError(f"mesh file {path}: glTF JSON is not an object")
     used = set(doc.get("extensionsUsed", [])) | set(doc.get("extensionsRequired", []))
     if used & _BASIS_EXTENSIONS:
         raise basis_error(path, "uses " + ", ".join(sorted(used & _BASIS_EXTENSIONS)))
-    compressed = used & {"KHR_draco_mesh_compression", "EXT_meshopt_compression"}
-    if compressed:
-        raise InputError(f"mesh file {path}: geometry compressed with {', '.join(sorted(compressed))}, which "
-                         "omnibench cannot decode; re-export it uncompressed (e.g. gltf-transform copy)")
+    check_compression(path, doc)   # the loader's own refusal, so the dry run fails as the render would
     accessors, views = doc.get("accessors", []), doc.get("bufferViews", [])
     try:
         instances: dict[int, int] = {}

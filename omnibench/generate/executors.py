@@ -103,7 +103,7 @@ class InProcessExecutor:
             cache.close()
 
     def close(self) -> None:
-        pass
+        """Nothing to release: shards render in this process and `run` closes its scene cache when it ends."""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -55,22 +55,33 @@ def basis_error(path: Path | str, detail: str = "") -> InputError:
         "for another file re-export it with PNG/JPEG textures (e.g. gltf-transform or Blender)")
 
 
+def _glb_json_length(head: bytes, path: Path) -> int:
+    """Length of the JSON chunk of a GLB from its first 20 bytes (header + chunk header), checking
+    the version and that the JSON chunk comes first."""
+    if len(head) < 20:
+        raise InputError(f"mesh file {path}: truncated GLB header")
+    _, version, _ = struct.unpack_from("<4sII", head, 0)
+    if version != 2:
+        raise InputError(f"mesh file {path}: GLB version {version} (only glTF 2.0 is supported)")
+    clen, ctype = struct.unpack_from("<II", head, 12)
+    if ctype != 0x4E4F534A:  # 'JSON'
+        raise InputError(f"mesh file {path}: GLB does not start with a JSON chunk")
+    return int(clen)
+
+
+def _json_document(raw: bytes, path: Path, what: str):
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"mesh file {path}: {what} ({e})") from e
+
+
 def read_gltf_json(path: Path) -> tuple[dict, bytes | None]:
     """The JSON document of a .gltf / .glb and, for a GLB, its binary chunk."""
     data = path.read_bytes()
     if data[:4] == _GLB_MAGIC:
-        if len(data) < 20:
-            raise InputError(f"mesh file {path}: truncated GLB header")
-        _, version, length = struct.unpack_from("<4sII", data, 0)
-        if version != 2:
-            raise InputError(f"mesh file {path}: GLB version {version} (only glTF 2.0 is supported)")
-        clen, ctype = struct.unpack_from("<II", data, 12)
-        if ctype != 0x4E4F534A:  # 'JSON'
-            raise InputError(f"mesh file {path}: GLB does not start with a JSON chunk")
-        try:
-            doc = json.loads(data[20:20 + clen].decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise InputError(f"mesh file {path}: malformed GLB JSON chunk ({e})") from e
+        clen = _glb_json_length(data[:20], path)
+        doc = _json_document(data[20:20 + clen], path, "malformed GLB JSON chunk")
         binary = None
         off = 20 + clen
         if off + 8 <= len(data):
@@ -78,10 +89,18 @@ def read_gltf_json(path: Path) -> tuple[dict, bytes | None]:
             if btype == 0x004E4942:  # 'BIN\0'
                 binary = data[off + 8: off + 8 + blen]
         return doc, binary
-    try:
-        return json.loads(data.decode("utf-8")), None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"mesh file {path}: neither a GLB nor glTF JSON ({e})") from e
+    return _json_document(data, path, "neither a GLB nor glTF JSON"), None
+
+
+def read_gltf_document(path: Path) -> tuple[dict, int | None]:
+    """The JSON document of a .gltf / .glb read without the binary data (a GLB's JSON chunk only),
+    and for a GLB the file offset where its binary chunk's data starts (None for .gltf)."""
+    with open(path, "rb") as fh:
+        head = fh.read(20)
+        if head[:4] == _GLB_MAGIC:
+            clen = _glb_json_length(head, path)
+            return _json_document(fh.read(clen), path, "malformed GLB JSON chunk"), 20 + clen + 8
+        return _json_document(head + fh.read(), path, "neither a GLB nor glTF JSON"), None
 
 
 def _image_kind(head: bytes) -> str | None:
@@ -362,18 +381,7 @@ def image_regions(path: Path) -> list[tuple[Path, int, int]]:
     the GLB binary chunk or an external ``uri`` file (``data:`` URIs have none)."""
     from urllib.parse import unquote
 
-    data_start = None
-    with open(path, "rb") as fh:
-        head = fh.read(20)
-        if head[:4] == _GLB_MAGIC and len(head) == 20:
-            clen = struct.unpack_from("<I", head, 12)[0]
-            data_start = 20 + clen + 8                      # JSON chunk, then the BIN chunk's header
-            try:
-                doc = json.loads(fh.read(clen).decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise InputError(f"mesh file {path}: malformed GLB JSON chunk ({e})") from e
-        else:
-            doc, _ = read_gltf_json(path)
+    doc, data_start = read_gltf_document(path)
     views = doc.get("bufferViews", [])
     out = []
     for img in doc.get("images", []):

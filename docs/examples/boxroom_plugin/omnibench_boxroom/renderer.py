@@ -51,7 +51,7 @@ class RaycastRenderer:
         return finish_views(depth.reshape(-1, H, 2 * H), rgb.reshape(-1, H, 2 * H, 3), config, seed)
 
     def close(self) -> None:
-        pass
+        """Nothing to release: the trimesh ray caster holds no resources beyond the mesh."""
 
 
 @register_renderer("raycast", help="trimesh ray casting: range + flat material colour (CPU, slow, no textures)")
