@@ -69,6 +69,98 @@ def machine_info() -> dict[str, object]:
     return {"cpu": cpu, "cores": os.cpu_count(), "os": platform.platform(), "machine": platform.machine()}
 
 
+#: CPU flags (``/proc/cpuinfo`` spelling) that select different code in numpy, OpenBLAS, Dr.Jit's
+#: LLVM backend or Embree, so they explain where two machines' renders can differ
+_ISA_FLAGS = ("sse4_2", "avx", "f16c", "fma", "avx2", "avx512f", "avx512dq", "avx512cd", "avx512bw", "avx512vl",
+              "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile")
+
+
+def _cpu_flags() -> list[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    have = set(line.split(":", 1)[1].split())
+                    return [x for x in _ISA_FLAGS if x in have]
+    except OSError:
+        pass
+    return []
+
+
+def _numpy_simd() -> list[str]:
+    """numpy's baseline plus the dispatch targets it enabled on this CPU (e.g. X86_V3 = AVX2 + FMA)."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
+    except ImportError:
+        return []
+    return list(__cpu_baseline__) + [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+
+
+def _openblas_core() -> str | None:
+    """The OpenBLAS kernel family numpy's BLAS picked for this CPU (OpenBLAS ``DYNAMIC_ARCH`` builds)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            libs = {line.split()[-1] for line in f if "openblas" in line.rsplit("/", 1)[-1]}
+    except OSError:
+        return None
+    for lib in sorted(libs):
+        try:
+            handle = ctypes.CDLL(lib)
+        except OSError:
+            continue
+        for sym in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename64_",
+                    "openblas_get_corename"):
+            fn = getattr(handle, sym, None)
+            if fn is not None:
+                fn.restype = ctypes.c_char_p
+                name = fn()
+                return name.decode() if name else None
+    return None
+
+
+def _drjit_llvm_target() -> dict[str, object] | None:
+    """Dr.Jit's LLVM target CPU and vector width, when Dr.Jit is already loaded in this process
+    (it is never imported just to ask). The C entry points are not exposed to Python, so they are
+    read from ``libdrjit-core`` by their C++ names; None where that fails."""
+    import ctypes
+    import sys
+
+    dr = sys.modules.get("drjit")
+    if dr is None or not getattr(dr, "__file__", None):
+        return None
+    try:
+        lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+        cpu, width = lib._Z19jit_llvm_target_cpuv, lib._Z21jit_llvm_vector_widthv
+    except (OSError, AttributeError):
+        return None
+    cpu.restype, width.restype = ctypes.c_char_p, ctypes.c_uint32
+    name = cpu()
+    if not name:   # the LLVM backend was never initialised in this process
+        return None
+    return {"target_cpu": name.decode(), "vector_width": int(width())}
+
+
+@functools.lru_cache(maxsize=1)
+def compute_platform() -> dict[str, object]:
+    """What decides a render's floating-point results on this machine, for each shard's manifest
+    record: CPU model and ISA flags, the SIMD targets numpy dispatches to, OpenBLAS's kernel
+    family, Dr.Jit's LLVM target (when loaded), libc and the library versions. docs/design.md §4
+    says which outputs are identical across machines and which agree within a tolerance."""
+    libc = platform.libc_ver()
+    out: dict[str, object] = {"cpu": machine_info()["cpu"], "machine": platform.machine(), "isa": _cpu_flags(),
+                              "numpy_simd": _numpy_simd(), "libc": "-".join(x for x in libc if x) or None,
+                              "versions": dependency_versions()}
+    core = _openblas_core()
+    if core:
+        out["openblas_core"] = core
+    target = _drjit_llvm_target()
+    if target:
+        out["drjit_llvm"] = target
+    return out
+
+
 def sha256_file(path, chunk: int = 1 << 22) -> str:
     """Hex sha256 of a file's bytes (checkpoints, weights, shards), read in ``chunk``-byte pieces."""
     import hashlib

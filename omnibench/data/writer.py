@@ -42,6 +42,8 @@ class ShardInfo:
     sha256: str
     #: JSON-able facts about the shard's scene for the manifest (placement decision, load warnings)
     scene: dict = field(default_factory=dict)
+    #: the rendering machine's CPU, ISA and library versions (``provenance.compute_platform``)
+    platform: dict = field(default_factory=dict)
 
 
 def _leaves(name: str) -> list[str]:

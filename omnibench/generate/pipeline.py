@@ -369,7 +369,8 @@ class _ManifestState:
         self.data["shards"][task.name] = {"scene_id": task.scene_id, "split": task.split,
                                           "first_group": task.first, "rows": info.rows,
                                           "bytes": info.bytes, "sha256": info.sha256,
-                                          **({"scene": info.scene} if info.scene else {})}
+                                          **({"scene": info.scene} if info.scene else {}),
+                                          **({"platform": info.platform} if info.platform else {})}
 
     def add_failure(self, scene: PlannedScene, error: str, tb: str, shard: str) -> None:
         self.data["failed_scenes"].append({"scene_id": scene.scene_id, "dataset": scene.dataset,
@@ -562,7 +563,7 @@ def _resume(plan: RenderPlan, root: Path, previous: dict | None):
             continue
         if rec is not None and rec.get("rows") == task.count and _shard_matches(path, rec):
             state.add_shard(task, ShardInfo(task.name, rec["rows"], rec["bytes"], rec["sha256"],
-                                            scene=rec.get("scene") or {}))
+                                            scene=rec.get("scene") or {}, platform=rec.get("platform") or {}))
             reused_groups += task.count
             continue
         if path.exists():

@@ -17,6 +17,7 @@ import numpy as np
 from omnibench.data.schema import group_to_row
 from omnibench.data.writer import ShardInfo, ShardWriter, sha256_bytes
 from omnibench.errors import InputError
+from omnibench.provenance import compute_platform
 from omnibench.records import Group, View
 
 
@@ -215,4 +216,4 @@ def build_shard(cache: SceneCache, task: ShardTask,
                 f.cancel()
     data = writer.finish()
     return data, ShardInfo(name=task.name, rows=writer.rows, bytes=len(data), sha256=sha256_bytes(data),
-                           scene=scene_facts(cache, task))
+                           scene=scene_facts(cache, task), platform=compute_platform())

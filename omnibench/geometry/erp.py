@@ -116,11 +116,19 @@ def ray_to_pixel_index(d, height: int, width: int | None = None):
 
 @functools.lru_cache(maxsize=8)
 def _ray_grid_cached(height: int, width: int, dtype_name: str) -> np.ndarray:
-    # computed in float64 and cast once, so float64 callers get exact rays (not float32 rounded)
-    u = np.arange(width, dtype=np.float64) + 0.5
-    v = np.arange(height, dtype=np.float64) + 0.5
-    uu, vv = np.meshgrid(u, v)
-    grid = pixel_to_ray(uu, vv, height, width).astype(dtype_name)
+    # computed in float64 and cast once, so float64 callers get exact rays (not float32 rounded).
+    # Longitude depends on the column and latitude on the row only, so the W + H sines and cosines
+    # come from ``math`` (glibc: the same bits on every x86-64 CPU; numpy's array trigonometry
+    # dispatches per CPU) and the grid is their products, in angles_to_ray's order.
+    lon, lat = pixel_to_angles(np.arange(width, dtype=np.float64) + 0.5,
+                               np.arange(height, dtype=np.float64) + 0.5, height, width)
+    sin_lon, cos_lon = (np.array([f(a) for a in lon]) for f in (math.sin, math.cos))
+    sin_lat, cos_lat = (np.array([f(a) for a in lat]) for f in (math.sin, math.cos))
+    grid = np.empty((height, width, 3), dtype=np.float64)
+    grid[..., 0] = sin_lon[None, :] * cos_lat[:, None]
+    grid[..., 1] = -sin_lat[:, None]
+    grid[..., 2] = cos_lon[None, :] * cos_lat[:, None]
+    grid = grid.astype(dtype_name)
     grid.setflags(write=False)
     return grid
 

@@ -3,6 +3,11 @@
 * ``T_a_b`` is a 4x4 float64 matrix mapping points in frame b to frame a: ``p_a = T_a_b @ p_b``.
 * World frame: right-handed, metres, +Z up. Camera frame: OpenCV (+x right, +y down, +z forward).
 * Poses travel in files as 16 floats, row-major.
+
+Poses are choices (where a rig stands), so every product that makes one is :func:`matmul` /
+:func:`matvec`: plain IEEE multiplies and adds in a fixed order, which give the same bits on every
+CPU. ``np.matmul``/``einsum`` call BLAS kernels that OpenBLAS picks per CPU, and those round
+differently (docs/design.md §4, "What is identical on every CPU").
 """
 
 from __future__ import annotations
@@ -41,6 +46,43 @@ def se3(R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = No
     return T
 
 
+def matmul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A @ B`` for (stacks of) small matrices, [..., n, k] @ [..., k, m] -> [..., n, m] float64.
+
+    Sums the k products left to right with separate multiplies and adds (no BLAS, no fused
+    multiply-add), so the result has the same bits on every CPU; frames and units are the operands'.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    if A.shape[-1] != B.shape[-2]:
+        raise ValueError(f"matmul: shapes {A.shape} and {B.shape} do not chain")
+    out = A[..., :, 0, None] * B[..., 0, None, :]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k, None] * B[..., k, None, :]
+    return out
+
+
+def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``A @ v`` for (stacks of) small matrices and vectors, [..., n, k] x [..., k] -> [..., n], summed
+    in a fixed order like :func:`matmul` (same bits on every CPU)."""
+    A = np.asarray(A, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    out = A[..., :, 0] * v[..., None, 0]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k] * v[..., None, k]
+    return out
+
+
+def norm3(v: np.ndarray) -> np.ndarray:
+    """Euclidean length over the last axis, summed in a fixed order (same bits on every CPU;
+    ``np.linalg.norm`` of a vector is a BLAS dot product)."""
+    v = np.asarray(v, dtype=np.float64)
+    acc = v[..., 0] * v[..., 0]
+    for k in range(1, v.shape[-1]):
+        acc = acc + v[..., k] * v[..., k]
+    return np.sqrt(acc)
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid transform (or a stack [..., 4, 4]): T_b_a from T_a_b, exact for SE(3)."""
     T = np.asarray(T, dtype=np.float64)
@@ -49,7 +91,7 @@ def invert(T: np.ndarray) -> np.ndarray:
     Rt = np.swapaxes(R, -1, -2)
     out = np.zeros_like(T)
     out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., :3, 3] = -matvec(Rt, t)
     out[..., 3, 3] = 1.0
     return out
 
@@ -60,7 +102,7 @@ def compose(*Ts: np.ndarray) -> np.ndarray:
         return np.eye(4)
     out = np.asarray(Ts[0], dtype=np.float64)
     for T in Ts[1:]:
-        out = out @ np.asarray(T, dtype=np.float64)
+        out = matmul(out, T)
     return out
 
 
@@ -112,7 +154,7 @@ def camera_rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.nda
     to (0, -sin a, cos a) and -y is up), then the level camera, then yaw about world +Z
     (yaw = 0 looks along world +X, yaw = pi/2 along world +Y).
     """
-    return rot_z(yaw) @ R_WORLD_CAM_LEVEL @ rot_x(pitch) @ rot_z(roll)
+    return matmul(matmul(matmul(rot_z(yaw), R_WORLD_CAM_LEVEL), rot_x(pitch)), rot_z(roll))
 
 
 def rotation_angle(R: np.ndarray) -> float:

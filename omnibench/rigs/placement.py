@@ -132,7 +132,7 @@ def _rig_rotation(rng: np.random.Generator, n: int, max_tilt_deg: float) -> np.n
         return Rz   # rot_y(0) and rot_x(0) are identities: the product is Rz, bit for bit
     Ry = np.stack([poses.rot_y(a) for a in pitch])
     Rx = np.stack([poses.rot_x(a) for a in roll])
-    return np.matmul(np.matmul(Rz, Ry), Rx)
+    return poses.matmul(poses.matmul(Rz, Ry), Rx)
 
 
 _BOUNDS: dict[int, tuple[weakref.ref, tuple, np.ndarray]] = {}
@@ -242,7 +242,7 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
         need[0] = extent + cfg.clearance
         for a, b in _clearance_chunks(len(survivors)):
             idx = survivors[a:b]
-            centres = q[idx, None, :] + np.einsum("nij,sj->nsi", R[idx], c_rig)        # [m, S, 3]
+            centres = q[idx, None, :] + poses.matvec(R[idx, None], c_rig[None])        # [m, S, 3]
             pts = np.concatenate([q[idx, None, :], centres], axis=1)                     # [m, 1+S, 3]
             m, P = pts.shape[:2]
             st = caster.clearance_stats(pts.reshape(-1, 3), dirs)
@@ -307,6 +307,6 @@ def sample_group_poses(scene: Scene, rig_sampler: RigSampler, seed: int,
     rng = np.random.default_rng(seed)
     spec = rig_sampler.sample(rng)
     T_world_rig = place_rig(scene, spec, rng, placement, caster)
-    T_world_cam = np.einsum("ij,sjk->sik", T_world_rig, spec.T_rig_cam)
+    T_world_cam = poses.matmul(T_world_rig[None], spec.T_rig_cam)
     rig = {"name": rig_sampler.name, "params": rig_sampler.params, "T_world_rig": poses.to_flat16(T_world_rig)}
     return GroupPoses(T_world_cam=T_world_cam, fov_deg=spec.fov_deg, rig=rig, T_world_rig=T_world_rig)

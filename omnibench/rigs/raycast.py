@@ -15,6 +15,7 @@ the same process reuses the compiled kernels.
 from __future__ import annotations
 
 import functools
+import math
 import weakref
 from dataclasses import dataclass
 
@@ -57,7 +58,9 @@ class _Caster:
         t, face = self._first_hits(np.asarray(origins, np.float64), np.asarray(dirs, np.float64))
         hit = np.isfinite(t)
         back = np.zeros(len(t), dtype=bool)
-        back[hit] = np.einsum("ij,ij->i", dirs[hit], self.normals[face[hit]]) > 0
+        n = self.normals[face[hit]]
+        d = np.asarray(dirs, np.float64)[hit]
+        back[hit] = d[:, 0] * n[:, 0] + d[:, 1] * n[:, 1] + d[:, 2] * n[:, 2] > 0
         return t, back
 
     def _first_hits(self, origins, dirs):
@@ -227,8 +230,12 @@ def fibonacci_directions(n: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _fibonacci_directions(n: int) -> np.ndarray:
+    # the directions decide placements, so their trigonometry is ``math``'s (glibc, the same on
+    # every x86-64 CPU) rather than numpy's array routines, which dispatch per CPU
     i = np.arange(n, dtype=np.float64) + 0.5
     z = 1.0 - 2.0 * i / n
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    c = np.array([math.cos(a) for a in phi])
+    s = np.array([math.sin(a) for a in phi])
+    return np.stack([r * c, r * s, z], axis=1)

@@ -31,7 +31,7 @@ def _fov(value, where: str) -> float:
 def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
     """A rotation matrix drawn uniformly from SO(3) (normalised Gaussian quaternion)."""
     q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
+    q /= poses.norm3(q)
     w, x, y, z = q
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -43,8 +43,9 @@ def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
 def uniform_in_ball(rng: np.random.Generator, radius: float, n: int) -> np.ndarray:
     """[n, 3] points uniform in a ball of ``radius`` metres around the origin."""
     d = rng.standard_normal((n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    r = radius * rng.random(n) ** (1.0 / 3.0)
+    d /= poses.norm3(d)[:, None]
+    # math.cbrt per draw: numpy's array power/cbrt take CPU-specific SIMD routines (SVML on AVX-512)
+    r = radius * np.array([math.cbrt(u) for u in rng.random(n)])
     return d * r[:, None]
 
 
@@ -208,7 +209,7 @@ def kalibr_rig(camchain_path: str, fov_deg: float | Sequence[float] | None = Non
         if len(fovs) != len(cams_in):
             raise InputError(f"rig {name or camchain_path}: {len(fovs)} fov_deg values for {len(cams_in)} cameras")
     T0 = poses.se3(poses.camera_rotation(0.0)) if T_rig_cam0 is None else np.asarray(T_rig_cam0, dtype=np.float64)
-    cams = [RigCamera(T0 @ np.asarray(c.T_cam0_cam, dtype=np.float64), _fov(f, f"{camchain_path} {c.name}"),
+    cams = [RigCamera(poses.matmul(T0, c.T_cam0_cam), _fov(f, f"{camchain_path} {c.name}"),
                       name=str(c.name)) for c, f in zip(cams_in, fovs)]
     label = name or os.path.splitext(os.path.basename(camchain_path))[0]
     params = {"type": "kalibr", "camchain": os.path.abspath(camchain_path),

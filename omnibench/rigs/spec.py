@@ -59,7 +59,7 @@ class RigSpec:
     @property
     def extent(self) -> float:
         """Largest distance of a camera centre from the rig origin (metres)."""
-        return float(np.linalg.norm(self.centres, axis=1).max()) if self.cameras else 0.0
+        return float(poses.norm3(self.centres).max()) if self.cameras else 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description: name, sampler params and each camera's pose (16 floats row-major) + FOV."""

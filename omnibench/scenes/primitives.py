@@ -10,7 +10,11 @@ size (metres per texture repeat) to get ``SceneMesh.uv``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from omnibench.geometry import poses
 
 Part = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -113,7 +117,7 @@ def frustum(center_xy: tuple[float, float], z0: float, z1: float, r0: float, r1:
     normals outward, closed by caps where the radius is > 0."""
     cx, cy = center_xy
     th = np.linspace(0.0, 2 * np.pi, segments + 1)
-    c, s = np.cos(th), np.sin(th)
+    c, s = _cos_sin(th)
     ring0 = np.stack([cx + r0 * c, cy + r0 * s, np.full_like(th, z0)], -1)
     ring1 = np.stack([cx + r1 * c, cy + r1 * s, np.full_like(th, z1)], -1)
     V = np.concatenate([ring0, ring1])
@@ -122,7 +126,7 @@ def frustum(center_xy: tuple[float, float], z0: float, z1: float, r0: float, r1:
     # quad (b_k, b_k+1, t_k+1, t_k): du along +theta (CCW from above), dv up -> outward normal
     F = np.concatenate([np.stack([k, k + 1, n + k + 1], -1), np.stack([k, n + k + 1, n + k], -1)])
     rm = 0.5 * (r0 + r1)
-    slant = np.hypot(z1 - z0, r1 - r0)
+    slant = math.hypot(z1 - z0, r1 - r0)
     UV = np.concatenate([np.stack([th * rm, np.zeros_like(th)], -1),
                          np.stack([th * rm, np.full_like(th, slant)], -1)])
     parts: list[Part] = [(V, F, UV)]
@@ -147,7 +151,9 @@ def sphere(center: tuple[float, float, float], radius: float, n_lon: int = 16,
     lon = np.linspace(0.0, 2 * np.pi, n_lon + 1)
     lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat + 1)
     LON, LAT = np.meshgrid(lon, lat, indexing="xy")  # [n_lat+1, n_lon+1]
-    V = np.stack([np.cos(LAT) * np.cos(LON), np.cos(LAT) * np.sin(LON), np.sin(LAT)], -1)
+    cos_lon, sin_lon = _cos_sin(LON)
+    cos_lat, sin_lat = _cos_sin(LAT)
+    V = np.stack([cos_lat * cos_lon, cos_lat * sin_lon, sin_lat], -1)
     V = np.asarray(center, float) + radius * V.reshape(-1, 3)
     UV = np.stack([LON * radius, LAT * radius], -1).reshape(-1, 2)
     i, j = np.meshgrid(np.arange(n_lat), np.arange(n_lon), indexing="ij")
@@ -166,6 +172,14 @@ def sphere(center: tuple[float, float, float], radius: float, n_lon: int = 16,
 def transform(part: Part, yaw: float = 0.0, translate=(0.0, 0.0, 0.0)) -> Part:
     """Rotate a part by ``yaw`` radians about +Z (through the origin), then translate (metres)."""
     V, F, UV = part
-    c, s = np.cos(yaw), np.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return V @ R.T + np.asarray(translate, float), F, UV
+    R = poses.rot_z(float(yaw))
+    return poses.matmul(V, R.T) + np.asarray(translate, float), F, UV
+
+
+def _cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Element-wise cos and sin (radians) from ``math``: scenes decide placements, and glibc gives
+    the same bits on every x86-64 CPU where numpy's array routines dispatch per CPU."""
+    a = np.asarray(angles, dtype=np.float64)
+    flat = a.ravel().tolist()
+    return (np.array([math.cos(x) for x in flat]).reshape(a.shape),
+            np.array([math.sin(x) for x in flat]).reshape(a.shape))
