@@ -159,6 +159,47 @@ def test_poses_do_not_depend_on_the_blas_kernel(tmp_path, default_render):
     assert np.array_equal(np.load(tmp_path / "T.npy"), default_render[1]["T_world_cam"])
 
 
+#: Dr.Jit's C entry point that sets the LLVM backend's target (not exposed to Python)
+_SET_TARGET = "_Z19jit_llvm_set_targetPKcS0_j"
+
+
+@pytest.mark.parametrize("cpu,features,width", [("x86-64-v2", "+sse4.2,+popcnt,+avx,+f16c", 4)])
+def test_pixels_within_tolerance_for_another_drjit_target(tmp_path, default_render, cpu, features, width):
+    """Dr.Jit compiles its kernels for the host CPU and vector width; compiled for a plainer
+    target and width here, the render keeps its decisions exactly and its pixels within tolerance."""
+    out = tmp_path / "ds"
+    code = f"""
+import ctypes, os, numpy as np
+import drjit as dr, drjit.llvm
+dr.eval(drjit.llvm.Float(1.0))   # the LLVM backend initialises with the host target first
+lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+fn = getattr(lib, {_SET_TARGET!r}, None)
+if fn is None:
+    raise SystemExit(3)
+fn.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+fn({cpu!r}.encode(), {features!r}.encode(), {width})
+got = lib._Z21jit_llvm_vector_widthv
+got.restype = ctypes.c_uint32
+assert got() == {width}, got()
+from omnibench.cli import main
+from content_compare import decoded_content
+assert main({COMMAND + ['--out', str(out)]!r}) == 0
+np.savez({str(tmp_path / 'c.npz')!r}, **decoded_content({str(out)!r}))
+"""
+    env = dict(os.environ, DRJIT_CACHE_DIR=str(tmp_path / "kernels"))
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parent), str(Path(__file__).parent.parent),
+                                         env.get("PYTHONPATH", "")])
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    if r.returncode == 3:
+        pytest.skip(f"this Dr.Jit build has no {_SET_TARGET}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    with np.load(tmp_path / "c.npz") as z:
+        got = {k: z[k] for k in z.files}
+    ref = default_render[1]
+    assert compare_content(ref, got) == {"decisions": [], "rgb": [], "depth": []}
+    assert np.array_equal(ref["T_world_cam"], got["T_world_cam"])
+
+
 def repin() -> None:
     """Re-record the fixture from this checkout's default render (a deliberate content change)."""
     import tempfile
