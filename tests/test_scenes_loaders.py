@@ -49,7 +49,7 @@ def by_name(scene):
 def test_obj_two_textured_materials(tmp_path):
     fx = write_two_material_obj(tmp_path / "obj")
     scene = load_scene(f"mesh:{fx['obj']}")
-    assert scene.dataset == "mesh" and scene.split == "all" and scene.scene_id == "two"
+    assert scene.dataset == "mesh" and scene.split == "unsplit" and scene.scene_id == "two"
     m = by_name(scene)
     assert set(m) == {"mat_a", "mat_b"}
     a, b = m["mat_a"], m["mat_b"]

@@ -69,7 +69,7 @@ def test_comma_lists_keep_order_and_drop_repeats():
 def test_mesh_items_are_cheap_and_typed(tmp_path):
     fx = write_two_material_obj(tmp_path / "m", write_textures=False)  # broken: textures missing
     (ref,) = parse_scene_spec(f"mesh:{fx['obj']}")  # parsing does not load, so no error here
-    assert (ref.dataset, ref.scene_id, ref.split, ref.up) == ("mesh", "two", "all", "z")
+    assert (ref.dataset, ref.scene_id, ref.split, ref.up) == ("mesh", "two", "unsplit", "z")
     assert ref.source == str(fx["obj"].absolute())
     with pytest.raises(InputError, match="texture"):
         ref.load()

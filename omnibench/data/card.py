@@ -1,6 +1,7 @@
 """The dataset card ``README.md`` of a dataset folder: a Hugging Face card whose YAML header maps
-each split to its shard files (so ``datasets.load_dataset(DIR)`` shows train/test) and whose body
-states the conventions, the command and versions that made the data, the counts and the licence
+each split to its shard files (so ``datasets.load_dataset(DIR)`` shows the groups' splits: ``train``
+/ ``test``, ``unsplit`` for ``mesh:``) and whose body holds a snippet that loads the folder as
+written, the conventions, the command and versions that made the data, the counts and the licence
 note of the source scenes. Rewritten from the manifest at the end of every render.
 """
 
@@ -51,15 +52,37 @@ def _yaml_str(s: str) -> str:
     return json.dumps(s)  # a JSON string is a valid YAML scalar, quoting whatever a path holds
 
 
-def card_text(manifest: dict, folder_name: str) -> str:
-    """The dataset card of the dataset described by ``manifest``."""
+def loading_snippet(root: Path, splits: list[str], config: dict) -> list[str]:
+    """The card's Python snippet, runnable as written: it loads ``root`` (its absolute path) with
+    ``datasets.load_dataset`` and decodes view 0 of the first group of ``splits[0]``."""
+    h, w = config.get("height"), config.get("width")
+    depth_dtype = "float16" if config.get("depth_dtype", "half") == "half" else "float32"
+    return [
+        "```python",
+        "# pip install datasets Pillow OpenEXR      (or: pip install 'omnibench[hf]')",
+        "import io, datasets, OpenEXR",
+        f"ds = datasets.load_dataset({json.dumps(str(root), ensure_ascii=False)})  # splits: {', '.join(splits)}",
+        f"row = ds[{json.dumps(splits[0])}][0]                  # one group of S views",
+        f"rgb0 = row[\"rgb\"][0]                   # PIL image, {w}x{h}, RGB",
+        "depth0 = OpenEXR.File(io.BytesIO(row[\"depth\"][0])).channels()[\"Z\"].pixels",
+        f"# depth0: numpy {depth_dtype} [{h}, {w}], range in metres, 0 = invalid",
+        "```",
+    ]
+
+
+def card_text(manifest: dict, root: str | Path) -> str:
+    """The dataset card of the dataset described by ``manifest`` in folder ``root`` (its snippet
+    names ``root``'s absolute path)."""
+    root = Path(root).resolve()
     by_split: dict[str, list[str]] = {}
     for name, rec in sorted(manifest.get("shards", {}).items()):
         by_split.setdefault(rec["split"], []).append(f"{SHARDS_DIR}/{name}")
     config = manifest.get("config", {})
     counts = manifest.get("counts", {})
     datasets_used = sorted({s["dataset"] for s in manifest.get("scenes", [])})
-    head = ["---", "configs:", "- config_name: default", "  data_files:"]
+    head = ["---"]
+    if by_split:
+        head += ["configs:", "- config_name: default", "  data_files:"]
     for split, files in by_split.items():
         head += [f"  - split: {_yaml_str(split)}", "    path:"] + [f"    - {_yaml_str(f)}" for f in files]
     head += ["license: other" if set(datasets_used) - {"demo"} else "license: mit",
@@ -67,10 +90,27 @@ def card_text(manifest: dict, folder_name: str) -> str:
              "- fisheye", "- rgb-d", "- omnibench", "---", ""]
     versions = manifest.get("versions", {})
     h, w = config.get("height"), config.get("width")
+    half = config.get("depth_dtype", "half") == "half"
+    if by_split:
+        loading = loading_snippet(root, list(by_split), config) + [
+            "",
+            "The path is where this folder was rendered; after moving or uploading it, pass the new path or "
+            "the Hub repository id. `datasets` decodes each `rgb` cell as a PIL image (it needs Pillow for "
+            "that) and yields each `depth` cell as the bytes of a single-channel OpenEXR file (channel `Z`); "
+            "OpenEXR decodes one to a numpy "
+            + ("`float16` array (stored as half: `--depth-dtype half`); `.astype(\"float32\")` it before "
+               "arithmetic. " if half else "`float32` array (stored as float32: `--depth-dtype float32`). ")
+            + "`omnibench.data.codecs.decode_exr(cell)` decodes one to float32 too; omnibench's own reader is "
+            "`omnibench.data.open_dataset(DIR)`."
+            + (" `normals` cells are OpenEXR half files too (channels `X`, `Y`, `Z`, camera frame)."
+               if config.get("normals") else ""),
+        ]
+    else:
+        loading = ["No shard has been written yet: there is nothing to load."]
     body = [
         CARD_MARKER,
         "",
-        f"# {folder_name}",
+        f"# {root.name}",
         "",
         f"An omnibench dataset: {counts.get('groups', 0)} groups of multi-camera ERP RGB-D views "
         f"({w}x{h}) rendered from {counts.get('scenes_done', 0)} scene(s) with the `{config.get('rig')}` rig. "
@@ -78,17 +118,7 @@ def card_text(manifest: dict, folder_name: str) -> str:
         "",
         "## Loading",
         "",
-        "```python",
-        "import io, datasets, OpenEXR",
-        f"ds = datasets.load_dataset(\"path/to/{folder_name}\")  # this folder: one split per `split` value",
-        "row = ds[next(iter(ds))][0]",
-        "rgb0 = row[\"rgb\"][0]                               # PIL image (datasets' Image feature)",
-        "depth0 = OpenEXR.File(io.BytesIO(row[\"depth\"][0])).channels()[\"Z\"].pixels  # [H, W] range, metres",
-        "```",
-        "",
-        "`depth` cells are single-channel OpenEXR files (channel `Z`, half or float32) kept as bytes; "
-        "`omnibench.data.codecs.decode_exr(cell)` decodes one to float32 too. omnibench's own reader is "
-        "`omnibench.data.open_dataset(DIR)`.",
+        *loading,
         "",
         "## Conventions",
         "",
@@ -103,7 +133,7 @@ def card_text(manifest: dict, folder_name: str) -> str:
         "## How it was made",
         "",
         "```bash",
-        render_command(config, folder_name),
+        render_command(config, root.name),
         "```",
         "",
         f"omnibench {versions.get('omnibench', '?')}" + (f" (commit {manifest['git_commit']})"
@@ -139,5 +169,5 @@ def write_dataset_card(root: str | Path, manifest: dict) -> Path | None:
             ours = False
         if not ours:
             return None
-    atomic_write_bytes(path, card_text(manifest, root.resolve().name).encode())
+    atomic_write_bytes(path, card_text(manifest, root).encode())
     return path

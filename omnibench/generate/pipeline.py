@@ -520,6 +520,14 @@ def _resume(plan: RenderPlan, root: Path, previous: dict | None):
         diff = _config_diff(previous.get("config", {}), plan.config)
         raise InputError(f"{root} holds a dataset rendered with a different config (differs in: "
                          f"{', '.join(diff) or 'format'}); pick another --out or delete the folder")
+    # the split is in every row but not in the config hash: a shard whose groups carry another
+    # split than the spec now gives its scene cannot be reused, and is the user's to delete
+    for task in plan.shards:
+        old_split = ((previous or {}).get("shards", {}).get(task.name) or {}).get("split")
+        if old_split is not None and old_split != task.split:
+            raise InputError(f"{root} holds shard {task.name} with groups of split {old_split!r}; the scene spec "
+                             f"now gives scene {task.scene_id} split {task.split!r}; pick another --out or "
+                             f"delete the folder")
     if previous is None and shards_dir.is_dir() and any(p.suffix == ".parquet" for p in shards_dir.iterdir()):
         raise InputError(f"{shards_dir} holds shards but {root}/manifest.json is missing; "
                          f"pick another --out or delete the folder")

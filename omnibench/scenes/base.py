@@ -76,7 +76,7 @@ class Scene:
 
     scene_id: stable id used in group ids (``<scene_id>/<index>``) and seeds.
     dataset: source name (``demo``, ``mesh``, ``hm3d``, ``s2d3ds``).
-    split: the split of the scene spec that produced it (``train``, ``test``, ``val``, ``all``).
+    split: the split of the scene spec that produced it (``train``, ``test``, ``val``, ``unsplit``).
     indoor: True when the scene is closed (placement then requires floor below and ceiling above),
         False for an open scene, ``"auto"`` to let placement probe for a ceiling (``mesh:`` files).
     source: file or generator description, for error messages and manifests.

@@ -1,4 +1,5 @@
-"""The ``mesh`` scene source: any mesh file, folder of them or glob (``mesh:PATH``), split ``all``.
+"""The ``mesh`` scene source: any mesh file, folder of them or glob (``mesh:PATH``), split ``unsplit``
+(``sources.UNSPLIT``: the files say nothing about train or test).
 
 Formats: ``.obj`` (+ ``.mtl``), ``.ply``, ``.glb``, ``.gltf`` (``omnibench.scenes.mesh_loader``).
 OBJ/PLY use the spec's ``--up`` axis; glTF/GLB are Y-up by their specification.
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import Scene
-from omnibench.scenes.sources import SceneRef, SpecContext, register_scene_source
+from omnibench.scenes.sources import UNSPLIT, SceneRef, SpecContext, register_scene_source
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 _SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
@@ -66,7 +67,7 @@ class MeshSource:
                 raise basis_error(f)
             file_up = "y" if suffix in (".glb", ".gltf") else ctx.up
             stem = f.name[: -len(suffix)]
-            refs.append(SceneRef("mesh", safe_scene_id(stem), "all", str(f.absolute()), file_up,
+            refs.append(SceneRef("mesh", safe_scene_id(stem), UNSPLIT, str(f.absolute()), file_up,
                                  {"format": suffix.lstrip(".")}))
         return refs
 

@@ -19,6 +19,7 @@ Built-in sources: ``demo`` (``omnibench.scenes.demo_source``), ``mesh``
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol
@@ -29,6 +30,26 @@ from omnibench.scenes.base import Scene
 
 UP_AXES = ("z", "y")
 
+#: The split of the groups of a source that assigns none (``mesh:``). Not ``all``: Hugging Face
+#: ``datasets`` reserves that name for the union of the splits, and the leaderboard writes ``all``
+#: for an evaluation over every group.
+UNSPLIT = "unsplit"
+#: Split names Hugging Face ``datasets`` accepts (its ``datasets.naming._split_re``); ``all`` is
+#: refused apart, in any case.
+_SPLIT_NAME = re.compile(r"\w+(\.\w+)*")
+
+
+def check_split_name(split: object, where: str) -> None:
+    """Raise InputError unless ``split`` can label groups: a string of word characters, optionally
+    dot-separated (``train``, ``test``, ``val``, ``unsplit``), and not ``all`` in any case, so the
+    dataset card's split names load with ``datasets.load_dataset(DIR)`` and ``eval --split`` finds them."""
+    if not isinstance(split, str) or not _SPLIT_NAME.fullmatch(split):
+        raise InputError(f"{where}: split {split!r} is not a valid split name (letters, digits and '_', "
+                         f"optionally joined by '.')")
+    if split.lower() == "all":
+        raise InputError(f"{where}: split {split!r} is reserved (Hugging Face datasets and omnibench eval "
+                         f"use 'all' for every split); label the groups e.g. {UNSPLIT!r}")
+
 
 @dataclass(frozen=True)
 class SceneRef:
@@ -38,7 +59,8 @@ class SceneRef:
     scene_id: stable, path-safe id, unique within one parsed spec (group ids are
         ``<scene_id>/<index>``); e.g. ``demo_0003``, ``00800-TEEsavR23oF``, ``s2d3ds_area_1``.
     split: the split its groups carry (docs/design.md §7): ``train`` / ``test`` for demo (by index),
-        ``all`` for mesh, ``train`` / ``val`` / ``test`` / ``minival`` for HM3D, ``test`` for 2D-3D-S.
+        :data:`UNSPLIT` for mesh, ``train`` / ``val`` / ``test`` / ``minival`` for HM3D, ``test`` for
+        2D-3D-S; always a name :func:`check_split_name` accepts.
     source: what is loaded: ``demo:<index>`` or the absolute path of the mesh file.
     up: the source's up axis (``z`` or ``y``) for OBJ/PLY files given with ``mesh:``; glTF/GLB
         (and so HM3D) are Y-up by the glTF specification and always converted to Z-up.

@@ -17,7 +17,7 @@ to that item's ARGS (``s2d3ds:ROOT:area_1,area_5``). The built-in sources::
     demo:N | demo:A-B         one index / an inclusive index range; each scene keeps the split
                               its index belongs to
     mesh:PATH                 one mesh file (.obj + .mtl, .ply, .glb, .gltf), a folder of them
-                              (not recursive) or a glob pattern; split ``all``
+                              (not recursive) or a glob pattern; split ``unsplit``
     hm3d:ROOT[:SPLIT]         HM3D v0.2 raw textured GLBs, ROOT/<split>/<NNNNN-id>/<id>.glb;
                               SPLIT in train | val | test | minival; without SPLIT: train + val.
                               HM3D v0.2's test GLBs are withheld, so ``test`` reads ``val`` (and is
@@ -39,8 +39,8 @@ from pathlib import Path
 from omnibench.errors import InputError, OmnibenchError
 from omnibench.scenes.base import Scene
 from omnibench.scenes.mesh_source import MESH_SUFFIXES, safe_scene_id  # noqa: F401 (public names of this module)
-from omnibench.scenes.sources import (UP_AXES, SceneRef, SpecContext, available_scene_sources, scene_source,
-                                      source_syntax)
+from omnibench.scenes.sources import (UP_AXES, SceneRef, SpecContext, available_scene_sources, check_split_name,
+                                      scene_source, source_syntax)
 
 __all__ = ["DATASETS", "MESH_SUFFIXES", "UP_AXES", "SceneRef", "load_scene", "parse_scene_spec", "safe_scene_id"]
 
@@ -85,7 +85,8 @@ def parse_scene_spec(spec: str, up: str = "z", *, strict: bool = False,
     base_dir: folder that relative paths are resolved against (default: the working directory).
 
     Raises InputError with the offending item for an unknown source, a bad index or split, a
-    missing path, or two different sources with the same scene id. Identical repeats are dropped.
+    ref whose split label ``check_split_name`` refuses (a plugin's ``all``), a missing path, or
+    two different sources with the same scene id. Identical repeats are dropped.
     """
     if not isinstance(spec, str) or not spec.strip():
         raise InputError("scene spec is empty: use e.g. 'demo:train', 'mesh:room.glb', "
@@ -112,6 +113,7 @@ def _parse_item(item: str, up: str, strict: bool, base: Path, stack: tuple[str, 
     for r in refs:
         if r.dataset != name:
             raise InputError(f"scene spec item {item!r}: source {name!r} returned a ref of {r.dataset!r}")
+        check_split_name(r.split, f"scene spec item {item!r}: source {name!r}, scene {r.scene_id!r}")
     return list(refs)
 
 
