@@ -33,12 +33,17 @@ def dataset(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def mesh_dataset(tmp_path_factory):
-    """A one-group ``mesh:`` render of an exported demo room (PLY)."""
-    tmp = tmp_path_factory.mktemp("hf_mesh")
-    room = tmp / "room.ply"
-    assert cli(["scenes", "export", "demo:0", "--out", str(room)]) == 0
-    out = tmp / "meshes"
+def room(tmp_path_factory):
+    """Demo room 0 exported as a Z-up PLY with vertex colours."""
+    path = tmp_path_factory.mktemp("hf_room") / "room.ply"
+    assert cli(["scenes", "export", "demo:0", "--out", str(path)]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def mesh_dataset(room, tmp_path_factory):
+    """A one-group ``mesh:`` render of the exported room."""
+    out = tmp_path_factory.mktemp("hf_mesh") / "meshes"
     assert cli(["render", "--scenes", f"mesh:{room}", "--groups-per-scene", "1", "--height", "16",
                 "--out", str(out), "--quiet"]) == 0
     return out
@@ -203,3 +208,35 @@ def test_a_resumed_render_refuses_shards_of_another_split(mesh_dataset, tmp_path
     err = capsys.readouterr().err
     assert "split 'all'" in err and "split 'unsplit'" in err and "Traceback" not in err
     assert {p.name: p.read_bytes() for p in (out / "shards").iterdir()} == before
+
+
+def _hm3d_and_s2d3ds_trees(room, root):
+    """The room in the HM3D layout (a train and a val scene, Y-up GLB) and the 2D-3D-S layout
+    (area_1, Z-up OBJ)."""
+    import trimesh
+
+    mesh = trimesh.load(room, process=False)
+    area = root / "s2d3ds" / "area_1" / "3d"
+    area.mkdir(parents=True)
+    mesh.export(area / "rgb.obj")
+    y_up = mesh.copy()
+    y_up.vertices = mesh.vertices[:, [0, 2, 1]] * [1.0, 1.0, -1.0]  # Z-up (x, y, z) -> Y-up (x, z, -y)
+    for split, name in (("train", "00000-kfPV7w3FaU5"), ("val", "00800-TEEsavR23oF")):
+        d = root / "hm3d" / split / name
+        d.mkdir(parents=True)
+        y_up.export(d / f"{name.split('-')[1]}.glb")
+    return root / "hm3d", root / "s2d3ds"
+
+
+@pytest.mark.parametrize("source, splits", [("hm3d", ["train", "val"]), ("s2d3ds", ["test"])])
+def test_hm3d_and_s2d3ds_renders_load_with_their_splits(room, tmp_path, monkeypatch, source, splits):
+    monkeypatch.setenv("OMNIBENCH_SCENE_LISTS", str(tmp_path / "no-lists"))  # no scene lists of the user
+    hm3d, s2d3ds = _hm3d_and_s2d3ds_trees(room, tmp_path / "trees")
+    out = tmp_path / source
+    spec = f"hm3d:{hm3d}" if source == "hm3d" else f"s2d3ds:{s2d3ds}"
+    assert cli(["render", "--scenes", spec, "--groups-per-scene", "1", "--height", "16", "--out", str(out),
+                "--quiet"]) == 0
+    ds = datasets.load_dataset(str(out), cache_dir=str(tmp_path / "cache"))
+    assert sorted(ds) == splits == open_dataset(out).splits
+    for split in splits:
+        assert [r["split"] for r in ds[split]] == [split] and ds[split][0]["rgb"][0].size == (32, 16)
