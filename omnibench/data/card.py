@@ -57,17 +57,17 @@ def loading_snippet(root: Path, splits: list[str], config: dict) -> list[str]:
     ``datasets.load_dataset`` and decodes view 0 of the first group of ``splits[0]``."""
     h, w = config.get("height"), config.get("width")
     depth_dtype = "float16" if config.get("depth_dtype", "half") == "half" else "float32"
-    return [
-        "```python",
-        "# pip install datasets Pillow OpenEXR      (or: pip install 'omnibench[hf]')",
-        "import io, datasets, OpenEXR",
-        f"ds = datasets.load_dataset({json.dumps(str(root), ensure_ascii=False)})  # splits: {', '.join(splits)}",
-        f"row = ds[{json.dumps(splits[0])}][0]                  # one group of S views",
-        f"rgb0 = row[\"rgb\"][0]                   # PIL image, {w}x{h}, RGB",
-        "depth0 = OpenEXR.File(io.BytesIO(row[\"depth\"][0])).channels()[\"Z\"].pixels",
-        f"# depth0: numpy {depth_dtype} [{h}, {w}], range in metres, 0 = invalid",
-        "```",
+    code = [
+        ("import io, datasets, OpenEXR", ""),
+        (f"ds = datasets.load_dataset({json.dumps(str(root), ensure_ascii=False)})", f"splits: {', '.join(splits)}"),
+        (f"row = ds[{json.dumps(splits[0])}][0]", "one group of S views"),
+        ("rgb0 = row[\"rgb\"][0]", f"PIL image, {w}x{h}, RGB"),
+        ("depth0 = OpenEXR.File(io.BytesIO(row[\"depth\"][0])).channels()[\"Z\"].pixels",
+         f"numpy {depth_dtype} [{h}, {w}]: range in metres, 0 = invalid"),
     ]
+    col = max(len(c) for c, _ in code) + 2
+    return (["```python", "# pip install datasets Pillow OpenEXR    (or: pip install 'omnibench[hf]')"]
+            + [f"{c:<{col}}# {note}" if note else c for c, note in code] + ["```"])
 
 
 def card_text(manifest: dict, root: str | Path) -> str:
