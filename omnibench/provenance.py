@@ -67,14 +67,3 @@ def machine_info() -> dict[str, object]:
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "os": platform.platform(), "machine": platform.machine()}
-
-
-def sha256_file(path, chunk: int = 1 << 22) -> str:
-    """Hex sha256 of a file's bytes (checkpoints, weights, shards), read in ``chunk``-byte pieces."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(chunk), b""):
-            h.update(block)
-    return h.hexdigest()

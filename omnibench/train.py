@@ -93,7 +93,8 @@ class TrainConfig:
 def check_train_config(cfg: TrainConfig) -> None:
     """Refuse settings that would train nothing or nonsense (``max_steps=0``, ``val_fraction=1.5``), an
     ``out`` that is a file or lies on the training data, and model overrides of the wrong type."""
-    from omnibench.fs.guard import dataset_inputs, output_folder, refuse_overlap
+    from omnibench.data.manifest import dataset_inputs
+    from omnibench.fs.guard import output_folder, refuse_overlap
     from omnibench.model.presets import resolve_config
 
     def positive(name, v, kind=int, allow_none=True, zero=False):
@@ -107,7 +108,7 @@ def check_train_config(cfg: TrainConfig) -> None:
     positive("max_steps (--max-steps)", cfg.max_steps)
     positive("max_minutes (--max-minutes)", cfg.max_minutes, float)
     positive("height (--height)", cfg.height)
-    positive("num_workers (--num-workers)", cfg.num_workers, zero=True)
+    positive("num_workers (--workers)", cfg.num_workers, zero=True)
     positive("num_threads (--threads)", cfg.num_threads)
     positive("weight_decay (--weight-decay)", cfg.weight_decay, float, zero=True)
     positive("grad_weight (--grad-weight)", cfg.grad_weight, float, zero=True)

@@ -4,8 +4,8 @@
 #
 #   scripts/orin_nx.sh --checkpoint runs/base [--out orin-run] [--frames 4 --height 320]
 #                      [--set-mode 0] [--lock-clocks] [--precision fp16] [--device "Jetson Orin NX 16GB"]
-#   scripts/orin_nx.sh --onnx fastvidar.onnx --preset base --variant aha ...   # ONNX exported elsewhere
-#   scripts/orin_nx.sh --preset base --variant aha ...                        # random weights (speed only)
+#   scripts/orin_nx.sh --onnx fastvidar.onnx --model-size base --variant aha ...   # ONNX exported elsewhere
+#   scripts/orin_nx.sh --model-size base --variant aha ...                         # random weights (speed only)
 #
 # Steps: record `nvpmodel -q --verbose`, (optionally `sudo nvpmodel -m ID` and `sudo jetson_clocks`),
 # record `jetson_clocks --show`; export the ONNX graph (omnibench export) unless --onnx is given;
@@ -26,7 +26,7 @@ while [[ $# -gt 0 ]]; do
   case "$1" in
     --checkpoint) CHECKPOINT="$2"; shift 2 ;;
     --onnx) ONNX="$2"; shift 2 ;;
-    --preset) PRESET="$2"; shift 2 ;;
+    --model-size) PRESET="$2"; shift 2 ;;
     --variant) VARIANT="$2"; shift 2 ;;
     --frames) FRAMES="$2"; shift 2 ;;
     --height) HEIGHT="$2"; shift 2 ;;
@@ -77,7 +77,7 @@ if [[ -z "$ONNX" ]]; then
     "${OMNI[@]}" export --checkpoint "$CHECKPOINT" --onnx "$ONNX" --frames "$FRAMES" --height "$HEIGHT" \
       --engine-precision "$PRECISION"
   else
-    "${OMNI[@]}" export --preset "$PRESET" --variant "$VARIANT" --onnx "$ONNX" --frames "$FRAMES" \
+    "${OMNI[@]}" export --model-size "$PRESET" --variant "$VARIANT" --onnx "$ONNX" --frames "$FRAMES" \
       --height "$HEIGHT" --engine-precision "$PRECISION"
   fi
 elif [[ ! -f "$ONNX" ]]; then
@@ -99,5 +99,5 @@ echo "== import into $TIMINGS"
 "${OMNI[@]}" bench import-trtexec --log "$STEM.trtexec.log" --times "$STEM.times.json" \
   --profile "$STEM.profile.json" --device "$DEVICE" --power-mode "$POWER_MODE" \
   --nvpmodel "$(cat "$OUT/nvpmodel.txt")" --clocks "$(cat "$OUT/clocks.txt")" --driver "$L4T" \
-  --method fastvidar --preset "$PRESET" --variant "$VARIANT" --weights "$WEIGHTS" \
+  --method fastvidar --model-size "$PRESET" --variant "$VARIANT" --weights "$WEIGHTS" \
   --frames "$FRAMES" --height "$HEIGHT" --precision "$PRECISION" --timings "$TIMINGS"

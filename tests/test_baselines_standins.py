@@ -368,7 +368,8 @@ def test_omnistereo_passes_one_fov_for_all_cameras():
 def test_scale_free_method_unaligned_warns_and_rows_say_so(tmp_path):
     from test_eval_harness import GTOracle, make_group as harness_group, reader_of, write_dataset
 
-    from omnibench.eval.harness import PredictionWarning, read_per_group, run_eval
+    from omnibench.errors import PredictionWarning
+    from omnibench.eval.harness import read_per_group, run_eval
     from omnibench.eval.protocol import EvalConfig
 
     ds = write_dataset(tmp_path / "ds", [harness_group("s", 0), harness_group("s", 1)])

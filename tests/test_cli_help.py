@@ -1,5 +1,5 @@
 """Help hygiene: every sub-command's --help follows one style (omnibench/cli/_style.py), and every
-concept has one visible option name across commands (old spellings parse as hidden aliases)."""
+concept has one option name across commands, and no other spelling parses."""
 
 import argparse
 import re
@@ -70,9 +70,7 @@ def test_help_runs_and_has_one_style(path, capsys):
 def test_one_visible_name_per_concept():
     visible = {p: {s for a in _visible_options(parser) for s in a.option_strings} for p, parser in PARSERS.items()}
     for path, names in visible.items():
-        # old spellings are hidden aliases: --num-workers (-> --workers), --max-depth/--min-depth
-        # (-> --max-range/--min-range), figures --groups (-> --figures), --preset for a model size
-        # (-> --model-size)
+        # one name per concept: --workers, --max-range/--min-range, figures --figures, --model-size
         assert not names & {"--num-workers", "--max-depth", "--min-depth"}, path
         if path and path[0] in ("train", "bench", "export", "complexity"):
             assert "--preset" not in names and "--sweep-preset" not in names, path
@@ -109,23 +107,27 @@ def test_json_flag(path):
     assert "--json" in {s for a in _visible_options(PARSERS[path]) for s in a.option_strings}
 
 
-@pytest.mark.parametrize("argv,dest,value", [
-    (["train", "--data", "d", "--out", "o", "--num-workers", "3"], "workers", 3),
-    (["train", "--data", "d", "--out", "o", "--preset", "small"], "model_size", "small"),
-    (["bench", "--preset", "base"], "model_size", "base"),
-    (["bench", "run", "--preset", "base"], "model_size", "base"),
-    (["export", "--preset", "tiny", "--onnx", "x.onnx"], "model_size", "tiny"),
-    (["complexity", "--preset", "small", "--sweep-preset", "small"], "sweep_model_size", "small"),
-    (["eval", "--max-depth", "10", "--min-depth", "0.5"], "max_range", 10.0),
-    (["eval", "--min-depth", "0.5"], "min_range", 0.5),
-    (["figures", "--data", "d", "--out", "o", "--method", "sgbm", "--groups", "2"], "figures", 2),
-    (["verify", "ds"], "path", "ds"),
-    (["inspect", "ds"], "path", "ds"),
-    (["scenes", "list", "demo:0"], "spec", "demo:0"),
-])
-def test_old_spellings_still_parse(argv, dest, value):
-    args = build_parser().parse_args(argv)
-    assert getattr(args, dest) == value
+@pytest.mark.parametrize("argv,other", [
+    (["train", "--data", "d", "--out", "o", "--num-workers", "3"], "--num-workers"),
+    (["train", "--data", "d", "--out", "o", "--preset", "small"], "--preset"),
+    (["bench", "--preset=base"], "--preset"),
+    (["bench", "run", "--preset", "base"], "--preset"),
+    (["export", "--model-size", "tiny", "--preset", "tiny", "--onnx", "x.onnx"], "--preset"),
+    (["complexity", "--sweep-preset", "small"], "--sweep-preset"),
+    (["eval", "--max-depth", "10"], "--max-depth"),
+    (["eval", "--min-depth", "0.5"], "--min-depth"),
+    (["figures", "--data", "d", "--out", "o", "--method", "sgbm", "--groups", "2"], "--groups"),
+    (["verify", "ds"], "ds"),
+    (["inspect", "ds"], "ds"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else v)
+def test_only_the_listed_spelling_parses(argv, other, capsys):
+    # each option has the one name its help lists (the dataset is --data DIR); another spelling is an
+    # argparse error naming it (exit 2)
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments" in err and other in err.split("unrecognized arguments")[1]
 
 
 def test_version_names_package(capsys):

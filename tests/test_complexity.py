@@ -52,7 +52,7 @@ def test_shape_only_counting_equals_executed_counting():
 def test_cli_json_is_exactly_the_issue_object(capsys):
     from omnibench.cli import main
 
-    assert main(["complexity", "--height", "96", "--frames", "2", "--preset", "tiny", "--json"]) == 0
+    assert main(["complexity", "--height", "96", "--frames", "2", "--model-size", "tiny", "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert set(obj) == {"height", "width", "frames", "window", "variants", "paper_ratio"}
     assert obj["height"] == 96 and obj["width"] == 192 and obj["frames"] == 2 and obj["window"] == 7

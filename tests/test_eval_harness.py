@@ -13,9 +13,9 @@ import warnings
 import numpy as np
 import pytest
 
-from omnibench.errors import InputError
-from omnibench.eval.harness import PredictionWarning, evaluate, read_per_group, run_eval
-from omnibench.eval.leaderboard import LEADERBOARD_COLUMNS, read_leaderboard
+from omnibench.errors import InputError, PredictionWarning
+from omnibench.eval.harness import evaluate, read_per_group, run_eval
+from omnibench.eval.leaderboard import leaderboard_columns, read_leaderboard
 from omnibench.eval.metrics import MetricConfig, compute_metrics
 from omnibench.eval.protocol import EvalConfig, summarize
 from omnibench.geometry.erp import ray_grid
@@ -261,7 +261,7 @@ def test_leaderboard_rows_have_every_column_and_rerun_replaces(dataset, tmp_path
     assert len(rows) == 1
     with open(lb) as f:
         header = next(csv.reader(f))
-    assert tuple(header) == LEADERBOARD_COLUMNS
+    assert tuple(header) == leaderboard_columns()
     row = rows[0]
     for col in ("method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256", "mode", "fusion",
                 "mask", "alignment", "averaging", "range_cap", "n_groups", "abs_rel", "rmse", "log10", "delta1",

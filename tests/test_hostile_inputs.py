@@ -133,7 +133,7 @@ def test_crafted_group_ids_are_refused_and_nothing_is_written_outside(ds, tmp_pa
     assert rc == 2 and name in line and repr(evil) in line
     assert not (tmp_path / "abs").exists() and not (tmp_path.parent.parent / "escape").exists()
     assert {p for p in tmp_path.rglob("*")} - before <= {tmp_path / "ev", tmp_path / "pred"}
-    assert cli(["verify", str(ds)]) == 1  # verify flags it too
+    assert cli(["verify", "--data", str(ds)]) == 1  # verify flags it too
 
 
 def test_predictions_method_refuses_group_ids_that_leave_its_folder(tmp_path):
@@ -151,8 +151,8 @@ def test_manifest_listing_a_path_outside_the_dataset_is_refused(ds, capsys, shar
     m = load_manifest(ds)
     m["shards"][shard] = dict(next(iter(m["shards"].values())))
     (ds / "manifest.json").write_text(json.dumps(m))
-    for argv in (["verify", ds], ["inspect", ds], ["eval", "--method", "sgbm", "--data", ds, "--out",
-                                                    ds.parent / "ev", "--no-leaderboard"]):
+    for argv in (["verify", "--data", ds], ["inspect", "--data", ds],
+                 ["eval", "--method", "sgbm", "--data", ds, "--out", ds.parent / "ev", "--no-leaderboard"]):
         t0 = time.monotonic()
         rc, _, err = run_cli(capsys, *argv)
         line = one_error_line(err)
@@ -164,20 +164,20 @@ def test_shard_that_is_a_device_or_fifo_is_not_read(ds, capsys):
     name = sorted(load_manifest(ds)["shards"])[0]
     (ds / "shards" / name).unlink()
     (ds / "shards" / name).symlink_to("/dev/zero")
-    rc, out, _ = run_cli(capsys, "verify", ds)
+    rc, out, _ = run_cli(capsys, "verify", "--data", ds)
     assert rc == 1 and f"CORRUPT {name}: not a regular file" in out
     with pytest.raises(InputError, match="not a regular file"):
         open_dataset(ds)
     (ds / "shards" / name).unlink()
     os.mkfifo(ds / "shards" / name)
-    rc, out, _ = run_cli(capsys, "verify", ds)
+    rc, out, _ = run_cli(capsys, "verify", "--data", ds)
     assert rc == 1 and f"CORRUPT {name}: not a regular file" in out
 
 
 def test_manifest_that_is_a_device_is_refused(tmp_path, capsys):
     (tmp_path / "d").mkdir()
     (tmp_path / "d" / "manifest.json").symlink_to("/dev/zero")
-    rc, _, err = run_cli(capsys, "verify", tmp_path / "d")
+    rc, _, err = run_cli(capsys, "verify", "--data", tmp_path / "d")
     assert rc == 2 and "not a regular file" in one_error_line(err)
 
 
@@ -211,16 +211,16 @@ def test_convert_out_onto_the_photo_is_refused(tmp_path, capsys):
 def test_inspect_sheet_onto_the_dataset_is_refused(ds, capsys, target):
     target = target.format(shard=sorted(load_manifest(ds)["shards"])[0])
     before = tree(ds)
-    rc, _, err = run_cli(capsys, "inspect", ds, "--sheet", ds / target)
+    rc, _, err = run_cli(capsys, "inspect", "--data", ds, "--sheet", ds / target)
     assert rc == 2 and "destroy" in one_error_line(err)
     assert tree(ds) == before and verify_dataset(ds).ok
 
 
 def test_read_only_commands_leave_the_dataset_folder_alone(ds, tmp_path, capsys):
     before = tree(ds)
-    assert run_cli(capsys, "inspect", ds)[0] == 0
-    assert run_cli(capsys, "inspect", ds, "--json")[0] == 0
-    assert run_cli(capsys, "verify", ds)[0] == 0
+    assert run_cli(capsys, "inspect", "--data", ds)[0] == 0
+    assert run_cli(capsys, "inspect", "--data", ds, "--json")[0] == 0
+    assert run_cli(capsys, "verify", "--data", ds)[0] == 0
     assert run_cli(capsys, "eval", "--method", "sgbm", "--data", ds, "--out", tmp_path / "ev", "--limit", 1,
                    "--no-leaderboard")[0] == 0
     assert tree(ds) == before
@@ -500,7 +500,7 @@ def test_train_bad_settings(dataset, tmp_path, capsys, extra, expected):
 
 
 def test_inspect_groups_zero(dataset, capsys):
-    rc, _, err = run_cli(capsys, "inspect", dataset, "--groups", "0")
+    rc, _, err = run_cli(capsys, "inspect", "--data", dataset, "--groups", "0")
     assert rc == 2 and "--groups" in one_error_line(err)
 
 
@@ -528,14 +528,14 @@ def _corrupt_rgb_page(path: Path) -> None:
 def test_corrupt_shard_page_names_shard_and_row(ds, tmp_path, capsys):
     name = sorted(load_manifest(ds)["shards"])[1]
     _corrupt_rgb_page(ds / "shards" / name)
-    for argv in (["inspect", ds, "--sample", "0"],
+    for argv in (["inspect", "--data", ds, "--sample", "0"],
                  ["eval", "--method", "sgbm", "--data", ds, "--out", tmp_path / "ev", "--no-leaderboard"],
                  ["train", "--data", ds, "--out", tmp_path / "run", "--epochs", "1", "--batch-size", "1",
                   "--val-fraction", "0", "--threads", "1"]):
         rc, _, err = run_cli(capsys, *argv)
         line = one_error_line(err)
         assert rc == 2 and name in line and "row" in line and "omnibench verify" in line, argv
-    rc, out, _ = run_cli(capsys, "verify", ds)
+    rc, out, _ = run_cli(capsys, "verify", "--data", ds)
     assert rc == 1 and f"CORRUPT {name}" in out
 
 
@@ -632,7 +632,7 @@ def test_inspect_os_errors_leave_no_sheet(dataset, tmp_path, capsys, fail_under,
     sheets = tmp_path / "sheets"
     sheets.mkdir()
     fail_under(sheets, code)
-    rc, _, err = run_cli(capsys, "inspect", dataset, "--sheet", sheets / "s.png")
+    rc, _, err = run_cli(capsys, "inspect", "--data", dataset, "--sheet", sheets / "s.png")
     line = one_error_line(err)
     assert rc == 1 and "s.png" in line and errno.errorcode[code] in line
     assert list(sheets.iterdir()) == []  # neither a 0-byte sheet nor a temp
@@ -656,7 +656,7 @@ def test_unexpected_os_error_is_still_one_line(dataset, capsys, monkeypatch):
         raise OSError(errno.EISDIR, os.strerror(errno.EISDIR), "/some/dir")
 
     monkeypatch.setattr(inspect_mod, "summarize_dataset", boom)
-    rc, _, err = run_cli(capsys, "inspect", dataset)
+    rc, _, err = run_cli(capsys, "inspect", "--data", dataset)
     line = one_error_line(err)
     assert rc == 1 and "/some/dir" in line and "EISDIR" in line
 

@@ -45,7 +45,7 @@ def test_inspect_cli_sheet_and_dump(dataset, tmp_path, capsys):
 
     sheet = tmp_path / "sheet.png"
     dump = tmp_path / "dump"
-    assert cli(["inspect", str(dataset), "--sheet", str(sheet), "--groups", "2", "--dump", str(dump),
+    assert cli(["inspect", "--data", str(dataset), "--sheet", str(sheet), "--groups", "2", "--dump", str(dump),
                 "--group", "demo_0003/1"]) == 0
     text = capsys.readouterr().out
     assert "2 scenes, 4 groups, 16 views" in text and "histogram" in text and "KB/group" in text
@@ -79,7 +79,7 @@ def test_inspect_cli_sheet_and_dump(dataset, tmp_path, capsys):
 
 
 def test_verify_ok_then_names_corrupt_and_missing_shards(dataset, tmp_path, capsys):
-    assert cli(["verify", str(dataset)]) == 0
+    assert cli(["verify", "--data", str(dataset)]) == 0
     assert "OK" in capsys.readouterr().out
     r = verify_dataset(dataset)
     assert r.ok and r.shards_checked == 4 and r.groups_checked == 4 and r.cells_checked == 32
@@ -93,7 +93,7 @@ def test_verify_ok_then_names_corrupt_and_missing_shards(dataset, tmp_path, caps
     flipped.write_bytes(bytes(data))
     (ds / "shards" / names[2]).unlink()
     (ds / "shards" / ".x.parquet.omnibench-1-0123abcd.tmp").write_bytes(b"partial")
-    assert cli(["verify", str(ds)]) == 1
+    assert cli(["verify", "--data", str(ds)]) == 1
     captured = capsys.readouterr()
     assert f"CORRUPT {names[0]}: " in captured.out and "sha256" in captured.out
     assert f"MISSING {names[2]}" in captured.out and f"CORRUPT {names[2]}" not in captured.out
@@ -106,10 +106,10 @@ def test_verify_ok_then_names_corrupt_and_missing_shards(dataset, tmp_path, caps
     # render repairs exactly what verify found
     assert cli(["render", "--scenes", "demo:2,demo:3", "--groups-per-scene", "2", "--height", "32", "--seed", "9",
                 "--groups-per-shard", "1", "--out", str(ds), "--no-progress"]) == 0
-    assert cli(["verify", str(ds)]) == 0
+    assert cli(["verify", "--data", str(ds)]) == 0
     assert load_manifest(ds)["shards"] == load_manifest(dataset)["shards"]
 
 
 def test_verify_refuses_a_folder_without_manifest(tmp_path, capsys):
-    assert cli(["verify", str(tmp_path)]) == 2
+    assert cli(["verify", "--data", str(tmp_path)]) == 2
     assert "not an omnibench dataset" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from omnibench.eval.metrics import METRIC_KEYS, MetricConfig, compute_metrics, mean_metrics
+from omnibench.eval.metrics import MetricConfig, compute_metrics, mean_metrics, metric_keys
 from omnibench.geometry.erp import row_weights
 
 GT = np.array([[1.0, 2.0, 0.0],
@@ -110,7 +110,7 @@ def test_torch_matches_numpy_and_per_item():
     p = np.stack([PRED, GT * 2])
     mn = compute_metrics(p, g, per_item=True)
     mt = compute_metrics(torch.tensor(p), torch.tensor(g), per_item=True)
-    for k in METRIC_KEYS:
+    for k in metric_keys():
         assert np.allclose(np.asarray(mt[k]), mn[k], equal_nan=True)
     assert mn["abs_rel"][1] == 0 and mn["n_pixels"].tolist() == [3, 5]
     # pooled == all pixels at once

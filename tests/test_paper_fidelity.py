@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from omnibench.eval.metrics import METRIC_KEYS
+from omnibench.eval.metrics import metric_keys
 from omnibench.eval.protocol import averaging_scene, summarize
 from omnibench.scenes.spec import parse_scene_spec
 
@@ -25,7 +25,7 @@ def s2d3ds_tree(tmp_path):
 
 
 def _rows(scene_id, abs_rel, groups):
-    base = {k: 0.0 for k in METRIC_KEYS}
+    base = {k: 0.0 for k in metric_keys()}
     return [{**base, "abs_rel": abs_rel, "n_pixels": 10, "method": "m", "group_id": f"{scene_id}/{i:05d}",
              "scene_id": scene_id, "view": 0} for i in range(groups)]
 

@@ -5,7 +5,8 @@ import pytest
 from test_eval_harness import GTOracle, make_group, reader_of, write_dataset
 
 from omnibench.errors import InputError
-from omnibench.eval.harness import PredictionWarning, read_per_group, run_eval
+from omnibench.errors import PredictionWarning
+from omnibench.eval.harness import read_per_group, run_eval
 from omnibench.eval.protocol import EvalConfig
 from omnibench.methods.predictions import read_depth_exr, view_path, write_depth_exr
 

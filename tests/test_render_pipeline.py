@@ -202,13 +202,13 @@ def test_truncated_shard_is_detected_and_rerendered(tmp_path, reference, capsys)
     good = victim.read_bytes()
     victim.write_bytes(good[: len(good) // 2])
     capsys.readouterr()
-    assert cli(["verify", str(ds)]) == 1
+    assert cli(["verify", "--data", str(ds)]) == 1
     out = capsys.readouterr().out
     assert "CORRUPT demo_0001-00000.parquet" in out and out.count("CORRUPT") == 1
     assert render(ds, "--groups-per-shard", "2") == 0
     assert "re-rendered 1 damaged shard(s): demo_0001-00000.parquet" in capsys.readouterr().out
     assert victim.read_bytes() == good
-    assert cli(["verify", str(ds)]) == 0
+    assert cli(["verify", "--data", str(ds)]) == 0
 
 
 def test_failing_scene_is_recorded_and_others_are_written(tmp_path, capsys):
@@ -227,7 +227,7 @@ def test_failing_scene_is_recorded_and_others_are_written(tmp_path, capsys):
     assert {s["scene_id"]: s["status"] for s in m["scenes"]} == {"demo_0000": "done", "broken": "failed",
                                                                 "demo_0001": "done"}
     assert len(open_dataset(out)) == 2
-    assert cli(["verify", str(out)]) == 1  # the failed scene's shard is missing
+    assert cli(["verify", "--data", str(out)]) == 1  # the failed scene's shard is missing
     assert "MISSING broken-00000.parquet" in capsys.readouterr().out
 
 

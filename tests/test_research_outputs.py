@@ -136,9 +136,9 @@ def test_omnidataset_transform_world_poses_and_unmasked_rgb(dataset):
 
 # --------------------------------------------------------------------------- per_group / eval_config
 
-def test_runtime_column_legacy_files_and_config_provenance(dataset, tmp_path):
+def test_runtime_column_files_without_it_and_config_provenance(dataset, tmp_path):
     import omnibench
-    from omnibench.eval.harness import LEGACY_PER_GROUP_COLUMNS, PER_GROUP_COLUMNS
+    from omnibench.eval.harness import legacy_per_group_columns, per_group_columns
 
     r = reader_of(dataset)
     out = tmp_path / "o"
@@ -146,18 +146,18 @@ def test_runtime_column_legacy_files_and_config_provenance(dataset, tmp_path):
     rows = read_per_group(res.per_group_csv)
     assert all(x["runtime_s"] >= 0 and np.isfinite(x["runtime_s"]) for x in rows)
     header = res.per_group_csv.read_text().splitlines()[0].split(",")
-    assert tuple(header) == PER_GROUP_COLUMNS and header[-2:] == ["runtime_s", "scale"]
+    assert tuple(header) == per_group_columns() and header[-2:] == ["runtime_s", "scale"]
     cfg = json.loads((out / "eval_config.json").read_text())
     for key in ("created", "last_run"):
         assert cfg[key]["omnibench_version"] == omnibench.__version__
         assert cfg[key]["date"].endswith("+00:00") and "git_commit" in cfg[key]
     created = cfg["created"]
-    # a file written before the two columns existed is read (runtime NaN) and resumed, not refused
+    # a file without the two run columns is read (runtime NaN) and resumed, not refused
     lines = res.per_group_csv.read_text().splitlines()
-    n_old = len(LEGACY_PER_GROUP_COLUMNS)
-    res.per_group_csv.write_text("\n".join(",".join(x.split(",")[:n_old]) for x in lines) + "\n")
-    legacy = read_per_group(res.per_group_csv)
-    assert len(legacy) == len(rows) and all(math.isnan(x["runtime_s"]) and x["scale"] == "" for x in legacy)
+    n_short = len(legacy_per_group_columns())
+    res.per_group_csv.write_text("\n".join(",".join(x.split(",")[:n_short]) for x in lines) + "\n")
+    short = read_per_group(res.per_group_csv)
+    assert len(short) == len(rows) and all(math.isnan(x["runtime_s"]) and x["scale"] == "" for x in short)
     res2, _ = run_eval(None, dataset, out, EvalConfig(), {}, methods={"m": GTOracle(r, 1.1)})
     assert res2.n_groups_computed == 0 and res2.summaries == res.summaries
     cfg2 = json.loads((out / "eval_config.json").read_text())

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from omnibench.eval.leaderboard import LEADERBOARD_COLUMNS, append_rows
+from omnibench.eval.leaderboard import append_rows, leaderboard_columns
 from omnibench.eval.tables import build_tables, load_reference, render_markdown
 
 REPO = Path(__file__).resolve().parent.parent
@@ -16,7 +16,7 @@ PAPER_TEX = Path("/work/shared/paper/FastViDAR.tex")
 
 def lb_row(method, abs_rel, variant="", mode="fused", fusion="mean", alignment="none", date="2026-01-01T00:00:00",
            dataset="s2d3ds-zeroshot", paper_data=None, preset="", input_size="4x320x640", mask="per-method"):
-    r = {c: "" for c in LEADERBOARD_COLUMNS}
+    r = {c: "" for c in leaderboard_columns()}
     r.update(method=method, variant=variant, mode=mode, fusion=fusion, alignment=alignment, dataset=dataset,
              split="test", n_groups="8", abs_rel=str(abs_rel), rmse=str(abs_rel * 3), log10=str(abs_rel / 3),
              delta1=str(1 - abs_rel), delta2="0.99", delta3="1.0", coverage="0.97", source="measured", date=date,

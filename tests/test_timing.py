@@ -98,7 +98,7 @@ def test_bench_cli_writes_a_well_formed_row(tmp_path, capsys):
     from omnibench.cli import main
 
     out = tmp_path / "timings.csv"
-    rc = main(["bench", "--method", "fastvidar", "--preset", "tiny", "--variant", "aha", "--frames", "4",
+    rc = main(["bench", "--method", "fastvidar", "--model-size", "tiny", "--variant", "aha", "--frames", "4",
                "--height", "32", "--device", "cpu", "--precision", "fp32", "--backend", "torch",
                "--warmup", "1", "--iters", "3", "--end-to-end", "--threads", "1", "--timings", str(out)])
     assert rc == 0
@@ -112,7 +112,7 @@ def test_bench_cli_writes_a_well_formed_row(tmp_path, capsys):
     assert row.e2e_median_ms > 0 and row.e2e_p90_ms >= row.e2e_median_ms
     assert "model-only: median" in capsys.readouterr().out
     # the explicit action form appends a second row to the same table
-    assert main(["bench", "run", "--preset", "tiny", "--variant", "no-global", "--frames", "2", "--height", "32",
+    assert main(["bench", "run", "--model-size", "tiny", "--variant", "no-global", "--frames", "2", "--height", "32",
                  "--warmup", "0", "--iters", "2", "--threads", "1", "--timings", str(out)]) == 0
     rows = read_timings(out)
     assert rows[0].threads == 1

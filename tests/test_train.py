@@ -307,7 +307,7 @@ def test_recipe_paper_sets_the_papers_settings_and_prints_what_it_leaves_open(da
     from omnibench.cli import main
 
     out = tmp_path / "paper"
-    assert main(["train", "--data", str(dataset), "--out", str(out), "--recipe", "paper", "--preset", "tiny",
+    assert main(["train", "--data", str(dataset), "--out", str(out), "--recipe", "paper", "--model-size", "tiny",
                  "--override", "channels=8", "--override", "heads=2", "--batch-size", "2", "--epochs", "1",
                  "--threads", "1"]) == 0
     text = capsys.readouterr().out

@@ -239,7 +239,7 @@ def test_cli_import_trtexec(tmp_path, capsys):
     out = tmp_path / "timings.csv"
     rc = main(["bench", "import-trtexec", "--log", str(tmp_path / "run.log"), "--device", "Jetson Orin NX 16GB",
                "--power-mode", "MAXN", "--nvpmodel", "NV Power Mode: MAXN", "--method", "fastvidar",
-               "--variant", "aha", "--preset", "base", "--timings", str(out)])
+               "--variant", "aha", "--model-size", "base", "--timings", str(out)])
     assert rc == 0
     rows = read_timings(out)
     assert rows[0].device == "Jetson Orin NX 16GB" and rows[0].median_ms == 46.0 and rows[0].source == "trtexec"

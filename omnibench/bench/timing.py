@@ -717,11 +717,3 @@ def _end_to_end_fn(runner, group, cfg: BenchConfig, network: bool) -> Callable[[
         return fused.depth.cpu().numpy()
 
     return once
-
-
-def __getattr__(name: str):
-    if name == "PROTOCOL_SIZES":  # each registered method's ``protocol_size`` (its registry entry)
-        from omnibench.methods.registry import available_methods
-
-        return {k: tuple(e.protocol_size) for k, e in available_methods().items()}
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

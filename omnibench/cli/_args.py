@@ -24,15 +24,13 @@ def key_values(items, flag: str, form: str = "KEY=VALUE") -> dict[str, str]:
 
 
 def add_dataset_option(parser: argparse.ArgumentParser, help: str = "dataset folder (manifest.json + shards/)") -> None:
-    """``--data DIR``, the dataset option of every command; the older positional ``DIR`` stays
-    accepted (hidden from the help)."""
+    """``--data DIR``, the dataset option of every command that reads one dataset."""
     parser.add_argument("--data", metavar="DIR", help=f"{help} (required)")
-    parser.add_argument("path", nargs="?", help=argparse.SUPPRESS)
 
 
 def option_or_positional(option_value, positional_value, flag: str, what: str, usage: str) -> str:
-    """The value of an option that replaced a positional argument (both still accepted): the one
-    given, or an InputError when both differ or neither is given (``usage`` says what to pass)."""
+    """The value of an option that may also be given as a positional argument: the one given, or an
+    InputError when both differ or neither is given (``usage`` says what to pass)."""
     if option_value and positional_value and option_value != positional_value:
         raise InputError(f"two {what} given: {flag} {option_value} and {positional_value}; give one")
     if not (option_value or positional_value):
@@ -41,5 +39,7 @@ def option_or_positional(option_value, positional_value, flag: str, what: str, u
 
 
 def dataset_path(args) -> str:
-    """The dataset folder given as ``--data DIR`` or as the positional ``DIR``."""
-    return option_or_positional(args.data, args.path, "--data", "datasets", "--data DIR (the dataset folder)")
+    """The dataset folder given as ``--data DIR``; an InputError saying what to pass when it is missing."""
+    if not args.data:
+        raise InputError("pass --data DIR (the dataset folder)")
+    return args.data

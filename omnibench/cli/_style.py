@@ -10,8 +10,6 @@ added anywhere later follows the same rules without per-option work:
 - a required option ends with ``(required)``;
 - a description or epilog paragraph written on one line is wrapped to the terminal; a paragraph
   written over several lines (examples, lists) is kept as written.
-
-Old option spellings stay accepted through :func:`hidden_alias` without appearing in the help.
 """
 
 from __future__ import annotations
@@ -55,17 +53,6 @@ class Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs):
         kwargs["formatter_class"] = HelpFormatter
         super().__init__(*args, **kwargs)
-
-
-def hidden_alias(parser: argparse.ArgumentParser, current: str, *old: str) -> None:
-    """Accept each spelling in ``old`` as option ``current`` of ``parser`` without listing it in the
-    help (the help lists ``action.option_strings``; parsing looks names up in the parser's option
-    table, which is where the old spellings are added)."""
-    action = parser._option_string_actions[current]
-    for name in old:
-        if name in parser._option_string_actions:
-            raise ValueError(f"{parser.prog}: {name} is already an option")
-        parser._option_string_actions[name] = action
 
 
 def add_output_options(parser: argparse.ArgumentParser, progress: bool = True) -> None:

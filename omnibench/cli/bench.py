@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from omnibench.cli._style import add_output_options, hidden_alias, info, show_progress
+from omnibench.cli._style import add_output_options, info, show_progress
 
 ORDER = 60
 
@@ -56,7 +56,6 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     h.add_argument("--workdir", default=None, help="keep the ONNX/engine files here (default: a temporary folder)")
     h.add_argument("--seed", type=int, default=0, help="seed of the random weights and inputs")
     _add_table_options(p)
-    hidden_alias(p, "--model-size", "--preset")
 
 
 def _add_table_options(p: argparse.ArgumentParser) -> None:
@@ -89,7 +88,6 @@ def _add_import_options(p: argparse.ArgumentParser) -> None:
     lab.add_argument("--iters", type=int, default=None,
                      help="timed query count when the input does not state it (summary pasted alone)")
     _add_table_options(p)
-    hidden_alias(p, "--model-size", "--preset")
 
 
 def register(subparsers) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from omnibench.cli._style import hidden_alias
 
 ORDER = 45
 
@@ -24,8 +23,6 @@ def register(subparsers) -> None:
                         "with the width and the tiny model counts fast)")
     p.add_argument("--json", action="store_true", help="print only the JSON object for --height/--frames")
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over heights and frames")
-    hidden_alias(p, "--model-size", "--preset")
-    hidden_alias(p, "--sweep-model-size", "--sweep-preset")
     p.set_defaults(func=run)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from omnibench.cli._style import add_output_options, hidden_alias, info, print_json, show_progress
+from omnibench.cli._style import add_output_options, info, print_json, show_progress
 
 ORDER = 40
 
@@ -34,8 +34,6 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
                    help="GT range cap in metres: pixels with GT > M are not scored (default: none)")
     p.add_argument("--min-range", type=float, default=None, metavar="M",
                    help="pixels with GT range < M metres are not scored (default: none)")
-    hidden_alias(p, "--max-range", "--max-depth")
-    hidden_alias(p, "--min-range", "--min-depth")
     p.add_argument("--clamp", default=None, metavar="LO:HI",
                    help="clamp predictions to [LO, HI] metres before scoring, e.g. 0.1:10 (either side may be "
                         "empty; default: no clamping)")

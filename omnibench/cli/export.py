@@ -4,7 +4,7 @@ See docs/deploy.md."""
 
 from __future__ import annotations
 
-from omnibench.cli._style import add_output_options, hidden_alias, info
+from omnibench.cli._style import add_output_options, info
 
 ORDER = 65
 
@@ -43,7 +43,6 @@ def register(subparsers) -> None:
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
     p.add_argument("--seed", type=int, default=0, help="seed of random weights and parity inputs")
     add_output_options(p)
-    hidden_alias(p, "--model-size", "--preset")
     p.set_defaults(func=run)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from omnibench.cli._style import add_output_options, hidden_alias, show_progress
+from omnibench.cli._style import add_output_options, show_progress
 
 ORDER = 61
 
@@ -18,7 +18,6 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, help="dataset folder")
     p.add_argument("--out", required=True, help="output folder (PNG/PLY go to OUT/figures/)")
     p.add_argument("--figures", type=int, default=4, metavar="N", help="PNG panels for the first N groups")
-    hidden_alias(p, "--figures", "--groups")
     p.add_argument("--export-ply", action="store_true", help="also write the fused coloured point clouds")
     p.add_argument("--ply-gt", action="store_true",
                    help="with --export-ply: also view 0's ground-truth cloud (GROUP_gt.ply, same frame and units)")
@@ -39,7 +38,8 @@ def run(args) -> int:
     from omnibench.cli.eval import config_from_args, method_options
     from omnibench.eval.harness import run_eval
     from omnibench.fs.atomic import atomic_write_bytes
-    from omnibench.fs.guard import dataset_inputs, output_folder, refuse_overlap
+    from omnibench.data.manifest import dataset_inputs
+    from omnibench.fs.guard import output_folder, refuse_overlap
 
     refuse_overlap({"--out": args.out}, dataset_inputs(args.data))
     output_folder(args.out, "--out", create=False)

@@ -32,7 +32,8 @@ def run(args) -> int:
     from omnibench.data.inspect import contact_sheet, dump_groups, summarize_dataset
     from omnibench.data.reader import DatasetReader
     from omnibench.errors import InputError
-    from omnibench.fs.guard import dataset_inputs, output_file, output_folder, refuse_overlap
+    from omnibench.data.manifest import dataset_inputs
+    from omnibench.fs.guard import output_file, output_folder, refuse_overlap
 
     path = dataset_path(args)
     if args.groups < 1:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from omnibench.cli._style import add_output_options, hidden_alias, show_progress
+from omnibench.cli._style import add_output_options, show_progress
 
 ORDER = 30
 
@@ -61,8 +61,6 @@ def register(subparsers) -> None:
     p.add_argument("--override", action="append", default=[], metavar="KEY=JSON",
                    help="model setting override, e.g. --override channels=24 (repeatable)")
     add_output_options(p)
-    hidden_alias(p, "--model-size", "--preset")
-    hidden_alias(p, "--workers", "--num-workers")
     p.set_defaults(func=run)
 
 

@@ -1,6 +1,8 @@
-"""omnibench.data: the dataset format (docs/design.md §4), its reader and torch Dataset, and the render pipeline.
+"""omnibench.data: the dataset format (docs/design.md §4) — codecs, schema, manifest, writer, reader,
+torch Dataset, verify and inspect. Rendering a dataset is :mod:`omnibench.generate`.
 
-Public names are imported lazily so ``import omnibench.data`` stays light (no torch, no renderer).
+The names below are imported from their submodules when first asked for, so ``import omnibench.data``
+stays light (no torch, no pyarrow) for code that needs one submodule; every name is defined in this package.
 """
 
 from __future__ import annotations
@@ -12,10 +14,6 @@ _EXPORTS = {
     "encode_exr": "omnibench.data.codecs", "decode_exr": "omnibench.data.codecs",
     "open_dataset": "omnibench.data.reader", "DatasetReader": "omnibench.data.reader",
     "OmniDataset": "omnibench.data.torch_dataset", "group_to_tensors": "omnibench.data.torch_dataset",
-    "RenderJob": "omnibench.generate.pipeline", "RenderSummary": "omnibench.generate.pipeline",
-    "render_dataset": "omnibench.generate.pipeline", "plan_render": "omnibench.generate.pipeline",
-    "group_seed": "omnibench.generate.pipeline",
-    "PRESETS": "omnibench.generate.presets", "get_preset": "omnibench.generate.presets",
     "verify_dataset": "omnibench.data.verify", "summarize_dataset": "omnibench.data.inspect",
 }
 

@@ -43,6 +43,13 @@ def manifest_path(root: Path) -> Path:
     return Path(root) / MANIFEST_NAME
 
 
+def dataset_inputs(root) -> dict[str, Path]:
+    """The parts of dataset folder ``root`` no output may overwrite (label → path, for
+    :func:`omnibench.fs.guard.refuse_overlap`): its manifest and its shards folder."""
+    root = Path(root)
+    return {"dataset manifest": root / MANIFEST_NAME, "dataset shards": root / SHARDS_DIR}
+
+
 #: A manifest larger than this is not one omnibench wrote (a 6000-scene render's is a few MB).
 MANIFEST_MAX_BYTES = 256 * 1024 * 1024
 

@@ -104,7 +104,7 @@ class DatasetReader:
         return self.root / SHARDS_DIR / name
 
     def _advice(self) -> str:
-        return (f"run 'omnibench verify {self.root}', then re-run 'omnibench render' with the same options "
+        return (f"run 'omnibench verify --data {self.root}', then re-run 'omnibench render' with the same options "
                 f"to repair it")
 
     def _decode(self, index: int, decode: bool = True):

@@ -24,7 +24,7 @@ from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
 from omnibench.data.schema import META_SHARD, SCHEMAS, cell_bytes
 from omnibench.data.writer import is_temp_name
-from omnibench.provenance import sha256_file
+from omnibench.fs.fingerprint import sha256_file
 from omnibench.errors import InputError
 
 

@@ -26,7 +26,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from omnibench.data.names import check_group_id
-from omnibench.errors import FileOperationError, InputError, OmnibenchError, PredictionWarning  # noqa: F401 (alias: its old home)
+from omnibench.errors import FileOperationError, InputError, OmnibenchError, PredictionWarning
 from omnibench.fs.atomic import atomic_open, atomic_write_text
 from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
 from omnibench.fs.guard import output_folder
@@ -51,13 +51,6 @@ def legacy_per_group_columns() -> tuple[str, ...]:
     """The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "")."""
     return (*_ROW_KEYS, *metric_keys())
 
-
-def __getattr__(name: str):
-    if name == "PER_GROUP_COLUMNS":
-        return per_group_columns()
-    if name == "LEGACY_PER_GROUP_COLUMNS":
-        return legacy_per_group_columns()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
@@ -553,10 +546,14 @@ def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
 def _check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Mapping[str, Any]) -> None:
     """Refuse outputs that would overwrite an input (the dataset's manifest or shards, the checkpoint,
     the prediction files) and output paths of the wrong kind, before any work is done."""
-    from omnibench.fs.guard import checkpoint_input, dataset_inputs, output_file, refuse_overlap
+    from omnibench.data.manifest import dataset_inputs
+    from omnibench.fs.guard import output_file, refuse_overlap
 
     inputs: dict[str, Any] = dict(dataset_inputs(data))
-    inputs["--checkpoint"] = checkpoint_input(options.get("checkpoint"))
+    if options.get("checkpoint"):  # model.checkpoint pulls in torch: only when a checkpoint is given
+        from omnibench.model.checkpoint import checkpoint_input
+
+        inputs["--checkpoint"] = checkpoint_input(options["checkpoint"])
     for key in ("pred_dir", "weights"):
         if options.get(key):
             inputs[f"--{key.replace('_', '-')}"] = options[key]

@@ -39,12 +39,6 @@ def leaderboard_columns() -> tuple[str, ...]:
     return (*_SETTING_COLUMNS, *metric_keys(), *_PROVENANCE_COLUMNS)
 
 
-def __getattr__(name: str):
-    if name == "LEADERBOARD_COLUMNS":
-        return leaderboard_columns()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def _s(v) -> str:
     if v is None:
         return ""

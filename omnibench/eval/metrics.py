@@ -381,11 +381,3 @@ def _n_pixels(m: MetricInputs):
     """|M|, an unweighted count."""
     n = m.sum(m.mask)
     return n.long() if m._ops.torch else n.astype(np.int64)
-
-
-def __getattr__(name: str):
-    if name == "METRIC_KEYS":  # the registered keys (plugins included), read when asked
-        return metric_keys()
-    if name == "LOWER_IS_BETTER":
-        return {k: e.lower_is_better for k, e in metric_specs().items() if e.lower_is_better is not None}
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

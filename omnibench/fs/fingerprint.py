@@ -7,14 +7,23 @@ mtime re-hashes, and only a changed sha256 counts as a change (a ``touch`` or a 
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 from typing import Mapping
 
 from omnibench.errors import FileOperationError
-from omnibench.provenance import sha256_file
 
 Fingerprint = dict  # {"bytes": int, "mtime_ns": int, "sha256": str}
+
+
+def sha256_file(path, chunk: int = 1 << 22) -> str:
+    """Hex sha256 of a file's bytes (checkpoints, weights, shards), read in ``chunk``-byte pieces."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def fingerprint_file(path: str | os.PathLike, previous: Mapping | None = None) -> Fingerprint:

@@ -1,7 +1,9 @@
 """Outputs never land on inputs, and output paths are checked before any work starts.
 
 :func:`refuse_overlap` refuses an output path equal to an input file, or inside an input folder
-(e.g. ``--sheet DS/manifest.json``, ``convert --image b.png --out b.png``, ``--out DS/shards``).
+(e.g. ``--sheet DS/manifest.json``, ``convert --image b.png --out b.png``, ``--out DS/shards``); the
+caller names the input files (a dataset's: :func:`omnibench.data.manifest.dataset_inputs`; a
+checkpoint's: :func:`omnibench.model.checkpoint.checkpoint_input`), so this module knows no format.
 :func:`output_folder` / :func:`output_file` turn "the output is a file", "the parent is a file" and
 "not writable" into one clear error before hours of work, instead of a traceback after them.
 """
@@ -41,31 +43,6 @@ def refuse_overlap(outputs: Mapping[str, str | os.PathLike | None],
                                  f"destroy it: choose another output path")
 
 
-def dataset_inputs(dataset: str | os.PathLike) -> dict[str, Path]:
-    """The parts of dataset folder ``dataset`` no output may overwrite: its manifest and shards."""
-    from omnibench.data.manifest import MANIFEST_NAME, SHARDS_DIR
-
-    root = Path(dataset)
-    return {"dataset manifest": root / MANIFEST_NAME, "dataset shards": root / SHARDS_DIR}
-
-
-def checkpoint_input(path: str | os.PathLike | None) -> Path | None:
-    """The checkpoint file no output may overwrite: the file itself, or a run directory's best/last
-    checkpoint (writing elsewhere in a run directory is fine)."""
-    if not path:
-        return None
-    p = Path(path)
-    if p.is_dir():
-        from omnibench.errors import OmnibenchError
-        from omnibench.model.checkpoint import resolve_checkpoint
-
-        try:
-            return resolve_checkpoint(p)
-        except OmnibenchError:
-            return None
-    return p
-
-
 def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = True) -> Path:
     """``path`` as an output folder: refused when it (or a parent) is a file; created when ``create``."""
     p = Path(path)
@@ -99,4 +76,4 @@ def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | No
     return p
 
 
-__all__ = ["checkpoint_input", "dataset_inputs", "is_within", "output_file", "output_folder", "refuse_overlap"]
+__all__ = ["is_within", "output_file", "output_folder", "refuse_overlap"]

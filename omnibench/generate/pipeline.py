@@ -44,7 +44,7 @@ from omnibench.data.card import write_dataset_card
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
-from omnibench.provenance import sha256_file
+from omnibench.fs.fingerprint import sha256_file
 from omnibench.errors import FileOperationError, InputError
 from omnibench.fs.atomic import fault_point
 from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes

@@ -16,7 +16,7 @@ from omnibench.errors import InputError
 from omnibench.methods.base import GroupInput, Method, MethodOutput, TimingModel
 from omnibench.methods.normalization import UNIT
 from omnibench.methods.registry import register_method
-from omnibench.provenance import sha256_file
+from omnibench.fs.fingerprint import sha256_file
 
 
 class FastViDARMethod(Method):

@@ -49,9 +49,6 @@ METHODS: Registry = Registry(
     defaults={"label": "", "protocol_size": DEFAULT_PROTOCOL_SIZE, "input_norm": None, "timing_model": None,
               "exportable": False})
 
-#: A registry entry (``name``, ``builder``, ``help`` and the metadata above as attributes).
-MethodEntry = Entry
-
 
 def register_method(name: str, help: str = "", **metadata) -> Callable:
     """Decorator registering ``builder(**options) -> Method`` under ``name`` (metadata: module docstring)."""

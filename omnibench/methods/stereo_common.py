@@ -41,7 +41,7 @@ from omnibench.resources import asset_path
 from omnibench.geometry.rectify import (RectifiedPair, erp_alpha, range_to_left_erp, range_to_right_erp,
                                         rectify_images, rectify_pair, right_match_valid)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
-from omnibench.provenance import sha256_file
+from omnibench.fs.fingerprint import sha256_file
 
 # =============================================================================== stereo pairs
 

@@ -48,6 +48,21 @@ def resolve_checkpoint(path_or_run_dir) -> Path:
     return p
 
 
+def checkpoint_input(path_or_run_dir) -> Path | None:
+    """The checkpoint file no output may overwrite (for :func:`omnibench.fs.guard.refuse_overlap`):
+    the file itself, or a run directory's best/last checkpoint (writing elsewhere in a run directory
+    is fine); None when no path is given or the run directory holds no checkpoint."""
+    if not path_or_run_dir:
+        return None
+    p = Path(path_or_run_dir)
+    if not p.is_dir():
+        return p
+    try:
+        return resolve_checkpoint(p)
+    except InputError:
+        return None
+
+
 def read_checkpoint(path_or_run_dir):
     """-> (state_dict, config, extra, file path). Clear InputError on unreadable / foreign files."""
     from safetensors import safe_open

@@ -31,11 +31,5 @@ def make_renderer(name: str, scene, **options) -> Renderer:
     return entry.builder(scene, **options)
 
 
-def __getattr__(name: str):
-    if name == "RENDERERS":  # the registered names (plugins included), read when asked
-        return tuple(available_renderers())
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-__all__ = ["RENDERERS", "RenderConfig", "RenderedView", "Renderer", "available_renderers", "check_llvm",
+__all__ = ["RenderConfig", "RenderedView", "Renderer", "available_renderers", "check_llvm",
            "make_renderer", "register_renderer"]

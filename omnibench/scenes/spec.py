@@ -42,13 +42,7 @@ from omnibench.scenes.mesh_source import MESH_SUFFIXES, safe_scene_id  # noqa: F
 from omnibench.scenes.sources import (UP_AXES, SceneRef, SpecContext, available_scene_sources, scene_source,
                                       source_syntax)
 
-__all__ = ["DATASETS", "MESH_SUFFIXES", "UP_AXES", "SceneRef", "load_scene", "parse_scene_spec", "safe_scene_id"]
-
-
-def __getattr__(name: str):
-    if name == "DATASETS":  # the registered source names (plugins included), read when asked
-        return tuple(available_scene_sources())
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__all__ = ["MESH_SUFFIXES", "UP_AXES", "SceneRef", "load_scene", "parse_scene_spec", "safe_scene_id"]
 
 
 def _source_of(item: str):

@@ -113,7 +113,8 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
     from omnibench.methods.fastvidar import FastViDARMethod
     from omnibench.methods.predictions import write_depth_exr
 
-    from omnibench.fs.guard import checkpoint_input, output_folder, refuse_overlap
+    from omnibench.fs.guard import output_folder, refuse_overlap
+    from omnibench.model.checkpoint import checkpoint_input
 
     if fusion == "none":
         raise InputError("infer fuses the views: --fusion must be mean, nearest or weighted")
