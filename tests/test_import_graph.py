@@ -1,5 +1,6 @@
-"""No omnibench module imports one that imports it back (docs/design.md §2), counting imports
-inside functions too: the graph is read from the source with ``ast``, not from what ran."""
+"""No omnibench module imports one that imports it back, and fs/ imports nothing outside itself but
+omnibench.errors (docs/design.md §2), counting imports inside functions too: the graph is read from
+the source with ``ast``, not from what ran."""
 
 from __future__ import annotations
 
@@ -114,3 +115,23 @@ def test_no_import_cycles():
     if found:
         pytest.fail("import cycles (a module imports one that imports it back):\n" +
                     "\n".join(" <-> ".join(c) for c in found))
+
+
+def leaf_violations(graph: dict[str, set[str]], package: str, allowed: set[str]) -> list[str]:
+    """``module -> import`` for each import of a module of ``package`` that is neither in ``package``
+    nor in ``allowed``."""
+    inside = lambda m: m == package or m.startswith(package + ".")  # noqa: E731
+    return sorted(f"{m} -> {t}" for m, targets in graph.items() if inside(m)
+                  for t in targets if not inside(t) and t not in allowed)
+
+
+def test_leaf_finder_finds_a_planted_import():
+    graph = {"p.fs.a": {"p.fs.b", "p.errors"}, "p.fs.b": {"p.data.manifest"}, "p.data.manifest": {"p.fs.a"}}
+    assert leaf_violations(graph, "p.fs", {"p.errors"}) == ["p.fs.b -> p.data.manifest"]
+    assert leaf_violations(graph, "p.fs", {"p.errors", "p.data.manifest"}) == []
+
+
+def test_fs_is_a_leaf():
+    # the file-system guards know no format: callers name the files (docs/design.md §2)
+    found = leaf_violations(import_graph(), "omnibench.fs", {"omnibench.errors"})
+    assert not found, "omnibench.fs imports outside fs/ and errors:\n" + "\n".join(found)

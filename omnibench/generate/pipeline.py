@@ -168,7 +168,8 @@ class RenderJob:
             "codecs": {"rgb": f"png zlib level {codecs.PNG_LEVEL}, parquet column zstd level -1",
                        "depth": f"exr {self.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
                                 f"{codecs.DEPTH_CHANNEL}"},
-            # non-default settings only, so datasets rendered before these options resume unchanged
+            # recorded only when not the default: a dataset on disk whose config lacks these keys was
+            # rendered with the defaults, and its config hash (checked on resume) must stay the same
             **({"missing_textures": self.missing_textures} if self.missing_textures not in (None, "error") else {}),
             **({"spp": self.spp} if self.spp not in (None, 1) else {}),
             **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}
