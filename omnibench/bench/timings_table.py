@@ -1,6 +1,6 @@
 """The timings table ``leaderboard/timings.csv``: one row per timing run (measured here or imported).
 
-Columns are fixed by the team contract (TEAM.md, "Timings table") and in this order:
+Columns are fixed, in this order (rows are appended only to a file with exactly this header; docs/deploy.md):
 ``method, variant, preset, weights, backend, device, precision, frames, height, width, warmup, iters,
 median_ms, p90_ms, mean_ms, std_ms, fps, e2e_median_ms, e2e_p90_ms, e2e_mean_ms, peak_mem_mb, threads,
 driver, versions, power_mode, source, date, git_commit``.

@@ -99,7 +99,7 @@ def _print_dry_run(d) -> None:
     print(f"  every scene file's header read and checked: {d.triangles_total:,} triangles, "
           f"{_fmt_bytes(d.texel_bytes_total)} of decoded textures")
     print(f"  estimated size: {_fmt_bytes(d.bytes)} ({_fmt_bytes(d.bytes_per_group)}/group)")
-    print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (rates of the 2-vCPU dev machine), "
+    print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (reference per-core rates), "
           f"~{_fmt_seconds(d.wall_seconds)} wall with --workers {d.workers}")
     machine = f" of this machine's {_fmt_bytes(d.machine_bytes)}" if d.machine_bytes else ""
     print(f"  estimated memory: ~{_fmt_bytes(d.worker_bytes)} per worker (largest scene), "

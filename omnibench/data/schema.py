@@ -7,7 +7,8 @@ OpenCV, world Z-up, metres); ``fov_deg`` lists the S fields of view in degrees; 
 An ``rgb`` cell is a struct ``{bytes: PNG file, path: null}``, the storage of the Hugging Face
 ``datasets`` ``Image`` feature, and every shard's schema carries the ``huggingface`` metadata naming
 it, so ``datasets.load_dataset("parquet", data_files=...)`` decodes colour as images; ``depth``
-cells stay plain EXR bytes. Format 1 shards (``rgb`` as plain PNG bytes) are still read.
+cells stay plain EXR bytes. Format 1 shards (``rgb`` as plain PNG bytes) are read too: such datasets
+exist on disk (docs/design.md §4).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ SCHEMA = pa.schema([
     pa.field("renderer", pa.string(), nullable=False),
 ])
 
-#: The format 1 schema (``rgb`` cells as plain PNG bytes); its shards are still read and verified.
+#: The format 1 schema (``rgb`` cells as plain PNG bytes); its shards are read and verified.
 SCHEMA_V1 = SCHEMA.set(SCHEMA.get_field_index("rgb"), pa.field("rgb", pa.list_(pa.large_binary()), nullable=False))
 SCHEMAS = (SCHEMA, SCHEMA_V1)   # + SCHEMA_WITH_NORMALS below
 

@@ -7,7 +7,7 @@ a rig that does not load, a missing or malformed mesh file, a Basis/KTX2 or Drac
 missing MTL or texture, a texture that is not an image, a file without triangles.
 
 Estimates, from per-scene costs (triangles, decoded texel bytes) and constants measured on the
-2-vCPU dev machine (benchmarks/RESULTS.md, "Paper-scale scenes" and "Dry-run estimates"):
+2-vCPU machine of benchmarks/RESULTS.md ("Paper-scale scenes" and "Dry-run estimates"):
 
 * bytes: per view, ``B/pixel(H) * H * 2H`` with the measured bytes per pixel of a whole shard at ERP
   height H (stored-PNG colour + EXR depth cells after Parquet's zstd, row metadata included),

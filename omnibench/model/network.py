@@ -11,8 +11,8 @@ Positional bias on the stage-3 (1/32) feature map (``config["pos_bias"]``, paper
 positional bias"): ``"learned"`` (the default, the paper's: a learnable [D, h0, w0] bias on the token grid,
 ``h0 x w0 = config["pos_grid"]``, default 10 x 20 = the 1/32 grid of the paper's 640 x 320 input,
 resized linearly - antialiased when shrinking, by constant separable matrices - to any other grid, so absolute latitude and
-longitude are encoded) or ``"conv"`` (omnibench's earlier choice: a depthwise 3 x 3 convolution of
-the features, added to them; resolution-agnostic but relative only, no absolute latitude).
+longitude are encoded) or ``"conv"`` (a depthwise 3 x 3 convolution of the
+features, added to them; resolution-agnostic but relative only, no absolute latitude).
 
 Camera embedding: a learnable table of ``max_views`` rows indexed by view position in the group;
 views with index >= max_views share the last row (so any S runs; their identity then comes from
