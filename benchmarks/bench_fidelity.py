@@ -12,8 +12,8 @@ recipe: log-range loss, AdamW one-cycle lr 1e-3, batch 4, mirror + colour augmen
 then scores the last checkpoint on the test set: per-view AbsRel, and fused AbsRel under every
 fusion strategy x splat rule on one common mask per model.
 
-    flock /work/locks/heavy.lock python benchmarks/bench_fidelity.py oracle --data renders/demo/demo-test
-    flock /work/locks/heavy.lock python benchmarks/bench_fidelity.py learn --train renders/demo/demo-train \\
+    python benchmarks/bench_fidelity.py oracle --data renders/demo/demo-test
+    python benchmarks/bench_fidelity.py learn --train renders/demo/demo-train \\
         --test renders/demo/demo-test --epochs 2 --seeds 0 1 2 --json benchmarks/results/fidelity_learn.json
 """
 

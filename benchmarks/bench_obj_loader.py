@@ -2,7 +2,7 @@
 trimesh's, on a 2D-3D-S-sized synthetic OBJ; (2) the cost of ``--spp 2/4/8`` and ``--normals``
 as ratios to the default render, through the whole ``omnibench render`` path.
 
-    flock /work/locks/heavy.lock .venv/bin/python benchmarks/bench_obj_loader.py \
+    .venv/bin/python benchmarks/bench_obj_loader.py \
         [--triangles 5000000] [--textures 100] [--reps 3] [--groups 8] [--height 320] [--skip-obj]
 
 (1) The OBJ is written once into ``--workdir`` (default a temporary folder, deleted afterwards):

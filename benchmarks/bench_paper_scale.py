@@ -18,8 +18,7 @@ are printed side by side.
 * ``cli``: ``omnibench render --scenes mesh:PATH --groups-per-scene G --workers 1`` in a
   subprocess: wall time, groups/s including load, peak RSS of the process tree's largest process.
 
-Run it under the heavy lock (GBs of memory):
-``flock /work/locks/heavy.lock python benchmarks/bench_paper_scale.py``.
+Run it alone (GBs of memory): ``python benchmarks/bench_paper_scale.py``.
 """
 
 from __future__ import annotations

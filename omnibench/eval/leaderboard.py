@@ -85,7 +85,7 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
 
 
 def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
-    """Rows of a leaderboard CSV (missing columns of older files read as '')."""
+    """Rows of a leaderboard CSV (columns the file lacks read as '')."""
     path = Path(path)
     if not path.exists():
         return []

@@ -23,7 +23,8 @@ from omnibench.errors import FileOperationError
 
 TEMP_SUFFIX = ".tmp"
 TEMP_TAG = "omnibench"
-# ``.<name>.omnibench-<pid>-<hex8>.tmp``; ``.<name>.<pid>-<hex8>.tmp`` is the older form of the same.
+# ``.<name>.omnibench-<pid>-<hex8>.tmp``; the untagged ``.<name>.<pid>-<hex8>.tmp`` is recognised too:
+# such temps exist on disk (docs/design.md §4).
 _TEMP_RE = re.compile(r"^\.(?P<final>.+)\.(?:omnibench-)?(?P<pid>[0-9]+)-[0-9a-f]{8}\.tmp$")
 
 #: Environment variable naming a fault-injection point for the tests (see :func:`fault_point`).

@@ -99,7 +99,8 @@ def load_model(path_or_run_dir, device="cpu", preset: str | None = None, variant
     if variant is not None and config.get("variant") != variant:
         raise InputError(f"checkpoint {p} is variant {config.get('variant')!r}, not the requested {variant!r}")
     cfg = dict(config)
-    # a checkpoint whose config names no positional bias was built with the depthwise-conv one
+    # a checkpoint whose config names no positional bias has the depthwise-conv one (such files
+    # exist on disk, docs/design.md §4)
     cfg.setdefault("pos_bias", "conv")
     pr, va = cfg.pop("preset", "tiny"), cfg.pop("variant", "aha")
     model = build_model(pr, va, **cfg)

@@ -355,7 +355,7 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
                 baked[key] = append(uv.astype(np.float32), 5126, "VEC2")
             prim["attributes"]["TEXCOORD_0"] = baked[key]
             changed = True
-    for mat in doc.get("materials", []):  # every use is baked now
+    for mat in doc.get("materials", []):  # every use is baked by the loop above
         info = mat.get("pbrMetallicRoughness", {}).get("baseColorTexture")
         if info:
             info.get("extensions", {}).pop("KHR_texture_transform", None)
