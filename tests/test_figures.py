@@ -67,6 +67,6 @@ def test_figures_cli(dataset, tmp_path):
     for g in r.iter_groups():
         save_method_output(tmp_path / "p", g.group_id, MethodOutput(depth=gt_stack(g) * np.float32(0.7)))
     assert main(["figures", "--method", "predictions", "--pred-dir", str(tmp_path / "p"), "--data", str(dataset),
-                 "--groups", "2", "--out", str(tmp_path / "figs")]) == 0
+                 "--figures", "2", "--out", str(tmp_path / "figs")]) == 0
     pngs = sorted((tmp_path / "figs" / "figures").glob("*.png"))
     assert [p.name for p in pngs] == ["a__0.png", "a__1.png"]

@@ -135,3 +135,16 @@ def test_fs_is_a_leaf():
     # the file-system guards know no format: callers name the files (docs/design.md §2)
     found = leaf_violations(import_graph(), "omnibench.fs", {"omnibench.errors"})
     assert not found, "omnibench.fs imports outside fs/ and errors:\n" + "\n".join(found)
+
+
+def importers(graph: dict[str, set[str]], package: str) -> set[str]:
+    """Modules outside ``package`` that import a module of it."""
+    inside = lambda m: m == package or m.startswith(package + ".")  # noqa: E731
+    return {m for m, targets in graph.items() if not inside(m) and any(inside(t) for t in targets)}
+
+
+def test_layers_named_in_the_package_docstrings():
+    # generate/__init__.py and workflows/__init__.py say who imports them; keep that true
+    graph = import_graph()
+    assert not {m for m in importers(graph, "omnibench.generate") if m.startswith("omnibench.data")}
+    assert importers(graph, "omnibench.workflows") <= {m for m in graph if m.startswith("omnibench.cli.")}
