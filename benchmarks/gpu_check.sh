@@ -55,7 +55,7 @@ step compare "$py" "$here/gpu_check.py" compare "$out/ref.npz" "$out/test.npz" -
 
 for variant in full aha; do
   for precision in $precisions; do
-    step "bench-$preset-$variant-$precision" "$py" -m omnibench bench --method fastvidar --preset "$preset" \
+    step "bench-$preset-$variant-$precision" "$py" -m omnibench bench --method fastvidar --model-size "$preset" \
       --variant "$variant" --device "$device" --precision "$precision" --frames 4 --height "$bench_height" \
       "${timing[@]}" --no-write
   done
