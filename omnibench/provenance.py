@@ -160,13 +160,3 @@ def compute_platform() -> dict[str, object]:
         out["drjit_llvm"] = target
     return out
 
-
-def sha256_file(path, chunk: int = 1 << 22) -> str:
-    """Hex sha256 of a file's bytes (checkpoints, weights, shards), read in ``chunk``-byte pieces."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(chunk), b""):
-            h.update(block)
-    return h.hexdigest()

@@ -39,12 +39,6 @@ def leaderboard_columns() -> tuple[str, ...]:
     return (*_SETTING_COLUMNS, *metric_keys(), *_PROVENANCE_COLUMNS)
 
 
-def __getattr__(name: str):
-    if name == "LEADERBOARD_COLUMNS":
-        return leaderboard_columns()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def _s(v) -> str:
     if v is None:
         return ""
@@ -91,7 +85,7 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
 
 
 def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
-    """Rows of a leaderboard CSV (missing columns of older files read as '')."""
+    """Rows of a leaderboard CSV (columns the file lacks read as '')."""
     path = Path(path)
     if not path.exists():
         return []

@@ -44,7 +44,7 @@ from omnibench.data.card import write_dataset_card
 from omnibench.data.schema import FORMAT_VERSION, META_CONFIG, META_SHARD
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings, group_seed
 from omnibench.data.writer import ShardInfo, atomic_write_bytes, clear_stale_temps, commit_temp
-from omnibench.provenance import sha256_file
+from omnibench.fs.fingerprint import sha256_file
 from omnibench.errors import FileOperationError, InputError
 from omnibench.fs.atomic import fault_point
 from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
@@ -168,7 +168,8 @@ class RenderJob:
             "codecs": {"rgb": f"png zlib level {codecs.PNG_LEVEL}, parquet column zstd level -1",
                        "depth": f"exr {self.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
                                 f"{codecs.DEPTH_CHANNEL}"},
-            # non-default settings only, so datasets rendered before these options resume unchanged
+            # recorded only when not the default: a dataset on disk whose config lacks these keys was
+            # rendered with the defaults, and its config hash (checked on resume) must stay the same
             **({"missing_textures": self.missing_textures} if self.missing_textures not in (None, "error") else {}),
             **({"spp": self.spp} if self.spp not in (None, 1) else {}),
             **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}

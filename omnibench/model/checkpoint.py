@@ -48,6 +48,21 @@ def resolve_checkpoint(path_or_run_dir) -> Path:
     return p
 
 
+def checkpoint_input(path_or_run_dir) -> Path | None:
+    """The checkpoint file no output may overwrite (for :func:`omnibench.fs.guard.refuse_overlap`):
+    the file itself, or a run directory's best/last checkpoint (writing elsewhere in a run directory
+    is fine); None when no path is given or the run directory holds no checkpoint."""
+    if not path_or_run_dir:
+        return None
+    p = Path(path_or_run_dir)
+    if not p.is_dir():
+        return p
+    try:
+        return resolve_checkpoint(p)
+    except InputError:
+        return None
+
+
 def read_checkpoint(path_or_run_dir):
     """-> (state_dict, config, extra, file path). Clear InputError on unreadable / foreign files."""
     from safetensors import safe_open
@@ -84,7 +99,8 @@ def load_model(path_or_run_dir, device="cpu", preset: str | None = None, variant
     if variant is not None and config.get("variant") != variant:
         raise InputError(f"checkpoint {p} is variant {config.get('variant')!r}, not the requested {variant!r}")
     cfg = dict(config)
-    # a checkpoint whose config names no positional bias was built with the depthwise-conv one
+    # a checkpoint whose config names no positional bias has the depthwise-conv one (such files
+    # exist on disk, docs/design.md §4)
     cfg.setdefault("pos_bias", "conv")
     pr, va = cfg.pop("preset", "tiny"), cfg.pop("variant", "aha")
     model = build_model(pr, va, **cfg)
