@@ -165,7 +165,7 @@ def test_measured_rows_off_the_paper_protocol_never_enter_paper_tables():
 
 
 def test_paper_data_of_manifests():
-    from omnibench.eval.tables import paper_data_of
+    from omnibench.eval.paper_data import paper_data_of
 
     hm = {"scenes": [{"dataset": "hm3d", "split": "test"}] * 2, "config": {"rig": "random"}}
     s2 = {"scenes": [{"dataset": "s2d3ds", "split": "test"}], "config": {"rig": "s2d3ds-ring"}}

@@ -92,14 +92,14 @@ def config_from_args(args):
 def method_options(args) -> dict:
     from omnibench.errors import InputError
 
-    options = {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo,
-               "pred_dir": args.pred_dir, "device": args.device, "threads": args.threads,
-               "fusion": args.fusion, "align": args.align, "splat": getattr(args, "splat", "footprint")}
     from omnibench.cli._args import key_values
+    from omnibench.methods.options import PROTOCOL_SETTINGS
 
+    options = {"checkpoint": args.checkpoint, "weights": args.weights, "repo": args.repo,
+               "pred_dir": args.pred_dir, "device": args.device, "threads": args.threads}
     for key, value in key_values(getattr(args, "option", None), "--option").items():
         key = key.replace("-", "_")
-        if key in options:
+        if key in options or key in PROTOCOL_SETTINGS:
             raise InputError(f"--option {key}: use the dedicated --{key.replace('_', '-')} flag")
         options[key] = value
     return options

@@ -1,5 +1,10 @@
 """The evaluation loop: groups → methods → (fusion) → masks → metrics → per_group.csv → summaries.
 
+Fusion has one home, here: every method returns per-view range and confidence, and
+:func:`fuse_output` fuses them into view 0's frame under ``EvalConfig.fusion`` / ``splat``
+(:func:`omnibench.model.fusion.fuse_views`); only a method whose registry entry declares
+``fuses_itself`` returns its own ``fused_depth`` instead, which is scored as given.
+
 ``evaluate`` takes any iterable of :class:`omnibench.records.Group` (a ``DatasetReader``'s
 ``iter_groups()``, or groups built in memory) and a dict of built methods, so it is independent of
 where the data comes from. Frames (docs/design.md §3, §7): fused scoring carries every view's prediction into
@@ -85,7 +90,9 @@ class EvalResult:
 
 def check_output(name: str, out: MethodOutput, gi: GroupInput, method: Method) -> tuple[MethodOutput, list[str]]:
     """Validate a method's output shapes and sanitise values: NaN/inf/negative → 0 (not predicted), with
-    a message per fault (returned, and issued as :class:`PredictionWarning`). Wrong shapes raise."""
+    a message per fault (returned, and issued as :class:`PredictionWarning`). Wrong shapes raise, and
+    so does an output against the method's declaration: per-view depth from a method that does not
+    fuse itself, only ``fused_depth`` from one that does (``Method.fuses_itself``)."""
     S, H, W = gi.num_views, gi.height, gi.width
     msgs: list[str] = []
 
@@ -109,8 +116,18 @@ def check_output(name: str, out: MethodOutput, gi: GroupInput, method: Method) -
     conf = clean(out.confidence, (S, H, W), "confidence")
     fused = clean(out.fused_depth, (H, W), "fused_depth")
     fconf = clean(out.fused_confidence, (H, W), "fused_confidence")
-    if depth is None and fused is None:
-        raise InputError(f"method {name!r} returned neither per-view depth nor fused depth for group {gi.group_id}")
+    if method.fuses_itself:
+        if fused is None or depth is not None:
+            raise InputError(f"method {name!r} declares fuses_itself but returned "
+                             f"{'no fused_depth' if fused is None else 'per-view depth'} for group {gi.group_id}; "
+                             f"a method that fuses itself returns only fused_depth (view 0's frame)")
+    elif depth is None:
+        raise InputError(f"method {name!r} returned no per-view depth for group {gi.group_id}"
+                         + ("" if fused is None else ", only fused_depth: a method returning its own fused "
+                            "depth must declare fuses_itself=True in its registry entry"))
+    elif fused is not None or fconf is not None or "fused_rgb" in out.info:
+        raise InputError(f"method {name!r} returned fused output beside its per-view depth for group "
+                         f"{gi.group_id}; per-view methods leave fusion to the harness (EvalConfig.fusion)")
     for m in msgs:
         warnings.warn(m, PredictionWarning, stacklevel=3)
     return MethodOutput(depth=depth, confidence=conf, fused_depth=fused, fused_confidence=fconf,
@@ -127,11 +144,16 @@ class Fused:
 
 
 def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str, splat: str = "footprint") -> Fused:
-    """View 0's fused depth of a method output: its own ``fused_depth`` when it gives one (colours from
-    ``info["fused_rgb"]`` if set), else the ERP fusion of :mod:`omnibench.model.fusion`
-    (``omnibench.model.fusion.fuse_views``) of its per-view depths with ``strategy``
-    (``mean``/``nearest``/``weighted``), carrying FOV masks, confidences and colours along."""
-    if out.fused_depth is not None:
+    """View 0's fused depth of a checked method output (:func:`check_output`): for a method that fuses
+    itself, its ``fused_depth`` as given (colours from ``info["fused_rgb"]`` if set); for every other
+    method the ERP fusion :func:`omnibench.model.fusion.fuse_views` of its per-view range with
+    ``strategy`` (``mean``/``nearest``/``weighted``: the confidence-weighted mean of its per-view
+    ``confidence``) and splatting rule ``splat``, carrying FOV masks, confidences and colours along.
+
+    Frames and units: per-view range in metres in each view's own camera frame (``gi.T_ref_cam``
+    maps it into view 0's); the result is range in metres from view 0's camera on view 0's ERP grid,
+    0 = not predicted."""
+    if out.depth is None:
         return Fused(out.fused_depth, out.fused_confidence, out.info.get("fused_rgb"))
     if strategy == "none":
         raise OmnibenchError("internal: fuse_output called with fusion 'none'")
@@ -299,7 +321,7 @@ def _check_methods(methods: Mapping[str, Method], config: EvalConfig) -> None:
         warnings.warn("--mask common with a single method is the same as per-method", PredictionWarning, stacklevel=3)
     if config.scoring == "per-view":
         for name, m in methods.items():
-            if m.fused_only:
+            if m.fuses_itself:
                 raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); "
                                  f"use --mode fused with a fusion other than 'none'")
 
@@ -418,7 +440,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     _check_methods(methods, config)
     out_dir = output_folder(out_dir)
     dataset = dict(dataset or {})
-    descriptions = {name: {**m.describe(), "fused_only": bool(m.fused_only)} for name, m in methods.items()}
+    descriptions = {name: {**m.describe(), "fused_only": bool(m.fuses_itself)} for name, m in methods.items()}
     scale_free = {name for name, m in methods.items() if getattr(m, "scale_free", False)}
     early_msgs = [_scale_free_warning(name, descriptions[name]) for name in scale_free if config.align == "none"]
     _, drop = _resume_record(out_dir, config, methods, descriptions, dataset, force)
@@ -527,7 +549,7 @@ def dataset_info(reader, path) -> dict[str, Any]:
     cfg = m.get("config", {}) if isinstance(m.get("config"), dict) else {}
     name = m.get("name") or cfg.get("name") or cfg.get("preset") or Path(path).resolve().name
     digest = getattr(reader, "content_sha256", None) or reader.manifest_sha256
-    from omnibench.eval.tables import paper_data_of
+    from omnibench.eval.paper_data import paper_data_of
 
     size = ""
     if len(reader):
@@ -538,7 +560,10 @@ def dataset_info(reader, path) -> dict[str, Any]:
 
 
 def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
-    """Build each registered method once (names must be distinct)."""
+    """Build each registered method once (names must be distinct). ``options``: the dedicated flags
+    (``checkpoint``, ``device`` ...) and ``--option`` settings, checked against each method's
+    registry entry (:func:`omnibench.methods.options.check_method_options`); fusion, splatting and
+    alignment are not among them (they are the ``EvalConfig``'s)."""
     from omnibench.methods.registry import build_method
 
     from omnibench.methods.options import check_method_options

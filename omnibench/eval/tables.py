@@ -10,7 +10,7 @@ Rules (a table never mixes protocols):
 * every paper row comes from ``leaderboard/paper_reference.csv`` and is labelled *reported*;
 * a measured row (``leaderboard.csv``, ``source = measured``; the latest matching row wins) enters a
   paper table only when it was measured on that table's data (``paper_data``: ``hm3d-test`` for
-  Tables I-II, ``s2d3ds-zeroshot`` for Table III; :func:`paper_data_of`) under the paper's protocol
+  Tables I-II, ``s2d3ds-zeroshot`` for Table III; :func:`omnibench.eval.paper_data.paper_data_of`) under the paper's protocol
   (scene averaging, no range cap, clamp or area weighting). Every other measured row goes into a
   table of its own per dataset, split, mask and protocol (key ``<table>.<dataset>``), with the same
   columns and no reported rows;
@@ -94,31 +94,10 @@ class TableSpec:
     caption: str
     rows: tuple[RowSpec, ...]
     time: bool
-    #: the data of the paper's table (a ``paper_data`` value, :func:`paper_data_of`)
+    #: the data of the paper's table (a ``paper_data`` value, :func:`omnibench.eval.paper_data.paper_data_of`)
     paper_data: str = "hm3d-test"
     #: include measured rows of methods not in the paper (e.g. sgbm) after the paper's rows
     extras: bool = False
-
-
-#: the ``paper_data`` names: the paper's HM3D test set (Tables I-II) and 2D-3D-S zero-shot set (Table III)
-PAPER_DATA = ("hm3d-test", "s2d3ds-zeroshot")
-
-
-def paper_data_of(manifest: Mapping[str, Any]) -> str:
-    """Which of the paper's evaluation sets a dataset is, from its manifest: ``hm3d-test`` (every
-    scene from HM3D, split test), ``s2d3ds-zeroshot`` (every scene a 2D-3D-S area, rendered with the
-    paper's ``s2d3ds-ring`` rig), or ``""`` (other data, e.g. the demo sets)."""
-    scenes = manifest.get("scenes") or []
-    if not isinstance(scenes, list) or not scenes or not all(isinstance(x, Mapping) for x in scenes):
-        return ""
-    kinds = {str(x.get("dataset", "")) for x in scenes}
-    splits = {str(x.get("split", "")) for x in scenes}
-    cfg = manifest.get("config") if isinstance(manifest.get("config"), Mapping) else {}
-    if kinds == {"hm3d"} and splits == {"test"}:
-        return "hm3d-test"
-    if kinds == {"s2d3ds"} and Path(str(cfg.get("rig", ""))).stem == "s2d3ds-ring":
-        return "s2d3ds-zeroshot"
-    return ""
 
 
 #: leaderboard columns whose value must be the paper's for a row to enter a paper table

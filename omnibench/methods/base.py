@@ -6,8 +6,12 @@ A method turns one group into per-view ERP range depth. Frames and units (docs/d
   ``fov_mask`` [S, H, W] bool, ``fov_deg`` per view, ``T_ref_cam`` [S, 4, 4] float64 known rig poses
   with view 0 as the reference frame (metres, OpenCV camera frames).
 * Outputs: ``depth`` [S, H, W] float32 range in metres in each view's *own* camera frame on its ERP
-  grid, 0 = not predicted; optional ``confidence`` [S, H, W]; optional ``fused_depth`` [H, W] range in
-  view 0's frame (methods that natively predict in view 0's frame, e.g. OmniStereo, fill only this).
+  grid, 0 = not predicted, and optional ``confidence`` [S, H, W] (> 0; 0 where not predicted). The
+  evaluation harness fuses these into view 0's frame under its ``EvalConfig`` (``fusion``, ``splat``;
+  ``weighted`` weights by ``confidence``), so a method never fuses per-view predictions itself.
+  A method whose registry entry declares ``fuses_itself=True`` (it predicts in view 0's frame by its
+  own means, e.g. OmniStereo, VGGT) instead fills only ``fused_depth`` [H, W] (range in view 0's
+  frame), optional ``fused_confidence`` [H, W] and ``info["fused_rgb"]`` [H, W, 3] uint8.
 """
 
 from __future__ import annotations
@@ -45,7 +49,8 @@ class GroupInput:
 
 @dataclass
 class MethodOutput:
-    """Per-view range depth (view frames) and/or fused range depth (view 0's frame); 0 = not predicted."""
+    """Per-view range depth (view frames), or — for a method that fuses itself — fused range depth
+    (view 0's frame); 0 = not predicted."""
 
     depth: np.ndarray | None = None
     confidence: np.ndarray | None = None
@@ -58,11 +63,17 @@ class Method(ABC):
     """Base class of every registered method. Subclasses set ``name`` and implement ``predict``."""
 
     name: str = ""
-    #: True when ``predict`` returns only ``fused_depth`` (no per-view depth).
-    fused_only: bool = False
     #: True when the depth is known only up to a global scale (e.g. VGGT): ``--align none`` then warns
     #: and marks the rows ``scale=scale-free-unaligned``.
     scale_free: bool = False
+
+    @property
+    def fuses_itself(self) -> bool:
+        """True when ``predict`` returns only ``fused_depth`` made by the method's own fusion: what the
+        registry entry of ``name`` declares (``register_method(..., fuses_itself=True)``)."""
+        from omnibench.methods.registry import fuses_itself
+
+        return fuses_itself(self.name)
 
     @abstractmethod
     def predict(self, group: GroupInput) -> MethodOutput:

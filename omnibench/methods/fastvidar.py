@@ -1,10 +1,11 @@
-"""``fastvidar``: the trained FastViDAR network (``--checkpoint RUN_DIR|FILE``) + ERP fusion.
+"""``fastvidar``: the trained FastViDAR network (``--checkpoint RUN_DIR|FILE``).
 
 Input adapter: the group's FOV-masked ERP RGB [S, H, W, 3] uint8 → ``images`` [1, S, 3, H, W] float in
 [0, 1] and ``fov_mask`` [1, S, H, W]; the network predicts per-view range (metres, each view's own
-camera frame, OpenCV) and confidence. Output adapter: per-view depth + confidence, and — unless
-``fusion='none'`` — the fused depth in view 0's frame from ``omnibench.model.fusion.fuse_views``
-with the chosen strategy (``mean`` is the paper's), using the known rig poses ``T_ref_cam``.
+camera frame, OpenCV) and confidence. Output adapter: per-view depth + confidence. The paper's ERP
+fusion into view 0's frame (``omnibench.model.fusion.fuse_views``; ``mean``, or the
+confidence-``weighted`` mean over these confidences) is the harness's, under ``EvalConfig.fusion``
+and ``splat``, as for every per-view method.
 """
 
 from __future__ import annotations
@@ -24,8 +25,7 @@ class FastViDARMethod(Method):
 
     name = "fastvidar"
 
-    def __init__(self, checkpoint, device: str = "cpu", fusion: str = "mean", threads: int | None = None,
-                 splat: str = "footprint"):
+    def __init__(self, checkpoint, device: str = "cpu", threads: int | None = None):
         import torch
 
         from omnibench.model.checkpoint import load_model, resolve_checkpoint
@@ -35,35 +35,20 @@ class FastViDARMethod(Method):
         self.path = resolve_checkpoint(checkpoint)
         self.model, self.config = load_model(self.path, device=device)
         self.device = device
-        self.fusion = fusion
-        self.splat = splat
         self.sha256 = sha256_file(self.path)
 
     def predict(self, group: GroupInput) -> MethodOutput:
+        """Per-view range [S, H, W] (metres, each view's own camera frame) and confidence [S, H, W]."""
         import torch
 
         images = torch.from_numpy(group.rgb).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)[None]
         fov = torch.from_numpy(group.fov_mask).to(self.device)[None]
         with torch.inference_mode():
             out = self.model(images, fov)
-        depth = out["depth"][0].float()
-        conf = out["confidence"][0].float() if out.get("confidence") is not None else None
-        result = MethodOutput(depth=depth.cpu().numpy().astype(np.float32),
-                              confidence=None if conf is None else conf.cpu().numpy().astype(np.float32))
-        if self.fusion != "none":
-            # fuse on the model's device (CUDA when used): the same fuse_views the harness applies to
-            # every other method, so saved predictions re-fuse to the same numbers
-            from omnibench.model.fusion import fuse_views
-
-            res = fuse_views(depth, torch.from_numpy(group.T_ref_cam).to(self.device), fov[0], confidence=conf,
-                             rgb=torch.from_numpy(group.rgb).to(self.device).float(), strategy=self.fusion,
-                             splat=self.splat)
-            fused = res.depth.float().cpu().numpy()
-            result.fused_depth = np.where(np.isfinite(fused) & (fused > 0), fused, 0).astype(np.float32)
-            result.fused_confidence = res.confidence.float().cpu().numpy().astype(np.float32)
-            if res.rgb is not None:
-                result.info["fused_rgb"] = np.clip(np.round(res.rgb.float().cpu().numpy()), 0, 255).astype(np.uint8)
-        return result
+        depth = out["depth"][0].float().cpu().numpy().astype(np.float32)
+        conf = out.get("confidence")
+        conf = None if conf is None else conf[0].float().cpu().numpy().astype(np.float32)
+        return MethodOutput(depth=depth, confidence=conf)
 
     def input_files(self) -> dict:
         return {"checkpoint": self.path}
@@ -97,14 +82,12 @@ def fastvidar_timing_model(options: dict, *, frames: int, height: int, width: in
     return TimingModel(build_model(preset, variant), variant=variant, preset=preset, weights="random")
 
 
-@register_method("fastvidar", help="FastViDAR (AHA + ERP fusion) from --checkpoint RUN_DIR|FILE",
+@register_method("fastvidar", help="FastViDAR (AHA) from --checkpoint RUN_DIR|FILE",
                  label="FastViDAR", protocol_size=(4, 320, 640), input_norm=UNIT,
-                 timing_model=fastvidar_timing_model, exportable=True)
-def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, splat="footprint",
-                    **_options) -> Method:
+                 timing_model=fastvidar_timing_model, exportable=True, options={})
+def build_fastvidar(checkpoint=None, device=None, threads=None, **_options) -> Method:
     """FastViDAR from a checkpoint file or run directory (its best, else last, checkpoint)."""
     if not checkpoint:
         raise InputError("--method fastvidar needs --checkpoint RUN_DIR|FILE (a run directory of "
                          "'omnibench train' or a .safetensors checkpoint)")
-    return FastViDARMethod(checkpoint, device=device or "cpu", fusion=fusion or "mean", threads=threads,
-                           splat=splat or "footprint")
+    return FastViDARMethod(checkpoint, device=device or "cpu", threads=threads)

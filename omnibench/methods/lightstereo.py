@@ -36,8 +36,9 @@ import numpy as np
 from omnibench.errors import DependencyError, InputError
 from omnibench.methods.base import TimingModel
 from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD
+from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
-from omnibench.methods.stereo_common import (StereoConfig, StereoMethod, StereoPairInput, check_weights,
+from omnibench.methods.stereo_common import (STEREO_OPTIONS, StereoConfig, StereoMethod, StereoPairInput, check_weights,
                                              checkout_path, prepend_sys_path, torch_device)
 
 PAD_MULTIPLE = 32
@@ -287,7 +288,10 @@ def lightstereo_timing_model(options: dict, *, frames: int, height: int, width: 
 
 @register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs",
                  label="LightStereo", protocol_size=(4, 512, 512), input_norm=IMAGENET,
-                 timing_model=lightstereo_timing_model)
+                 timing_model=lightstereo_timing_model,
+                 options={**STEREO_OPTIONS,
+                          "lightstereo_config": OptionType("str", "OpenStereo config file of the weights"),
+                          "finetuned": OptionType("bool", "the weights were fine-tuned on this data")})
 def build_lightstereo(**options) -> StereoMethod:
     """Options: ``repo`` (OpenStereo v2 checkout, or $OMNIBENCH_OPENSTEREO_REPO), ``weights``
     (checkpoint), ``device``, ``lightstereo_config`` (yaml, default LightStereo-M SceneFlow),

@@ -48,6 +48,7 @@ from omnibench.geometry.poses import invert, matrix_to_rotvec, se3
 from omnibench.geometry.resample import erp_to_camera
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD  # noqa: F401 (re-exported)
+from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import check_weights, checkout_path, prepend_sys_path, torch_device
 
@@ -110,7 +111,6 @@ class OmniStereoMethod(Method):
     rig frame and ERP convention (metres, 0 = none)."""
 
     name = "omnistereo"
-    fused_only = True
 
     def __init__(self, network: Callable[[OmniStereoInput], np.ndarray], fisheye_size: int = 768,
                  description: dict[str, Any] | None = None):
@@ -287,7 +287,8 @@ def import_omnistereo(repo: Path):
 
 
 @register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)",
-                 label="OmniStereo", protocol_size=(4, 320, 640), input_norm=IMAGENET)
+                 label="OmniStereo", protocol_size=(4, 320, 640), input_norm=IMAGENET, fuses_itself=True,
+                 options={"fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096)})
 def build_omnistereo(**options) -> OmniStereoMethod:
     """Options: ``repo`` (OmniStereo checkout, or $OMNIBENCH_OMNISTEREO_REPO), ``weights`` (default the
     committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768)."""

@@ -3,9 +3,9 @@
 ``omnibench eval --option sgbm_block_size=abc`` or an unknown key (a typo such as ``sgbm_blocksize``)
 is an error naming the method, the key and the valid keys, instead of a traceback or a setting
 silently ignored. Values arrive as strings from the command line (or as Python values from library
-callers) and leave as the declared type. A plugin method declares its own keys with
-``builder.option_types = {"key": OptionType(...)}`` on its builder; a builder without it (and not
-in :data:`METHOD_OPTIONS`) receives its options unchecked.
+callers) and leave as the declared type. Every method, built-in or plugin, declares its keys where
+it registers: ``register_method(name, options={"key": OptionType(...)})``; an entry without
+``options`` receives its options unchecked.
 """
 
 from __future__ import annotations
@@ -16,7 +16,10 @@ from typing import Any, Callable, Mapping, Sequence
 from omnibench.errors import InputError
 
 #: Options every method receives from dedicated flags (``--checkpoint``, ``--device`` ...), not ``--option``.
-COMMON_OPTIONS = ("checkpoint", "weights", "repo", "pred_dir", "device", "threads", "fusion", "align", "splat")
+#: Fusion, splatting and alignment are not among them: they are protocol settings (``EvalConfig``).
+COMMON_OPTIONS = ("checkpoint", "weights", "repo", "pred_dir", "device", "threads")
+#: Protocol settings that a caller might mistake for method options: refused with a pointer to ``EvalConfig``.
+PROTOCOL_SETTINGS = ("fusion", "splat", "align")
 
 
 @dataclass(frozen=True)
@@ -86,53 +89,25 @@ class OptionType:
         return v
 
 
-_STEREO = {
-    "rectification": OptionType("choice", "pair rectification", choices=("spherical", "pinhole")),
-    "oversample": OptionType("float", "rectified-image oversampling", min=0.1, max=8.0),
-    "min_range": OptionType("float", "nearest range in metres", min=0.0),
-}
-
-#: The ``--option`` keys of the built-in methods.
-METHOD_OPTIONS: dict[str, dict[str, OptionType]] = {
-    "fastvidar": {},
-    "predictions": {},
-    "sgbm": {
-        **_STEREO,
-        "sgbm_block_size": OptionType("int", "SGBM block size", min=1, max=51, check=lambda v: v % 2 == 1,
-                                      rule="odd"),
-        "alpha_max": OptionType("float", "largest angle from the baseline axis, degrees", min=1.0, max=90.0),
-    },
-    "lightstereo": {
-        **_STEREO,
-        "lightstereo_config": OptionType("str", "OpenStereo config file of the weights"),
-        "finetuned": OptionType("bool", "the weights were fine-tuned on this data"),
-    },
-    "vggt": {
-        "vggt_size": OptionType("int", "VGGT input size in pixels", min=14, max=2048,
-                                check=lambda v: v % 14 == 0, rule="a multiple of 14"),
-        "vggt_points": OptionType("choice", "point head or depth head", choices=("points", "depth")),
-    },
-    "omnistereo": {
-        "fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096),
-    },
-}
-
-
 def option_types(method: str) -> dict[str, OptionType] | None:
-    """The declared ``--option`` keys of ``method`` (None: the method declares none, options pass as given)."""
-    if method in METHOD_OPTIONS:
-        return METHOD_OPTIONS[method]
-    from omnibench.methods.registry import available_methods
+    """The ``--option`` keys ``method``'s registry entry declares (its ``options`` metadata; None: it
+    declares none, options pass as given). An unknown method raises OmnibenchError listing the known."""
+    from omnibench.methods.registry import method_entry
 
-    entry = available_methods().get(method)
-    declared = getattr(entry.builder, "option_types", None) if entry is not None else None
+    declared = method_entry(method).options
     return dict(declared) if declared is not None else None
 
 
 def check_method_options(method: str, options: Mapping[str, Any], all_methods: Sequence[str] = ()) -> dict[str, Any]:
     """``options`` for building ``method``: common flags pass through; ``--option`` keys are type-checked
     against ``method``'s declaration. A key no method of this run (``all_methods``) declares is an
-    error listing the valid keys; a key of another method of the run is left out for this one."""
+    error listing the valid keys; a key of another method of the run is left out for this one.
+    ``fusion``/``splat``/``align`` are refused for every method: the harness applies them from
+    :class:`~omnibench.eval.protocol.EvalConfig`, so a method never sees them."""
+    for key in PROTOCOL_SETTINGS:
+        if key in options:
+            raise InputError(f"method option {key!r} for method {method!r}: {key} is an evaluation setting "
+                             f"(EvalConfig.{key}, --{key}), not a method option")
     types = option_types(method)
     if types is None:
         return dict(options)
@@ -155,4 +130,4 @@ def check_method_options(method: str, options: Mapping[str, Any], all_methods: S
     return out
 
 
-__all__ = ["COMMON_OPTIONS", "METHOD_OPTIONS", "OptionType", "check_method_options", "option_types"]
+__all__ = ["COMMON_OPTIONS", "PROTOCOL_SETTINGS", "OptionType", "check_method_options", "option_types"]

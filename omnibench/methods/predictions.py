@@ -8,13 +8,15 @@ Layout (the same that ``omnibench eval --save-predictions DIR`` writes for any m
 
 ``<scene_id>/<index>`` is the dataset's ``group_id``. Each file is a single-channel float32 (or half)
 OpenEXR of ERP **range** in metres (docs/design.md §3: OpenCV camera frame, W = 2H, pixel centres at +0.5), of
-the dataset's H × W; 0 = not predicted. When ``fused.exr`` exists it is scored in fused mode as is
-(the per-view files are then optional); otherwise the per-view files are fused like any method's.
+the dataset's H × W; 0 = not predicted. A folder holds either per-view files, which the harness
+fuses under ``--fusion``/``--splat`` like any method's output, or only ``fused.exr`` files (what a
+method that fuses itself saves), scored in fused mode as they are; one folder never mixes the two.
 
 Bad input (documented treatment, never silent):
 
-* a missing ``view<k>.exr`` (and no ``fused.exr``), an unreadable file or a wrong H × W → a clear
-  :class:`~omnibench.errors.InputError` naming the file;
+* a missing ``view<k>.exr`` (``fused.exr`` in a fused-only folder), an unreadable file, a wrong H × W,
+  or a folder holding both per-view files and ``fused.exr`` → a clear
+  :class:`~omnibench.errors.InputError` naming the file or folder;
 * NaN, ±inf or negative values → treated as **not predicted** (they lower coverage), each file's count
   reported through :mod:`warnings` (:class:`omnibench.errors.PredictionWarning`) and in the
   output's ``info["warnings"]``, which the harness collects and ``omnibench eval`` prints.
@@ -121,8 +123,18 @@ class PredictionsMethod(Method):
         self.root = Path(pred_dir)
         if not self.root.is_dir():
             raise InputError(f"--pred-dir {self.root}: not a directory")
-        # fused-only when the folder holds fused.exr files and no per-view files at all
-        self.fused_only = not any(self.root.rglob("view0.exr")) and any(self.root.rglob("fused.exr"))
+        per_view = next(self.root.rglob("view0.exr"), None)
+        fused = next(self.root.rglob("fused.exr"), None)
+        if per_view is not None and fused is not None:
+            raise InputError(f"--pred-dir {self.root}: holds both per-view predictions ({per_view}) and fused "
+                             f"ones ({fused}); a folder holds view<k>.exr files, which --fusion fuses, or only "
+                             f"fused.exr files")
+        self._fused_files = fused is not None
+
+    @property
+    def fuses_itself(self) -> bool:
+        """True for a folder of ``fused.exr`` files: predictions fused by the method that made them."""
+        return self._fused_files
 
     def predict(self, group: GroupInput) -> MethodOutput:
         shape = (group.height, group.width)
@@ -135,18 +147,19 @@ class PredictionsMethod(Method):
                 warnings.warn(msg, PredictionWarning, stacklevel=3)
             return arr
 
-        fp = fused_path(self.root, group.group_id)
-        fused = load(fp) if fp.exists() else None
-        depth = conf = None
-        if fused is None or view_path(self.root, group.group_id, 0).exists():
-            if fused is None and not group_dir(self.root, group.group_id).is_dir():
-                raise InputError(f"no predictions for group {group.group_id}: {self.root / group.group_id} "
-                                 f"does not exist")
-            depth = np.stack([load(view_path(self.root, group.group_id, k)) for k in range(group.num_views)])
-            cps = [confidence_path(self.root, group.group_id, k) for k in range(group.num_views)]
-            if all(p.exists() for p in cps):
-                conf = np.stack([load(p) for p in cps])
-        return MethodOutput(depth=depth, confidence=conf, fused_depth=fused, info={"warnings": msgs})
+        folder = group_dir(self.root, group.group_id)
+        if not folder.is_dir():
+            raise InputError(f"no predictions for group {group.group_id}: {folder} does not exist")
+        if self._fused_files:
+            fp = fused_path(self.root, group.group_id)
+            if not fp.exists():
+                raise InputError(f"no predictions for group {group.group_id}: {fp} does not exist (the folder "
+                                 f"holds fused.exr predictions)")
+            return MethodOutput(fused_depth=load(fp), info={"warnings": msgs})
+        depth = np.stack([load(view_path(self.root, group.group_id, k)) for k in range(group.num_views)])
+        cps = [confidence_path(self.root, group.group_id, k) for k in range(group.num_views)]
+        conf = np.stack([load(p) for p in cps]) if all(p.exists() for p in cps) else None
+        return MethodOutput(depth=depth, confidence=conf, info={"warnings": msgs})
 
     def describe(self) -> dict:
         h = hashlib.sha256(str(self.root.resolve()).encode()).hexdigest()[:12]
@@ -157,7 +170,8 @@ class PredictionsMethod(Method):
         return {p.relative_to(self.root).as_posix(): p for p in sorted(self.root.rglob("*.exr")) if p.is_file()}
 
 
-@register_method("predictions", label="Predictions", help="score your own depth maps: --pred-dir DIR/<scene_id>/<index>/view<k>.exr")
+@register_method("predictions", label="Predictions", options={},
+                 help="score your own depth maps: --pred-dir DIR/<scene_id>/<index>/view<k>.exr")
 def build_predictions(pred_dir=None, **_options) -> Method:
     """Bring-your-own predictions from ``pred_dir``."""
     if not pred_dir:

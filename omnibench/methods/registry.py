@@ -4,7 +4,9 @@
     def build_sgbm(**options) -> Method: ...
 
 Builders receive the CLI's method options as keyword arguments (``checkpoint``, ``weights``,
-``repo``, ``device``, ``pred_dir``, ``fusion``, ...) and ignore those they do not use. Adapter
+``repo``, ``device``, ``pred_dir``, ``threads`` and the ``--option KEY=VALUE`` settings the entry
+declares) and ignore those they do not use. Fusion, splatting and alignment are protocol settings
+(:class:`~omnibench.eval.protocol.EvalConfig`), never method options: the harness fuses. Adapter
 modules are imported lazily by :func:`available_methods` / :func:`build_method`, so importing the
 registry costs nothing and a missing optional dependency only matters when its method is asked for.
 Installed packages add methods through the ``omnibench.methods`` entry-point group
@@ -21,7 +23,14 @@ Metadata on each entry (keyword arguments of :func:`register_method`):
   ``timing_model(options, *, frames, height, width, seed, device) -> TimingModel`` that builds the
   method's network for model-only timing (:class:`~omnibench.methods.base.TimingModel`);
 * ``exportable``: True when ``timing_model`` returns the FastViDAR network contract (``call`` None):
-  latency may then export it (``--backend onnxruntime|tensorrt``) and time it end to end.
+  latency may then export it (``--backend onnxruntime|tensorrt``) and time it end to end;
+* ``fuses_itself``: False (the method returns per-view depth and confidence and the harness fuses
+  them under ``EvalConfig.fusion``/``splat``), or True: its ``predict`` returns only ``fused_depth``
+  in view 0's frame, made by its own fusion (VGGT, OmniStereo), and ``--fusion``/``--splat`` do not
+  apply to it;
+* ``options``: the ``--option KEY=VALUE`` settings it accepts, ``{"key": OptionType(...)}``
+  (:class:`~omnibench.methods.options.OptionType`): values are type-checked and an unknown key is
+  an error listing these; None (the default) passes every ``--option`` through unchecked.
 """
 
 from __future__ import annotations
@@ -47,10 +56,7 @@ DEFAULT_PROTOCOL_SIZE = (4, 320, 640)
 METHODS: Registry = Registry(
     "method", "omnibench.methods", ADAPTER_MODULES,
     defaults={"label": "", "protocol_size": DEFAULT_PROTOCOL_SIZE, "input_norm": None, "timing_model": None,
-              "exportable": False})
-
-#: A registry entry (``name``, ``builder``, ``help`` and the metadata above as attributes).
-MethodEntry = Entry
+              "exportable": False, "fuses_itself": False, "options": None})
 
 
 def register_method(name: str, help: str = "", **metadata) -> Callable:
@@ -67,6 +73,13 @@ def available_methods() -> dict[str, Entry]:
 def method_entry(name: str) -> Entry:
     """The entry of ``name``; unknown names raise OmnibenchError listing the known ones."""
     return METHODS.get(name)
+
+
+def fuses_itself(name: str) -> bool:
+    """Whether the method registered as ``name`` declares ``fuses_itself`` (False for a name that is
+    not registered: a method built outside the registry returns per-view depth)."""
+    entry = METHODS.entries().get(name)
+    return bool(entry is not None and entry.fuses_itself)
 
 
 def build_method(name: str, **options) -> Method:

@@ -26,8 +26,9 @@ from typing import Any
 import numpy as np
 
 from omnibench.errors import InputError
+from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
-from omnibench.methods.stereo_common import StereoConfig, StereoMethod, StereoPairInput
+from omnibench.methods.stereo_common import STEREO_OPTIONS, StereoConfig, StereoMethod, StereoPairInput
 
 
 class SGBMMatcher:
@@ -71,7 +72,12 @@ def _float(options: dict, key: str, default: float) -> float:
 
 
 @register_method("sgbm", help="OpenCV StereoSGBM on spherically rectified adjacent pairs (CPU, no weights)",
-                 label="SGBM", protocol_size=(4, 320, 640))
+                 label="SGBM", protocol_size=(4, 320, 640),
+                 options={**STEREO_OPTIONS,
+                          "sgbm_block_size": OptionType("int", "SGBM block size", min=1, max=51,
+                                                        check=lambda v: v % 2 == 1, rule="odd"),
+                          "alpha_max": OptionType("float", "largest angle from the baseline axis, degrees",
+                                                  min=1.0, max=90.0)})
 def build_sgbm(**options) -> StereoMethod:
     """Options (all optional): ``sgbm_block_size`` (9), ``rectification`` (spherical|pinhole),
     ``oversample`` (2), ``min_range`` metres (0.3), ``alpha_max`` degrees (80)."""

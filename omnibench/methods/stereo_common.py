@@ -41,7 +41,15 @@ from omnibench.resources import asset_path
 from omnibench.geometry.rectify import (RectifiedPair, erp_alpha, range_to_left_erp, range_to_right_erp,
                                         rectify_images, rectify_pair, right_match_valid)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.methods.options import OptionType
 from omnibench.provenance import sha256_file
+
+#: The ``--option`` settings every rectified-pair stereo method accepts (part of its registry entry's ``options``).
+STEREO_OPTIONS = {
+    "rectification": OptionType("choice", "pair rectification", choices=("spherical", "pinhole")),
+    "oversample": OptionType("float", "rectified-image oversampling", min=0.1, max=8.0),
+    "min_range": OptionType("float", "nearest range in metres", min=0.0),
+}
 
 # =============================================================================== stereo pairs
 

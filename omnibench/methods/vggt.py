@@ -25,7 +25,7 @@ project output point clouds to ERP depth maps"), as three stages:
 VGGT's scale is normalised, not metric (its training rescales scenes to unit mean point distance), so
 the output is flagged ``info["scale_free"] = True``: ``--align none`` scores it raw (the paper's
 numbers), ``--align median`` lets the harness rescale it per group. Only fused depth is produced
-(``fused_only``): the per-pinhole predictions live in VGGT's own scale and frame.
+(its registry entry declares ``fuses_itself``): the per-pinhole predictions live in VGGT's own scale and frame.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from omnibench.geometry.cameras import Pinhole
 from omnibench.geometry.resample import erp_to_pinhole
 from omnibench.methods.base import GroupInput, Method, MethodOutput, TimingModel
 from omnibench.methods.normalization import UNIT
+from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import check_weights, prepend_sys_path, torch_device
 
@@ -126,7 +127,6 @@ class VGGTMethod(Method):
     """VGGT on the pinhole split (see the module docstring). ``network(VGGTInput) -> VGGTPrediction``."""
 
     name = "vggt"
-    fused_only = True
     scale_free = True
 
     def __init__(self, network: Callable[[VGGTInput], VGGTPrediction], image_size: int = VGGT_TARGET_SIZE,
@@ -361,7 +361,11 @@ def vggt_timing_model(options: dict, *, frames: int, height: int, width: int, se
 # timed at 518 x 518: the 512 of the paper's protocol rounded to VGGT's 14-pixel patch
 @register_method("vggt", help="VGGT on 8 x 100-degree pinhole views, points splatted to view 0's ERP",
                  label="VGGT", protocol_size=(4, VGGT_TARGET_SIZE, VGGT_TARGET_SIZE), input_norm=UNIT,
-                 timing_model=vggt_timing_model)
+                 timing_model=vggt_timing_model, fuses_itself=True,
+                 options={"vggt_size": OptionType("int", "VGGT input size in pixels", min=14, max=2048,
+                                                  check=lambda v: v % 14 == 0, rule="a multiple of 14"),
+                          "vggt_points": OptionType("choice", "point head or depth head",
+                                                    choices=("points", "depth"))})
 def build_vggt(**options) -> VGGTMethod:
     """Options: ``weights`` (model.pt, a .safetensors file or a folder holding it; required),
     ``repo`` (a VGGT clone, when not pip-installed), ``device`` (auto|cpu|cuda),

@@ -160,7 +160,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
         ec = EvalConfig(split="test", fusion=fusion)
         try:
             res, r = run_eval([name], test_dir, eval_dir / label, ec,
-                              {"checkpoint": str(run_dir), "device": cfg.device, "fusion": fusion},
+                              {"checkpoint": str(run_dir), "device": cfg.device},
                               leaderboard=lb, figures=cfg.figures if fusion == "mean" else 0, progress=cb)
         except OmnibenchError as e:
             if name == "fastvidar":

@@ -6,8 +6,8 @@ centre column = optical axis) by ``omnibench.geometry.resample.camera_to_erp`` u
 camchain (``geometry.kalibr.load_camchain``); the FOV mask of a view is the set of ERP pixels the
 photo actually sees. Rig poses ``T_ref_cam`` come from the camchain's ``T_cam0_cam`` chain with the
 reference = cam0 (or, when cam0 is not among the photos, the first photo's camera). The network
-predicts range in metres per view; fusion (``model.fusion``) carries every view into the reference
-frame. Outputs (``out_dir``): ``<cam>_erp.png`` (FOV-masked input), ``<cam>_range.exr`` (float32
+predicts range in metres per view; the evaluation harness's fusion (``eval.harness.fuse_output``, the
+one every per-view method's output goes through) carries every view into the reference frame. Outputs (``out_dir``): ``<cam>_erp.png`` (FOV-masked input), ``<cam>_range.exr`` (float32
 range, metres, 0 = none), ``<cam>_depth.png`` (turbo colour map), ``fused_range.exr``,
 ``fused_depth.png`` and ``fused.ply`` (reference frame, metres, coloured), ``info.json``.
 """
@@ -109,7 +109,7 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
     """Run FastViDAR on photos of a calibrated rig and write the outputs listed in the module docstring."""
     from omnibench.data.codecs import encode_png
     from omnibench.eval.figures import export_fused_ply
-    from omnibench.eval.harness import Fused
+    from omnibench.eval.harness import check_output, fuse_output
     from omnibench.methods.fastvidar import FastViDARMethod
     from omnibench.methods.predictions import write_depth_exr
 
@@ -121,8 +121,9 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
                                         **{f"--image {k}": v for k, v in images.items()}})
     output_folder(out_dir, "--out", create=False)
     gi, names, ref = photos_to_group_input(calib, images, height)
-    method = FastViDARMethod(checkpoint, device=device, fusion=fusion)
-    out = method.predict(gi)
+    method = FastViDARMethod(checkpoint, device=device)
+    out, _ = check_output("fastvidar", method.predict(gi), gi, method)
+    fused = fuse_output(out, gi, fusion)
     out_dir = output_folder(out_dir, "--out")
     files = []
     for k, name in enumerate(names):
@@ -130,17 +131,16 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
         write_depth_exr(out_dir / f"{name}_range.exr", out.depth[k])
         files.append(out_dir / f"{name}_range.exr")
         files.append(_atomic(out_dir / f"{name}_depth.png", _depth_png(out.depth[k])))
-    write_depth_exr(out_dir / "fused_range.exr", out.fused_depth)
+    write_depth_exr(out_dir / "fused_range.exr", fused.depth)
     files.append(out_dir / "fused_range.exr")
-    files.append(_atomic(out_dir / "fused_depth.png", _depth_png(out.fused_depth)))
-    fused = Fused(out.fused_depth, out.fused_confidence, out.info.get("fused_rgb"))
+    files.append(_atomic(out_dir / "fused_depth.png", _depth_png(fused.depth)))
     files.append(export_fused_ply(out_dir / "fused.ply", fused, gi))
-    valid = out.fused_depth > 0
+    valid = fused.depth > 0
     info = {"checkpoint": str(method.path), "checkpoint_sha256": method.sha256, "calib": str(calib),
             "images": {k: str(v) for k, v in images.items()}, "order": names, "reference": ref,
             "erp_height": height, "fusion": fusion, "fov_deg": gi.fov_deg,
             "T_ref_cam": gi.T_ref_cam.tolist(), "fused_coverage": float(valid.mean()),
             "frames": "ERP per camera in its own OpenCV frame; fused in the reference camera's frame; range in metres"}
     files.append(_atomic(out_dir / "info.json", json.dumps(info, indent=2).encode()))
-    med = float(np.median(out.fused_depth[valid])) if valid.any() else float("nan")
+    med = float(np.median(fused.depth[valid])) if valid.any() else float("nan")
     return InferResult(out_dir, ref, files, float(valid.mean()), med)
