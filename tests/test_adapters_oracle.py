@@ -205,7 +205,7 @@ def test_vggt_oracle_matches_ground_truth(points_from):
     assert inp.images.shape == (8, 3, 126, 126)
     assert inp.images.min() >= 0 and inp.images.max() <= 1
     out = method.finish(g, inp, method.network(inp))
-    assert method.fused_only and out.depth is None and out.info["scale_free"] is True
+    assert method.fuses_itself and out.depth is None and out.info["scale_free"] is True
     gt = gt_erp_range(T, H)[0]
     assert median_rel(out.fused_depth, gt) < 0.01
     assert p90_rel(out.fused_depth, gt) < 0.05
@@ -283,7 +283,7 @@ def test_omnistereo_oracle_matches_ground_truth():
         b, _ = oc.project(rays)
         assert np.abs(a - b).max() < 0.05
     out = method.finish(g, inp, method.network(inp))
-    assert method.fused_only and out.depth is None
+    assert method.fuses_itself and out.depth is None
     gt = gt_erp_range(T, H)[0]
     assert median_rel(out.fused_depth, gt) < 0.01
     assert p90_rel(out.fused_depth, gt) < 0.05

@@ -302,12 +302,12 @@ def test_evaluate_takes_any_iterable_of_groups(tmp_path):
     groups = [make_group("x", 0), make_group("x", 1, offset=(0.2, 0, 0))]
 
     class Const(Method):
-        name = "const"
+        name = "const"  # not registered: the class states what a registry entry would declare
+        fuses_itself = True
 
         def predict(self, gi):
             return MethodOutput(fused_depth=np.full((gi.height, gi.width), 2.0, np.float32))
 
-    Const.fused_only = True
     res = evaluate({"const": Const()}, iter(groups), EvalConfig(), tmp_path / "o")
     gt = groups[0].views[0].depth
     assert read_per_group(res.per_group_csv)[0]["abs_rel"] == pytest.approx(

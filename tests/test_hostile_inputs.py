@@ -474,7 +474,7 @@ def test_eval_option_types_and_unknown_keys(dataset, tmp_path, capsys, option, e
 
 
 def test_method_options_are_converted_to_their_types():
-    from omnibench.methods.options import check_method_options
+    from omnibench.methods.registry import check_method_options
 
     got = check_method_options("sgbm", {"sgbm_block_size": "7", "oversample": "1.5", "device": None})
     assert got == {"sgbm_block_size": 7, "oversample": 1.5, "device": None}

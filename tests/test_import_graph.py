@@ -114,3 +114,25 @@ def test_no_import_cycles():
     if found:
         pytest.fail("import cycles (a module imports one that imports it back):\n" +
                     "\n".join(" <-> ".join(c) for c in found))
+
+
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen: set[str] = set()
+    todo = [start]
+    while todo:
+        for w in graph[todo.pop()] - seen:
+            seen.add(w)
+            todo.append(w)
+    return seen
+
+
+def test_reachable_follows_chains():
+    assert _reachable({"a": {"b"}, "b": {"c"}, "c": set(), "d": {"a"}}, "a") == {"b", "c"}
+
+
+def test_the_scoring_loop_does_not_import_the_report_layer():
+    # the harness records which paper set a dataset is from eval.paper_data, which the tables read too
+    graph = import_graph()
+    reached = _reachable(graph, "omnibench.eval.harness")
+    assert "omnibench.eval.paper_data" in reached
+    assert "omnibench.eval.tables" not in reached, "omnibench.eval.harness imports omnibench.eval.tables"

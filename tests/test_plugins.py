@@ -137,6 +137,14 @@ def test_plugin_scene_source_renderer_method_and_metric(plugin, tmp_path, capsys
         lb = list(csv.DictReader(f))
     assert lb[0]["method"] == "constant" and lb[0]["sq_rel"] and lb[0]["variant"] == "2 m"
 
+    # the plugin's options are declared on its registry entry: checked like a built-in's
+    capsys.readouterr()
+    for option, why in (("rnage=2", "its settings: range (float, > 0 m)"), ("range=-1", "> 0 m")):
+        assert main(["eval", "--method", "constant", "--option", option, "--data", str(data),
+                     "--out", str(tmp_path / "eval-bad"), "--no-leaderboard"]) == 2
+        err = capsys.readouterr().err
+        assert why in err and "Traceback" not in err
+
 
 def test_broken_plugins_do_not_break_the_others(tmp_path, monkeypatch):
     from omnibench.methods import build_method

@@ -36,7 +36,7 @@ def test_round_trip_gives_identical_rows(dataset, tmp_path, cfg):
     res, _ = run_eval(None, dataset, tmp_path / "o1", cfg, {}, methods={"noisy": NoisyOracle(r)},
                       save_predictions=pred)
     assert view_path(pred, "a/0", 3).exists() and (pred / "a/0" / "view0_confidence.exr").exists()
-    res2, _ = run_eval(["predictions"], dataset, tmp_path / "o2", cfg, {"pred_dir": str(pred), "fusion": cfg.fusion})
+    res2, _ = run_eval(["predictions"], dataset, tmp_path / "o2", cfg, {"pred_dir": str(pred)})
     strip = lambda rows: [{k: v for k, v in x.items() if k not in ("method", "runtime_s")} for x in rows]  # noqa: E731
     assert strip(read_per_group(res.per_group_csv)) == strip(read_per_group(res2.per_group_csv))
     assert res.summaries["noisy"] == res2.summaries["predictions"]

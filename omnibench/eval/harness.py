@@ -562,17 +562,15 @@ def dataset_info(reader, path) -> dict[str, Any]:
 def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
     """Build each registered method once (names must be distinct). ``options``: the dedicated flags
     (``checkpoint``, ``device`` ...) and ``--option`` settings, checked against each method's
-    registry entry (:func:`omnibench.methods.options.check_method_options`); fusion, splatting and
+    registry entry (:func:`omnibench.methods.registry.check_method_options`); fusion, splatting and
     alignment are not among them (they are the ``EvalConfig``'s)."""
-    from omnibench.methods.registry import build_method
-
-    from omnibench.methods.options import check_method_options
+    from omnibench.methods.registry import build_method, check_method_options
 
     if len(set(names)) != len(names):
         raise InputError(f"--method given twice: {list(names)}")
     given = {k: v for k, v in options.items() if v is not None}
     typed = {n: check_method_options(n, given, names) for n in names}
-    return {n: build_method(n, **typed[n]) for n in names}
+    return {n: build_method(n, **typed[n]) for n in names}  # typed values parse to themselves
 
 
 def _check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Mapping[str, Any]) -> None:

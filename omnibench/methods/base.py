@@ -70,7 +70,9 @@ class Method(ABC):
     @property
     def fuses_itself(self) -> bool:
         """True when ``predict`` returns only ``fused_depth`` made by the method's own fusion: what the
-        registry entry of ``name`` declares (``register_method(..., fuses_itself=True)``)."""
+        registry entry of ``name`` declares (``register_method(..., fuses_itself=True)``). A method
+        whose outputs vary (``predictions``: a folder of fused files) or one used without the
+        registry overrides it."""
         from omnibench.methods.registry import fuses_itself
 
         return fuses_itself(self.name)

@@ -5,13 +5,14 @@ is an error naming the method, the key and the valid keys, instead of a tracebac
 silently ignored. Values arrive as strings from the command line (or as Python values from library
 callers) and leave as the declared type. Every method, built-in or plugin, declares its keys where
 it registers: ``register_method(name, options={"key": OptionType(...)})``; an entry without
-``options`` receives its options unchecked.
+``options`` receives its options unchecked. ``omnibench.methods.registry.check_method_options``
+applies a method's declaration.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping
 
 from omnibench.errors import InputError
 
@@ -89,45 +90,35 @@ class OptionType:
         return v
 
 
-def option_types(method: str) -> dict[str, OptionType] | None:
-    """The ``--option`` keys ``method``'s registry entry declares (its ``options`` metadata; None: it
-    declares none, options pass as given). An unknown method raises OmnibenchError listing the known."""
-    from omnibench.methods.registry import method_entry
-
-    declared = method_entry(method).options
-    return dict(declared) if declared is not None else None
-
-
-def check_method_options(method: str, options: Mapping[str, Any], all_methods: Sequence[str] = ()) -> dict[str, Any]:
-    """``options`` for building ``method``: common flags pass through; ``--option`` keys are type-checked
-    against ``method``'s declaration. A key no method of this run (``all_methods``) declares is an
-    error listing the valid keys; a key of another method of the run is left out for this one.
-    ``fusion``/``splat``/``align`` are refused for every method: the harness applies them from
-    :class:`~omnibench.eval.protocol.EvalConfig`, so a method never sees them."""
+def check_options(method: str, declared: Mapping[str, OptionType] | None, options: Mapping[str, Any],
+                  others: Iterable[Mapping[str, OptionType] | None] = ()) -> dict[str, Any]:
+    """``options`` for building ``method``, whose registry entry declares ``declared`` (None: no
+    declaration, options pass unchecked): common flags pass through; ``--option`` keys are parsed to
+    their declared type. A key neither ``method`` nor any other method of the run (``others``: their
+    declarations) declares is an error listing ``method``'s keys; a key of another method is left out
+    for this one. ``fusion``/``splat``/``align`` are refused for every method: the harness applies
+    them from :class:`~omnibench.eval.protocol.EvalConfig`, so a method never sees them."""
     for key in PROTOCOL_SETTINGS:
         if key in options:
             raise InputError(f"method option {key!r} for method {method!r}: {key} is an evaluation setting "
                              f"(EvalConfig.{key}, --{key}), not a method option")
-    types = option_types(method)
-    if types is None:
+    if declared is None:
         return dict(options)
-    out: dict[str, Any] = {}
-    others: set[str] = set()
+    known: set[str] = set()
     undeclared = False
-    for m in all_methods:
-        if m != method:
-            t = option_types(m)
-            undeclared |= t is None
-            others |= set(t or ())
+    for d in others:
+        undeclared |= d is None
+        known |= set(d or ())
+    out: dict[str, Any] = {}
     for key, value in options.items():
         if key in COMMON_OPTIONS:
             out[key] = value
-        elif key in types:
-            out[key] = types[key].parse(method, key, value)
-        elif key not in others and not undeclared:
-            valid = ", ".join(f"{k} ({t.describe()})" for k, t in sorted(types.items())) or "none"
+        elif key in declared:
+            out[key] = declared[key].parse(method, key, value)
+        elif key not in known and not undeclared:
+            valid = ", ".join(f"{k} ({t.describe()})" for k, t in sorted(declared.items())) or "none"
             raise InputError(f"--option {key}: method {method!r} has no such setting; its settings: {valid}")
     return out
 
 
-__all__ = ["COMMON_OPTIONS", "PROTOCOL_SETTINGS", "OptionType", "check_method_options", "option_types"]
+__all__ = ["COMMON_OPTIONS", "PROTOCOL_SETTINGS", "OptionType", "check_options"]

@@ -35,9 +35,9 @@ Metadata on each entry (keyword arguments of :func:`register_method`):
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable, Mapping, Sequence
 
-from omnibench.methods.base import Method
+from omnibench.methods.options import check_options
 from omnibench.registry import Entry, Registry
 
 #: Modules that register the built-in methods when imported.
@@ -82,6 +82,15 @@ def fuses_itself(name: str) -> bool:
     return bool(entry is not None and entry.fuses_itself)
 
 
-def build_method(name: str, **options) -> Method:
-    """Build the method registered as ``name``; unknown names give a clear error listing the known."""
-    return METHODS.get(name).builder(**options)
+def check_method_options(name: str, options: Mapping[str, Any], all_methods: Sequence[str] = ()) -> dict[str, Any]:
+    """``options`` checked against the ``options`` the entry of ``name`` declares
+    (:func:`omnibench.methods.options.check_options`); a key declared by another method of the run
+    (``all_methods``) is left out for this one. Unknown names raise OmnibenchError listing the known."""
+    others = [METHODS.get(m).options for m in all_methods if m != name]
+    return check_options(name, METHODS.get(name).options, options, others)
+
+
+def build_method(name: str, **options):
+    """Build the method registered as ``name`` (a :class:`~omnibench.methods.base.Method`) from
+    ``options`` checked by :func:`check_method_options`; unknown names give a clear error listing the known."""
+    return METHODS.get(name).builder(**check_method_options(name, options))

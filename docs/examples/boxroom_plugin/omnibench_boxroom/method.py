@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from omnibench.errors import InputError
-from omnibench.methods import GroupInput, Method, MethodOutput, register_method
+from omnibench.methods import GroupInput, Method, MethodOutput, OptionType, register_method
 
 
 class ConstantRange(Method):
@@ -27,12 +26,9 @@ class ConstantRange(Method):
 
 
 @register_method("constant", help="one range everywhere inside each FOV (--option range=M, default 2)",
-                 label="Constant", protocol_size=(4, 320, 640))
+                 label="Constant", protocol_size=(4, 320, 640),
+                 options={"range": OptionType("float", "the predicted range in metres", check=lambda v: v > 0,
+                                              rule="> 0 m")})
 def build_constant(range=2.0, **_options) -> Method:
-    try:
-        value = float(range)
-    except (TypeError, ValueError):
-        raise InputError(f"constant: --option range={range!r} is not a number of metres") from None
-    if not value > 0:
-        raise InputError(f"constant: --option range must be > 0 m, got {value}")
-    return ConstantRange(value)
+    # the declared options reach the builder checked and typed (a float > 0)
+    return ConstantRange(float(range))
