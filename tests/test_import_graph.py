@@ -148,3 +148,25 @@ def test_layers_named_in_the_package_docstrings():
     graph = import_graph()
     assert not {m for m in importers(graph, "omnibench.generate") if m.startswith("omnibench.data")}
     assert importers(graph, "omnibench.workflows") <= {m for m in graph if m.startswith("omnibench.cli.")}
+
+
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen: set[str] = set()
+    todo = [start]
+    while todo:
+        for w in graph[todo.pop()] - seen:
+            seen.add(w)
+            todo.append(w)
+    return seen
+
+
+def test_reachable_follows_chains():
+    assert _reachable({"a": {"b"}, "b": {"c"}, "c": set(), "d": {"a"}}, "a") == {"b", "c"}
+
+
+def test_the_scoring_loop_does_not_import_the_report_layer():
+    # the harness records which paper set a dataset is from eval.paper_data, which the tables read too
+    graph = import_graph()
+    reached = _reachable(graph, "omnibench.eval.harness")
+    assert "omnibench.eval.paper_data" in reached
+    assert "omnibench.eval.tables" not in reached, "omnibench.eval.harness imports omnibench.eval.tables"
