@@ -8,9 +8,12 @@ never a crash of the caller.
 from __future__ import annotations
 
 import ctypes.util
+import importlib.metadata
 import importlib.util
+import json
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -57,17 +60,94 @@ def _version(dist: str) -> str | None:
     return provenance.package_version(dist)
 
 
-def check_python() -> list[Check]:
+@dataclass(frozen=True)
+class Install:
+    """How the omnibench in use was installed: ``"checkout"`` (a source checkout, editable or on
+    ``PYTHONPATH``; ``root`` is the folder holding its pyproject.toml) or ``"wheel"`` (a wheel or
+    sdist installed into site-packages; ``root`` is None). Fix lines depend on it: a wheel has no
+    ``.`` to ``pip install -e`` and no baselines/README.md beside it."""
+
+    kind: str
+    root: Path | None = None
+
+    def extra(self, name: str) -> str:
+        """The pip command that adds optional dependency group ``name`` (``onnx``, ``ray``, ...)."""
+        if self.kind == "checkout":
+            here = self.root is not None and Path.cwd().resolve() == self.root
+            return f"pip install -e '{'.' if here or self.root is None else self.root}[{name}]'"
+        # pip keeps the installed omnibench (it satisfies the requirement) and adds the extra's packages
+        return f"pip install 'omnibench[{name}]'"
+
+    def doc(self, rel: str) -> str:
+        """Where a document of the source tree (``rel``, e.g. ``baselines/README.md``) is to be read."""
+        if self.kind == "checkout" and self.root is not None:
+            here = Path.cwd().resolve() == self.root
+            return rel if here else str(self.root / rel)
+        return f"{rel} in the omnibench source tree (not part of the wheel)"
+
+
+def _is_checkout(folder: Path) -> bool:
+    """Whether ``folder`` is omnibench's source root (its pyproject.toml names the project)."""
+    try:
+        text = (folder / "pyproject.toml").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    return re.search(r'^name\s*=\s*["\']omnibench["\']', text, re.MULTILINE) is not None
+
+
+def detect_install(package_dir: Path | None = None) -> Install:
+    """How omnibench was installed (see :class:`Install`). A package folder inside a source checkout
+    is a checkout whatever the metadata says (``PYTHONPATH`` beats a stale editable install);
+    otherwise pip's ``direct_url.json`` decides (``dir_info.editable`` for ``pip install -e``)."""
+    pkg = (package_dir or Path(omnibench.__file__).parent).resolve()
+    if _is_checkout(pkg.parent):
+        return Install("checkout", pkg.parent)
+    try:
+        text = importlib.metadata.distribution("omnibench").read_text("direct_url.json")
+        info = json.loads(text) if text else {}
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        info = {}
+    if isinstance(info, dict) and (info.get("dir_info") or {}).get("editable"):
+        url = str(info.get("url", ""))
+        root = Path(url[len("file://"):]) if url.startswith("file://") else None
+        return Install("checkout", root.resolve() if root else None)
+    return Install("wheel")
+
+
+def module_location(module) -> str:
+    """Where an imported module lives: its file, or for a namespace package (no ``__init__.py``,
+    ``__file__`` is None) the folders of its ``__path__``."""
+    if getattr(module, "__file__", None):
+        return str(module.__file__)
+    return ", ".join(map(str, getattr(module, "__path__", []))) or "(no location)"
+
+
+def spec_location(spec) -> str:
+    """:func:`module_location` for a module found but not imported (an ``importlib`` spec)."""
+    if spec.origin and spec.has_location:
+        return str(spec.origin)
+    return ", ".join(map(str, spec.submodule_search_locations or [])) or "(no location)"
+
+
+#: prints where a probe's module ``m`` lives (:func:`module_location`, inside a child process)
+_WHERE = "print(m.__file__ or ', '.join(map(str, getattr(m, '__path__', []))) or '(no location)')"
+
+
+def check_python(install: Install | None = None) -> list[Check]:
+    install = install or detect_install()
     v = sys.version_info
     ok = v >= (3, 11)
     loc = Path(omnibench.__file__).resolve().parent
     commit = provenance.git_commit()
+    how = (f"source checkout {install.root}" if install.kind == "checkout" and install.root else
+           "source checkout" if install.kind == "checkout" else "installed wheel")
     return [
         Check("python", "python", ok, f"Python {platform.python_version()} at {sys.executable}",
               "" if ok else "install Python >= 3.11 and a virtual environment with it", required=True),
-        Check("python", "omnibench", True, f"omnibench {omnibench.__version__} from {loc}"
-              + (f", commit {commit}" if commit else " (not a git checkout)"),
-              facts={"version": omnibench.__version__, "commit": commit, "location": str(loc)}),
+        Check("python", "omnibench", True, f"omnibench {omnibench.__version__} from {loc} ({how}"
+              + (f", commit {commit})" if commit else ", not a git checkout)"),
+              facts={"version": omnibench.__version__, "commit": commit, "location": str(loc),
+                     "install": install.kind, "root": str(install.root) if install.root else None}),
     ]
 
 
@@ -127,7 +207,8 @@ print("offscreen context ok")
 """
 
 
-def check_pyrender() -> list[Check]:
+def check_pyrender(install: Install | None = None) -> list[Check]:
+    install = install or detect_install()
     out = []
     have = _version("pyrender")
     for platform_name, lib, fix in (
@@ -139,7 +220,7 @@ def check_pyrender() -> list[Check]:
             continue
         if have is None:
             out.append(Check("renderer", f"pyrender {platform_name}", False, f"lib{lib} found ({found}); pyrender "
-                             "is not installed", "pip install pyrender==0.1.45 --no-deps && pip install -e '.[pyrender]'"))
+                             "is not installed", f"pip install pyrender==0.1.45 --no-deps && {install.extra('pyrender')}"))
             continue
         ok, msg = _probe(_PYRENDER_PROBE, env={"PYOPENGL_PLATFORM": platform_name}, timeout=60)
         out.append(Check("renderer", f"pyrender {platform_name}", ok, f"lib{lib} ({found}), pyrender {have}: {msg}",
@@ -152,7 +233,8 @@ def check_torch() -> list[Check]:
         import torch
     except ImportError as e:
         return [Check("compute", "torch", False, f"not importable ({e})",
-                      "pip install torch==2.13.0 (CPU build; a CUDA build from pytorch.org on a GPU machine)",
+                      "pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu (the CPU build; on a "
+                      "GPU machine the CUDA build for its driver, https://pytorch.org/get-started)",
                       required=True)]
     out = [Check("compute", "torch", True, f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads",
                  required=True)]
@@ -169,11 +251,12 @@ def check_torch() -> list[Check]:
     return out
 
 
-def check_deploy() -> list[Check]:
+def check_deploy(install: Install | None = None) -> list[Check]:
+    install = install or detect_install()
     out = []
     ort = _version("onnxruntime")
     if ort is None:
-        out.append(Check("deploy", "onnxruntime", False, "not installed", "pip install -e '.[onnx]'"))
+        out.append(Check("deploy", "onnxruntime", False, "not installed", install.extra("onnx")))
     else:
         import onnxruntime
 
@@ -190,7 +273,7 @@ def check_deploy() -> list[Check]:
                          "'omnibench export' writes the trtexec commands without it"))
     ray = _version("ray")
     out.append(Check("deploy", "ray", ray is not None, f"ray {ray}" if ray else "not installed",
-                     "" if ray else "pip install -e '.[ray]' (only for render --executor ray)"))
+                     "" if ray else f"{install.extra('ray')} (only for render --executor ray)"))
     return out
 
 
@@ -203,7 +286,31 @@ def _weights(folder: Path, patterns) -> list[Path]:
     return sorted(p for pat in patterns for p in folder.glob(pat)) if folder.is_dir() else []
 
 
-def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
+def _timm_fix(install: Install) -> str:
+    """timm without its dependencies, plus the torchvision timm imports unless the installed one is
+    the build made for the installed torch (PyPI's torchvision pulls a CUDA build a CPU torch cannot
+    load, and its own torch pin)."""
+    readme = install.doc("baselines/README.md")
+    try:
+        import torch
+    except ImportError:
+        return f"install torch first (above), then pip install --no-deps timm and its torchvision; see {readme}"
+    from omnibench.methods.lightstereo import torchvision_command, torchvision_version
+
+    want, have = torchvision_version(torch.__version__), _version("torchvision")
+    local = torch.__version__.partition("+")[2]
+    matched = (have is not None and want is not None and have.partition("+")[0] == want
+               and have.partition("+")[2] == local)
+    cmd = "pip install --no-deps timm"
+    if not matched:
+        cmd += f" && {torchvision_command(torch.__version__, torch.version.cuda)}"
+    why = (f"keeps torch {torch.__version__} and its torchvision {have}" if matched else
+           f"the torchvision built for torch {torch.__version__}" + (f", replacing torchvision {have}" if have else ""))
+    return f"{cmd} ({why}; see {readme})"
+
+
+def check_baselines(weights_dir: Path, checkouts_dir: Path, install: Install | None = None) -> list[Check]:
+    install = install or detect_install()
     from omnibench.methods.lightstereo import LIGHTSTEREO_FILE
     from omnibench.methods.omnistereo import DEFAULT_CHECKPOINT
 
@@ -219,16 +326,16 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
     clone = checkouts_dir / "vggt"
     spec = importlib.util.find_spec("vggt")
     if spec is None and (clone / "vggt").is_dir():
-        ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", env=_with_path(clone), timeout=60)
+        ok, msg = _probe(f"import vggt.models.vggt, vggt as m; {_WHERE}", env=_with_path(clone), timeout=60)
         where = f"clone {clone} (pass --repo {clone})"
     elif spec is not None:
-        ok, msg = _probe("import vggt.models.vggt, vggt; print(vggt.__file__)", timeout=60)
-        where = "installed package"
+        ok, msg = _probe(f"import vggt.models.vggt, vggt as m; {_WHERE}", timeout=60)
+        where = f"installed package {spec_location(spec)}"
     else:
         ok, msg, where = False, "the 'vggt' package is not importable", ""
-    out.append(Check("baselines", "vggt code", ok, f"{where}: {msg}" if where else msg,
+    out.append(Check("baselines", "vggt code", ok, f"{where}: {'imports from ' + msg if ok else msg}" if where else msg,
                      "" if ok else "git clone https://github.com/facebookresearch/vggt && pip install -e vggt "
-                                   "(see baselines/README.md)"))
+                                   f"(see {install.doc('baselines/README.md')})"))
     w = _weights(weights_dir / "vggt", ("*.pt", "*.safetensors"))
     out.append(Check("baselines", "vggt weights", bool(w), ", ".join(map(str, w)) or f"none in {weights_dir / 'vggt'}",
                      "" if w else f"download VGGT-1B model.pt to {weights_dir / 'vggt'}/model.pt (non-commercial "
@@ -246,12 +353,13 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
                "(or set OMNIBENCH_OPENSTEREO_REPO)")
     elif timm is None:
         ok, detail = False, f"OpenStereo checkout {repo}: found; timm not installed"
-        fix = "pip install timm --no-deps (keeps the installed torch/torchvision; see baselines/README.md)"
+        fix = _timm_fix(install)
     else:
         ok, msg = _probe("from pathlib import Path; from omnibench.methods.lightstereo import import_lightstereo; "
                          f"print(import_lightstereo(Path({str(repo)!r})).__module__)", timeout=60)
         detail = f"OpenStereo checkout {repo}, timm {timm}: {'imports ' + msg if ok else msg}"
-        fix = "" if ok else "see the error above and baselines/README.md (timm and torchvision versions)"
+        fix = "" if ok else (f"see the error above and {install.doc('baselines/README.md')} (timm and torchvision "
+                             "versions)")
     out.append(Check("baselines", "lightstereo code", ok, detail, fix))
     w = _weights(weights_dir / "lightstereo", ("*.ckpt", "*.pth", "*.pt", "*.tar"))
     out.append(Check("baselines", "lightstereo weights", bool(w),
@@ -269,7 +377,7 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
                "OMNIBENCH_OMNISTEREO_REPO); then build its CUDA extension: cd utils/iter_pixels_cuda && "
                "python setup.py install")
     else:
-        ok, msg = _probe("import models.omnistereo as m; print(m.__file__)", env=_with_path(repo), timeout=60)
+        ok, msg = _probe(f"import models.omnistereo as m; {_WHERE}", env=_with_path(repo), timeout=60)
         detail = f"checkout {repo}: {'imports ' + msg if ok else msg}"
         fix = "" if ok else ("install what the error names (its code also needs torchvision, scipy and ocamcamera); "
                              "build its CUDA extension: cd utils/iter_pixels_cuda && python setup.py install")
@@ -284,9 +392,11 @@ def check_baselines(weights_dir: Path, checkouts_dir: Path) -> list[Check]:
 
 
 def run_checks(weights_dir: str | os.PathLike = "baselines/weights",
-               checkouts_dir: str | os.PathLike = "baselines/checkouts") -> list[Check]:
+               checkouts_dir: str | os.PathLike = "baselines/checkouts", install: Install | None = None) -> list[Check]:
     """Every check, in report order. ``weights_dir``/``checkouts_dir``: where baselines/README.md
-    puts the baselines' weights and clones."""
+    puts the baselines' weights and clones; ``install``: how omnibench was installed (detected when
+    None), which the fix lines follow."""
     weights_dir, checkouts_dir = Path(weights_dir).expanduser(), Path(checkouts_dir).expanduser()
-    return (check_python() + check_mitsuba() + check_pyrender() + check_torch() + check_deploy()
-            + check_baselines(weights_dir, checkouts_dir))
+    install = install or detect_install()
+    return (check_python(install) + check_mitsuba() + check_pyrender(install) + check_torch()
+            + check_deploy(install) + check_baselines(weights_dir, checkouts_dir, install))

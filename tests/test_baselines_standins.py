@@ -193,14 +193,20 @@ def test_lightstereo_import_error_names_the_torchvision_fix(tmp_path, clean_modu
 
 
 def test_torchvision_fix_pairs_versions(monkeypatch):
-    from omnibench.methods.lightstereo import torchvision_fix
+    from omnibench.methods.lightstereo import torchvision_fix, torchvision_version
 
+    # pairs published on pytorch.org's "previous versions" page
+    published = {"2.0.0": "0.15.1", "2.0.1": "0.15.2", "2.1.2": "0.16.2", "2.2.0": "0.17.0", "2.4.1": "0.19.1",
+                 "2.5.1": "0.20.1", "2.7.1": "0.22.1", "2.13.0+cpu": "0.28.0", "2.4.1+cu121": "0.19.1"}
+    assert {t: torchvision_version(t) for t in published} == published
+    assert torchvision_version("1.13.1") is None and torchvision_version("nightly") is None
     monkeypatch.setattr(torch, "__version__", "2.13.0+cpu")
     monkeypatch.setattr(torch.version, "cuda", None)
-    assert "'torchvision==0.28.*'" in torchvision_fix() and torchvision_fix().count("/whl/cpu") == 1
+    assert torchvision_fix().startswith("pip install --no-deps torchvision==0.28.0 "
+                                        "--index-url https://download.pytorch.org/whl/cpu ")
     monkeypatch.setattr(torch, "__version__", "2.4.1+cu121")
     monkeypatch.setattr(torch.version, "cuda", "12.1")
-    assert "'torchvision==0.19.*'" in torchvision_fix() and "/whl/cu121" in torchvision_fix()
+    assert "torchvision==0.19.1 --index-url https://download.pytorch.org/whl/cu121" in torchvision_fix()
 
 
 # =============================================================================== VGGT

@@ -74,6 +74,10 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     env["PYTHONPATH"] = str(site)  # the installed copy, not the checkout; dependencies from this interpreter
     r = _run([sys.executable, "-c", "import omnibench; print(omnibench.__file__)"], cwd=elsewhere, env=env)
     assert Path(r.stdout.strip()).is_relative_to(site)
+    # doctor sees a wheel install: its fix lines name the package, not a checkout's '.'
+    r = _run([sys.executable, "-c", "from omnibench.doctor import detect_install as d; i = d(); "
+              "print(i.kind, i.extra('onnx'))"], cwd=elsewhere, env=env)
+    assert r.stdout.strip() == "wheel pip install 'omnibench[onnx]'"
 
     omnibench = [sys.executable, "-m", "omnibench"]
     _run(omnibench + ["render", "--scenes", "demo:0", "--groups-per-scene", "1", "--height", "16", "--rig",

@@ -68,11 +68,13 @@ def hidden_alias(parser: argparse.ArgumentParser, current: str, *old: str) -> No
         parser._option_string_actions[name] = action
 
 
-def add_output_options(parser: argparse.ArgumentParser, progress: bool = True) -> None:
-    """``-q/--quiet`` and (with ``progress``) ``--no-progress``, the same on every long command."""
+def add_output_options(parser: argparse.ArgumentParser, progress: bool = True, quiet_help: str | None = None) -> None:
+    """``-q/--quiet`` and (with ``progress``) ``--no-progress``, the same on every long command;
+    ``quiet_help`` replaces the standard help of ``-q`` where the command's quiet means more."""
     g = parser.add_argument_group("output")
     g.add_argument("-q", "--quiet", action="store_true",
-                   help="print only results, warnings and errors (implies --no-progress)")
+                   help=quiet_help or ("print only results, warnings and errors"
+                                       + (" (implies --no-progress)" if progress else "")))
     if progress:
         g.add_argument("--no-progress", action="store_true", help="no progress bars")
 

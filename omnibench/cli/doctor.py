@@ -24,7 +24,8 @@ def register(sub) -> None:
                    help="where baseline clones are looked for (DIR/vggt, DIR/OpenStereo, DIR/OmniStereo) unless "
                         "OMNIBENCH_OPENSTEREO_REPO / OMNIBENCH_OMNISTEREO_REPO say otherwise")
     p.add_argument("--json", action="store_true", help="print the checks as a JSON list")
-    add_output_options(p, progress=False)
+    add_output_options(p, progress=False, quiet_help="print only the checks that are not ok (each with its fix) "
+                                                      "and the summary line")
     p.set_defaults(func=run)
 
 

@@ -61,17 +61,35 @@ def pad_right_top(x, multiple: int = PAD_MULTIPLE):
     return x, pt, pr
 
 
+def torchvision_version(torch_version: str) -> str | None:
+    """The torchvision release built against ``torch_version`` (a local tag such as ``+cpu`` is
+    ignored), by PyTorch's release pairing: torch 2.N.P ships with torchvision 0.(N + 15).P
+    (2.13.0 with 0.28.0, 2.4.1 with 0.19.1), except the 2.0 line, whose torchvision patch releases
+    are one ahead (2.0.0 with 0.15.1, 2.0.1 with 0.15.2). None for a torch outside 2.x or a version
+    that is not ``MAJOR.MINOR.PATCH``."""
+    m = re.match(r"^(\d+)\.(\d+)\.(\d+)", torch_version)
+    if m is None or m.group(1) != "2":
+        return None
+    minor, patch = int(m.group(2)), int(m.group(3))
+    return f"0.{minor + 15}.{patch + 1 if minor == 0 else patch}"
+
+
+def torchvision_command(torch_version: str, cuda_version: str | None) -> str:
+    """The pip command installing the torchvision built for this torch: from PyTorch's CPU wheel
+    index for a CPU torch (``cuda_version`` None), from its ``cuXYZ`` index for a CUDA one;
+    ``--no-deps`` keeps the installed torch."""
+    flavour = f"cu{cuda_version.replace('.', '')}" if cuda_version else "cpu"
+    tv = torchvision_version(torch_version)
+    spec = f"torchvision=={tv}" if tv else "torchvision"
+    return f"pip install --no-deps {spec} --index-url https://download.pytorch.org/whl/{flavour}"
+
+
 def torchvision_fix() -> str:
-    """The command that installs the torchvision built for the importable torch (CPU or CUDA)."""
+    """:func:`torchvision_command` for the importable torch, naming that torch."""
     import torch
 
-    base = torch.__version__.split("+")[0]
-    major, minor = (int(x) for x in base.split(".")[:2])
-    # torchvision 0.(N + 15) pairs with torch 2.N (0.15 <-> 2.0 ... 0.28 <-> 2.13)
-    tv = f"0.{minor + 15}.*" if major == 2 else "the torchvision release paired with your torch"
-    flavour = (torch.version.cuda and f"cu{torch.version.cuda.replace('.', '')}") or "cpu"
-    return (f"pip install --no-deps 'torchvision=={tv}' --index-url https://download.pytorch.org/whl/{flavour} "
-            f"(torch {torch.__version__})")
+    note = "" if torchvision_version(torch.__version__) else "; pick the torchvision release paired with it"
+    return f"{torchvision_command(torch.__version__, torch.version.cuda)} (for torch {torch.__version__}{note})"
 
 
 class LightStereoMatcher:
