@@ -5,6 +5,8 @@ function ``(args) -> int`` (the exit code). Modules import heavy libraries (torc
 their functions so ``omnibench --help`` stays fast. Library code raises
 :class:`omnibench.errors.OmnibenchError`; this front end prints it as one clear line and exits 2
 (1 for an OS error: disk full, read-only file system, permissions, a file where a folder belongs).
+Warnings (a mesh loader's skipped faces, a prediction treated as missing) are shown as one line
+``warning: MESSAGE`` on stderr while a command runs, not in Python's file:line + source format.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import importlib
 import os
 import pkgutil
 import sys
+import warnings
 
 import omnibench
 from omnibench.cli._style import Parser
@@ -32,6 +35,16 @@ def _os_error_line(e: OSError) -> str:
     paths = " -> ".join(str(p) for p in (e.filename, e.filename2) if p is not None) or "(no path given)"
     op = "write" if e.errno in (errno.ENOSPC, errno.EROFS, errno.EDQUOT) else "access"
     return f"cannot {op} {paths}: {e.strerror or e}" + (f" ({code})" if code else "") + where
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` for the command line: one line, no source location (the message
+    names its file where it has one)."""
+    text = " ".join(str(message).split())
+    try:
+        print(f"warning: {text}", file=file or sys.stderr)
+    except OSError:  # stderr closed: a warning is not worth a crash
+        pass
 
 
 class _VersionAction(argparse.Action):
@@ -77,7 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0 if args.command is None else 2
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():   # restores showwarning afterwards (main() is also called in-process)
+            warnings.showwarning = _show_warning
+            return int(args.func(args) or 0)
     except FileOperationError as e:
         print(f"omnibench {args.command}: error: {e}", file=sys.stderr)
         return 1

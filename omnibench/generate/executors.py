@@ -11,18 +11,24 @@
   workers need no shared filesystem. The bytes equal the local executors' (same code, same seeds).
 
 ``run(tasks, on_group)`` yields a :class:`ShardDone` or :class:`ShardFailed` per shard in completion
-order; ``on_group(task_name)`` is called once per rendered group (Ray: at shard completion).
+order; ``on_group(task_name)`` is called once per rendered group (Ray: at shard completion). The
+warnings a shard's build raised (a mesh loader's :class:`~omnibench.scenes.base.MeshWarning`, a
+library's) travel with its event as :class:`WorkerWarning` text instead of being printed by the
+worker, so the main process decides how and how often to show them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import importlib
 import multiprocessing as mp
 import os
 import signal
 import threading
 import time
 import traceback
+import warnings
 from dataclasses import dataclass
 from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
@@ -33,6 +39,40 @@ from omnibench.data.writer import ShardInfo, write_temp
 from omnibench.errors import DependencyError, FileOperationError, InputError
 
 
+@dataclass(frozen=True)
+class WorkerWarning:
+    """A warning raised while a shard was built, as picklable text: ``category`` is
+    ``module:QualifiedName`` of its class."""
+
+    category: str
+    message: str
+
+    def category_class(self) -> type[Warning]:
+        """The warning's class, imported again here; UserWarning when it cannot be."""
+        module, _, name = self.category.partition(":")
+        try:
+            obj = importlib.import_module(module)
+            for part in name.split("."):
+                obj = getattr(obj, part)
+        except (ImportError, AttributeError, ValueError):
+            return UserWarning
+        return obj if isinstance(obj, type) and issubclass(obj, Warning) else UserWarning
+
+
+@contextlib.contextmanager
+def recording_warnings() -> Iterator[list[WorkerWarning]]:
+    """Record, and do not show, every warning raised inside (by any thread: the warnings state is
+    process-wide); the yielded list is filled when the block ends, also when it raises."""
+    out: list[WorkerWarning] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")  # the main process applies its own filters when it re-issues
+        try:
+            yield out
+        finally:
+            out.extend(WorkerWarning(f"{w.category.__module__}:{w.category.__qualname__}", str(w.message))
+                       for w in caught)
+
+
 @dataclass
 class ShardDone:
     """A finished shard: its bytes (``data``) or a fsynced temp file (``temp_path``) to commit."""
@@ -41,6 +81,7 @@ class ShardDone:
     info: ShardInfo
     data: bytes | None = None
     temp_path: str | None = None
+    warnings: tuple[WorkerWarning, ...] = ()
 
 
 @dataclass
@@ -48,6 +89,7 @@ class ShardFailed:
     task: ShardTask
     error: str
     traceback: str = ""
+    warnings: tuple[WorkerWarning, ...] = ()
 
 
 ShardEvent = ShardDone | ShardFailed
@@ -93,12 +135,13 @@ class InProcessExecutor:
                 if task.scene_id in self._cancelled:
                     continue
                 try:
-                    data, info = build_shard(cache, task, on_group=lambda: on_group(task.name))
+                    with recording_warnings() as caught:
+                        data, info = build_shard(cache, task, on_group=lambda: on_group(task.name))
                 except Exception as e:
                     cache.close()
-                    yield ShardFailed(task, _error_text(e), traceback.format_exc())
+                    yield ShardFailed(task, _error_text(e), traceback.format_exc(), warnings=tuple(caught))
                     continue
-                yield ShardDone(task, info, data=data)
+                yield ShardDone(task, info, data=data, warnings=tuple(caught))
         finally:
             cache.close()
 
@@ -143,16 +186,18 @@ def _worker_main(conn, settings: WorkerSettings, shards_dir: str, parent_pid: in
             task = conn.recv()
             if task is None:
                 break
+            caught: list[WorkerWarning] = []
             try:
-                data, info = build_shard(cache, task, on_group=lambda: conn.send(("group", task.name)))
+                with recording_warnings() as caught:
+                    data, info = build_shard(cache, task, on_group=lambda: conn.send(("group", task.name)))
                 tmp = write_temp(out / task.name, data)
                 del data
-                conn.send(("done", task.name, info, str(tmp)))
+                conn.send(("done", task.name, info, str(tmp), tuple(caught)))
             except FileOperationError as e:  # the output folder, not the scene: stops the whole render
                 conn.send(("fatal", task.name, (e.path, e.operation, e.errno, str(e)), ""))
             except Exception as e:
                 cache.close()
-                conn.send(("failed", task.name, _error_text(e), traceback.format_exc()))
+                conn.send(("failed", task.name, _error_text(e), traceback.format_exc(), tuple(caught)))
     except (EOFError, OSError, KeyboardInterrupt):
         pass
     finally:
@@ -249,13 +294,13 @@ class LocalPoolExecutor:
                             continue
                         task, w.task = w.task, None
                         if kind == "done":
-                            yield ShardDone(task, msg[2], temp_path=msg[3])
+                            yield ShardDone(task, msg[2], temp_path=msg[3], warnings=msg[4])
                         elif kind == "fatal":
                             path, operation, code, _text = msg[2]
                             raise FileOperationError(path, operation, OSError(code, os.strerror(code or 0)))
                         else:
                             w.scene_id = None
-                            yield ShardFailed(task, msg[2], msg[3])
+                            yield ShardFailed(task, msg[2], msg[3], warnings=msg[4])
                         self._assign(pending, w)
                     elif not w.proc.is_alive():
                         task, w.task = w.task, None
@@ -282,14 +327,17 @@ _RAY_CACHE: dict[str, SceneCache] = {}
 
 
 def _ray_build_shard(settings: WorkerSettings, task: ShardTask):
-    """Ray task body: render one shard; the per-process scene cache survives between tasks."""
+    """Ray task body: render one shard; the per-process scene cache survives between tasks.
+    Returns the shard's bytes, its info and the warnings its build raised."""
     key = settings.config_sha256
     cache = _RAY_CACHE.get(key)
     if cache is None:
         _apply_render_threads(settings)
         cache = _RAY_CACHE[key] = SceneCache(settings)
     try:
-        return build_shard(cache, task)
+        with recording_warnings() as caught:
+            data, info = build_shard(cache, task)
+        return data, info, tuple(caught)
     except Exception:
         cache.close()
         raise
@@ -337,14 +385,14 @@ class RayExecutor:
                 if task is None:
                     continue
                 try:
-                    data, info = ray.get(ref)
+                    data, info, caught = ray.get(ref)
                 except Exception as e:  # RayTaskError wraps the worker's exception
                     cause = getattr(e, "cause", None) or e
                     yield ShardFailed(task, _error_text(cause), str(e))
                     continue
                 for _ in range(info.rows):
                     on_group(task.name)
-                yield ShardDone(task, info, data=data)
+                yield ShardDone(task, info, data=data, warnings=caught)
 
     def close(self) -> None:
         if self._started_here:

@@ -27,6 +27,7 @@ import hashlib
 import os
 import re
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -428,7 +429,9 @@ class _ShardRun:
     """Executes the shards still to do and records each outcome: a finished shard is committed
     (renamed or written atomically into place) and the manifest saved; a failed one marks its scene
     failed (once), cancels that scene's other shards and takes back its groups from the progress.
-    Progress events count groups and shards of this run only (not the reused ones)."""
+    Progress events count groups and shards of this run only (not the reused ones). The warnings a
+    shard's build raised (in whichever process) are issued here again, each distinct message once
+    per scene file: every worker that loads a scene raises its loader's warnings anew."""
 
     def __init__(self, plan: RenderPlan, state: _ManifestState, shards_dir: Path, total_groups: int,
                  total_shards: int, progress: Callable[[ProgressEvent], None] | None):
@@ -438,6 +441,7 @@ class _ShardRun:
         self.scenes_by_id = {s.scene_id: s for s in plan.scenes}
         self.failed_ids: set[str] = set()
         self.groups_seen: dict[str, int] = {}   # shard name -> groups reported so far
+        self.warned: set[tuple[str, str]] = set()   # (message, scene source) already issued
 
     def emit(self, kind: str, message: str = "") -> None:
         if self.progress is not None:
@@ -449,9 +453,21 @@ class _ShardRun:
         self.groups_seen[name] = self.groups_seen.get(name, 0) + 1
         self.emit("group")
 
+    def forward_warnings(self, ev: ShardDone | ShardFailed) -> None:
+        scene = self.scenes_by_id.get(ev.task.scene_id)
+        source = scene.source if scene is not None else ev.task.scene_id
+        for w in ev.warnings:
+            if (w.message, source) in self.warned:
+                continue
+            self.warned.add((w.message, source))
+            # a loader's warning names its file; anything else gets the scene it came from
+            text = w.message if source in w.message else f"{w.message} (scene {ev.task.scene_id})"
+            warnings.warn(text, w.category_class(), stacklevel=2)
+
     def execute(self, executor, todo: list[ShardTask]) -> None:
         try:
             for ev in executor.run(todo, self.on_group):
+                self.forward_warnings(ev)
                 if isinstance(ev, ShardDone):
                     self.commit(ev)
                 else:

@@ -117,9 +117,8 @@ class SceneCache:
             warnings.simplefilter("always", MeshWarning)
             scene = refs[task.scene_index].load(missing_textures=self.settings.missing_textures)
         self.load_warnings = [str(w.message) for w in caught if issubclass(w.category, MeshWarning)]
-        for w in caught:  # anything else goes on to the usual warning filters
-            if not issubclass(w.category, MeshWarning):
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        for w in caught:  # recorded for the manifest, and still a warning for whoever runs the build
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         if self.settings.texture_max_size is not None:
             from omnibench.scenes.texture_image import limit_scene_textures
 
