@@ -127,3 +127,23 @@ def test_fails_on_what_the_render_would_fail_on(rooms, tmp_path, capsys):
         with pytest.raises(InputError):   # and loading it fails too
             parse_scene_spec(f"mesh:{f}")[0].load()
     assert not (tmp_path / "x").exists()
+
+
+def test_procedural_scene_counts_are_marked_estimated(rooms, tmp_path, capsys):
+    demo = plan_render(RenderJob(out=str(tmp_path / "x"), scenes="demo:2", groups_per_scene=1, height=16))
+    (cost,) = dry_run(demo).scenes
+    assert cost.estimated and dry_run(demo).scenes_estimated == 1
+    # the estimate is the largest demo room's: not this room's count, and not below it
+    real = parse_scene_spec("demo:2")[0].load().num_triangles
+    assert cost.triangles != real and cost.triangles >= real
+    mesh = f"mesh:{rooms['glb']}"
+    args = ["render", "--groups-per-scene", "1", "--height", "16", "--dry-run", "--out", str(tmp_path / "y")]
+    assert cli([*args, "--scenes", "demo:2"]) == 0
+    text = capsys.readouterr().out
+    assert "triangles≈11,000" in text and "(estimated)" in text and "header read" not in text
+    assert cli([*args, "--scenes", mesh, "--json"]) == 0
+    js = json.loads(capsys.readouterr().out)["estimate"]
+    assert js["scenes_estimated"] == 0 and js["scenes"][0]["estimated"] is False
+    assert cli([*args, "--scenes", mesh]) == 0
+    text = capsys.readouterr().out
+    assert "every scene file's header read and checked" in text and "≈" not in text.split("estimated size")[0]

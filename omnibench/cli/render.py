@@ -92,12 +92,20 @@ def _print_dry_run(d) -> None:
           f"renderer={d.renderer} depth={d.depth_dtype} seed={d.seed} groups/shard={d.groups_per_shard}"
           + (f" texture-max-size={d.texture_max_size}" if d.texture_max_size else ""))
     for s in d.scenes[:20]:
-        print(f"  {s.scene_id:<40} {s.dataset:<8} groups={s.num_groups:<6} triangles={s.triangles:<9,} "
-              f"textures={s.textures:<4} texels={_fmt_bytes(s.texel_bytes)}")
+        eq = "≈" if s.estimated else "="
+        print(f"  {s.scene_id:<40} {s.dataset:<8} groups={s.num_groups:<6} triangles{eq}{s.triangles:<9,} "
+              f"textures{eq}{s.textures:<4} texels{eq}{_fmt_bytes(s.texel_bytes)}"
+              + (" (estimated)" if s.estimated else ""))
     if len(d.scenes) > 20:
         print(f"  ... and {len(d.scenes) - 20} more scenes")
-    print(f"  every scene file's header read and checked: {d.triangles_total:,} triangles, "
-          f"{_fmt_bytes(d.texel_bytes_total)} of decoded textures")
+    files = d.num_scenes - d.scenes_estimated
+    totals = f"{d.triangles_total:,} triangles, {_fmt_bytes(d.texel_bytes_total)} of decoded textures"
+    if not d.scenes_estimated:
+        print(f"  every scene file's header read and checked: {totals}")
+    else:
+        read = (f"{files} scene file header(s) read and checked; " if files else "no scene file to read; ")
+        print(f"  {read}{d.scenes_estimated} procedural scene(s) not built, each costed as the largest demo "
+              f"room: ≈{totals.replace(', ', ', ≈')} (estimated)")
     print(f"  estimated size: {_fmt_bytes(d.bytes)} ({_fmt_bytes(d.bytes_per_group)}/group)")
     print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (rates of the 2-vCPU dev machine), "
           f"~{_fmt_seconds(d.wall_seconds)} wall with --workers {d.workers}")

@@ -4,7 +4,9 @@ It loads the rig and reads the header of every scene file (GLB/glTF JSON chunk a
 OBJ face count + MTL + texture headers, PLY header) without building any scene, so it fails
 (InputError naming the file) on what the render would fail on before any geometry is processed:
 a rig that does not load, a missing or malformed mesh file, a Basis/KTX2 or Draco/meshopt glTF, a
-missing MTL or texture, a texture that is not an image, a file without triangles.
+missing MTL or texture, a texture that is not an image, a file without triangles. Procedural scenes
+(the demo rooms, a plugin's non-file scenes) have no file to read and building one takes about a
+second: they are costed as the largest demo room, and their counts are marked ``estimated``.
 
 Estimates, from per-scene costs (triangles, decoded texel bytes) and constants measured on the
 2-vCPU dev machine (benchmarks/RESULTS.md, "Paper-scale scenes" and "Dry-run estimates"):
@@ -59,7 +61,9 @@ _FILE_DATASETS = ("mesh", "hm3d", "s2d3ds")
 
 @dataclass
 class SceneCost:
-    """What one scene costs, read from its file headers (``triangles`` counts faces; n-gons count once)."""
+    """What one scene costs, read from its file headers (``triangles`` counts faces; n-gons count once).
+    ``estimated``: a procedural scene, not read: ``triangles`` and the texture figures are the
+    largest demo room's, not this scene's."""
 
     scene_id: str
     dataset: str
@@ -72,6 +76,7 @@ class SceneCost:
     file_bytes: int
     load_seconds: float         # estimated load + renderer build, single core
     worker_bytes: int           # estimated peak RSS of a worker holding this scene
+    estimated: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -103,6 +108,7 @@ class DryRunPlan:
     machine_bytes: int | None   # this machine's physical memory
     triangles_total: int
     texel_bytes_total: int
+    scenes_estimated: int = 0   # procedural scenes whose triangles/texels are estimates (SceneCost.estimated)
     warnings: list[str] = field(default_factory=list)
     scenes: list[SceneCost] = field(default_factory=list)
 
@@ -142,6 +148,7 @@ class _Header:
     triangles: int
     texture_sizes: list[tuple[int, int]]   # (w, h) of each distinct texture
     file_bytes: int
+    estimated: bool = False                # not read from a file: a procedural scene's typical costs
 
 
 def _gltf_header(path: Path) -> _Header:
@@ -286,7 +293,7 @@ def scene_header(ref) -> _Header:
     if ref.dataset == "demo" or (ref.dataset not in _FILE_DATASETS and not path.is_file()):
         # procedural (or a plugin's non-file) scenes: the demo rooms' costs
         side = int(math.sqrt(_DEMO_TEXEL_BYTES / 3))
-        return _Header(_DEMO_TRIANGLES, [(side, side)], 0)
+        return _Header(_DEMO_TRIANGLES, [(side, side)], 0, estimated=True)
     if not path.is_file():
         raise InputError(f"mesh file {path}: not found (scene {ref.scene_id})")
     suffix = path.suffix.lower()
@@ -330,7 +337,7 @@ def dry_run(plan) -> DryRunPlan:
         worker = int(_WORKER_FIXED_BYTES + texel * _ATLAS_BYTES_PER_TEXEL_BYTE + _DECODE_IN_FLIGHT * largest
                      + hd.triangles * _BYTES_PER_TRIANGLE)
         costs.append(SceneCost(s.scene_id, s.dataset, s.source, s.num_groups, hd.triangles, len(sizes), texel,
-                               largest, hd.file_bytes, load_s, worker))
+                               largest, hd.file_bytes, load_s, worker, estimated=hd.estimated))
     cpu = sum(c.load_seconds + c.num_groups * (mpix * _CPU_S_PER_MEGAPIXEL + (
         _PLACE_S_PER_GROUP + _PLACE_S_PER_GROUP_PER_MTRI * c.triangles / 1e6 if c.file_bytes else 0.0))
         for c in costs)
@@ -351,4 +358,4 @@ def dry_run(plan) -> DryRunPlan:
         texture_max_size=job.texture_max_size, bytes_per_group=per_group, bytes=total, cpu_seconds=cpu,
         wall_seconds=cpu / max(1, os.cpu_count() or 1), worker_bytes=worker_bytes, machine_bytes=machine,
         triangles_total=sum(c.triangles for c in costs), texel_bytes_total=sum(c.texel_bytes for c in costs),
-        warnings=warnings, scenes=costs)
+        scenes_estimated=sum(c.estimated for c in costs), warnings=warnings, scenes=costs)
