@@ -57,3 +57,16 @@ def test_verify_without_a_dataset_says_so(capsys):
     assert main(["verify"]) == 2
     captured = capsys.readouterr()
     assert "pass --data DIR" in captured.err and "shard" not in captured.err.split("error")[0]
+
+
+def test_eval_error_before_the_first_group_draws_no_bar(dataset, tmp_path, capsys):
+    assert main(["eval", "--method", "sgbm", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("omnibench eval: error: ") and len(err.strip().splitlines()) == 1, err
+    assert main(["eval", "--method", "sgbm", "--data", str(dataset), "--split", "nope",
+                 "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "--split 'nope'" in err and len(err.strip().splitlines()) == 1, err
+    # a run that gets going still draws its bar, with the total
+    assert main(["eval", "--method", "sgbm", "--data", str(dataset), "--out", str(tmp_path / "c")]) == 0
+    assert "eval: 100%" in capsys.readouterr().err

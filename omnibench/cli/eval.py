@@ -171,9 +171,12 @@ def run(args) -> int:
 
     config = config_from_args(args)
     leaderboard = leaderboard_path(args)
-    bar = tqdm(desc="eval", unit="group", dynamic_ncols=True, disable=not show_progress(args))
+    bar = None   # drawn once the first group is ready: an error before that is the only output
 
     def progress(done, total, group_id):
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(desc="eval", unit="group", total=total, dynamic_ncols=True, disable=not show_progress(args))
         if total is not None and bar.total != total:
             bar.total = total
         bar.n = done
@@ -187,7 +190,8 @@ def run(args) -> int:
                              export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=progress,
                              force=args.force)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     from omnibench.eval.leaderboard import format_table
 
     if args.json:

@@ -406,7 +406,8 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     ``out_dir/per_group.csv`` and return the per-method summaries.
 
     ``dataset``: ``{"dataset", "manifest_sha256", "path"}`` recorded for resume checks. ``total``: the
-    number of groups, for the progress callback ``progress(done, total, group_id)``. ``save_predictions``:
+    number of groups, for the progress callback ``progress(done, total, group_id)``, called with
+    ``done=0`` when the first group is ready and after each group. ``save_predictions``:
     write every method's per-view range (``view<k>.exr``, confidence ``view<k>_confidence.exr``, or
     ``fused.exr`` for fused-only methods) under ``DIR/<group_id>/`` (one method) or
     ``DIR/<method>/<group_id>/`` (several). ``figures``: PNG panels for the first N groups under
@@ -442,6 +443,8 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
         writer = csv.writer(fh)
         for idx, group in enumerate(select_groups(groups, config)):
             check_group_id(group.group_id, dataset.get("path") or "the evaluated groups", scene_id=group.scene_id)
+            if progress and idx == 0:   # checks passed and the first group is read: work starts
+                progress(0, total, group.group_id)
             selected.append(group.group_id)
             labels = ["fused"] if config.scoring == "fused" else [str(k) for k in range(group.num_views)]
             done = all((n, group.group_id, lab) in existing for n in names for lab in labels)
