@@ -35,9 +35,10 @@ $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 
-# Re-install when the package metadata changes.
-$(STAMP): pyproject.toml | $(VENV)/bin/python
-	@$(PY) -c "import torch" 2>/dev/null || $(PIP) install -q torch==2.13.0
+# Re-install when the package metadata changes. torch first, the CPU build where there is no NVIDIA
+# driver, and only when none imports (scripts/install_torch.sh).
+$(STAMP): pyproject.toml scripts/install_torch.sh | $(VENV)/bin/python
+	@sh scripts/install_torch.sh $(PY) -q
 	$(PIP) install -q -e '.[dev]'
 	# pyrender 0.1.45 pins PyOpenGL==3.1.0 (no OSMesa); its other needs come with the [pyrender] extra.
 	$(PIP) install -q --no-deps pyrender==0.1.45
