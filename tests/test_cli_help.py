@@ -149,3 +149,14 @@ def test_formatter_applies_to_options_added_later():
     text = p.format_help()
     assert "(default: 3)" in text and "(default 4)" in text and "(default: 4)" not in text
     assert "None" not in text and "must be given (required)" in text
+
+
+@pytest.mark.parametrize("path", COMMANDS, ids=" ".join)
+def test_quiet_help_names_only_options_that_exist(path):
+    """A -q help that says it implies another option is only on a command that has that option."""
+    parser = PARSERS[path]
+    options = {s for a in parser._actions for s in a.option_strings}
+    for action in parser._actions:
+        if "--quiet" in action.option_strings:
+            for named in re.findall(r"--[a-z][a-z-]*", _expanded_help(parser, action)):
+                assert named in options, f"{' '.join(path)}: -q help names {named}, which it does not have"
