@@ -83,7 +83,7 @@ class Install:
         if self.kind == "checkout" and self.root is not None:
             here = Path.cwd().resolve() == self.root
             return rel if here else str(self.root / rel)
-        return f"{rel} in the omnibench source tree (not part of the wheel)"
+        return f"{rel} of omnibench's source tree, not shipped in the wheel"
 
 
 def _is_checkout(folder: Path) -> bool:

@@ -83,7 +83,7 @@ def test_fix_lines_follow_the_install_kind(monkeypatch, tmp_path):
     # the baselines' fixes point at baselines/README.md where there is one
     monkeypatch.delenv("OMNIBENCH_OPENSTEREO_REPO", raising=False)
     vggt_fix = {c.name: c for c in doctor.check_baselines(tmp_path, tmp_path, wheel)}["vggt code"].fix
-    assert "not part of the wheel" in vggt_fix
+    assert "not shipped in the wheel" in vggt_fix
 
 
 def test_install_kind_is_detected_from_the_package_folder_and_pip_metadata(monkeypatch, tmp_path):
