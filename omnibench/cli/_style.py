@@ -55,11 +55,13 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
-def add_output_options(parser: argparse.ArgumentParser, progress: bool = True) -> None:
-    """``-q/--quiet`` and (with ``progress``) ``--no-progress``, the same on every long command."""
+def add_output_options(parser: argparse.ArgumentParser, progress: bool = True, quiet_help: str | None = None) -> None:
+    """``-q/--quiet`` and (with ``progress``) ``--no-progress``, the same on every long command;
+    ``quiet_help`` replaces the standard help of ``-q`` where the command's quiet means more."""
     g = parser.add_argument_group("output")
     g.add_argument("-q", "--quiet", action="store_true",
-                   help="print only results, warnings and errors (implies --no-progress)")
+                   help=quiet_help or ("print only results, warnings and errors"
+                                       + (" (implies --no-progress)" if progress else "")))
     if progress:
         g.add_argument("--no-progress", action="store_true", help="no progress bars")
 
