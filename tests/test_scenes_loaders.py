@@ -393,7 +393,7 @@ def test_cli_scenes_list_and_export(tmp_path, capsys):
     from omnibench.cli import main
 
     fx = write_two_material_obj(tmp_path / "obj")
-    assert main(["scenes", "list", f"mesh:{fx['obj']}", "--json"]) == 0
+    assert main(["scenes", "list", f"mesh:{fx['obj']}", "--json", "--triangles"]) == 0
     row = json.loads(capsys.readouterr().out.strip())
     assert row["scene_id"] == "two" and row["triangles"] == 4 and row["materials"] == 2
     assert row["bounds"] == [[0, 0, 0], [2, 1, 1]]
@@ -401,7 +401,7 @@ def test_cli_scenes_list_and_export(tmp_path, capsys):
     assert (tmp_path / "x.ply").stat().st_size > 0
     bad = tmp_path / "bad.obj"
     bad.write_text("v 0 0 0\n")
-    assert main(["scenes", "list", f"mesh:{bad}"]) == 1  # listed as an error row, not a crash
+    assert main(["scenes", "list", f"mesh:{bad}", "--triangles"]) == 1  # listed as an error row, not a crash
     assert "empty mesh" in capsys.readouterr().out
     assert main(["scenes", "list", "demo:99999"]) == 2
 
@@ -449,13 +449,13 @@ def test_cli_write_list_for_hm3d(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("OMNIBENCH_SCENE_LISTS", str(tmp_path / "lists"))
     root = make_hm3d_tree(tmp_path / "hm3d")
     out = tmp_path / "lists" / "hm3d" / "val.txt"
-    assert main(["scenes", "list", f"hm3d:{root}:val", "--no-load", "--write-list", str(out)]) == 0
+    assert main(["scenes", "list", f"hm3d:{root}:val", "--write-list", str(out)]) == 0
     assert out.read_text() == f"{VAL_ID}\n"
     capsys.readouterr()
     # with the list in place, a scene that disappears is reported
     shutil.rmtree(root / "val" / VAL_ID)
     unit_quad_glb(root / "val" / "00801-HaxA7YrQdEC" / "HaxA7YrQdEC.glb", quadrant_texture([RED] * 4))
-    assert main(["scenes", "list", f"hm3d:{root}:val", "--no-load"]) == 0
+    assert main(["scenes", "list", f"hm3d:{root}:val"]) == 0
     err = capsys.readouterr().err
     assert "1 of 1 listed missing" in err and VAL_ID in err
 

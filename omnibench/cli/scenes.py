@@ -18,20 +18,23 @@ def register(subparsers) -> None:
         "scenes", help="list scene sources and export scene meshes",
         description="Inspect what a scene spec resolves to (ids, splits, triangles, bounds, materials) "
                     "and export the exact world-frame geometry (metres, +Z up) with vertex colours.",
-        epilog="examples:\n  omnibench scenes list --scenes demo:0-4\n"
-               "  omnibench scenes list --scenes hm3d:/data/hm3d:val --no-load\n"
-               "  omnibench scenes list --scenes hm3d:/data/hm3d:train --no-load --write-list lists/hm3d/train.txt\n"
+        epilog="examples:\n  omnibench scenes list --scenes demo:train\n"
+               "  omnibench scenes list --scenes demo:0-4 --triangles\n"
+               "  omnibench scenes list --scenes hm3d:/data/hm3d:train --write-list lists/hm3d/train.txt\n"
                "  omnibench scenes export --scenes demo:3 --out demo3.ply\n"
                "  omnibench scenes export --scenes mesh:room.obj --up y --out room.ply")
     sub = p.add_subparsers(dest="scenes_command", metavar="ACTION")
 
-    ls = sub.add_parser("list", help="list scenes: id, split, triangles, bounds, materials",
-                        description="Resolve SPEC and load each scene (unless --no-load) to report its id, "
-                                    "dataset, split, triangle count, world bounds (m) and materials.")
+    ls = sub.add_parser("list", help="list scenes: id, dataset, split, source (--triangles: counts, bounds)",
+                        description="Resolve SPEC and print each scene's id, dataset, split and source without "
+                                    "reading a mesh; with --triangles also load (or, for demo, build) each "
+                                    "scene to report its triangle count, materials and world bounds (m).")
     _add_spec(ls)
     ls.add_argument("--up", choices=("z", "y"), default="z",
                     help="up axis of OBJ/PLY sources given with mesh: (default z; glTF is always Y-up)")
-    ls.add_argument("--no-load", action="store_true", help="only resolve the spec (fast; no triangle counts)")
+    ls.add_argument("--triangles", action="store_true",
+                    help="load every mesh file and build every procedural room to report triangles, "
+                         "materials and bounds (a fraction of a second to seconds per scene)")
     ls.add_argument("--json", action="store_true", help="print one JSON object per scene")
     ls.add_argument("--write-list", metavar="FILE",
                     help="write the resolved scene ids, one per line (e.g. an HM3D split list)")
@@ -72,14 +75,39 @@ def _progress(args, total: int, desc: str):
     return tqdm(total=total, desc=desc, unit="scene", file=sys.stderr, disable=total <= 1 or not show_progress(args))
 
 
-def run_list(args) -> int:
+def _load_rows(args, refs) -> tuple[list[dict], int]:
+    """Each scene loaded for ``--triangles``: its row with triangles, materials and bounds (or its error);
+    the progress bar (stderr) is closed before the caller prints a row, so the two never interleave."""
     import numpy as np
 
     from omnibench.errors import OmnibenchError
+
+    rows, failures = [], 0
+    bar = _progress(args, len(refs), "loading")
+    try:
+        for ref in refs:
+            row = ref.to_dict()
+            try:
+                scene = ref.load()
+            except OmnibenchError as e:
+                failures += 1
+                row["error"] = str(e)
+            else:
+                row.update(triangles=scene.num_triangles, materials=len(scene.meshes),
+                           textured=sum(m.texture is not None for m in scene.meshes),
+                           bounds=np.round(scene.bounds(), 3).tolist(),
+                           material_names=[m.name for m in scene.meshes])
+            rows.append(row)
+            bar.update(1)
+    finally:
+        bar.close()
+    return rows, failures
+
+
+def run_list(args) -> int:
     from omnibench.scenes import parse_scene_spec
 
     refs = parse_scene_spec(_spec(args), up=args.up)
-    failures = 0
     if args.write_list:
         from pathlib import Path
         out = Path(args.write_list)
@@ -89,42 +117,27 @@ def run_list(args) -> int:
         atomic_write_text(out, "".join(f"{r.scene_id}\n" for r in refs))
         print(f"wrote {len(refs)} scene ids to {out}", file=sys.stderr)
     _print_hm3d_checks(refs)
+    # resolving a spec reads no mesh: only --triangles builds (procedural) or loads (files) each scene
+    rows, failures = _load_rows(args, refs) if args.triangles else ([r.to_dict() for r in refs], 0)
     if not args.json:
         head = f"{'scene_id':<22} {'dataset':<7} {'split':<6}"
-        if not args.no_load:
+        if args.triangles:
             head += f" {'triangles':>10} {'materials':>9} {'textured':>8}  bounds min -> max (m)"
         else:
             head += "  source"
         print(head)
-    bar = _progress(args, 0 if args.no_load else len(refs), "loading")
-    for ref in refs:
-        row = ref.to_dict()
-        if not args.no_load:
-            try:
-                scene = ref.load()
-            except OmnibenchError as e:
-                failures += 1
-                bar.update(1)
-                if args.json:
-                    print(json.dumps({**row, "error": str(e)}))
-                else:
-                    print(f"{ref.scene_id:<22} {ref.dataset:<7} {ref.split:<6} ERROR: {e}")
-                continue
-            bar.update(1)
-            b = scene.bounds()
-            row.update(triangles=scene.num_triangles, materials=len(scene.meshes),
-                       textured=sum(m.texture is not None for m in scene.meshes),
-                       bounds=np.round(b, 3).tolist(), material_names=[m.name for m in scene.meshes])
+    for row in rows:
+        first = f"{row['scene_id']:<22} {row['dataset']:<7} {row['split']:<6}"
         if args.json:
             print(json.dumps(row))
-        elif args.no_load:
-            print(f"{ref.scene_id:<22} {ref.dataset:<7} {ref.split:<6}  {ref.source}")
+        elif "error" in row:
+            print(f"{first} ERROR: {row['error']}")
+        elif not args.triangles:
+            print(f"{first}  {row['source']}")
         else:
             lo, hi = row["bounds"]
-            print(f"{ref.scene_id:<22} {ref.dataset:<7} {ref.split:<6} {row['triangles']:>10} "
-                  f"{row['materials']:>9} {row['textured']:>8}  "
+            print(f"{first} {row['triangles']:>10} {row['materials']:>9} {row['textured']:>8}  "
                   f"({lo[0]:.2f}, {lo[1]:.2f}, {lo[2]:.2f}) -> ({hi[0]:.2f}, {hi[1]:.2f}, {hi[2]:.2f})")
-    bar.close()
     if not args.quiet:
         print(f"{len(refs)} scene(s)" + (f", {failures} failed to load" if failures else ""), file=sys.stderr)
     return 1 if failures else 0
@@ -164,24 +177,29 @@ def run_export(args) -> int:
     out = Path(args.out)
     if len(refs) > 1 and out.suffix.lower() == ".ply":
         raise InputError(f"--out {out}: the spec names {len(refs)} scenes; give a folder for <scene_id>.ply files")
+    from tqdm import tqdm
+
     failures = 0
     bar = _progress(args, len(refs), "exporting")
-    for ref in refs:
-        target = out if len(refs) == 1 and out.suffix.lower() == ".ply" else out / f"{ref.scene_id}.ply"
-        if target.exists() and len(refs) > 1:
+    # tqdm.write clears the bar (stderr) before a line and redraws it after, so lines never break into it
+    try:
+        for ref in refs:
+            target = out if len(refs) == 1 and out.suffix.lower() == ".ply" else out / f"{ref.scene_id}.ply"
+            if target.exists() and len(refs) > 1:
+                bar.update(1)
+                tqdm.write(f"{ref.scene_id}: {target} exists, kept", file=sys.stderr)
+                continue
+            refuse_overlap({"--out": target}, {f"scene file {p.name}": p for p in scene_input_files(ref.dataset, ref.source)})
+            try:
+                stats = export_ply(ref.load(), target)
+            except OmnibenchError as e:
+                failures += 1
+                bar.update(1)
+                tqdm.write(f"{ref.scene_id}: ERROR: {e}", file=sys.stderr)
+                continue
             bar.update(1)
-            print(f"{ref.scene_id}: {target} exists, kept", file=sys.stderr)
-            continue
-        refuse_overlap({"--out": target}, {f"scene file {p.name}": p for p in scene_input_files(ref.dataset, ref.source)})
-        try:
-            stats = export_ply(ref.load(), target)
-        except OmnibenchError as e:
-            failures += 1
-            bar.update(1)
-            print(f"{ref.scene_id}: ERROR: {e}", file=sys.stderr)
-            continue
-        bar.update(1)
-        print(f"{ref.scene_id}: {stats['triangles']} triangles, {stats['vertices']} vertices, "
-              f"{stats['materials']} materials -> {stats['path']}")
-    bar.close()
+            tqdm.write(f"{ref.scene_id}: {stats['triangles']} triangles, {stats['vertices']} vertices, "
+                       f"{stats['materials']} materials -> {stats['path']}", file=sys.stdout)
+    finally:
+        bar.close()
     return 1 if failures else 0
