@@ -206,9 +206,16 @@ def test_resume_does_not_double_count(dataset, tmp_path):
 def test_resume_refuses_another_protocol(dataset, tmp_path):
     r = reader_of(dataset)
     run_eval(None, dataset, tmp_path / "o", EvalConfig(), {}, methods={"m": GTOracle(r)})
-    with pytest.raises(InputError, match="another protocol"):
+    with pytest.raises(InputError, match=r"another protocol \(--max-range: unset on disk, 3.0 requested\)"):
         run_eval(None, dataset, tmp_path / "o", EvalConfig(metrics=MetricConfig(max_depth=3.0)), {},
                  methods={"m": GTOracle(r)})
+    # every differing setting is named with both values; settings that only select rows are not
+    with pytest.raises(InputError) as e:
+        run_eval(None, dataset, tmp_path / "o", EvalConfig(mask="common", fusion="nearest", limit=1), {},
+                 methods={"m": GTOracle(r)})
+    msg = str(e.value)
+    assert "--mask: per-method on disk, common requested" in msg
+    assert "--fusion: mean on disk, nearest requested" in msg and "limit" not in msg and "--force" in msg
     with pytest.raises(InputError, match="other settings"):
         run_eval(None, dataset, tmp_path / "o", EvalConfig(), {}, methods={"m": GTOracle(r, scale=2.0)})
 

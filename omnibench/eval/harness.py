@@ -32,7 +32,7 @@ from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize
 from omnibench.fs.guard import output_folder
 from omnibench.eval.metrics import compute_metrics, metric_keys, metric_specs
 from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
-                                     summarize)
+                                     protocol_differences, summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
 _ROW_KEYS = ("method", "group_id", "scene_id", "view")
@@ -246,7 +246,9 @@ def _resume_record(out_dir: Path, config: EvalConfig, methods: Mapping[str, Meth
     if old:
         whole = []
         if old.get("scoring_key") != record["scoring_key"]:
-            whole.append(f"{out_dir} holds results of another protocol (see {path})")
+            diffs = protocol_differences(old["config"], record["config"]) if isinstance(old.get("config"), dict) else []
+            whole.append(f"{out_dir} holds results of another protocol"
+                         + (f" ({'; '.join(diffs)})" if diffs else "") + f" (see {path})")
         if old.get("dataset") != record["dataset"]:
             whole.append(f"{out_dir} holds results on another dataset or dataset content "
                          f"({old.get('dataset')} -> {record['dataset']})")

@@ -86,6 +86,42 @@ class EvalConfig:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
+#: The ``omnibench eval`` flag of each setting in :meth:`EvalConfig.scoring_key` (``metrics.*`` flattened).
+SETTING_FLAGS = {"mode": "--mode", "fusion": "--fusion", "mask": "--mask", "align": "--align", "splat": "--splat",
+                 "metrics.eps": "--eps", "metrics.min_depth": "--min-range", "metrics.max_depth": "--max-range",
+                 "metrics.clamp_min": "--clamp LO", "metrics.clamp_max": "--clamp HI",
+                 "metrics.area_weighting": "--area-weighting"}
+
+
+def _keyed_settings(config: dict) -> dict[str, Any]:
+    """The settings of a recorded ``EvalConfig.to_dict()`` that enter the scoring key, ``metrics.*``
+    flattened; a record without ``splat`` used the default rule."""
+    flat: dict[str, Any] = {"splat": "footprint"}
+    for k, v in config.items():
+        if k in ("split", "limit", "average", "scoring"):
+            continue  # scoring follows from mode and fusion
+        if k == "metrics" and isinstance(v, dict):
+            flat.update({f"metrics.{mk}": mv for mk, mv in v.items()})
+        else:
+            flat[k] = v
+    return flat
+
+
+def protocol_differences(recorded: dict, requested: dict) -> list[str]:
+    """What differs between two ``EvalConfig.to_dict()`` records, one phrase per setting:
+    ``"--mask: common on disk, per-method requested"`` (the flag, the recorded value, the requested one)."""
+    old, new = _keyed_settings(recorded), _keyed_settings(requested)
+
+    def show(v) -> str:
+        return "unset" if v is None else str(v)
+
+    out = []
+    for key in sorted(set(old) | set(new), key=lambda k: (k not in SETTING_FLAGS, k)):
+        if old.get(key) != new.get(key):
+            out.append(f"{SETTING_FLAGS.get(key, key)}: {show(old.get(key))} on disk, {show(new.get(key))} requested")
+    return out
+
+
 # --------------------------------------------------------------------------- inputs and ground truth
 
 def group_fov_masks(group) -> np.ndarray:
