@@ -192,6 +192,32 @@ def test_lightstereo_import_error_names_the_torchvision_fix(tmp_path, clean_modu
     assert "baselines/README.md" in msg
 
 
+@pytest.mark.parametrize("missing, named", [("torchvision", "needs the 'torchvision' package"),
+                                             ("timm", "needs the 'timm' package")])
+def test_lightstereo_import_error_names_the_missing_package(tmp_path, clean_modules, monkeypatch, missing, named):
+    """timm imports torchvision first: a missing torchvision is reported as torchvision, not as timm."""
+    from omnibench.methods.lightstereo import import_lightstereo
+
+    standin = _write(tmp_path / "timm-needs-tv", {"timm/__init__.py": "import torchvision\n"})
+    monkeypatch.syspath_prepend(str(standin))
+    monkeypatch.setitem(sys.modules, missing, None)  # importing it raises ModuleNotFoundError
+    with pytest.raises(DependencyError) as e:
+        import_lightstereo(_write(tmp_path / "OpenStereo", OPENSTEREO_STANDIN))
+    msg = str(e.value)
+    assert named in msg and "torchvision==0." in msg and "baselines/README.md" in msg
+    if missing == "torchvision":
+        assert "'timm' package" not in msg
+
+
+def test_lightstereo_weights_of_another_config_name_the_option(tmp_path, clean_modules):
+    """A checkpoint that does not fit the config: the message names the real setting, --option lightstereo_config."""
+    model = _lightstereo_under(tmp_path, "new")
+    ckpt = tmp_path / "other.ckpt"
+    torch.save({"model_state": dict(list(model.state_dict().items())[:-2])}, ckpt)
+    with pytest.raises(InputError, match=r"missing keys.*--option lightstereo_config=PATH"):
+        _lightstereo_under(tmp_path, "new", weights=ckpt)
+
+
 def test_torchvision_fix_pairs_versions(monkeypatch):
     from omnibench.methods.lightstereo import torchvision_fix
 

@@ -52,7 +52,9 @@ def add_method_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=None, help="baselines: local weight file/folder")
     p.add_argument("--repo", default=None, help="baselines: path of the method's own checkout")
     p.add_argument("--pred-dir", default=None, help="predictions: DIR/<scene_id>/<index>/view<k>.exr")
-    p.add_argument("--device", default=None, help="torch device, e.g. cpu or cuda (default: cpu)")
+    p.add_argument("--device", default=None,
+                   help="torch device of the network methods, e.g. cpu, cuda, cuda:1 (default: CUDA when torch "
+                        "sees a GPU, else CPU; omnistereo needs CUDA; sgbm always runs on the CPU)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="a method-specific setting passed to the adapter (repeatable), e.g. "

@@ -102,9 +102,12 @@ def fastvidar_timing_model(options: dict, *, frames: int, height: int, width: in
                  timing_model=fastvidar_timing_model, exportable=True)
 def build_fastvidar(checkpoint=None, device=None, fusion="mean", threads=None, splat="footprint",
                     **_options) -> Method:
-    """FastViDAR from a checkpoint file or run directory (its best, else last, checkpoint)."""
+    """FastViDAR from a checkpoint file or run directory (its best, else last, checkpoint), on ``device``
+    (default: CUDA when torch sees a GPU, else CPU)."""
     if not checkpoint:
         raise InputError("--method fastvidar needs --checkpoint RUN_DIR|FILE (a run directory of "
                          "'omnibench train' or a .safetensors checkpoint)")
-    return FastViDARMethod(checkpoint, device=device or "cpu", fusion=fusion or "mean", threads=threads,
-                           splat=splat or "footprint")
+    from omnibench.methods.stereo_common import torch_device
+
+    return FastViDARMethod(checkpoint, device=torch_device(device, "fastvidar"), fusion=fusion or "mean",
+                           threads=threads, splat=splat or "footprint")

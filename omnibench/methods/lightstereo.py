@@ -2,7 +2,7 @@
 
 The paper fine-tuned LightStereo-M on its own training data and "split ERP into stereo pairs and
 convert disparity to depth". Here the pairs are the ring's adjacent pairs, rectified spherically
-(Cassini; ``--rectification pinhole`` for the limited-coverage pinhole variant) by
+(Cassini; ``--option rectification=pinhole`` for the limited-coverage pinhole variant) by
 :mod:`omnibench.methods.stereo_common`, which also turns disparity into range and merges the pairs
 into each view's ERP. This module is the matcher:
 
@@ -180,6 +180,14 @@ def import_lightstereo(repo: Path):
     try:
         import timm  # noqa: F401
     except ImportError as e:
+        # timm imports torchvision first thing: name the package that is really missing
+        missing = (getattr(e, "name", None) or "").split(".")[0]
+        if missing == "torchvision":
+            raise DependencyError(f"lightstereo needs the 'torchvision' package (timm, OpenStereo's backbone, "
+                                  f"imports it; {e}): {torchvision_fix()}; see baselines/README.md") from None
+        if missing and missing != "timm":
+            raise DependencyError(f"lightstereo: importing timm (OpenStereo's backbone) failed: it needs the "
+                                  f"{missing!r} package ({e}); see baselines/README.md") from None
         raise DependencyError(f"lightstereo needs the 'timm' package (OpenStereo's backbone; {e}): "
                               f"pip install --no-deps timm, with a torchvision built for this torch "
                               f"({torchvision_fix()}); see baselines/README.md") from None
@@ -248,7 +256,8 @@ def build_lightstereo_model(repo: Path, weights: Path | None, config: str | None
             raise InputError(f"lightstereo: {weights} does not fit {cfg.get('BACKBONE', 'MobileNetv2')} LightStereo "
                              f"(MAX_DISP {cfg.MAX_DISP}, blocks {cfg.AGGREGATION_BLOCKS}): "
                              f"{len(result.missing_keys)} missing keys, e.g. {result.missing_keys[:3]}; "
-                             f"pass the matching --lightstereo-config")
+                             f"pass the config of these weights with --option lightstereo_config=PATH "
+                             f"(a yaml under the checkout's cfgs/lightstereo/)")
     return model.eval().to(device), cfg
 
 
