@@ -406,6 +406,38 @@ def test_cli_scenes_list_and_export(tmp_path, capsys):
     assert main(["scenes", "list", "demo:99999"]) == 2
 
 
+def test_cli_scenes_list_builds_no_mesh_unless_asked(monkeypatch, capsys):
+    """``scenes list`` only resolves the spec; ``--triangles`` builds each scene, and its rows (stdout)
+    come after the progress bar (stderr) is closed."""
+    from omnibench.cli import main
+    from omnibench.scenes import procedural
+    from omnibench.scenes.procedural import generate_demo_scene
+
+    expected = generate_demo_scene(0, "train").num_triangles
+    built = []
+
+    def counting(index, split):
+        built.append(index)
+        return generate_demo_scene(index, split)
+
+    monkeypatch.setattr(procedural, "generate_demo_scene", counting)
+    assert main(["scenes", "list", "--scenes", "demo:train"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert built == [] and len(out) == 1001 and out[1].split() == ["demo_0000", "demo", "train", "demo:0"]
+    import tqdm
+
+    events = []
+    real_close = tqdm.tqdm.close
+    monkeypatch.setattr(tqdm.tqdm, "close", lambda self: (events.append("closed"), real_close(self))[1])
+    monkeypatch.setattr("builtins.print", lambda *a, **k: events.append("row" if k.get("file") is None else "err"))
+    assert main(["scenes", "list", "--scenes", "demo:0-1", "--triangles"]) == 0
+    assert built == [0, 1]
+    assert events.index("closed") < events.index("row")
+    monkeypatch.undo()
+    assert main(["scenes", "list", "--scenes", "demo:0", "--triangles", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["triangles"] == expected
+
+
 def test_obj_parser_agrees_with_trimesh_on_a_random_mesh(tmp_path):
     """Independent cross-check: per material, the same set of (position, uv) triangles as trimesh."""
     import trimesh
