@@ -1,7 +1,7 @@
 """The baseline docs and the adapters' messages name only settings and flags that exist.
 
 Cross-checked against what the code declares: the ``--option`` keys of each method
-(``omnibench.methods.options.METHOD_OPTIONS``) and the flags of the real ``omnibench`` parser.
+(the ``options`` each method's registry entry declares) and the flags of the real ``omnibench`` parser.
 """
 
 from __future__ import annotations
@@ -13,7 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from omnibench.methods.options import METHOD_OPTIONS, check_method_options
+from omnibench.methods.registry import METHODS, available_methods, check_method_options
+
+#: method -> {key: OptionType}, as the registry entries declare them (built-ins; plugins alike)
+METHOD_OPTIONS = {m: dict(METHODS.get(m).options or {}) for m in available_methods()}
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE_DOCS = [ROOT / "docs" / "baselines.md", ROOT / "baselines" / "README.md"]
@@ -86,7 +89,9 @@ def _commands(path: Path) -> list[str]:
             if line.startswith("omnibench "):
                 out.append(line)
     prose = re.sub(r"```.*?```", "", text, flags=re.S)
-    out += [c for c in re.findall(r"`([^`\n]+)`", prose) if c.startswith("omnibench ") and "..." not in c]
+    # prose mentions with a placeholder method (``--method NAME``) name no real command
+    out += [c for c in re.findall(r"`([^`\n]+)`", prose) if c.startswith("omnibench ") and "..." not in c
+            and not re.search(r"--method\s+[A-Z]+\b", c)]
     return out
 
 
@@ -115,7 +120,8 @@ def test_every_option_key_named_in_the_docs_is_declared(doc):
     declared_anywhere = {k for keys in METHOD_OPTIONS.values() for k in keys}
     for line in doc.read_text().splitlines():
         methods = [m for m in re.findall(r"--method\s+([a-z_]+)", line) if m in METHOD_OPTIONS]
-        for key in set(re.findall(r"--option\s+([A-Za-z0-9_-]+)=", line)) - {"KEY"}:  # KEY: the placeholder
+        # KEY: the placeholder; fusion/splat/align: named by the docs as refused (evaluation settings)
+        for key in set(re.findall(r"--option\s+([A-Za-z0-9_-]+)=", line)) - {"KEY", "fusion", "splat", "align"}:
             if methods:
                 assert any(key in METHOD_OPTIONS[m] for m in methods), f"{doc.name}: {key} not a setting of {methods}"
             else:

@@ -134,17 +134,15 @@ def _write_rig(folder: Path) -> None:
 
 
 def _write_predictions(folder: Path, data: Path, pred_dir: Path) -> None:
-    """Your own predictions in the documented layout: each view's ground-truth range, and as the fused
-    prediction view 0's (whole-sphere) ground truth, which must then score exactly."""
+    """Your own predictions in the documented layout, fused ones: view 0's (whole-sphere) ground-truth
+    range as each group's ``fused.exr``, which must then score exactly."""
     from omnibench.data import open_dataset
-    from omnibench.methods.predictions import fused_path, view_path, write_depth_exr
+    from omnibench.methods.predictions import fused_path, write_depth_exr
 
     for g in open_dataset(folder / data).iter_groups():
-        for k, v in enumerate(g.views):
-            path = view_path(folder / pred_dir, g.group_id, k)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_depth_exr(path, v.depth)
-        write_depth_exr(fused_path(folder / pred_dir, g.group_id), g.views[0].depth)
+        path = fused_path(folder / pred_dir, g.group_id)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_depth_exr(path, g.views[0].depth)
 
 
 def _run(cmd: str) -> tuple[int, str, str]:
