@@ -52,7 +52,8 @@ def main(argv=None) -> int:
     from omnibench.deploy.onnx_export import (FP16_TOLERANCE, FP32_TOLERANCE, decomposed_attention, example_inputs,
                                               export_onnx, parity_check)
     from omnibench.deploy.runners import OnnxRuntimeRunner, TorchRunner
-    from omnibench.bench.timing import cpu_threads, device_facts, library_versions, percentile_trtexec
+    from omnibench.bench.protocol import percentile_trtexec
+    from omnibench.provenance import cpu_threads, device_facts, timing_versions
     from omnibench.model import build_model
     from omnibench.model.attention import count_attention
 
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
     f, h, w = args.frames, args.height, 2 * args.height
     images, mask = example_inputs(f, h, w, seed=0)
     facts = device_facts(args.device)
-    vers = library_versions()
+    vers = timing_versions()
     print(f"# FastViDAR model-only latency, batch 1, {f} x {w}x{h} ERP, random weights, {args.precision}")
     print(f"# device: {facts['device']} {facts['driver']}; threads {threads}; torch {vers.get('torch')}, "
           f"onnxruntime {vers.get('onnxruntime')}; {args.rounds} interleaved rounds", flush=True)

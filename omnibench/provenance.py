@@ -1,4 +1,6 @@
-"""Versions, git commit and machine facts recorded with every manifest, result row and timing."""
+"""Versions, git commit and machine facts recorded with every manifest, result row and timing.
+
+torch is imported inside the functions that ask it (the timed device, its threads, CUDA versions)."""
 
 from __future__ import annotations
 
@@ -56,7 +58,7 @@ def utc_now() -> str:
 
 
 def machine_info() -> dict[str, object]:
-    """CPU / OS facts of this machine (the GPU, where used, is added by the timing code)."""
+    """CPU / OS facts of this machine (the GPU a timing used: :func:`device_facts`)."""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
@@ -67,6 +69,73 @@ def machine_info() -> dict[str, object]:
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "os": platform.platform(), "machine": platform.machine()}
+
+
+def device_facts(device: str) -> dict[str, str]:
+    """``{"device": name, "driver": version}`` of the device a timing used (``cpu`` or ``cuda[:i]``).
+
+    CPU: the CPU model and core count (:func:`machine_info`), driver empty. CUDA: the GPU name and
+    the NVIDIA driver version (from ``nvidia-smi``; falling back to the CUDA driver API version
+    torch reports).
+    """
+    if not device.startswith("cuda"):
+        info = machine_info()
+        return {"device": f"cpu: {info['cpu']} ({info['cores']} cores)", "driver": ""}
+    import torch
+
+    index = torch.device(device).index or 0
+    name = torch.cuda.get_device_name(index)
+    driver = ""
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader", f"-i={index}"],
+                             capture_output=True, text=True, timeout=10)
+        driver = out.stdout.strip().splitlines()[0] if out.returncode == 0 and out.stdout.strip() else ""
+    except (OSError, subprocess.SubprocessError, IndexError):
+        driver = ""
+    if not driver:
+        try:
+            v = int(torch._C._cuda_getDriverVersion())  # e.g. 12040 -> CUDA driver API 12.4
+            driver = f"cuda-driver-api {v // 1000}.{(v % 1000) // 10}"
+        except Exception:  # noqa: BLE001 - a private API; absence only loses a label
+            driver = ""
+    return {"device": name, "driver": driver}
+
+
+#: the distributions whose versions change timings (with omnibench and python, see timing_versions)
+_TIMING_TRACKED = ("numpy", "torch", "onnx", "onnxruntime", "onnxruntime-gpu", "opencv-python-headless")
+
+
+def timing_versions(extra=()) -> dict[str, str]:
+    """Versions that change timings, for timing rows: :func:`dependency_versions` of omnibench,
+    python, numpy, torch, onnx, onnxruntime(-gpu), OpenCV and the ``extra`` distributions, plus
+    TensorRT, CUDA and cuDNN where installed."""
+    out = dependency_versions(_TIMING_TRACKED + tuple(extra))
+    for trt_dist in ("tensorrt", "tensorrt-cu12", "tensorrt_cu12"):
+        v = package_version(trt_dist)
+        if v:
+            out["tensorrt"] = v
+            break
+    try:
+        import torch
+
+        if torch.version.cuda:
+            out["cuda"] = str(torch.version.cuda)
+            if torch.backends.cudnn.is_available():
+                out["cudnn"] = str(torch.backends.cudnn.version())
+    except ImportError:
+        pass
+    return out
+
+
+def cpu_threads() -> int:
+    """Intra-op threads torch uses in this process (the count recorded with CPU timings); the
+    usable CPUs where torch is not installed."""
+    try:
+        import torch
+
+        return int(torch.get_num_threads())
+    except ImportError:
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 #: CPU flags (``/proc/cpuinfo`` spelling) that select different code in numpy, OpenBLAS, Dr.Jit's

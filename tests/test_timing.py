@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from omnibench.errors import DependencyError, InputError
-from omnibench.bench.timing import (MIN_TIMED_RUNS, PeakMemory, TimingProtocol, bench_group, bench_rig, measure,
-                                   percentile_trtexec, protocol_size, summarize_ms)
+from omnibench.bench.protocol import MIN_TIMED_RUNS, PeakMemory, TimingProtocol, measure, percentile_trtexec, summarize_ms
+from omnibench.bench.runner import bench_group, bench_rig, protocol_size
 from omnibench.bench.timings_table import COLUMNS, TimingRow, append_timing, read_timings
 
 TEAM_COLUMNS = ("method, variant, preset, weights, backend, device, precision, frames, height, width, warmup, "
@@ -121,7 +121,7 @@ def test_bench_cli_writes_a_well_formed_row(tmp_path, capsys):
 
 
 def test_bench_onnxruntime_and_sgbm_rows(tmp_path):
-    from omnibench.bench.timing import BenchConfig, run_bench
+    from omnibench.bench.runner import BenchConfig, run_bench
 
     import torch
 
@@ -141,7 +141,7 @@ def test_bench_onnxruntime_and_sgbm_rows(tmp_path):
 
 
 def test_bench_errors_are_clear():
-    from omnibench.bench.timing import BenchConfig, run_bench
+    from omnibench.bench.runner import BenchConfig, run_bench
 
     with pytest.raises(InputError, match="--backend"):
         run_bench(BenchConfig(backend="tflite"))

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from omnibench.errors import InputError
-from omnibench.bench.timing import TimingStats, summarize_ms
+from omnibench.bench.protocol import TimingStats, summarize_ms
 
 
 @dataclass(frozen=True)
@@ -231,7 +231,7 @@ def parse_export_times(data: Any, where: str = "times JSON", warmup: int | None 
     """Statistics of a ``--exportTimes`` JSON (already loaded or as text).
 
     ``warmup``: drop this many leading entries (older trtexec wrote the warm-up queries too; pass
-    the log's warm-up count then). Statistics follow :func:`omnibench.bench.timing.summarize_ms`
+    the log's warm-up count then). Statistics follow :func:`omnibench.bench.protocol.summarize_ms`
     (trtexec's median and percentile definitions), so they equal the log's summary for the same run.
     """
     if isinstance(data, (str, bytes)):

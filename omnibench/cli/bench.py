@@ -141,7 +141,8 @@ def _print_row(row, path) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from omnibench.bench.timing import BenchConfig, TimingProtocol, run_bench
+    from omnibench.bench.protocol import TimingProtocol
+    from omnibench.bench.runner import BenchConfig, run_bench
     from omnibench.bench.timings_table import append_timing
 
     protocol = TimingProtocol(warmup=args.warmup, iters=args.iters, min_runs=args.min_runs,

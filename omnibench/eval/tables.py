@@ -231,7 +231,7 @@ def _timed_size(m: Mapping[str, str]) -> str:
     """The S x H x W a timing of measured row ``m`` must have: the data's (``input_size``) for a method
     that runs on the ERP views as given (its protocol size is an ERP, W = 2H), else the method's own
     protocol size (VGGT, LightStereo resample the views to 518 / 512 squares) at the data's S."""
-    from omnibench.bench.timing import protocol_size
+    from omnibench.bench.runner import protocol_size
 
     size = (m.get("input_size") or "").strip()
     parts = size.split("x")
