@@ -66,12 +66,13 @@ def case_floor(path: str, **_) -> dict:
     import numpy as np
     from PIL import Image
 
-    from omnibench.render.mitsuba_backend import _face_records, import_mitsuba
+    from omnibench.render.mitsuba_import import import_mitsuba
+    from omnibench.render.texture_atlas import face_records
 
     mi, dr = import_mitsuba()
     scene = _scene(path)
     textures = _distinct_textures(scene)
-    V, F, _, _, _ = _face_records([m for m in scene.meshes if m.num_triangles], scene.scene_id)
+    V, F, _, _, _ = face_records([m for m in scene.meshes if m.num_triangles], scene.scene_id)
     t0 = time.perf_counter()
     texel_bytes = 0
     for tex in textures:                       # the bare decode: PIL straight to numpy
@@ -98,7 +99,8 @@ def case_load(path: str, groups: int = 6, height: int = 320, texture_max_size: i
     import numpy as np
 
     from omnibench.render.base import RenderConfig
-    from omnibench.render.mitsuba_backend import MitsubaRenderer, import_mitsuba
+    from omnibench.render.mitsuba_backend import MitsubaRenderer
+    from omnibench.render.mitsuba_import import import_mitsuba
     from omnibench.rigs import load_rig, sample_group_poses
     from omnibench.scenes.texture_image import texture_nbytes
 
@@ -201,7 +203,7 @@ def main() -> int:
 
     import synthetic_scenes as ss
 
-    from omnibench.render.mitsuba_backend import texture_threads
+    from omnibench.render.texture_atlas import texture_threads
 
     builders = {"hm3d": ss.hm3d_like_glb, "s2d3ds": ss.s2d3ds_like_obj}
     load_avg = os.getloadavg()

@@ -30,7 +30,7 @@ def noop(x):
 def first_import():
     t0 = time.perf_counter()
     sys.path.insert(0, str(ROOT))
-    from omnibench.render.mitsuba_backend import import_mitsuba
+    from omnibench.render.mitsuba_import import import_mitsuba
 
     import_mitsuba()
     return time.perf_counter() - t0, os.getpid()

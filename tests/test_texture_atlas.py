@@ -21,7 +21,9 @@ from PIL import Image
 from omnibench.cli import main as cli
 from omnibench.errors import InputError
 from omnibench.render import RenderConfig
-from omnibench.render.mitsuba_backend import MitsubaRenderer, _TexelAtlas, atlas_words, import_mitsuba
+from omnibench.render.mitsuba_backend import MitsubaRenderer
+from omnibench.render.mitsuba_import import import_mitsuba
+from omnibench.render.texture_atlas import TexelAtlas, atlas_words
 from omnibench.rigs import load_rig, sample_group_poses
 from omnibench.scenes.spec import parse_scene_spec
 from omnibench.scenes.texture_image import TextureImage, fit_size, limit_scene_textures
@@ -118,9 +120,9 @@ def test_staged_scatter_path_matches_direct_view(scene_files):
         offs.append(n)
         n += int(np.prod(np.asarray(t).shape[:2]))
     jobs = list(zip(offs, texs))
-    direct = _TexelAtlas(mi, dr, n)
+    direct = TexelAtlas(mi, dr, n)
     direct.fill(jobs, threads=3)
-    staged = _TexelAtlas(mi, dr, n)
+    staged = TexelAtlas(mi, dr, n)
     staged._bytes = None
     staged.fill(jobs, threads=1)
     for atlas in (direct, staged):

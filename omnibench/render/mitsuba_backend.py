@@ -6,11 +6,8 @@ R_world_cam, starting at the camera centre. ``si.t`` of a unit ray is the range 
 
 How it is fast (benchmarks/bench_render.py, benchmarks/RESULTS.md (Rendering)):
 * The scene's meshes are concatenated into ONE ``mi.Mesh``, so ``prim_index`` alone names the
-  face; a per-face 32-byte record (``_face_records``) holds what colour needs: the corner UVs +
-  texel offset + texture size of textured faces, or the three packed corner colours (vertex
-  colours, or the base colour thrice) of the others. All textures (each distinct array once) are
-  stored as 3-byte RGB texels in one UInt32 buffer (an atlas addressed by per-face offsets; 3 bytes,
-  not 4, as the atlas is most of a paper-scale scene's memory), each decoded straight into it.
+  face; a per-face 32-byte record and one 3-byte-per-texel atlas of all textures hold what colour
+  needs (``omnibench.render.texture_atlas``).
 * Per group there is ONE ray batch of S·H·W rays in view-major order and two kernels. Kernel 1:
   ``ray_intersect_preliminary(coherent=True)`` (Embree is called inside the kernel), two 4-word
   packet gathers of the face record, the UV interpolation and texel address (or the blended
@@ -39,227 +36,19 @@ with its ray nudged by 1e-4 pixel (see ``_recast``); if it misses again it stays
 from __future__ import annotations
 
 import ctypes.util
-import os
 from typing import Sequence
 
 import numpy as np
 
-from omnibench.errors import DependencyError, InputError
+from omnibench.errors import InputError
 from omnibench.geometry import erp
 from omnibench.render.base import RenderConfig, RenderedView
-from omnibench.render.postprocess import finish_views, isolated_among, isolated_misses, validate_config, validate_poses
+from omnibench.render.mitsuba_import import import_mitsuba
+from omnibench.render.postprocess import finish_views, isolated_among, validate_config, validate_poses
+from omnibench.render.texture_atlas import MAX_TEXELS, TexelAtlas, face_records, texture_threads
 from omnibench.scenes.base import Scene
-from omnibench.scenes.texture_image import TextureImage
 
-_MI = None  # (mitsuba, drjit) once imported with a variant
-
-
-def _cuda_driver_present() -> bool:
-    return ctypes.util.find_library("cuda") is not None
-
-
-def import_mitsuba(variant: str | None = None):
-    """Import mitsuba + drjit with ``variant`` (default: ``OMNIBENCH_MITSUBA_VARIANT``, else
-    ``cuda_ad_rgb`` when a CUDA device is usable, else ``llvm_ad_rgb`` after :func:`check_llvm`).
-
-    Mitsuba's variant is process-wide: the first call decides it.
-    """
-    global _MI
-    if _MI is not None:
-        return _MI
-    variant = variant or os.environ.get("OMNIBENCH_MITSUBA_VARIANT") or None
-    if variant is None and _cuda_driver_present():
-        try:
-            import drjit as dr
-
-            if dr.has_backend(dr.JitBackend.CUDA):
-                variant = "cuda_ad_rgb"
-        except Exception:  # a broken CUDA install falls back to the CPU variant
-            variant = None
-    variant = variant or "llvm_ad_rgb"
-    if variant.startswith("llvm"):
-        from omnibench.render.llvm import check_llvm
-
-        check_llvm()
-    try:
-        import drjit as dr
-        import mitsuba as mi
-    except ImportError as e:
-        raise DependencyError(f"the mitsuba renderer needs `pip install mitsuba==3.9.1 drjit==1.5.0` ({e})") from e
-    try:
-        mi.set_variant(variant)
-    except Exception as e:
-        raise DependencyError(f"Mitsuba variant {variant!r} is unavailable ({e}); available: {mi.variants()}") from e
-    _MI = (mi, dr)
-    return _MI
-
-
-_MAX_TEXELS = (2**32 - 16) // 3   # texel k is at byte 3k of the atlas: 3k must fit 32 bits
 _HIT = 0xFF000000  # alpha byte of a packed colour: "the ray hit something" (before the range cap)
-
-
-def _pack_rgb(rgb: np.ndarray) -> np.ndarray:
-    """uint8 [..., 3] -> uint32 r | g << 8 | b << 16 (one gather fetches a whole texel)."""
-    rgb = rgb.astype(np.uint32)
-    return rgb[..., 0] | (rgb[..., 1] << 8) | (rgb[..., 2] << 16)
-
-
-def _texture_hw(texture, where: str) -> tuple[int, int]:
-    """(height, width) of a SceneMesh texture (array or TextureImage) without decoding it."""
-    if isinstance(texture, TextureImage):
-        w, h = texture.size
-    else:
-        t = np.asarray(texture)
-        if t.ndim not in (2, 3) or t.shape[0] < 1 or t.shape[1] < 1:
-            raise InputError(f"{where}: texture must be [h, w] or [h, w, 3], got shape {t.shape}")
-        h, w = t.shape[:2]
-    if not (0 < h < 65536 and 0 < w < 65536):
-        raise InputError(f"{where}: texture {w}x{h} must be between 1 and 65535 pixels a side")
-    return int(h), int(w)
-
-
-def _face_records(meshes, scene_id: str):
-    """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
-
-    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, textures, n_texels)`` where
-    ``textures`` lists ``(texel offset, texture)`` once per distinct texture object, in atlas order
-    (offsets are multiples of 4, so every texture starts on a 32-bit word of the 3-byte atlas).
-    Record of a textured face: words 0-5 the float32 bits of its corner UVs u0 v0 u1 v1 u2 v2,
-    word 6 the offset of its texture in the texel atlas, word 7 width | height << 16. Any other
-    face: words 0-2 its packed corner colours (vertex colours, else the base colour three times),
-    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture
-    shared by several meshes is stored once. No texture is decoded here (see ``_TexelAtlas``).
-    """
-    n_faces = n_verts = 0
-    for m in meshes:
-        V, F = np.asarray(m.vertices), np.asarray(m.faces)
-        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
-        n_faces += len(F)
-        n_verts += len(V)
-    if n_verts >= 2**32:
-        raise InputError(f"scene {scene_id!r} has {n_verts} vertices, more than one Mitsuba mesh can index")
-    verts = np.empty((n_verts, 3), np.float32)
-    faces = np.empty((n_faces, 3), np.uint32)
-    records = np.zeros((n_faces, 8), np.uint32)
-    textures: list[tuple[int, object]] = []
-    tex_at: dict[int, tuple[int, int]] = {}   # id(texture) -> (texel offset, w | h << 16)
-    n_vert = n_face = n_texels = 0
-    for m in meshes:
-        V = np.asarray(m.vertices, dtype=np.float32)
-        F = np.asarray(m.faces)
-        if not np.all(np.isfinite(V)):
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
-        if F.min() < 0 or F.max() >= len(V):
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
-        F = F.astype(np.int64)
-        rec = records[n_face:n_face + len(F)]
-        if m.texture is not None and m.uv is not None:
-            key = id(m.texture)
-            if key not in tex_at:
-                h, w = _texture_hw(m.texture, f"mesh {m.name!r} of scene {scene_id!r}")
-                n_texels = (n_texels + 3) & ~3     # a texture starts on a word: 4 texels = 3 words
-                tex_at[key] = (n_texels, w | (h << 16))
-                textures.append((n_texels, m.texture))
-                n_texels += h * w
-            uv = np.ascontiguousarray(np.asarray(m.uv, dtype=np.float32)[F].reshape(-1, 6))
-            rec[:, :6] = uv.view(np.uint32)
-            rec[:, 6], rec[:, 7] = tex_at[key]
-        elif m.vertex_colors is not None:
-            rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[F]
-        else:
-            rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
-        verts[n_vert:n_vert + len(V)] = V
-        faces[n_face:n_face + len(F)] = F + n_vert
-        n_vert += len(V)
-        n_face += len(F)
-    return verts, faces, records, textures, n_texels
-
-
-def _array_texels(texture) -> np.ndarray:
-    """An in-memory texture as uint8 [h, w, 3] (grey replicated, alpha dropped)."""
-    tex = np.asarray(texture)
-    if tex.ndim == 2:
-        tex = np.repeat(tex[..., None], 3, axis=2)
-    return tex[..., :3].astype(np.uint8, copy=False)
-
-
-def atlas_words(n_texels: int) -> int:
-    """32-bit words of an atlas of ``n_texels`` 3-byte texels (+1, so a texel's second word exists)."""
-    return (3 * int(n_texels) + 3) // 4 + 1
-
-
-class _TexelAtlas:
-    """Fills one Dr.Jit UInt32 array with the RGB bytes of every texture, 3 bytes a texel
-    (texel k at bytes 3k..3k+2, r first; see ``MitsubaRenderer._fetch_texel``).
-
-    Each texture is decoded (a TextureImage) or copied (an array) straight into its slot: on the
-    LLVM backend into the Dr.Jit array's own memory through its numpy view, elsewhere through one
-    texture-sized staging buffer scattered into it (textures start on a word, see
-    ``_face_records``). Decoding runs on up to ``threads`` threads (PIL and numpy release the GIL),
-    at most ``threads`` textures in flight, so the transient memory is a few textures, never a
-    second copy of the atlas.
-    """
-
-    def __init__(self, mi, dr, n_texels: int):
-        self._mi, self._dr = mi, dr
-        self.array = dr.empty(mi.UInt32, atlas_words(n_texels))   # every texture's bytes are written below
-        dr.make_opaque(self.array)
-        view = self.array.numpy() if mi.variant().startswith("llvm") else None
-        self._bytes = view.view(np.uint8) if view is not None and view.flags.writeable else None
-
-    @staticmethod
-    def _write(texture, out: np.ndarray) -> None:
-        """The texture's RGB bytes into uint8 ``out`` [3·h·w]."""
-        rgb = texture.decode() if isinstance(texture, TextureImage) else _array_texels(texture)
-        np.copyto(out, rgb.reshape(-1))
-
-    def _fill_one(self, offset: int, texture, n: int):
-        if self._bytes is not None:
-            self._write(texture, self._bytes[3 * offset:3 * (offset + n)])
-            return None
-        buf = np.zeros((3 * n + 3) // 4, np.uint32)
-        self._write(texture, buf.view(np.uint8)[:3 * n])
-        return buf
-
-    def _store(self, offset: int, buf: np.ndarray) -> None:
-        mi, dr = self._mi, self._dr
-        idx = dr.arange(mi.UInt32, len(buf)) + dr.opaque(mi.UInt32, 3 * offset // 4)
-        dr.scatter(self.array, mi.UInt32(buf), idx)
-        dr.eval(self.array)
-
-    def fill(self, textures, threads: int) -> None:
-        """Write every ``(offset, texture)`` of ``textures`` into the atlas."""
-        jobs = [(off, tex, int(np.prod(_texture_hw(tex, "texture")))) for off, tex in textures]
-        lazy = any(isinstance(t, TextureImage) for _, t, _ in jobs)
-        if threads <= 1 or len(jobs) <= 1 or not lazy:
-            for off, tex, n in jobs:
-                buf = self._fill_one(off, tex, n)
-                if buf is not None:
-                    self._store(off, buf)
-            return
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="omnibench-texture") as pool:
-            pending: list = []
-            it = iter(jobs)
-            for off, tex, n in it:
-                pending.append((off, pool.submit(self._fill_one, off, tex, n)))
-                if len(pending) >= threads:
-                    break
-            try:
-                while pending:
-                    off, fut = pending.pop(0)
-                    buf = fut.result()
-                    if buf is not None:
-                        self._store(off, buf)
-                    del buf
-                    nxt = next(it, None)
-                    if nxt is not None:
-                        pending.append((nxt[0], pool.submit(self._fill_one, *nxt)))
-            finally:
-                for _, fut in pending:
-                    fut.cancel()
 
 
 def _release_freed_memory() -> None:
@@ -273,21 +62,6 @@ def _release_freed_memory() -> None:
         libc.malloc_trim(0)
     except (OSError, AttributeError):
         pass
-
-
-def texture_threads() -> int:
-    """Threads that decode textures (``OMNIBENCH_TEXTURE_THREADS``, default: the usable CPUs, at most 8)."""
-    env = os.environ.get("OMNIBENCH_TEXTURE_THREADS")
-    if env:
-        try:
-            return max(1, int(env))
-        except ValueError:
-            raise InputError(f"OMNIBENCH_TEXTURE_THREADS must be an integer, got {env!r}") from None
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:
-        n = os.cpu_count() or 1
-    return max(1, min(8, n))
 
 
 class MitsubaRenderer:
@@ -312,20 +86,20 @@ class MitsubaRenderer:
 
     def _build_scene(self, meshes, scene_id: str) -> None:
         """The Mitsuba mesh + BVH, the face records and the texel atlas (textures decoded into it
-        one by one, see ``_TexelAtlas``); each numpy staging copy is dropped once Dr.Jit holds it."""
+        one by one, see ``TexelAtlas``); each numpy staging copy is dropped once Dr.Jit holds it."""
         mi, dr = self._mi, self._dr
         _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
-        V, F, records, textures, n_texels = _face_records(meshes, scene_id)
-        if n_texels > _MAX_TEXELS or 2 * len(F) >= 2**32:
+        V, F, records, textures, n_texels = face_records(meshes, scene_id)
+        if n_texels > MAX_TEXELS or 2 * len(F) >= 2**32:
             raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
-                             f"indices of the colour tables (at most 2**31 - 1 faces and {_MAX_TEXELS} texels; "
+                             f"indices of the colour tables (at most 2**31 - 1 faces and {MAX_TEXELS} texels; "
                              "--texture-max-size shrinks the textures)")
         self.num_triangles = len(F)
         self.texel_count = int(n_texels)
         self._records = mi.UInt32(records.ravel())
         dr.eval(self._records)
         del records
-        atlas = _TexelAtlas(mi, dr, n_texels)
+        atlas = TexelAtlas(mi, dr, n_texels)
         atlas.fill(textures, texture_threads())
         self._texels = atlas.array
         del atlas, textures

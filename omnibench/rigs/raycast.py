@@ -148,7 +148,7 @@ def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 class MitsubaCaster(_Caster):
     def __init__(self, scene: Scene):
-        from omnibench.render.mitsuba_backend import import_mitsuba
+        from omnibench.render.mitsuba_import import import_mitsuba
 
         mi, dr = import_mitsuba()
         self._mi, self._dr = mi, dr
