@@ -36,6 +36,7 @@ import shlex
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -425,6 +426,37 @@ def _skip_message(path: Path, skipped: dict[str, int], notes: list[str]) -> str:
     return f"OBJ file {path}: " + "; ".join(parts + notes)
 
 
+class _ObjText(NamedTuple):
+    """An OBJ's text after the line-level fixes, with each line's byte span and statement kind."""
+
+    data: bytes
+    starts: np.ndarray
+    ends: np.ndarray
+    kind: np.ndarray
+
+    def line(self, i: int) -> bytes:
+        return self.data[self.starts[i]:self.ends[i]]
+
+
+class _MaterialUses(NamedTuple):
+    """The ``usemtl`` lines: their line numbers (sorted) and names; ``active`` False when the file
+    names no ``mtllib`` (every face then loads grey, whatever it ``usemtl``s)."""
+
+    active: bool
+    lines: np.ndarray
+    names: list[str]
+
+
+@dataclass
+class _VertexParts:
+    """Per run of ``v`` / ``vt`` / ``vn`` lines, its parsed arrays (concatenated once parsing ends)."""
+
+    positions: list[np.ndarray] = field(default_factory=list)
+    colors: list[np.ndarray | None] = field(default_factory=list)
+    uvs: list[np.ndarray] = field(default_factory=list)
+    normals: list[np.ndarray] = field(default_factory=list)
+
+
 def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMesh]:
     """Read an OBJ (+ MTL, textures) into one SceneMesh per material, in the file's frame.
 
@@ -433,6 +465,29 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
     path = Path(path)
     if missing_textures not in MISSING_TEXTURES:
         raise InputError(f"missing_textures must be one of {', '.join(MISSING_TEXTURES)}, got {missing_textures!r}")
+    skipped: dict[str, int] = {}
+    notes: list[str] = []
+    text = _read_obj_text(path)
+    materials, uses = _obj_materials(path, text, missing_textures, notes)
+    parts, faces, order = _parse_statements(path, text, uses, skipped)
+    del text   # the text is parsed: free it before textures are decoded
+    positions = np.concatenate(parts.positions) if parts.positions else np.zeros((0, 3), np.float32)
+    parts.positions.clear()
+    colors = None
+    if parts.colors and all(c is not None for c in parts.colors):
+        colors = np.concatenate(parts.colors)
+    uvs = np.concatenate(parts.uvs) if parts.uvs else np.zeros((0, 2), np.float32)
+    parts.uvs.clear()
+    normals = np.concatenate(parts.normals) if parts.normals else np.zeros((0, 3), np.float32)
+    meshes = _assemble(path, faces, order, materials, positions, colors, uvs, normals, notes)
+    if skipped or notes:
+        warnings.warn(_skip_message(path, skipped, notes), MeshWarning, stacklevel=2)
+    return meshes
+
+
+def _read_obj_text(path: Path) -> _ObjText:
+    """The file's bytes with CRLF / CR line ends made LF, ``\\`` continuations joined, indented
+    statements un-indented and inline comments blanked, and its line table."""
     try:
         data = path.read_bytes()
     except OSError as e:
@@ -442,8 +497,6 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
     if b"\\\n" in data:  # a backslash at the end of a line continues the statement on the next line
         data = re.sub(rb"\\[ \t]*\n", b" ", data)
     starts, ends, kind = _line_kinds(data)
-    skipped: dict[str, int] = {}
-    notes: list[str] = []
     # statements indented by whitespace are legal but rare: check the indented lines only
     indented = np.flatnonzero(np.isin(np.frombuffer(data, np.uint8)[np.minimum(starts, max(len(data) - 1, 0))],
                                       (32, 9))) if len(data) else np.zeros(0, np.int64)
@@ -458,15 +511,18 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
             data = stripped
             starts, ends, kind = _line_kinds(data)
         del stripped   # (a second reference to the text would keep it alive past the parse)
+    return _ObjText(data, starts, ends, kind)
 
-    def line(i: int) -> bytes:
-        return data[starts[i]:ends[i]]
 
-    # materials
+def _obj_materials(path: Path, text: _ObjText, missing_textures: str,
+                   notes: list[str]) -> tuple[dict[str, Material], _MaterialUses]:
+    """The materials of every ``mtllib`` file (a missing file or an undefined ``usemtl`` material
+    is an error, or grey under ``missing_textures="grey"``, noted in ``notes``) and the
+    ``usemtl`` lines."""
     materials: dict[str, Material] = {}
-    mtl_lines = [i for i in np.flatnonzero(kind == _K_MTLLIB) if line(i).startswith(b"mtllib")]
+    mtl_lines = [i for i in np.flatnonzero(text.kind == _K_MTLLIB) if text.line(i).startswith(b"mtllib")]
     for i in mtl_lines:
-        lib = line(i)[6:].strip().decode("utf-8", "replace")
+        lib = text.line(i)[6:].strip().decode("utf-8", "replace")
         cand = [lib] if (path.parent / lib.replace("\\", "/")).is_file() else _split_names(lib)
         for name in cand:
             mtl = path.parent / name.replace("\\", "/")
@@ -483,69 +539,78 @@ def load_obj(path: str | Path, missing_textures: str = "error") -> list[SceneMes
                                      f"--missing-textures grey to render its materials grey instead")
             materials.update(parse_mtl(mtl, missing_textures, notes))
     use_materials = bool(mtl_lines)
-    use_idx = np.array([i for i in np.flatnonzero(kind == _K_USEMTL) if line(i).startswith(b"usemtl")], np.int64)
-    use_names = [line(i)[6:].strip().decode("utf-8", "replace") for i in use_idx]
+    use_idx = np.array([i for i in np.flatnonzero(text.kind == _K_USEMTL) if text.line(i).startswith(b"usemtl")],
+                       np.int64)
+    use_names = [text.line(i)[6:].strip().decode("utf-8", "replace") for i in use_idx]
     undefined = sorted({n for n in use_names if n and n not in materials}) if use_materials else []
     if undefined and missing_textures == "grey":
         for n in undefined:
             materials[n] = Material(n)
         notes.append(f"material(s) {', '.join(map(repr, undefined))} not defined in the MTL file(s): rendered grey")
+    return materials, _MaterialUses(use_materials, use_idx, use_names)
 
+
+def _parse_statements(path: Path, text: _ObjText, uses: _MaterialUses,
+                      skipped: dict[str, int]) -> tuple[_VertexParts, dict[str, _Faces], list[str]]:
+    """Parse each run of ``v`` / ``vt`` / ``vn`` / ``f`` lines as one block, in file order.
+
+    Returns the vertex arrays (file frame), the 0-based face indices of each material (the key
+    ``""`` for faces without one) and the materials in the order their first face appears.
+    Skipped faces are counted in ``skipped``."""
     nv_seen = nvt_seen = nvn_seen = 0   # positions / texcoords / normals so far (relative indices)
-    pos_parts, col_parts, uv_parts, vn_parts = [], [], [], []
+    parts = _VertexParts()
     faces: dict[str, _Faces] = {}
     order: list[str] = []
-    for k, a, b in _runs(kind):
+    for k, a, b in _runs(text.kind):
         n = b - a + 1
-        block = data[starts[a]:ends[b]]
+        block = text.data[text.starts[a]:text.ends[b]]
         if k == _K_V:
             arr = _float_run(block, n, b"v", 3, path, "vertex")
-            pos_parts.append(arr[:, :3].astype(np.float32))
-            col_parts.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
+            parts.positions.append(arr[:, :3].astype(np.float32))
+            parts.colors.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
             nv_seen += n
         elif k == _K_VT:
-            uv_parts.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2].astype(np.float32))
+            parts.uvs.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2].astype(np.float32))
             nvt_seen += n
         elif k == _K_VN:
-            vn_parts.append(_float_run(block, n, b"vn", 3, path, "normal")[:, :3].astype(np.float32))
+            parts.normals.append(_float_run(block, n, b"vn", 3, path, "normal")[:, :3].astype(np.float32))
             nvn_seen += n
         elif k == _K_F:
-            nv_before, nvt_before = nv_seen, nvt_seen
-            fast = _faces_fast(block, n, nv_before, nvt_before, nvn_seen)
-            if fast is None:
-                fv, ft, fn = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
-                                         nvn_seen, path, skipped)
-            else:
-                fv, ft, fn = fast
-            fv, ft, fn = _drop_degenerate(fv, ft, fn, skipped)
-            if len(fv) == 0:
+            face_run = _face_run(path, block, n, (nv_seen, nvt_seen, nvn_seen), skipped)
+            if face_run is None:
                 continue
-            # int32 indices: half the memory of the parse's int64; bounds are checked in _assemble
-            fv = _index32(fv, nv_before, path)
-            ft = None if ft is None else _index32(ft, nvt_before, path)
-            fn = None if fn is None or (fn < 0).any() else _index32(fn, nvn_seen, path)
-            j = int(np.searchsorted(use_idx, a)) - 1
-            key = use_names[j] if (j >= 0 and use_materials) else ""
+            j = int(np.searchsorted(uses.lines, a)) - 1
+            key = uses.names[j] if (j >= 0 and uses.active) else ""
             if key not in faces:
                 faces[key] = _Faces()
                 order.append(key)
+            fv, ft, fn = face_run
             faces[key].v.append(fv)
             faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
             faces[key].vn.append(fn)
         del block
-    del data, starts, ends, kind   # the text is parsed: free it before textures are decoded
-    positions = np.concatenate(pos_parts) if pos_parts else np.zeros((0, 3), np.float32)
-    del pos_parts
-    colors = None
-    if col_parts and all(c is not None for c in col_parts):
-        colors = np.concatenate(col_parts)
-    uvs = np.concatenate(uv_parts) if uv_parts else np.zeros((0, 2), np.float32)
-    del uv_parts
-    normals = np.concatenate(vn_parts) if vn_parts else np.zeros((0, 3), np.float32)
-    meshes = _assemble(path, faces, order, materials, positions, colors, uvs, normals, notes)
-    if skipped or notes:
-        warnings.warn(_skip_message(path, skipped, notes), MeshWarning, stacklevel=2)
-    return meshes
+    return parts, faces, order
+
+
+def _face_run(path: Path, block: bytes, n: int, seen: tuple[int, int, int], skipped: dict[str, int]):
+    """The ``n`` face lines of ``block`` as int32 0-based (position, texcoord or None, normal or
+    None) index arrays [m, 3] after fan triangulation, with degenerate triangles dropped; None
+    when no triangle is left. ``seen``: the v / vt / vn counts before the run (relative indices)."""
+    nv_before, nvt_before, nvn_seen = seen
+    fast = _faces_fast(block, n, nv_before, nvt_before, nvn_seen)
+    if fast is None:
+        fv, ft, fn = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
+                                 nvn_seen, path, skipped)
+    else:
+        fv, ft, fn = fast
+    fv, ft, fn = _drop_degenerate(fv, ft, fn, skipped)
+    if len(fv) == 0:
+        return None
+    # int32 indices: half the memory of the parse's int64; bounds are checked in _assemble
+    fv = _index32(fv, nv_before, path)
+    ft = None if ft is None else _index32(ft, nvt_before, path)
+    fn = None if fn is None or (fn < 0).any() else _index32(fn, nvn_seen, path)
+    return fv, ft, fn
 
 
 def _split_names(s: str) -> list[str]:
