@@ -286,10 +286,27 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
     doc, binary = read_gltf_json(path)
     check_compression(path, doc)
     buffers = _Buffers(path, doc, binary)
-    extra = bytearray()
-    changed = False
+    extra = _ExtraBuffer(doc)
+    # every step runs (each edits doc), in this order: the new accessors' indices depend on it
+    changed = _decode_image_uris(doc)
+    changed |= _spec_gloss_as_base_colour(doc)
+    changed |= _densify_sparse(path, doc, buffers, extra)
+    changed |= _bake_texture_transforms(path, doc, buffers, extra)
+    if not changed:
+        return None
+    return _encode_gltf(path, doc, binary, bytes(extra.data))
 
-    def append(arr: np.ndarray, component: int, kind: str, normalized: bool = False) -> int:
+
+class _ExtraBuffer:
+    """The bytes of the one buffer :func:`prepare_gltf` adds, and the accessors that view them."""
+
+    def __init__(self, doc: dict):
+        self.doc = doc
+        self.data = bytearray()
+
+    def append(self, arr: np.ndarray, component: int, kind: str, normalized: bool = False) -> int:
+        """Store ``arr`` (4-byte aligned) in a new buffer view + accessor; returns the accessor index."""
+        doc, extra = self.doc, self.data
         while len(extra) % 4:
             extra.append(0)
         doc.setdefault("bufferViews", []).append({"buffer": len(doc.get("buffers", [])), "byteOffset": len(extra),
@@ -304,11 +321,22 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
         doc["accessors"].append(acc)
         return len(doc["accessors"]) - 1
 
-    for img in doc.get("images", []):   # URIs are percent-encoded; trimesh would look up "my%20tex.png"
+
+def _decode_image_uris(doc: dict) -> bool:
+    """Percent-decode external image URIs (trimesh would look up "my%20tex.png"); True if any was."""
+    changed = False
+    for img in doc.get("images", []):
         uri = img.get("uri")
         if uri and not uri.startswith("data:") and unquote(uri) != uri:
             img["uri"] = unquote(uri)
             changed = True
+    return changed
+
+
+def _spec_gloss_as_base_colour(doc: dict) -> bool:
+    """A ``KHR_materials_pbrSpecularGlossiness`` material's diffuse texture / factor as its base
+    colour; True if any material had one."""
+    changed = False
     for mat in doc.get("materials", []):
         sg = mat.get("extensions", {}).pop("KHR_materials_pbrSpecularGlossiness", None)
         if sg is not None:
@@ -318,18 +346,34 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
             if "diffuseFactor" in sg:
                 pbr["baseColorFactor"] = sg["diffuseFactor"]
             changed = True
+    return changed
+
+
+def _densify_sparse(path: Path, doc: dict, buffers: _Buffers, extra: _ExtraBuffer) -> bool:
+    """Replace every sparse accessor by a dense copy in ``extra`` (same index, min/max and name);
+    True if there was one."""
+    changed = False
     n_acc = len(doc.get("accessors", []))
     for i in range(n_acc):
         a = doc["accessors"][i]
         if a.get("sparse"):
             arr = read_accessor(path, doc, buffers, i)
-            j = append(arr, a["componentType"], a["type"], bool(a.get("normalized")))
+            j = extra.append(arr, a["componentType"], a["type"], bool(a.get("normalized")))
             dense = doc["accessors"].pop(j)
             for k in ("min", "max"):
                 dense.pop(k, None)
             dense.update({k: a[k] for k in ("min", "max", "name") if k in a})
             doc["accessors"][i] = dense
             changed = True
+    return changed
+
+
+def _bake_texture_transforms(path: Path, doc: dict, buffers: _Buffers, extra: _ExtraBuffer) -> bool:
+    """Give each primitive whose base-colour texture has a ``KHR_texture_transform`` or another
+    texCoord set a ``TEXCOORD_0`` (glTF uv, v down) with the transform applied, stored in
+    ``extra`` once per (source set, material); then drop the transforms and texCoords from the
+    materials. True if any primitive was given one."""
+    changed = False
     baked: dict[tuple[int, int], int] = {}
     for mesh in doc.get("meshes", []):
         for prim in mesh.get("primitives", []):
@@ -352,7 +396,7 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
                 if tt is not None:
                     M = _texture_matrix(tt)
                     uv = uv[:, :2] @ M[:2, :2].T + M[:2, 2]
-                baked[key] = append(uv.astype(np.float32), 5126, "VEC2")
+                baked[key] = extra.append(uv.astype(np.float32), 5126, "VEC2")
             prim["attributes"]["TEXCOORD_0"] = baked[key]
             changed = True
     for mat in doc.get("materials", []):  # every use is baked now
@@ -360,11 +404,15 @@ def prepare_gltf(path: Path) -> tuple[bytes, str] | None:
         if info:
             info.get("extensions", {}).pop("KHR_texture_transform", None)
             info.pop("texCoord", None)
-    if not changed:
-        return None
+    return changed
+
+
+def _encode_gltf(path: Path, doc: dict, binary: bytes | None, extra: bytes) -> tuple[bytes, str]:
+    """``doc`` (with ``extra`` as a new data: URI buffer when not empty) written back in the
+    file's own container: a .gltf JSON text, or a GLB with the original binary chunk."""
     if extra:
         doc.setdefault("buffers", []).append({"byteLength": len(extra), "uri": "data:application/octet-stream;base64,"
-                                              + base64.b64encode(bytes(extra)).decode("ascii")})
+                                              + base64.b64encode(extra).decode("ascii")})
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     if binary is None and not path.read_bytes()[:4] == _GLB_MAGIC:
         return text, "gltf"
@@ -474,25 +522,45 @@ def _file_normals(geom, T: np.ndarray) -> np.ndarray | None:
 
 def load_gltf(path: str | Path) -> list[SceneMesh]:
     """All primitives of a glTF/GLB, node transforms applied, grouped by material (Y-up frame)."""
-    import trimesh
-    from omnibench.scenes.colors import colors_to_u8
-
     path = Path(path)
+    scene = _trimesh_scene(path)
+    groups, order = _group_primitives(scene, path, image_regions(path))
+    meshes = [_group_mesh(groups[key]) for key in order]
+    names = [m.name for m in meshes]
+    if len(set(names)) != len(names):  # keep names unique for listings and exports
+        for i, m in enumerate(meshes):
+            m.name = f"{m.name}#{i}"
+    return meshes
+
+
+def _trimesh_scene(path: Path):
+    """The file as a ``trimesh.Scene`` (rewritten by :func:`prepare_gltf` first where needed),
+    its texture images checked before trimesh reads them."""
+    import trimesh
+
     check_gltf_textures(path)
     prepared = prepare_gltf(path)
     try:
         if prepared is None:
-            scene = trimesh.load(str(path), force="scene", process=False)
-        else:
-            from trimesh.resolvers import FilePathResolver
+            return trimesh.load(str(path), force="scene", process=False)
+        from trimesh.resolvers import FilePathResolver
 
-            scene = trimesh.load(io.BytesIO(prepared[0]), file_type=prepared[1], force="scene", process=False,
-                                 resolver=FilePathResolver(str(path)))
+        return trimesh.load(io.BytesIO(prepared[0]), file_type=prepared[1], force="scene", process=False,
+                            resolver=FilePathResolver(str(path)))
     except InputError:
         raise
     except Exception as e:
         raise InputError(f"mesh file {path}: cannot read glTF ({type(e).__name__}: {e})") from e
-    regions = image_regions(path)
+
+
+def _group_primitives(scene, path: Path, regions) -> tuple[dict, list]:
+    """Every triangle primitive of every node, in the glTF frame (Y-up, metres, the node's
+    transform applied), grouped: textured / plain materials by material, vertex- or face-coloured
+    primitives one group each. Returns (groups by key, keys in first-seen order); a group is
+    ``dict(name, tex, base, parts, vc)`` with parts ``(V, F, uv or None, colours or None,
+    normals or None)``."""
+    import trimesh
+
     groups: dict = {}
     order: list = []
     for node in scene.graph.nodes_geometry:
@@ -508,22 +576,15 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
         if np.linalg.det(T[:3, :3]) < 0:  # a mirroring node transform flips the winding
             F = F[:, ::-1]
         visual = geom.visual
-        kind = getattr(visual, "kind", None)
         colour = getattr(visual, "vertex_attributes", {}).get("color") if \
             isinstance(visual, trimesh.visual.texture.TextureVisuals) else None
         if isinstance(visual, trimesh.visual.texture.TextureVisuals) and colour is not None and \
                 material_texture(visual.material, path)[0] is None and len(colour) == len(V):
-            # COLOR_0 on an untextured material: the vertex colours times the base colour factor
-            _, base = material_texture(visual.material, path)
-            vc = np.clip(np.rint(colors_to_u8(np.asarray(colour)).astype(np.float64) * np.asarray(base) / 255.0),
-                         0, 255).astype(np.uint8)
             key = ("geom", gname, node)
-            groups[key] = dict(name=getattr(visual.material, "name", None) or str(gname), tex=None, base=base,
-                               parts=[(V, F, None, vc, N)], vc=vc)
+            groups[key] = _colour0_group(visual.material, colour, gname, path, (V, F, N))
             order.append(key)
         elif isinstance(visual, trimesh.visual.texture.TextureVisuals):
-            material = visual.material
-            uv = visual.uv
+            material, uv = visual.material, visual.uv
             key = ("mat", id(material))
             if key not in groups:
                 tex, base = material_texture(material, path, regions)
@@ -536,34 +597,56 @@ def load_gltf(path: str | Path) -> list[SceneMesh]:
             g["parts"].append((V, F, None if g["tex"] is None else np.asarray(uv, np.float64), None, N))
         else:
             key = ("geom", gname, node)
-            vc = None
-            if kind == "vertex":
-                vc = colors_to_u8(visual.vertex_colors)
-            elif kind == "face":
-                fc = colors_to_u8(visual.face_colors)
-                N = None if N is None else N[F.reshape(-1)]
-                V, F = V[F.reshape(-1)], np.arange(F.size).reshape(-1, 3)
-                vc = np.repeat(fc, 3, axis=0)
-            groups[key] = dict(name=str(gname), tex=None, base=(180, 180, 180), parts=[(V, F, None, vc, N)], vc=vc)
+            groups[key] = _coloured_group(visual, gname, (V, F, N))
             order.append(key)
-    meshes = []
-    for key in order:
-        g = groups[key]
-        parts = g["parts"]
-        offs = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
-        V = np.concatenate([p[0] for p in parts])
-        F = np.concatenate([p[1] + o for p, o in zip(parts, offs)])
-        mesh = SceneMesh(str(g["name"]), V.astype(np.float32), F.astype(np.int32), base_color=g["base"])
-        if g["tex"] is not None:
-            mesh.uv = np.concatenate([p[2] for p in parts]).astype(np.float32)
-            mesh.texture = g["tex"]
-        if g["vc"] is not None:
-            mesh.vertex_colors = g["vc"]
-        if all(p[4] is not None for p in parts):   # shading normals only where every part has them
-            mesh.vertex_normals = np.concatenate([p[4] for p in parts]).astype(np.float32)
-        meshes.append(mesh)
-    names = [m.name for m in meshes]
-    if len(set(names)) != len(names):  # keep names unique for listings and exports
-        for i, m in enumerate(meshes):
-            m.name = f"{m.name}#{i}"
-    return meshes
+    return groups, order
+
+
+def _colour0_group(material, colour, gname, path: Path, geometry) -> dict:
+    """The group of a primitive with ``COLOR_0`` on an untextured material: the vertex colours
+    times the base colour factor. ``geometry``: (V, F, N) in the glTF frame."""
+    from omnibench.scenes.colors import colors_to_u8
+
+    V, F, N = geometry
+    _, base = material_texture(material, path)
+    vc = np.clip(np.rint(colors_to_u8(np.asarray(colour)).astype(np.float64) * np.asarray(base) / 255.0),
+                 0, 255).astype(np.uint8)
+    return dict(name=getattr(material, "name", None) or str(gname), tex=None, base=base,
+                parts=[(V, F, None, vc, N)], vc=vc)
+
+
+def _coloured_group(visual, gname, geometry) -> dict:
+    """The group of a primitive without a texture material: its vertex colours, or its face
+    colours (each face then gets its own three vertices), or none (grey). ``geometry``: (V, F, N)
+    in the glTF frame."""
+    from omnibench.scenes.colors import colors_to_u8
+
+    V, F, N = geometry
+    kind = getattr(visual, "kind", None)
+    vc = None
+    if kind == "vertex":
+        vc = colors_to_u8(visual.vertex_colors)
+    elif kind == "face":
+        fc = colors_to_u8(visual.face_colors)
+        N = None if N is None else N[F.reshape(-1)]
+        V, F = V[F.reshape(-1)], np.arange(F.size).reshape(-1, 3)
+        vc = np.repeat(fc, 3, axis=0)
+    return dict(name=str(gname), tex=None, base=(180, 180, 180), parts=[(V, F, None, vc, N)], vc=vc)
+
+
+def _group_mesh(g: dict) -> SceneMesh:
+    """One SceneMesh of a group's parts concatenated (glTF frame; shading normals only where every
+    part has them)."""
+    parts = g["parts"]
+    offs = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
+    V = np.concatenate([p[0] for p in parts])
+    F = np.concatenate([p[1] + o for p, o in zip(parts, offs)])
+    mesh = SceneMesh(str(g["name"]), V.astype(np.float32), F.astype(np.int32), base_color=g["base"])
+    if g["tex"] is not None:
+        mesh.uv = np.concatenate([p[2] for p in parts]).astype(np.float32)
+        mesh.texture = g["tex"]
+    if g["vc"] is not None:
+        mesh.vertex_colors = g["vc"]
+    if all(p[4] is not None for p in parts):
+        mesh.vertex_normals = np.concatenate([p[4] for p in parts]).astype(np.float32)
+    return mesh
