@@ -190,17 +190,9 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
     cfg.validate()
     caster = caster if caster is not None else get_caster(scene)
     indoor = resolve_indoor(scene, cfg, caster)["indoor"]
-    bounds = _scene_bounds(scene)
-    boxes = _free_boxes(scene, bounds)
-    if boxes is not None and boxes.shape[0] == 1 and np.array_equal(boxes[0], bounds) and (
-            not indoor or bounds[1, 2] - bounds[0, 2] < 1e-6):
-        # open (or flat) scenes: probe from up to the top of the height range above the geometry too
-        boxes = boxes.copy()
-        boxes[0, 1, 2] += cfg.height_range[1]
-    extent = rig_spec.extent
-    c_rig = rig_spec.centres
+    bounds, boxes = _sampling_boxes(scene, cfg, indoor)
+    extent, c_rig = rig_spec.extent, rig_spec.centres
     dirs = fibonacci_directions(cfg.num_directions)
-    up = np.array([0.0, 0.0, 1.0])
     reasons = {"no floor below": 0, "no ceiling above": 0, "too close to geometry": 0,
                "not enclosed (outside the scene)": 0, "inside an object (back faces)": 0,
                "no room between floor and ceiling": 0}
@@ -212,59 +204,97 @@ def place_rig(scene: Scene, rig_spec: RigSpec, rng: np.random.Generator,
         p = _sample_in_boxes(rng, boxes, n)
         heights = rng.uniform(cfg.height_range[0], cfg.height_range[1], n)
         R = _rig_rotation(rng, n, cfg.max_tilt_deg)
-
-        if not indoor:  # open scenes: the ground under a point is the first surface seen from above
-            p[:, 2] = boxes[:, 1, 2].max() + 1.0
-        # Stage 1: floor / ceiling along the vertical through the sampled point (one cast, down then up).
-        vertical = np.concatenate([np.broadcast_to(-up, p.shape), np.broadcast_to(up, p.shape)])
-        t_vert, _ = caster.cast(np.concatenate([p, p]), vertical)
-        t_dn, t_up = t_vert[:n], t_vert[n:]
-        has_floor, has_ceil = np.isfinite(t_dn), np.isfinite(t_up)
-        floor_z = np.where(has_floor, p[:, 2] - np.where(has_floor, t_dn, 0.0), bounds[0, 2])
-        q = p.copy()
-        q[:, 2] = floor_z + heights
-        ok = np.ones(n, dtype=bool)
-        if indoor:
-            reasons["no floor below"] += int((~has_floor).sum())
-            reasons["no ceiling above"] += int((has_floor & ~has_ceil).sum())
-            ok &= has_floor & has_ceil
-            ceil_z = p[:, 2] + np.where(has_ceil, t_up, np.inf)
-            room = q[:, 2] + extent + cfg.clearance < ceil_z
-            reasons["no room between floor and ceiling"] += int((ok & ~room).sum())
-            ok &= room
+        q, ok = _vertical_test(caster, p, heights, boxes, bounds, indoor, extent, cfg, reasons)
         if not ok.any():
             continue
-        survivors = np.nonzero(ok)[0]
+        T = _clearance_test(caster, q, R, np.nonzero(ok)[0], c_rig, extent, dirs, indoor, cfg, reasons)
+        if T is not None:
+            return T
+    raise _no_free_space(scene, rig_spec, extent, cfg, indoor, tried, reasons)
 
-        # Stage 2: clearance from the rig origin and every camera centre along evenly spread rays,
-        # for a few candidates at a time in draw order.
-        need = np.full(1 + len(c_rig), cfg.clearance)
-        need[0] = extent + cfg.clearance
-        for a, b in _clearance_chunks(len(survivors)):
-            idx = survivors[a:b]
-            centres = q[idx, None, :] + poses.matvec(R[idx, None], c_rig[None])        # [m, S, 3]
-            pts = np.concatenate([q[idx, None, :], centres], axis=1)                     # [m, 1+S, 3]
-            m, P = pts.shape[:2]
-            st = caster.clearance_stats(pts.reshape(-1, 3), dirs)
-            nearest = st.nearest.reshape(m, P)
-            clear = np.all(nearest >= need[None, :], axis=1)
-            reasons["too close to geometry"] += int((~clear).sum())
-            good = clear
-            if indoor:
-                hits0 = st.hits.reshape(m, P)[:, 0]
-                enclosed = hits0 / len(dirs) >= cfg.min_enclosed
-                reasons["not enclosed (outside the scene)"] += int((good & ~enclosed).sum())
-                good &= enclosed
-                if cfg.max_backface is not None:
-                    frac_back = st.back_hits.reshape(m, P)[:, 0] / np.maximum(hits0, 1)
-                    outside_obj = frac_back <= cfg.max_backface
-                    reasons["inside an object (back faces)"] += int((good & ~outside_obj).sum())
-                    good &= outside_obj
-            if good.any():
-                j = idx[int(np.argmax(good))]
-                return poses.se3(R[j], q[j])
+
+def _sampling_boxes(scene: Scene, cfg: PlacementConfig, indoor: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(scene bounds [2, 3], the boxes [K, 2, 3] positions are drawn in); world Z-up, metres. An
+    open (or flat) scene drawn in its bounds is probed from up to the top of the height range above
+    the geometry too."""
+    bounds = _scene_bounds(scene)
+    boxes = _free_boxes(scene, bounds)
+    if boxes is not None and boxes.shape[0] == 1 and np.array_equal(boxes[0], bounds) and (
+            not indoor or bounds[1, 2] - bounds[0, 2] < 1e-6):
+        boxes = boxes.copy()
+        boxes[0, 1, 2] += cfg.height_range[1]
+    return bounds, boxes
+
+
+def _vertical_test(caster, p: np.ndarray, heights: np.ndarray, boxes, bounds: np.ndarray, indoor: bool,
+                   extent: float, cfg: PlacementConfig, reasons: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 1: floor / ceiling along the vertical through each sampled point ``p`` [n, 3] (world
+    Z-up, metres; one cast, down then up). Returns (rig origins q [n, 3]: ``heights`` above the
+    floor, or above the scene's lowest point with nothing below; ok [n] bool), counting rejections
+    in ``reasons``. ``p`` is modified (open scenes cast from above the geometry)."""
+    n = len(p)
+    up = np.array([0.0, 0.0, 1.0])
+    if not indoor:  # open scenes: the ground under a point is the first surface seen from above
+        p[:, 2] = boxes[:, 1, 2].max() + 1.0
+    vertical = np.concatenate([np.broadcast_to(-up, p.shape), np.broadcast_to(up, p.shape)])
+    t_vert, _ = caster.cast(np.concatenate([p, p]), vertical)
+    t_dn, t_up = t_vert[:n], t_vert[n:]
+    has_floor, has_ceil = np.isfinite(t_dn), np.isfinite(t_up)
+    floor_z = np.where(has_floor, p[:, 2] - np.where(has_floor, t_dn, 0.0), bounds[0, 2])
+    q = p.copy()
+    q[:, 2] = floor_z + heights
+    ok = np.ones(n, dtype=bool)
+    if indoor:
+        reasons["no floor below"] += int((~has_floor).sum())
+        reasons["no ceiling above"] += int((has_floor & ~has_ceil).sum())
+        ok &= has_floor & has_ceil
+        ceil_z = p[:, 2] + np.where(has_ceil, t_up, np.inf)
+        room = q[:, 2] + extent + cfg.clearance < ceil_z
+        reasons["no room between floor and ceiling"] += int((ok & ~room).sum())
+        ok &= room
+    return q, ok
+
+
+def _clearance_test(caster, q: np.ndarray, R: np.ndarray, survivors: np.ndarray, c_rig: np.ndarray, extent: float,
+                    dirs: np.ndarray, indoor: bool, cfg: PlacementConfig,
+                    reasons: dict[str, int]) -> np.ndarray | None:
+    """Stage 2: clearance from the rig origin ``q[i]`` and every camera centre (``c_rig`` [S, 3] in
+    the rig frame, rotated by ``R[i]``; world Z-up, metres) along the unit rays ``dirs``, and indoors the enclosure and
+    back-face tests, for the ``survivors`` of stage 1 a few at a time in draw order. Returns
+    ``T_world_rig`` of the first that passes, or None; counts rejections in ``reasons``."""
+    need = np.full(1 + len(c_rig), cfg.clearance)
+    need[0] = extent + cfg.clearance
+    for a, b in _clearance_chunks(len(survivors)):
+        idx = survivors[a:b]
+        centres = q[idx, None, :] + poses.matvec(R[idx, None], c_rig[None])        # [m, S, 3]
+        pts = np.concatenate([q[idx, None, :], centres], axis=1)                     # [m, 1+S, 3]
+        m, P = pts.shape[:2]
+        st = caster.clearance_stats(pts.reshape(-1, 3), dirs)
+        nearest = st.nearest.reshape(m, P)
+        clear = np.all(nearest >= need[None, :], axis=1)
+        reasons["too close to geometry"] += int((~clear).sum())
+        good = clear
+        if indoor:
+            hits0 = st.hits.reshape(m, P)[:, 0]
+            enclosed = hits0 / len(dirs) >= cfg.min_enclosed
+            reasons["not enclosed (outside the scene)"] += int((good & ~enclosed).sum())
+            good &= enclosed
+            if cfg.max_backface is not None:
+                frac_back = st.back_hits.reshape(m, P)[:, 0] / np.maximum(hits0, 1)
+                outside_obj = frac_back <= cfg.max_backface
+                reasons["inside an object (back faces)"] += int((good & ~outside_obj).sum())
+                good &= outside_obj
+        if good.any():
+            j = idx[int(np.argmax(good))]
+            return poses.se3(R[j], q[j])
+    return None
+
+
+def _no_free_space(scene: Scene, rig_spec: RigSpec, extent: float, cfg: PlacementConfig, indoor: bool, tried: int,
+                   reasons: dict[str, int]) -> PlacementError:
+    """The error of a placement whose ``tried`` candidates all failed, naming the reasons."""
     why = ", ".join(f"{k}: {v}" for k, v in reasons.items() if v)
-    raise PlacementError(
+    return PlacementError(
         f"scene {scene.scene_id!r} ({scene.source or scene.dataset}): no free space for rig "
         f"{rig_spec.name!r} (extent {extent:.3f} m) after {tried} candidates with clearance "
         f"{cfg.clearance} m, height {cfg.height_range[0]}-{cfg.height_range[1]} m, "
