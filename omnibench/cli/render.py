@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 from omnibench.cli._style import add_output_options, info, print_json, show_progress
 
@@ -16,26 +17,35 @@ def register(sub) -> None:
                     "rigs in scenes, into DIR/manifest.json + DIR/shards/*.parquet. Deterministic "
                     "(seeds from --seed, scene id and group index), resumable (re-run the same command "
                     "after an interruption) and parallel (--workers, --executor ray).")
+    from omnibench.data.codecs import DEPTH_DTYPES
+    from omnibench.generate.executors import EXECUTORS
+    from omnibench.generate.job import RenderJob, TextureConfig
+    from omnibench.render.base import RenderConfig
+    from omnibench.render.registry import available_renderers
+    from omnibench.scenes.obj import MISSING_TEXTURES
+    from omnibench.scenes.sources import UP_AXES
+
+    # defaults come from the job's dataclasses; options a preset may set default to None (not given)
+    job = SimpleNamespace(**{f.name: f.default for f in dataclasses.fields(RenderJob)})
+    render, textures = RenderConfig(), TextureConfig()
     p.add_argument("--scenes", help="scene spec: demo, demo:train, demo:test, demo:N, mesh:PATH, "
                                     "hm3d:ROOT:val, s2d3ds:ROOT:area_1, comma lists, @FILE")
-    p.add_argument("--rig", help="rig preset name (rigs/*.yaml), YAML path or Kalibr camchain (default random)")
+    p.add_argument("--rig", help=f"rig preset name (rigs/*.yaml), YAML path or Kalibr camchain (default {job.rig})")
     p.add_argument("--groups-per-scene", type=int, help="groups (rig placements) per scene")
     p.add_argument("--out", help="output dataset folder (required unless --list-presets)")
-    p.add_argument("--height", type=int, help="ERP height in pixels; width = 2 x height (default 320)")
-    p.add_argument("--seed", type=int, default=0, help="global seed")
-    p.add_argument("--workers", type=int, default=1, help="render processes (local) / CPUs (local Ray)")
-    from omnibench.generate.executors import EXECUTORS
-    from omnibench.render.registry import DEFAULT_RENDERER, available_renderers
-
-    p.add_argument("--renderer", choices=list(available_renderers()), default=DEFAULT_RENDERER,
+    p.add_argument("--height", type=int,
+                   help=f"ERP height in pixels; width = 2 x height (default {render.height})")
+    p.add_argument("--seed", type=int, default=job.seed, help="global seed")
+    p.add_argument("--workers", type=int, default=job.workers, help="render processes (local) / CPUs (local Ray)")
+    p.add_argument("--renderer", choices=list(available_renderers()), default=job.renderer,
                    help="render backend (registered renderers, plugins included)")
-    p.add_argument("--depth-dtype", choices=["float32", "half"], default="half",
+    p.add_argument("--depth-dtype", choices=list(DEPTH_DTYPES), default=job.depth_dtype,
                    help="EXR pixel type of depth cells (half: <= 0.025%% relative error, 10x smaller; "
                         "float32: lossless)")
-    p.add_argument("--groups-per-shard", type=int, default=64, help="groups per Parquet shard")
+    p.add_argument("--groups-per-shard", type=int, default=job.groups_per_shard, help="groups per Parquet shard")
     p.add_argument("--preset", help="dataset preset (see --list-presets); explicit options override it")
     p.add_argument("--list-presets", action="store_true", help="list the dataset presets and exit")
-    p.add_argument("--executor", choices=list(EXECUTORS), default="local",
+    p.add_argument("--executor", choices=list(EXECUTORS), default=job.executor,
                    help="local process pool, or one Ray task per shard")
     p.add_argument("--ray-address", help="address of an existing Ray cluster (default: start a local one)")
     p.add_argument("--dry-run", action="store_true",
@@ -44,8 +54,9 @@ def register(sub) -> None:
                         "RAM); render nothing")
     p.add_argument("--json", action="store_true",
                    help="print the --dry-run plan, the --list-presets table or the render summary as JSON")
-    p.add_argument("--up", choices=["y", "z"], help="up axis of the source meshes (default z)")
-    p.add_argument("--max-range", type=float, default=100.0, help="range cap in metres (farther = invalid)")
+    p.add_argument("--up", choices=list(UP_AXES), help=f"up axis of the source meshes (default {job.up})")
+    p.add_argument("--max-range", type=float, default=render.max_range,
+                   help="range cap in metres (farther = invalid)")
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
     p.add_argument("--force", action="store_true",
                    help="re-render the scenes whose mesh/texture files changed since their shards were "
@@ -55,12 +66,12 @@ def register(sub) -> None:
                         "mesh: scenes, probes each scene for a ceiling), clearance=M, height_range=MIN,MAX "
                         "(metres above the surface below), max_tilt_deg=D, max_tries=N, num_directions=N, "
                         "min_enclosed=F, max_backface=F|none; overrides the preset and the rig YAML")
-    p.add_argument("--missing-textures", choices=["error", "grey"],
-                   help="OBJ: a missing MTL or texture file is an error (default), or renders the "
-                        "material's Kd colour (recorded in the manifest)")
+    p.add_argument("--missing-textures", choices=list(MISSING_TEXTURES),
+                   help=f"OBJ: a missing MTL or texture file is an error (default {textures.missing_textures}), "
+                        "or grey renders the material's Kd colour (recorded in the manifest)")
     p.add_argument("--spp", type=int,
                    help="colour samples per pixel (stratified, averaged in linear light); depth, "
-                        "validity and masks stay those of the pixel-centre ray (default 1)")
+                        f"validity and masks stay those of the pixel-centre ray (default {render.spp})")
     p.add_argument("--normals", action="store_true",
                    help="also write a per-view surface-normal cell (camera frame, EXR half X Y Z)")
     p.add_argument("--texture-max-size", type=int, metavar="N",
@@ -109,13 +120,20 @@ def _print_dry_run(d) -> None:
 
 
 def plan_json(plan, dry) -> dict:
-    """The render plan (job, config, scenes, shards) and its dry-run estimate (``DryRunPlan.to_dict()``)
-    as JSON-ready data."""
-    return {**dataclasses.asdict(plan), "num_groups": plan.num_groups, "estimate": dry.to_dict()}
+    """The render plan (job, config, scenes, shards, rig, placement) and its dry-run estimate
+    (``DryRunPlan.to_dict()``) as JSON-ready data."""
+    return {"job": dataclasses.asdict(plan.job), "config": plan.config, "config_sha256": plan.config_sha256,
+            "scenes": [dataclasses.asdict(s) for s in plan.scenes],
+            "shards": [dataclasses.asdict(t) for t in plan.shards],
+            "rig": {"name": plan.rig.name, "params": plan.rig.params},
+            "placement": dataclasses.asdict(plan.placement), "num_groups": plan.num_groups,
+            "estimate": dry.to_dict()}
 
 
 def run(args) -> int:
-    from omnibench.generate.pipeline import RenderJob, plan_render, render_dataset
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.pipeline import render_dataset
+    from omnibench.generate.plan import plan_render
     from omnibench.generate.presets import format_presets
     from omnibench.errors import InputError
     from omnibench.cli._args import key_values
@@ -131,15 +149,14 @@ def run(args) -> int:
         return 0
     if not args.out:
         raise InputError("pass --out DIR (the dataset folder to write)")
-    job = RenderJob(out=args.out, scenes=args.scenes, rig=args.rig, groups_per_scene=args.groups_per_scene,
-                    height=args.height, seed=args.seed, workers=args.workers, renderer=args.renderer,
-                    depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard, preset=args.preset,
-                    executor=args.executor, ray_address=args.ray_address, up=args.up,
-                    max_range=args.max_range, max_scenes=args.max_scenes, extra_scenes=args.extra_scenes,
-                    placement=key_values(args.placement, "--placement"),
-                    missing_textures=args.missing_textures, spp=args.spp, normals=args.normals or None,
-                    texture_max_size=args.texture_max_size,
-                    force=args.force)
+    job = RenderJob.from_options(
+        args.out, preset=args.preset, extra_scenes=args.extra_scenes,
+        placement=key_values(args.placement, "--placement"), scenes=args.scenes, rig=args.rig,
+        groups_per_scene=args.groups_per_scene, height=args.height, seed=args.seed, workers=args.workers,
+        renderer=args.renderer, depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard,
+        executor=args.executor, ray_address=args.ray_address, up=args.up, max_range=args.max_range,
+        max_scenes=args.max_scenes, missing_textures=args.missing_textures, spp=args.spp,
+        normals=args.normals or None, texture_max_size=args.texture_max_size, force=args.force or None)
     plan = plan_render(job)
     if args.dry_run:
         from omnibench.generate.dryrun import dry_run

@@ -12,9 +12,9 @@ _EXPORTS = {
     "encode_exr": "omnibench.data.codecs", "decode_exr": "omnibench.data.codecs",
     "open_dataset": "omnibench.data.reader", "DatasetReader": "omnibench.data.reader",
     "OmniDataset": "omnibench.data.torch_dataset", "group_to_tensors": "omnibench.data.torch_dataset",
-    "RenderJob": "omnibench.generate.pipeline", "RenderSummary": "omnibench.generate.pipeline",
-    "render_dataset": "omnibench.generate.pipeline", "plan_render": "omnibench.generate.pipeline",
-    "group_seed": "omnibench.generate.pipeline",
+    "RenderJob": "omnibench.generate.job", "RenderSummary": "omnibench.generate.pipeline",
+    "render_dataset": "omnibench.generate.pipeline", "plan_render": "omnibench.generate.plan",
+    "group_seed": "omnibench.generate.shard_builder",
     "PRESETS": "omnibench.generate.presets", "get_preset": "omnibench.generate.presets",
     "verify_dataset": "omnibench.data.verify", "summarize_dataset": "omnibench.data.inspect",
 }

@@ -306,21 +306,19 @@ def scene_header(ref) -> _Header:
 
 def dry_run(plan) -> DryRunPlan:
     """Check ``plan`` (a ``RenderPlan``) and estimate it; raises InputError on what would fail."""
-    from omnibench.rigs import load_rig
-    from omnibench.scenes.spec import parse_scene_spec
     from omnibench.scenes.texture_image import fit_size
 
     job = plan.job
-    rig = load_rig(job.rig)               # a rig that does not load fails here, as the render would
+    rig = plan.rig                        # loaded by the plan: a rig that does not load failed there
     views = int(getattr(rig, "num_cameras", 0) or len(getattr(rig, "cameras", []) or []) or 4)
-    refs = {r.scene_id: r for r in parse_scene_spec(job.scenes, up=job.up)}
-    h, w = job.height, 2 * job.height
+    max_size = job.textures.texture_max_size
+    h, w = job.render.height, 2 * job.render.height
     per_group = views * h * w * bytes_per_pixel(h, job.depth_dtype)
     mpix = views * h * w / 1e6
     costs = []
     for s in plan.scenes:
-        hd = scene_header(refs[s.scene_id])
-        sizes = [fit_size(tw, th, job.texture_max_size) for tw, th in hd.texture_sizes]
+        hd = scene_header(s.ref)
+        sizes = [fit_size(tw, th, max_size) for tw, th in hd.texture_sizes]
         texel = sum(3 * a * b for a, b in sizes)
         largest = max((3 * a * b for a, b in sizes), default=0)
         if hd.file_bytes == 0:
@@ -348,7 +346,7 @@ def dry_run(plan) -> DryRunPlan:
         out=str(job.out), num_scenes=len(plan.scenes), num_groups=plan.num_groups, num_shards=len(plan.shards),
         rig=str(job.rig), views_per_group=views, height=h, width=w, renderer=job.renderer,
         depth_dtype=job.depth_dtype, seed=job.seed, groups_per_shard=job.groups_per_shard, workers=job.workers,
-        texture_max_size=job.texture_max_size, bytes_per_group=per_group, bytes=total, cpu_seconds=cpu,
+        texture_max_size=max_size, bytes_per_group=per_group, bytes=total, cpu_seconds=cpu,
         wall_seconds=cpu / max(1, os.cpu_count() or 1), worker_bytes=worker_bytes, machine_bytes=machine,
         triangles_total=sum(c.triangles for c in costs), texel_bytes_total=sum(c.texel_bytes for c in costs),
         warnings=warnings, scenes=costs)

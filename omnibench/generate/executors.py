@@ -66,7 +66,7 @@ def _apply_render_threads(settings: WorkerSettings) -> None:
         return
     from omnibench.render.registry import available_renderers
 
-    entry = available_renderers().get(settings.renderer)
+    entry = available_renderers().get(settings.job.renderer)
     if entry is not None and entry.set_threads is not None:
         try:
             entry.set_threads(int(settings.render_threads))

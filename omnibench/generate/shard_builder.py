@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -19,6 +19,9 @@ from omnibench.data.writer import ShardInfo, ShardWriter, sha256_bytes
 from omnibench.errors import InputError
 from omnibench.provenance import compute_platform
 from omnibench.records import Group, View
+from omnibench.rigs.placement import PlacementConfig
+from omnibench.rigs.spec import RigSampler
+from omnibench.scenes.sources import SceneRef
 
 
 def group_seed(seed: int, scene_id: str, index: int) -> int:
@@ -53,79 +56,55 @@ class ShardTask:
         return range(self.first, self.first + self.count)
 
 
-@dataclass
+@dataclass(frozen=True)
 class WorkerSettings:
-    """What a worker needs to rebuild scenes, rig and renderer by itself (plain, picklable)."""
+    """What every worker renders with: the plan's records, whole (plain, picklable).
 
-    scenes: str
-    up: str
-    rig: str
-    renderer: str
-    height: int
-    seed: int
-    depth_dtype: str
-    max_range: float
-    depth_noise: float
+    job: the ``omnibench.generate.job.RenderJob`` (its ``render`` and ``textures`` records, renderer,
+    depth dtype, seed; not imported here, the job module imports the executors that import this one); scenes: the planned ``SceneRef``s by ``ShardTask.scene_index``; rig: the
+    ``RigSampler``; placement: the merged ``PlacementConfig``; render_threads: 0 = the renderer's default."""
+
+    job: Any
+    scenes: tuple[SceneRef, ...]
+    rig: RigSampler
+    placement: PlacementConfig
     config_sha256: str
-    placement: dict[str, Any] = field(default_factory=dict)
-    render_threads: int = 0  # 0 = the renderer's default
-    missing_textures: str = "error"
-    spp: int = 1          # colour samples per pixel
-    normals: bool = False  # write per-view normal cells
-    texture_max_size: int | None = None  # longer texture side cap (area filter); None = as stored
+    render_threads: int = 0
 
 
 class SceneCache:
-    """Per-process state: the parsed scene list, the rig sampler and the last loaded scene with its
-    renderer (a worker renders all groups of a scene after loading it once)."""
+    """Per-process state: the last loaded scene with its renderer (a worker renders all groups of a
+    scene after loading it once)."""
 
     def __init__(self, settings: WorkerSettings):
         self.settings = settings
-        self._refs = None
-        self._rig = None
         self._loaded: tuple[str, Any, Any] | None = None  # (scene_id, scene, renderer)
         self.load_warnings: list[str] = []  # warnings raised while loading the current scene
-
-    def refs(self):
-        if self._refs is None:
-            from omnibench.scenes.spec import parse_scene_spec
-
-            self._refs = parse_scene_spec(self.settings.scenes, up=self.settings.up)
-        return self._refs
-
-    def rig(self):
-        if self._rig is None:
-            from omnibench.rigs import load_rig
-
-            self._rig = load_rig(self.settings.rig)
-        return self._rig
 
     def scene_and_renderer(self, task: ShardTask):
         if self._loaded is not None and self._loaded[0] == task.scene_id:
             return self._loaded[1], self._loaded[2]
         self.close()
-        refs = self.refs()
-        if not 0 <= task.scene_index < len(refs) or refs[task.scene_index].scene_id != task.scene_id:
-            raise InputError(f"scene spec {self.settings.scenes!r} no longer lists scene "
-                             f"{task.scene_id!r} at position {task.scene_index}")
+        ref = self.settings.scenes[task.scene_index]
         from omnibench.render import make_renderer
 
         import warnings
 
         from omnibench.scenes.mesh_loader import MeshWarning
 
+        textures = self.settings.job.textures
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", MeshWarning)
-            scene = refs[task.scene_index].load(missing_textures=self.settings.missing_textures)
+            scene = ref.load(missing_textures=textures.missing_textures)
         self.load_warnings = [str(w.message) for w in caught if issubclass(w.category, MeshWarning)]
         for w in caught:  # anything else goes on to the usual warning filters
             if not issubclass(w.category, MeshWarning):
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        if self.settings.texture_max_size is not None:
+        if textures.texture_max_size is not None:
             from omnibench.scenes.texture_image import limit_scene_textures
 
-            limit_scene_textures(scene, self.settings.texture_max_size)
-        renderer = make_renderer(self.settings.renderer, scene)
+            limit_scene_textures(scene, textures.texture_max_size)
+        renderer = make_renderer(self.settings.job.renderer, scene)
         self._loaded = (task.scene_id, scene, renderer)
         return scene, renderer
 
@@ -137,21 +116,15 @@ class SceneCache:
                 self._loaded = None
 
 
-def _placement(settings: WorkerSettings):
-    if not settings.placement:
-        return None
-    from omnibench.rigs.placement_options import make_config
-
-    return make_config(settings.placement)
-
-
 def scene_facts(cache: SceneCache, task: ShardTask) -> dict[str, Any]:
     """What the manifest records about the task's (loaded) scene: how placement decided indoor /
     open, and the loader's warnings (skipped faces, substituted textures)."""
-    from omnibench.rigs.placement import PlacementConfig, resolve_indoor
+    from omnibench.rigs.placement import resolve_indoor
+    from omnibench.rigs.raycast import caster_for_renderer
 
-    scene, _ = cache.scene_and_renderer(task)
-    facts: dict[str, Any] = {"placement": resolve_indoor(scene, _placement(cache.settings) or PlacementConfig())}
+    scene, renderer = cache.scene_and_renderer(task)
+    facts: dict[str, Any] = {"placement": resolve_indoor(scene, cache.settings.placement,
+                                                         caster_for_renderer(renderer))}
     if cache.load_warnings:
         facts["load_warnings"] = list(cache.load_warnings)
     return facts
@@ -160,26 +133,22 @@ def scene_facts(cache: SceneCache, task: ShardTask) -> dict[str, Any]:
 def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
     """Render group ``index`` of the task's scene as a :class:`Group` (poses ``T_world_cam``,
     world Z-up, metres; depth is range in metres, 0 = invalid)."""
-    from omnibench.render.base import RenderConfig
     from omnibench.rigs import sample_group_poses
     from omnibench.rigs.raycast import caster_for_renderer
 
     s = cache.settings
     scene, renderer = cache.scene_and_renderer(task)
-    seed = group_seed(s.seed, task.scene_id, index)
+    seed = group_seed(s.job.seed, task.scene_id, index)
     # placement casts in the renderer's own scene when it lends one (no second BVH; same poses)
-    poses = sample_group_poses(scene, cache.rig(), seed, placement=_placement(s),
-                               caster=caster_for_renderer(renderer))
+    poses = sample_group_poses(scene, s.rig, seed, placement=s.placement, caster=caster_for_renderer(renderer))
     T = np.asarray(poses.T_world_cam, dtype=np.float64)
-    config = RenderConfig(height=s.height, max_range=s.max_range, depth_noise=s.depth_noise, spp=s.spp,
-                          normals=s.normals)
-    rendered = renderer.render([T[i] for i in range(T.shape[0])], config, seed=seed)
+    rendered = renderer.render([T[i] for i in range(T.shape[0])], s.job.render, seed=seed)
     views = [View(rgb=rv.rgb, depth=rv.depth, valid=rv.valid, fov_deg=float(poses.fov_deg[i]),
                   T_world_cam=T[i], depth_half=getattr(rv, "depth_half", None), normals=rv.normals)
                   for i, rv in enumerate(rendered)]
     return Group(group_id=f"{task.scene_id}/{index}", dataset=task.dataset, scene_id=task.scene_id,
                  split=task.split, views=views, rig=dict(poses.rig), seed=seed,
-                 renderer=getattr(renderer, "name", s.renderer))
+                 renderer=getattr(renderer, "name", s.job.renderer))
 
 
 def build_shard(cache: SceneCache, task: ShardTask,
@@ -190,8 +159,8 @@ def build_shard(cache: SceneCache, task: ShardTask,
     renders the next group: the codecs are single-threaded, so done in line they would leave a
     core idle while Dr.Jit waits. One thread keeps rows in order; at most two groups wait for it.
     """
-    writer = ShardWriter(cache.settings.config_sha256, task.name, normals=cache.settings.normals)
-    dtype = cache.settings.depth_dtype
+    writer = ShardWriter(cache.settings.config_sha256, task.name, normals=cache.settings.job.render.normals)
+    dtype = cache.settings.job.depth_dtype
 
     def encode(group: Group) -> None:
         writer.add_row(group_to_row(group, dtype))

@@ -8,7 +8,7 @@ Outputs are whole-sphere (docs/design.md §3): the FOV only matters for the netw
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -61,4 +61,18 @@ class Renderer(Protocol):
         ...
 
     def close(self) -> None:
+        ...
+
+
+@runtime_checkable
+class IntersectionSceneLender(Protocol):
+    """The optional part of the renderer interface: a renderer that ray-casts a loaded Mitsuba
+    scene lends it to free-space placement (``omnibench.rigs.raycast.caster_for_renderer``), so
+    placement casts in the renderer's BVH instead of building a second one. Renderers without it
+    (pyrender, most plugins) get a geometry-only caster built by placement."""
+
+    def intersection_scene(self) -> tuple[Any, Any, Any, np.ndarray, np.ndarray]:
+        """``(mitsuba, drjit, mi.Scene, V [N, 3] float32, F [M, 3] uint32)``: the loaded one-mesh
+        scene (world frame Z-up, metres; a preliminary intersection's ``prim_index`` is the row
+        of ``F``) and its vertices and faces."""
         ...

@@ -107,35 +107,17 @@ def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampl
     return kalibr_rig(str(chain_path), fov_deg=opts.get("fov_deg"), T_rig_cam0=T0, name=name)
 
 
-def rig_placement(name_or_path: str) -> dict:
-    """The typed ``placement:`` mapping of a rig YAML (``PlacementConfig`` fields, see
-    ``omnibench.rigs.placement_options``), or {} for a rig without one or one that is not a YAML
-    rig file (an unknown rig is reported when the rig is loaded)."""
-    from omnibench.rigs.placement_options import parse_placement
-
-    try:
-        path = _rig_path(name_or_path)
-    except InputError:
-        return {}
-    data = _read_yaml(path)
-    if _is_camchain(data) or "placement" not in data:
-        return {}
-    return parse_placement(data["placement"] or {}, f"rig file {path}: placement")
-
-
-def _rig_path(name_or_path: str) -> Path:
-    path = Path(name_or_path).expanduser()
-    if path.is_file():
-        return path
-    for d in preset_dirs():
-        cand = d / f"{name_or_path}.yaml"
-        if cand.is_file():
-            return cand
-    raise InputError(f"unknown rig {name_or_path!r}")
-
-
 def load_rig(name_or_path: str) -> RigSampler:
     """Rig sampler from a preset name (``rigs/<name>.yaml``), a rig YAML path or a Kalibr camchain path."""
+    return load_rig_with_placement(name_or_path)[0]
+
+
+def load_rig_with_placement(name_or_path: str) -> tuple[RigSampler, dict]:
+    """The rig sampler of ``name_or_path`` (see :func:`load_rig`) and the typed ``placement:``
+    mapping of its YAML (``PlacementConfig`` fields, see ``omnibench.rigs.placement_options``;
+    {} for a rig without one or a Kalibr camchain), from one read of the file."""
+    from omnibench.rigs.placement_options import parse_placement
+
     if not name_or_path:
         raise InputError("no rig given; use a preset name (" + ", ".join(list_presets()) + ") or a YAML path")
     path = Path(name_or_path).expanduser()
@@ -155,5 +137,6 @@ def load_rig(name_or_path: str) -> RigSampler:
                                  f"(presets: {', '.join(list_presets()) or 'none found in ' + str(PRESET_DIR)})")
     data = _read_yaml(path)
     if _is_camchain(data):
-        return kalibr_rig(str(path))
-    return rig_from_dict(data, path.stem, path.parent, f"rig file {path}")
+        return kalibr_rig(str(path)), {}
+    placement = parse_placement(data.get("placement") or {}, f"rig file {path}: placement")
+    return rig_from_dict(data, path.stem, path.parent, f"rig file {path}"), placement

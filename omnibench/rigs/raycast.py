@@ -2,9 +2,15 @@
 
 Frames/units: world frame (Z-up, metres); directions must be unit length so ``t`` is a distance.
 Uses Mitsuba's ``ray_intersect_preliminary`` (Embree on CPU), so placement needs what the default
-renderer needs (LLVM >= 17 or CUDA; ``check_llvm`` explains a missing one). The Mitsuba renderer
-lends its own loaded scene (:func:`caster_for_renderer`), so placement builds no second BVH; without
-one, a caster per scene object is built and cached while the scene is alive.
+renderer needs (LLVM >= 17 or CUDA; ``check_llvm`` explains a missing one).
+
+Where the casts run: a renderer that ray-casts a Mitsuba scene lends it through the renderer
+interface (``omnibench.render.base.IntersectionSceneLender``), and :func:`caster_for_renderer`
+casts in that scene, so placement builds no second BVH (``omnibench render`` always goes this way
+for the Mitsuba renderer). :class:`MitsubaCaster` builds a geometry-only Mitsuba scene of its own;
+it exists for what has no such renderer: renderers that lend no scene (pyrender, which rasterises,
+and plugins) and library calls of ``place_rig`` / ``sample_group_poses`` without ``caster=``
+(:func:`get_caster` builds it and caches it while the scene is alive).
 
 :meth:`_Caster.clearance_stats` casts many points x directions in one batch and reduces each point's
 rays inside Dr.Jit (nearest hit, hit count, back-face hit count): only three numbers per point come
@@ -147,6 +153,9 @@ def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 class MitsubaCaster(_Caster):
+    """A geometry-only Mitsuba scene of ``scene``'s meshes (one shape per mesh; faces numbered
+    mesh by mesh), for placement where no renderer lends its scene (see the module docstring)."""
+
     def __init__(self, scene: Scene):
         from omnibench.render.mitsuba_backend import import_mitsuba
 
@@ -187,20 +196,28 @@ class SceneCaster(_Caster):
         self.normals = _face_normals(np.asarray(V, np.float32), np.asarray(F).astype(np.int64))
 
 
+_LENT: "weakref.WeakKeyDictionary[object, _Caster]" = weakref.WeakKeyDictionary()
+
+
 def caster_for_renderer(renderer) -> _Caster | None:
-    """The caster that ray-casts in ``renderer``'s own loaded scene (None when the renderer
-    offers none, e.g. pyrender): built once and kept on the renderer."""
-    cached = getattr(renderer, "_placement_caster", None)
+    """The caster that ray-casts in ``renderer``'s own loaded scene, or None when the renderer
+    lends none (it does not implement ``IntersectionSceneLender``, e.g. pyrender): built once per
+    renderer and dropped with it."""
+    from omnibench.render.base import IntersectionSceneLender
+
+    if not isinstance(renderer, IntersectionSceneLender):
+        return None
+    try:
+        cached = _LENT.get(renderer)
+    except TypeError:  # not weak-referenceable: build one per call
+        cached = None
     if cached is not None:
         return cached
-    lend = getattr(renderer, "intersection_scene", None)
-    if lend is None:
-        return None
-    mi, dr, mi_scene, V, F = lend()
+    mi, dr, mi_scene, V, F = renderer.intersection_scene()
     caster = SceneCaster(mi, dr, mi_scene, V, F)
     try:
-        renderer._placement_caster = caster
-    except AttributeError:
+        _LENT[renderer] = caster
+    except TypeError:
         pass
     return caster
 
@@ -209,7 +226,8 @@ _CACHE: dict[int, tuple[weakref.ref, _Caster]] = {}
 
 
 def get_caster(scene: Scene) -> _Caster:
-    """The cached caster of ``scene`` (built on first use; dropped when the scene is garbage-collected)."""
+    """The cached :class:`MitsubaCaster` of ``scene``, for placement without a renderer's caster
+    (built on first use; dropped when the scene is garbage-collected)."""
     key = id(scene)
     entry = _CACHE.get(key)
     if entry is not None and entry[0]() is scene:

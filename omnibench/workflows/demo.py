@@ -54,7 +54,7 @@ class DemoConfig:
     figures: int = 4
     baselines: tuple[str, ...] = OFFLINE_BASELINES
     device: str = "cpu"
-    #: RenderJob fields overriding the presets (e.g. a smaller demo: max_scenes, groups_per_scene, height)
+    #: RenderJob.from_options options overriding the presets (e.g. a smaller demo: max_scenes, groups_per_scene, height)
     render_overrides: dict = field(default_factory=dict)
     #: stop training after this many steps (None: the time bound and epochs decide)
     max_steps: int | None = None
@@ -80,13 +80,14 @@ DemoProgress = Callable[[str, int, int | None, str], None]
 
 
 def _render(preset: str, out: Path, cfg: DemoConfig, progress: DemoProgress | None) -> bool:
-    from omnibench.generate.pipeline import RenderJob, render_dataset
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.pipeline import render_dataset
 
     def cb(ev):
         if progress:
             progress(f"render {preset}", ev.groups_done, ev.groups_total, ev.kind)
 
-    job = RenderJob(out=str(out), preset=preset, seed=cfg.seed, workers=cfg.workers, **cfg.render_overrides)
+    job = RenderJob.from_options(str(out), preset=preset, seed=cfg.seed, workers=cfg.workers, **cfg.render_overrides)
     summary = render_dataset(job, progress=cb)
     if not summary.ok:
         raise OmnibenchError(f"demo: rendering {preset} into {out} failed for scenes "

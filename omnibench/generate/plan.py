@@ -1,0 +1,143 @@
+"""Planning a render (docs/design.md §4): scenes, shards, the rig and the hashed data config.
+
+``plan_render(job)`` parses the scene spec (cheap, no mesh is loaded), reads the rig once (its
+sampler and the ``placement:`` mapping of its YAML), and cuts each scene's groups into consecutive
+shards of ``groups_per_shard`` named ``<scene>-<k>.parquet``. The plan carries the parsed
+``SceneRef``s, the rig sampler and the merged ``PlacementConfig``: workers receive them whole and
+parse or read nothing again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from omnibench.data import codecs
+from omnibench.data.manifest import config_sha256
+from omnibench.data.schema import FORMAT_VERSION
+from omnibench.errors import InputError
+from omnibench.generate.job import RenderJob
+from omnibench.generate.shard_builder import ShardTask
+from omnibench.rigs.placement import PlacementConfig
+from omnibench.rigs.spec import RigSampler
+from omnibench.scenes.sources import SceneRef
+
+__all__ = ["PlannedScene", "RenderPlan", "data_config", "groups_for", "plan_render", "shard_name"]
+
+
+@dataclass
+class PlannedScene:
+    index: int
+    scene_id: str
+    dataset: str
+    split: str
+    source: str
+    num_groups: int
+    shards: list[str]
+    ref: SceneRef
+
+
+@dataclass
+class RenderPlan:
+    """A checked job, its scenes and shards, the rig sampler and merged placement every worker
+    uses, and the data config (hashed: a resumed run must match it exactly)."""
+
+    job: RenderJob
+    scenes: list[PlannedScene]
+    shards: list[ShardTask]
+    config: dict[str, Any]
+    config_sha256: str
+    rig: RigSampler
+    placement: PlacementConfig
+
+    @property
+    def num_groups(self) -> int:
+        return sum(s.num_groups for s in self.scenes)
+
+    @property
+    def refs(self) -> tuple[SceneRef, ...]:
+        """The planned scenes' refs, by ``ShardTask.scene_index``."""
+        return tuple(s.ref for s in self.scenes)
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def shard_name(scene_id: str, k: int) -> str:
+    """Deterministic file name of shard ``k`` of a scene; ids with unsafe characters get a hash suffix."""
+    safe = _SAFE.sub("_", scene_id).strip("._") or "scene"
+    if safe != scene_id:
+        safe = f"{safe}~{hashlib.sha256(scene_id.encode()).hexdigest()[:8]}"
+    return f"{safe}-{k:05d}.parquet"
+
+
+def groups_for(job: RenderJob, scene_id: str) -> int:
+    """Groups of scene ``scene_id``: the first ``groups_by_scene_suffix`` entry its id ends with,
+    else ``groups_per_scene``."""
+    for suffix, n in job.groups_by_scene_suffix.items():
+        if scene_id.endswith(suffix):
+            return int(n)
+    return int(job.groups_per_scene)
+
+
+def data_config(job: RenderJob, placement: dict[str, Any], scene_ids: list[str]) -> dict[str, Any]:
+    """The fields that define the data (hashed; a resumed run must match them exactly).
+    ``placement``: the merged placement mapping (rig YAML < preset < command line) as JSON.
+    Settings added after the first datasets appear only when not at their default, so datasets
+    rendered before them keep their hash."""
+    r, t = job.render, job.textures
+    config = {
+        "format_version": FORMAT_VERSION,
+        "scenes": job.scenes, "up": job.up, "max_scenes": job.max_scenes, "rig": job.rig,
+        "groups_per_scene": job.groups_per_scene, "groups_by_scene_suffix": dict(job.groups_by_scene_suffix),
+        "height": r.height, "width": 2 * r.height, "seed": job.seed, "renderer": job.renderer,
+        "depth_dtype": job.depth_dtype, "groups_per_shard": job.groups_per_shard,
+        "max_range": r.max_range, "depth_noise": r.depth_noise, "placement": placement,
+        "codecs": {"rgb": f"png zlib level {codecs.PNG_LEVEL}, parquet column zstd level -1",
+                   "depth": f"exr {job.depth_dtype} ZIP level {codecs.EXR_ZIP_LEVEL}, channel "
+                            f"{codecs.DEPTH_CHANNEL}"},
+        **({"missing_textures": t.missing_textures} if t.missing_textures != "error" else {}),
+        **({"spp": r.spp} if r.spp != 1 else {}),
+        **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}
+           if r.normals else {}),
+        **({"texture_max_size": int(t.texture_max_size)} if t.texture_max_size is not None else {}),
+        "scene_ids": list(scene_ids),
+    }
+    return config
+
+
+def plan_render(job: RenderJob) -> RenderPlan:
+    """List ``job``'s scenes and shards, load its rig (no mesh is loaded, nothing is written)."""
+    from omnibench.rigs.loader import load_rig_with_placement
+    from omnibench.rigs.placement_options import check, make_config, merged, to_json
+    from omnibench.scenes.spec import parse_scene_spec
+
+    rig, rig_placement = load_rig_with_placement(job.rig)
+    placement = to_json(merged(rig_placement, job.placement))
+    check(placement, f"placement of rig {job.rig!r} with the job's overrides")
+    refs = parse_scene_spec(job.scenes, up=job.up)
+    if job.max_scenes is not None:
+        refs = refs[: int(job.max_scenes)]
+    if not refs:
+        raise InputError(f"scene spec {job.scenes!r} lists no scenes")
+    seen: dict[str, int] = {}
+    scenes, shards = [], []
+    for i, ref in enumerate(refs):
+        if ref.scene_id in seen:
+            raise InputError(f"scene spec {job.scenes!r} lists scene {ref.scene_id!r} twice "
+                             f"(positions {seen[ref.scene_id]} and {i})")
+        seen[ref.scene_id] = i
+        n = groups_for(job, ref.scene_id)
+        names = []
+        for k, first in enumerate(range(0, n, job.groups_per_shard)):
+            t = ShardTask(name=shard_name(ref.scene_id, k), scene_index=i, scene_id=ref.scene_id,
+                          dataset=ref.dataset, split=ref.split, first=first,
+                          count=min(job.groups_per_shard, n - first))
+            shards.append(t)
+            names.append(t.name)
+        scenes.append(PlannedScene(i, ref.scene_id, ref.dataset, ref.split, str(getattr(ref, "source", "")),
+                                   n, names, ref))
+    config = data_config(job, placement, [s.scene_id for s in scenes])
+    return RenderPlan(job, scenes, shards, config, config_sha256(config), rig, make_config(placement))
