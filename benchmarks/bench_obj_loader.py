@@ -153,7 +153,8 @@ def bench_obj(args) -> None:
 
 
 def bench_render(args) -> None:
-    from omnibench.generate.pipeline import RenderJob, render_dataset
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.pipeline import render_dataset
 
     settings = [("default", {}), ("spp 2", {"spp": 2}), ("spp 4", {"spp": 4}), ("spp 8", {"spp": 8}),
                 ("normals", {"normals": True})]
@@ -161,25 +162,27 @@ def bench_render(args) -> None:
     with tempfile.TemporaryDirectory(prefix="omnibench-sppbench-") as tmp:
         # warm-up: Dr.Jit compiles each kernel set once per process
         for name, extra in settings:
-            render_dataset(RenderJob(out=os.path.join(tmp, "warm" + name.replace(" ", "")), scenes="demo:0",
-                                     groups_per_scene=1, height=args.height, **extra))
+            render_dataset(RenderJob.from_options(os.path.join(tmp, "warm" + name.replace(" ", "")), scenes="demo:0",
+                                                  groups_per_scene=1, height=args.height, **extra))
         for rep in range(args.reps):
             order = settings if rep % 2 == 0 else settings[::-1]
             for name, extra in order:
                 out = os.path.join(tmp, f"r{rep}" + name.replace(" ", ""))
                 t0 = time.perf_counter()
-                render_dataset(RenderJob(out=out, scenes="demo:0", groups_per_scene=args.groups,
-                                         height=args.height, **extra))
+                render_dataset(RenderJob.from_options(out=out, scenes="demo:0", groups_per_scene=args.groups,
+                                                      height=args.height, **extra))
                 times[name].append((time.perf_counter() - t0) / args.groups)
     # the renderer alone on the same scene and poses (what the settings add to one group)
     from omnibench.render import RenderConfig, make_renderer
     from omnibench.rigs import load_rig, sample_group_poses
+    from omnibench.rigs.raycast import caster_for_renderer
     from omnibench.scenes.spec import parse_scene_spec
 
     scene = parse_scene_spec("demo:0")[0].load()
     renderer = make_renderer("mitsuba", scene)
     rig = load_rig("random")
-    poses = [list(sample_group_poses(scene, rig, 100 + g).T_world_cam) for g in range(args.groups)]
+    caster = caster_for_renderer(renderer)
+    poses = [list(sample_group_poses(scene, rig, 100 + g, caster=caster).T_world_cam) for g in range(args.groups)]
     alone: dict[str, list[float]] = {k: [] for k, _ in settings}
     for name, extra in settings:
         renderer.render(poses[0], RenderConfig(height=args.height, **extra))

@@ -35,14 +35,16 @@ import torch  # noqa: E402
 from omnibench.data import codecs  # noqa: E402
 from omnibench.data.torch_dataset import OmniDataset, group_to_tensors  # noqa: E402
 from omnibench.data.schema import cell_bytes, row_to_group  # noqa: E402
-from omnibench.generate.pipeline import RenderJob, render_dataset  # noqa: E402
+from omnibench.generate.job import RenderJob  # noqa: E402
+from omnibench.generate.pipeline import render_dataset  # noqa: E402
 
 
 def dataset(cache: Path, height: int, groups: int) -> Path:
     out = cache / f"reader-demo0-3-h{height}-g{groups}"
     if not (out / "manifest.json").exists():
         per_scene = -(-groups // 4)
-        s = render_dataset(RenderJob(out=str(out), scenes="demo:0-3", groups_per_scene=per_scene, height=height))
+        s = render_dataset(RenderJob.from_options(str(out), scenes="demo:0-3", groups_per_scene=per_scene,
+                                                  height=height))
         if not s.ok:
             raise SystemExit(f"rendering {out} failed: {s.failed_scenes}")
     return out

@@ -163,31 +163,31 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from omnibench import provenance
-    from omnibench.generate.pipeline import RenderJob, plan_render, render_dataset
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.pipeline import render_dataset
+    from omnibench.generate.plan import plan_render
     from omnibench.generate.shard_builder import SceneCache, WorkerSettings, build_shard, group_seed
     from omnibench.data.writer import atomic_write_bytes
     from omnibench.render.base import RenderConfig
     from omnibench.rigs import sample_group_poses
+    from omnibench.rigs.raycast import caster_for_renderer
 
-    job = RenderJob(out="unused", scenes=args.scene, groups_per_scene=args.groups, height=args.height,
-                    seed=args.seed, groups_per_shard=args.groups)
+    job = RenderJob(out="unused", scenes=args.scene, groups_per_scene=args.groups,
+                    render=RenderConfig(height=args.height), seed=args.seed, groups_per_shard=args.groups)
     plan = plan_render(job)
     j = plan.job
     task = plan.shards[0]
-    settings = WorkerSettings(scenes=j.scenes, up=j.up, rig=j.rig, renderer=j.renderer, height=j.height,
-                              seed=j.seed, depth_dtype=j.depth_dtype, max_range=j.max_range,
-                              depth_noise=j.depth_noise, config_sha256=plan.config_sha256)
-    cache = SceneCache(settings)
+    cache = SceneCache(WorkerSettings.for_plan(plan))
     scene, renderer = cache.scene_and_renderer(task)
-    rig = cache.rig()
-    config = RenderConfig(height=j.height, max_range=j.max_range)
+    rig = plan.rig
+    config = j.render
     seeds = [group_seed(j.seed, task.scene_id, i) for i in task.group_indices]
 
     views_kept = []
 
     def render_only():
         for s in seeds:
-            poses = sample_group_poses(scene, rig, s)
+            poses = sample_group_poses(scene, rig, s, caster=caster_for_renderer(renderer))
             vs = renderer.render(list(poses.T_world_cam), config, seed=s)
             if len(views_kept) < 16:
                 views_kept.extend(vs)
@@ -289,7 +289,7 @@ def main(argv=None) -> int:
             out = tmpdir / f"w{workers}"
             t = time.perf_counter()
             s = render_dataset(RenderJob(out=str(out), scenes=spec, groups_per_scene=args.scaling_groups,
-                                         height=j.height, seed=j.seed, workers=workers, groups_per_shard=8))
+                                         render=j.render, seed=j.seed, workers=workers, groups_per_shard=8))
             dt = time.perf_counter() - t
             results[workers] = s.groups_rendered / dt
             print(f"  --workers {workers}: {s.groups_rendered} groups in {dt:.1f} s = {results[workers]:.2f} groups/s")

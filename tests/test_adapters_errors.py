@@ -18,10 +18,11 @@ from omnibench.methods.registry import available_methods, build_method
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    from omnibench.generate.pipeline import RenderJob, render_dataset
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.pipeline import render_dataset
 
     out = tmp_path_factory.mktemp("tiny")
-    render_dataset(RenderJob(out=str(out), preset="demo-test", max_scenes=1, groups_per_scene=1, height=32))
+    render_dataset(RenderJob.from_options(str(out), preset="demo-test", max_scenes=1, groups_per_scene=1, height=32))
     return out
 
 

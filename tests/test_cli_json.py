@@ -21,7 +21,7 @@ def test_render_dry_run_json_is_the_plan(tmp_path, capsys):
     assert main(["render", "--scenes", "demo:0,demo:1", "--groups-per-scene", "3", "--height", "32",
                  "--groups-per-shard", "2", "--out", str(tmp_path / "x"), "--dry-run", "--json"]) == 0
     plan = json.loads(capsys.readouterr().out)
-    assert plan["num_groups"] == 6 and len(plan["shards"]) == 4 and plan["job"]["height"] == 32
+    assert plan["num_groups"] == 6 and len(plan["shards"]) == 4 and plan["job"]["render"]["height"] == 32
     assert [s["scene_id"] for s in plan["scenes"]] == ["demo_0000", "demo_0001"]
     assert plan["estimate"]["bytes"] > 0
     assert not (tmp_path / "x").exists()

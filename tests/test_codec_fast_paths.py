@@ -49,11 +49,12 @@ def test_renderer_half_depth_is_numpys_cast_and_is_what_the_cell_holds():
     from omnibench.records import Group, View
     from omnibench.render import RenderConfig, make_renderer
     from omnibench.rigs import load_rig, sample_group_poses
+    from omnibench.rigs.raycast import caster_for_renderer
     from omnibench.scenes.procedural import generate_demo_scene
 
     scene = generate_demo_scene(1)
     renderer = make_renderer("mitsuba", scene)
-    poses = sample_group_poses(scene, load_rig("random"), 4)
+    poses = sample_group_poses(scene, load_rig("random"), 4, caster=caster_for_renderer(renderer))
     views = renderer.render(list(poses.T_world_cam), RenderConfig(height=24, max_range=4.0))
     for v in views:
         assert v.depth_half is not None and v.depth_half.dtype == np.float16

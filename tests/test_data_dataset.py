@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from omnibench.data import OmniDataset, open_dataset
-from omnibench.generate.pipeline import RenderJob, render_dataset
+from omnibench.generate.job import RenderJob
+from omnibench.generate.pipeline import render_dataset
 from omnibench.geometry.erp import angle_to_axis, ray_grid
 from omnibench.geometry.poses import invert
 
@@ -14,8 +15,8 @@ from omnibench.geometry.poses import invert
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("ds") / "d"
     # demo:0 is a train scene, demo:1000 a test scene: two splits in one dataset
-    s = render_dataset(RenderJob(out=str(out), scenes="demo:0,demo:1000", groups_per_scene=2, height=32,
-                                 seed=1, groups_per_shard=1))
+    s = render_dataset(RenderJob.from_options(out=str(out), scenes="demo:0,demo:1000", groups_per_scene=2, height=32,
+                                              seed=1, groups_per_shard=1))
     assert s.ok and s.groups_rendered == 4
     return out
 

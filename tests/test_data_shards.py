@@ -12,7 +12,7 @@ import pytest
 
 from omnibench.data import codecs
 from omnibench.data.manifest import FORMAT_NAME, save_manifest
-from omnibench.generate.pipeline import shard_name
+from omnibench.generate.plan import shard_name
 from omnibench.data.reader import open_dataset
 from omnibench.data.schema import SCHEMA, group_to_row, rows_to_table
 from omnibench.generate.shard_builder import group_seed

@@ -19,7 +19,8 @@ from omnibench.cli import main as cli
 from omnibench.errors import InputError
 from omnibench.generate import dryrun
 from omnibench.generate.dryrun import DryRunPlan, dry_run, scene_header
-from omnibench.generate.pipeline import RenderJob, plan_render
+from omnibench.generate.job import RenderJob
+from omnibench.generate.plan import plan_render
 from omnibench.scenes.spec import parse_scene_spec
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -44,7 +45,7 @@ def _written_bytes(out: Path) -> int:
 def test_estimated_bytes_within_25_percent(rooms, tmp_path, spec, height, groups):
     spec = f"mesh:{rooms[spec]}" if spec in rooms else spec
     out = tmp_path / "ds"
-    job = RenderJob(out=str(out), scenes=spec, groups_per_scene=groups, height=height)
+    job = RenderJob.from_options(out=str(out), scenes=spec, groups_per_scene=groups, height=height)
     est = dry_run(plan_render(job))
     assert not out.exists()
     assert cli(["render", "--scenes", spec, "--groups-per-scene", str(groups), "--height", str(height),
@@ -64,8 +65,8 @@ def test_headers_match_the_loaded_scenes(rooms):
 
 
 def test_plan_is_a_dataclass_with_json(rooms, tmp_path):
-    d = dry_run(plan_render(RenderJob(out=str(tmp_path / "x"), scenes=f"mesh:{rooms['glb']}",
-                                      groups_per_scene=2, height=32, texture_max_size=32)))
+    d = dry_run(plan_render(RenderJob.from_options(out=str(tmp_path / "x"), scenes=f"mesh:{rooms['glb']}",
+                                                   groups_per_scene=2, height=32, texture_max_size=32)))
     assert isinstance(d, DryRunPlan)
     js = json.loads(json.dumps(d.to_dict()))
     assert js["num_groups"] == 2 and js["scenes"][0]["triangles"] == 40 * 2 * 25

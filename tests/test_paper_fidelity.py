@@ -54,7 +54,7 @@ def test_other_scene_ids_are_their_own_scenes():
 
 
 def test_zero_shot_preset_and_extra_scenes(tmp_path, monkeypatch):
-    from omnibench.generate.pipeline import RenderJob
+    from omnibench.generate.job import RenderJob
 
     root = tmp_path / "hm3d"
     for split, name in (("train", "00001-aaaaaaaaaaa"), ("val", "00800-TEEsavR23oF")):
@@ -62,10 +62,10 @@ def test_zero_shot_preset_and_extra_scenes(tmp_path, monkeypatch):
         d.mkdir(parents=True)
         (d / f"{name.split('-')[1]}.glb").write_bytes(b"")
     monkeypatch.setenv("OMNIBENCH_HM3D_ROOT", str(root))
-    job = RenderJob(out=str(tmp_path / "out"), preset="hm3d-zeroshot-train", extra_scenes="demo:3").resolved()
+    job = RenderJob.from_options(out=str(tmp_path / "out"), preset="hm3d-zeroshot-train", extra_scenes="demo:3")
     assert job.scenes == f"hm3d:{root}:train,hm3d:{root}:val,demo:3"
-    assert job.groups_per_scene == 526 and job.rig == "random" and job.height == 320
+    assert job.groups_per_scene == 526 and job.rig == "random" and job.render.height == 320
     refs = parse_scene_spec(job.scenes)
     assert [(r.dataset, r.split) for r in refs] == [("hm3d", "train"), ("hm3d", "val"), ("demo", "train")]
-    assert RenderJob(out="o", scenes="demo:1", extra_scenes="demo:2", groups_per_scene=1).resolved().scenes == \
+    assert RenderJob.from_options(out="o", scenes="demo:1", extra_scenes="demo:2", groups_per_scene=1).scenes == \
         "demo:1,demo:2"

@@ -4,6 +4,7 @@ renderer's scene (no second BVH) gives exactly the poses of a caster built for t
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from omnibench.render import make_renderer
 from omnibench.rigs import PlacementConfig, load_rig, sample_group_poses
@@ -23,9 +24,11 @@ def _per_ray_stats(caster, points, dirs):
     return t.min(axis=1), hit.sum(axis=1), (back & hit).sum(axis=1)
 
 
-def test_clearance_stats_equal_per_ray_casts():
+@pytest.mark.parametrize("lent", [True, False], ids=["renderer's scene", "own scene"])
+def test_clearance_stats_equal_per_ray_casts(lent):
     scene = room_scene()
-    caster = MitsubaCaster(scene)
+    # the renderer's lent scene (what the pipeline casts in) and the caster for renderers lending none
+    caster = caster_for_renderer(make_renderer("mitsuba", scene)) if lent else MitsubaCaster(scene)
     rng = np.random.default_rng(0)
     # inside the room, inside the cabinet (back faces), outside the room (misses)
     points = np.concatenate([rng.uniform([0.1, 0.1, 0.1], [5.9, 3.9, 2.5], (20, 3)),
@@ -47,6 +50,7 @@ def test_renderer_scene_gives_the_same_poses():
     renderer = make_renderer("mitsuba", scene)
     lent = caster_for_renderer(renderer)
     assert lent is caster_for_renderer(renderer)        # built once per renderer
+    assert caster_for_renderer(object()) is None        # a renderer lending no scene
     for rig, cfg in (("random", None), ("random", PlacementConfig(max_tilt_deg=8.0)),
                      ("s2d3ds-ring", PlacementConfig(height_range=(1.0, 1.5)))):
         sampler = load_rig(rig)

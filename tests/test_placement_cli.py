@@ -11,8 +11,9 @@ import trimesh
 from omnibench.cli import main as cli
 from omnibench.data.reader import open_dataset
 from omnibench.errors import InputError
+from omnibench.rigs.placement import PlacementConfig
 from omnibench.rigs.placement_options import parse_placement
-from omnibench.rigs.loader import rig_placement
+from omnibench.rigs.loader import load_rig_with_placement
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +99,7 @@ def test_placement_in_rig_yaml_is_overridden_by_the_command_line(yard, tmp_path)
     rig = tmp_path / "myrig.yaml"
     rig.write_text("type: random\nnum_cameras: 2\nfov_deg: [180, 180]\nradius: 0.05\n"
                    "placement:\n  indoor: false\n  height_range: [1.5, 1.6]\n  clearance: 0.1\n")
-    assert rig_placement(str(rig)) == {"indoor": False, "height_range": (1.5, 1.6), "clearance": 0.1}
+    assert load_rig_with_placement(str(rig))[1] == {"indoor": False, "height_range": (1.5, 1.6), "clearance": 0.1}
     out = tmp_path / "ds"
     assert cli(["render", "--scenes", f"mesh:{yard}", "--rig", str(rig), "--groups-per-scene", "1",
                 "--height", "16", "--placement", "clearance=0.15", "--no-progress", "--out", str(out)]) == 0
@@ -112,16 +113,20 @@ def test_placement_in_rig_yaml_is_overridden_by_the_command_line(yard, tmp_path)
 
 def test_placement_in_a_preset_sits_between_rig_yaml_and_command_line(yard, tmp_path, monkeypatch):
     from omnibench.generate import presets
-    from omnibench.generate.pipeline import RenderJob
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.plan import plan_render
 
     p = presets.Preset("open-test", "test preset", {"scenes": f"mesh:{yard}", "groups_per_scene": 1, "height": 16,
                                                     "placement": {"indoor": False, "clearance": 0.3}})
     monkeypatch.setitem(presets.PRESETS, "open-test", p)
-    job = RenderJob(out=str(tmp_path / "x"), preset="open-test", placement={"clearance": "0.25"}).resolved()
+    job = RenderJob.from_options(out=str(tmp_path / "x"), preset="open-test", placement={"clearance": "0.25"})
     assert job.placement == {"indoor": False, "clearance": 0.25}
+    plan = plan_render(job)   # the rig (random) has no placement: mapping: the preset's and the flag's
+    assert plan.config["placement"] == {"clearance": 0.25, "indoor": False}
+    assert plan.placement == PlacementConfig(indoor=False, clearance=0.25)
     with pytest.raises(InputError, match="preset 'open-test' placement.*indoor"):
         monkeypatch.setitem(presets.PRESETS, "open-test", presets.Preset(
             "open-test", "bad", {"scenes": f"mesh:{yard}", "groups_per_scene": 1, "placement": {"indoor": "ja"}}))
-        RenderJob(out=str(tmp_path / "y"), preset="open-test").resolved()
+        RenderJob.from_options(out=str(tmp_path / "y"), preset="open-test")
     with pytest.raises(InputError, match="--spp must be an integer"):
-        RenderJob(out=str(tmp_path / "z"), scenes="demo:0", groups_per_scene=1, spp=0).resolved()
+        RenderJob.from_options(out=str(tmp_path / "z"), scenes="demo:0", groups_per_scene=1, spp=0)

@@ -18,7 +18,9 @@ import pytest
 from omnibench.cli import main as cli
 from omnibench.data import codecs
 from omnibench.data.manifest import load_manifest
-from omnibench.generate.pipeline import RenderJob, _groups_for, plan_render, render_dataset
+from omnibench.generate.job import RenderJob
+from omnibench.generate.pipeline import render_dataset
+from omnibench.generate.plan import groups_for, plan_render
 from omnibench.generate.presets import PRESETS
 from omnibench.data.reader import open_dataset
 from omnibench.data.schema import META_CONFIG, META_SHARD
@@ -156,8 +158,8 @@ def test_kill_minus_9_then_resume_matches_uninterrupted(tmp_path, reference_data
         kv = pq.ParquetFile(out / "shards" / name).schema_arrow.metadata
         assert kv[META_SHARD].decode() == name and kv[META_CONFIG].decode() == m["config_sha256"]
 
-    summary = render_dataset(RenderJob(out=str(out), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
-                                       groups_per_shard=1))
+    summary = render_dataset(RenderJob.from_options(out=str(out), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
+                                                    groups_per_shard=1))
     assert summary.ok and summary.shards_reused == len(m["shards"]) + len(adopted)
     assert summary.shards_reused + summary.shards_rendered == 6
     assert not [p for p in (out / "shards").iterdir() if not p.name.endswith(".parquet")]  # no stale temps
@@ -188,8 +190,8 @@ def test_kill_between_shard_rename_and_manifest_adopts_the_shard(tmp_path, refer
     m = load_manifest(out)
     finished = {p.name for p in (out / "shards").iterdir() if p.name.endswith(".parquet")}
     assert m["shards"] == {} and finished == {"demo_0000-00000.parquet"}  # renamed, not yet listed
-    summary = render_dataset(RenderJob(out=str(out), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
-                                       groups_per_shard=1))
+    summary = render_dataset(RenderJob.from_options(out=str(out), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
+                                                    groups_per_shard=1))
     assert summary.ok and summary.shards_reused == 1 and summary.shards_rendered == 5
     assert summary.rerendered == []
     assert_same_data(decoded(out), reference_data)
@@ -241,6 +243,7 @@ def test_depth_cells_equal_the_renderers_arrays(tmp_path):
     from omnibench.render import make_renderer
     from omnibench.render.base import RenderConfig
     from omnibench.rigs import load_rig, sample_group_poses
+    from omnibench.rigs.raycast import caster_for_renderer
     from omnibench.scenes.spec import parse_scene_spec
 
     ref = parse_scene_spec("demo:1")[0]
@@ -259,7 +262,7 @@ def test_depth_cells_equal_the_renderers_arrays(tmp_path):
         assert n == (1, 4)
         for _, row in df.iterrows():
             seed = group_seed(3, ref.scene_id, int(row["group_id"].split("/")[1]))
-            poses = sample_group_poses(scene, rig, seed)
+            poses = sample_group_poses(scene, rig, seed, caster=caster_for_renderer(renderer))
             np.testing.assert_array_equal(np.asarray(row["T_world_cam"]).reshape(-1, 4, 4), poses.T_world_cam)
             views = renderer.render(list(poses.T_world_cam), RenderConfig(height=32), seed=seed)
             for k, v in enumerate(views):
@@ -302,18 +305,18 @@ def test_presets_match_the_paper_counts(capsys):
     test = PRESETS["hm3d-test"].fields
     assert abs(200 * test["groups_per_scene"] - 52_484) / 52_484 < 0.002
     s2 = PRESETS["s2d3ds-zeroshot"]
-    job = RenderJob(out="x", groups_per_scene=s2.fields["groups_per_scene"],
-                    groups_by_scene_suffix=s2.groups_by_scene_suffix)
+    job = RenderJob.from_options(out="x", scenes="demo:0", groups_per_scene=s2.fields["groups_per_scene"],
+                                 groups_by_scene_suffix=s2.groups_by_scene_suffix)
     areas = ["area_1", "area_2", "area_3", "area_4", "area_5a", "area_5b", "area_6"]
-    assert sum(_groups_for(job, f"s2d3ds/{a}") for a in areas) == 6000
+    assert sum(groups_for(job, f"s2d3ds/{a}") for a in areas) == 6000
     assert s2.fields["rig"] == "s2d3ds-ring" and train["rig"] == "random" and train["height"] == 320
     assert PRESETS["hm3d-test"].fields["rig"] == "random"  # the paper's SO(3) rig; only the demo is upright
-    plan = plan_render(RenderJob(out="x", preset="demo-test"))
+    plan = plan_render(RenderJob.from_options(out="x", preset="demo-test"))
     assert len(plan.scenes) == 8 and plan.num_groups == 32 and {s.split for s in plan.scenes} == {"test"}
-    plan = plan_render(RenderJob(out="x", preset="demo-train"))
+    plan = plan_render(RenderJob.from_options(out="x", preset="demo-train"))
     assert len(plan.scenes) == 128 and plan.num_groups == 1024 and {s.split for s in plan.scenes} == {"train"}
     assert not {s.scene_id for s in plan.scenes} & {s.scene_id for s in plan_render(
-        RenderJob(out="x", preset="demo-test")).scenes}
+        RenderJob.from_options(out="x", preset="demo-test")).scenes}
     for name in ("demo-train", "demo-test"):
         f = PRESETS[name].fields
         assert f["rig"] == "random-level" and f["height"] == 64
@@ -331,7 +334,7 @@ def test_shard_renamed_but_not_recorded_is_adopted_after_checking(tmp_path, refe
     (ds / "manifest.json").write_text(json.dumps(m))
     foreign = ds / "shards" / "demo_0001-00001.parquet"
     foreign.write_bytes((ds / "shards" / "demo_0000-00001.parquet").read_bytes())  # right size class, wrong shard
-    s = render_dataset(RenderJob(out=str(ds), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
-                                 groups_per_shard=2))
+    s = render_dataset(RenderJob.from_options(out=str(ds), scenes=SCENES, groups_per_scene=3, height=32, seed=5,
+                                              groups_per_shard=2))
     assert s.ok and s.shards_rendered == 1 and s.rerendered == ["demo_0001-00001.parquet"]
     assert shard_hashes(ds) == shard_hashes(reference)

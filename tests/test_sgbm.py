@@ -18,10 +18,11 @@ from omnibench.methods.registry import build_method
 @pytest.fixture(scope="module")
 def demo_dataset(tmp_path_factory):
     """One demo-test scene, two groups of the demo-test preset (its resolution and level random rig)."""
-    from omnibench.generate.pipeline import RenderJob, render_dataset
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.pipeline import render_dataset
 
     out = tmp_path_factory.mktemp("demo_test")
-    render_dataset(RenderJob(out=str(out), preset="demo-test", max_scenes=1, groups_per_scene=2))
+    render_dataset(RenderJob.from_options(out=str(out), preset="demo-test", max_scenes=1, groups_per_scene=2))
     return out
 
 

@@ -132,11 +132,13 @@ def test_fusing_a_rendered_group_reproduces_view0_gt():
         from omnibench.render import make_renderer
         from omnibench.render.base import RenderConfig
         from omnibench.rigs import load_rig, sample_group_poses
+        from omnibench.rigs.raycast import caster_for_renderer
         from omnibench.scenes.spec import parse_scene_spec
 
         scene = parse_scene_spec("demo:test")[0].load()
-        gp = sample_group_poses(scene, load_rig("random"), seed=3)
-        views = make_renderer("mitsuba", scene).render(list(gp.T_world_cam), RenderConfig(height=48), seed=3)
+        renderer = make_renderer("mitsuba", scene)
+        gp = sample_group_poses(scene, load_rig("random"), seed=3, caster=caster_for_renderer(renderer))
+        views = renderer.render(list(gp.T_world_cam), RenderConfig(height=48), seed=3)
     except ImportError as e:  # DependencyError is an ImportError
         pytest.skip(f"render stack unavailable: {e}")
     h = 48

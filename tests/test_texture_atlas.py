@@ -23,6 +23,7 @@ from omnibench.errors import InputError
 from omnibench.render import RenderConfig
 from omnibench.render.mitsuba_backend import MitsubaRenderer, _TexelAtlas, atlas_words, import_mitsuba
 from omnibench.rigs import load_rig, sample_group_poses
+from omnibench.rigs.raycast import caster_for_renderer
 from omnibench.scenes.spec import parse_scene_spec
 from omnibench.scenes.texture_image import TextureImage, fit_size, limit_scene_textures
 
@@ -64,7 +65,7 @@ def _views(scene, filt: str, height: int = 24):
     renderer = MitsubaRenderer(scene, texture_filter=filt)
     out = []
     for g in range(2):
-        T = np.asarray(sample_group_poses(scene, rig, 7 + g).T_world_cam)
+        T = np.asarray(sample_group_poses(scene, rig, 7 + g, caster=caster_for_renderer(renderer)).T_world_cam)
         out.append(renderer.render([T[i] for i in range(len(T))], RenderConfig(height=height), seed=g))
     renderer.close()
     return out

@@ -80,9 +80,8 @@ class RenderSummary:
 def _make_executor(plan: RenderPlan, shards_dir: Path):
     job = plan.job
     # what every worker renders with: the plan's records, whole (nothing is parsed or read again)
-    settings = WorkerSettings(job=job, scenes=plan.refs, rig=plan.rig, placement=plan.placement,
-                              config_sha256=plan.config_sha256,
-                              render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
+    settings = WorkerSettings.for_plan(
+        plan, render_threads=max(1, (os.cpu_count() or 1) // job.workers) if job.workers > 1 else 0)
     if job.executor == "ray":
         return RayExecutor(settings, address=job.ray_address, num_cpus=max(1, job.workers))
     if job.workers == 1:

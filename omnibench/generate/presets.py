@@ -1,8 +1,9 @@
 """Dataset presets: the paper's data recipes (§IV-A, docs/design.md §5) and the small demo sets.
 
 A preset fills options of :meth:`~omnibench.generate.job.RenderJob.from_options` (the job's and its
-records' field names); options given explicitly on the command line override it. ``{HM3D_ROOT}`` / ``{S2D3DS_ROOT}`` in a preset's scene spec come from the
-environment variables ``OMNIBENCH_HM3D_ROOT`` / ``OMNIBENCH_S2D3DS_ROOT`` (or pass ``--scenes``).
+records' field names); options given explicitly on the command line override it. ``{HM3D_ROOT}`` /
+``{S2D3DS_ROOT}`` in a preset's scene spec come from the environment variables
+``OMNIBENCH_HM3D_ROOT`` / ``OMNIBENCH_S2D3DS_ROOT`` (or pass ``--scenes``).
 
 Numbers:
 

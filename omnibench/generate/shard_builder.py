@@ -61,8 +61,9 @@ class WorkerSettings:
     """What every worker renders with: the plan's records, whole (plain, picklable).
 
     job: the ``omnibench.generate.job.RenderJob`` (its ``render`` and ``textures`` records, renderer,
-    depth dtype, seed; not imported here, the job module imports the executors that import this one); scenes: the planned ``SceneRef``s by ``ShardTask.scene_index``; rig: the
-    ``RigSampler``; placement: the merged ``PlacementConfig``; render_threads: 0 = the renderer's default."""
+    depth dtype, seed; typed Any: the job module imports the executors, which import this one);
+    scenes: the planned ``SceneRef``s by ``ShardTask.scene_index``; rig: the ``RigSampler``;
+    placement: the merged ``PlacementConfig``; render_threads: 0 = the renderer's default."""
 
     job: Any
     scenes: tuple[SceneRef, ...]
@@ -70,6 +71,12 @@ class WorkerSettings:
     placement: PlacementConfig
     config_sha256: str
     render_threads: int = 0
+
+    @classmethod
+    def for_plan(cls, plan, render_threads: int = 0) -> "WorkerSettings":
+        """The records of ``plan`` (an ``omnibench.generate.plan.RenderPlan``), passed through whole."""
+        return cls(job=plan.job, scenes=plan.refs, rig=plan.rig, placement=plan.placement,
+                   config_sha256=plan.config_sha256, render_threads=render_threads)
 
 
 class SceneCache:

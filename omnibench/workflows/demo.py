@@ -54,7 +54,7 @@ class DemoConfig:
     figures: int = 4
     baselines: tuple[str, ...] = OFFLINE_BASELINES
     device: str = "cpu"
-    #: RenderJob.from_options options overriding the presets (e.g. a smaller demo: max_scenes, groups_per_scene, height)
+    #: RenderJob.from_options options over the presets (e.g. a smaller demo: max_scenes, groups_per_scene, height)
     render_overrides: dict = field(default_factory=dict)
     #: stop training after this many steps (None: the time bound and epochs decide)
     max_steps: int | None = None
