@@ -338,3 +338,23 @@ def test_shard_renamed_but_not_recorded_is_adopted_after_checking(tmp_path, refe
                                               groups_per_shard=2))
     assert s.ok and s.shards_rendered == 1 and s.rerendered == ["demo_0001-00001.parquet"]
     assert shard_hashes(ds) == shard_hashes(reference)
+
+
+def test_cli_defaults_are_the_job_records_and_options_beat_the_preset(tmp_path, capsys):
+    """The CLI declares no default of its own: a bare command plans exactly the dataclasses' job;
+    a given option beats the preset's value, which beats the default."""
+    import dataclasses
+
+    from omnibench.errors import InputError
+    from omnibench.render.base import RenderConfig
+
+    out = str(tmp_path / "x")
+    assert cli(["render", "--scenes", "demo:0", "--groups-per-scene", "1", "--out", out, "--dry-run", "--json"]) == 0
+    planned = json.loads(capsys.readouterr().out)["job"]
+    expected = json.loads(json.dumps(dataclasses.asdict(RenderJob(out=out, scenes="demo:0", groups_per_scene=1))))
+    assert planned == expected and planned["render"] == dataclasses.asdict(RenderConfig())
+    assert RenderJob.from_options(out, preset="demo-test").render.height == PRESETS["demo-test"].fields["height"]
+    job = RenderJob.from_options(out, preset="demo-test", height=32, spp=2)
+    assert job.render == RenderConfig(height=32, spp=2) and job.rig == PRESETS["demo-test"].fields["rig"]
+    with pytest.raises(InputError, match="unknown render option"):
+        RenderJob.from_options(out, scenes="demo:0", groups_per_scene=1, hieght=32)
