@@ -25,6 +25,7 @@ from omnibench.render.mitsuba_backend import MitsubaRenderer
 from omnibench.render.mitsuba_import import import_mitsuba
 from omnibench.render.texture_atlas import TexelAtlas, atlas_words
 from omnibench.rigs import load_rig, sample_group_poses
+from omnibench.rigs.raycast import caster_for_renderer
 from omnibench.scenes.spec import parse_scene_spec
 from omnibench.scenes.texture_image import TextureImage, fit_size, limit_scene_textures
 
@@ -66,7 +67,7 @@ def _views(scene, filt: str, height: int = 24):
     renderer = MitsubaRenderer(scene, texture_filter=filt)
     out = []
     for g in range(2):
-        T = np.asarray(sample_group_poses(scene, rig, 7 + g).T_world_cam)
+        T = np.asarray(sample_group_poses(scene, rig, 7 + g, caster=caster_for_renderer(renderer)).T_world_cam)
         out.append(renderer.render([T[i] for i in range(len(T))], RenderConfig(height=height), seed=g))
     renderer.close()
     return out
