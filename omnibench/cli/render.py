@@ -176,33 +176,43 @@ def run(args) -> int:
         _print_dry_run(dry)
         return 0
 
-    bar = None
-    if show_progress(args):
-        from tqdm import tqdm
-
-        def progress(ev):
-            nonlocal bar
-            if ev.kind == "start":
-                bar = tqdm(total=ev.groups_total, unit="group", desc="render", dynamic_ncols=True,
-                           smoothing=0.1)
-            elif bar is not None and ev.kind == "group":
-                bar.update(ev.groups_done - bar.n)
-                bar.set_postfix_str(f"shards {ev.shards_done}/{ev.shards_total}", refresh=False)
-            elif bar is not None and ev.kind == "shard":
-                bar.set_postfix_str(f"shards {ev.shards_done}/{ev.shards_total}")
-            elif bar is not None and ev.kind == "failed":
-                bar.n = ev.groups_done
-                bar.write(f"scene failed: {ev.message}")
-            elif bar is not None and ev.kind == "end":
-                bar.close()
-    else:
-        progress = None
+    bar, progress = _progress_bar(args)
     try:
         summary = render_dataset(job, progress=progress, plan=plan)
     finally:
-        if bar is not None:
-            bar.close()
-    s = summary
+        if bar[0] is not None:
+            bar[0].close()
+    return _report(args, summary)
+
+
+def _progress_bar(args):
+    """(a one-item list holding the tqdm bar once the render starts, the progress callback), or
+    ([None], None) without progress output."""
+    bar: list = [None]
+    if not show_progress(args):
+        return bar, None
+    from tqdm import tqdm
+
+    def progress(ev):
+        b = bar[0]
+        if ev.kind == "start":
+            bar[0] = tqdm(total=ev.groups_total, unit="group", desc="render", dynamic_ncols=True, smoothing=0.1)
+        elif b is not None and ev.kind == "group":
+            b.update(ev.groups_done - b.n)
+            b.set_postfix_str(f"shards {ev.shards_done}/{ev.shards_total}", refresh=False)
+        elif b is not None and ev.kind == "shard":
+            b.set_postfix_str(f"shards {ev.shards_done}/{ev.shards_total}")
+        elif b is not None and ev.kind == "failed":
+            b.n = ev.groups_done
+            b.write(f"scene failed: {ev.message}")
+        elif b is not None and ev.kind == "end":
+            b.close()
+
+    return bar, progress
+
+
+def _report(args, s) -> int:
+    """Print the render summary (text or --json); exit 1 when a scene failed."""
     if args.json:
         print_json(dataclasses.asdict(s))
         return 1 if s.failed_scenes else 0

@@ -452,23 +452,15 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     fig_paths: list[Path] = []
     ply_paths: list[Path] = []
 
-    try:
-        fh = open(csv_path, "a", newline="")
-    except OSError as e:
-        raise FileOperationError(csv_path, "append to", e) from e
-    with fh:
+    with _open_append(csv_path) as fh:
         writer = csv.writer(fh)
         for idx, group in enumerate(select_groups(groups, config)):
             check_group_id(group.group_id, dataset.get("path") or "the evaluated groups", scene_id=group.scene_id)
             if progress and idx == 0:   # checks passed and the first group is read: work starts
                 progress(0, total, group.group_id)
             selected.append(group.group_id)
-            labels = ["fused"] if config.scoring == "fused" else [str(k) for k in range(group.num_views)]
-            done = all((n, group.group_id, lab) in existing for n in names for lab in labels)
-            want_fig = idx < figures
-            need_fig = want_fig and not (fig_dir / (_figure_stem(group.group_id) + ".png")).exists()
-            need_pred = pred_root is not None and not _predictions_exist(pred_root, names, group)
-            if done and not need_fig and not need_pred:
+            done, want_fig, need_more = _group_needs(group, idx < figures, config, existing, names, fig_dir, pred_root)
+            if done and not need_more:
                 reused += 1
                 if progress:
                     progress(idx + 1, total, group.group_id)
@@ -481,16 +473,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 _save_predictions(pred_root, group.group_id, outs)
             rows, fused = _score(group, gi, outs, config, runtime, scale_free)
             if not done:
-                try:
-                    columns = per_group_columns()
-                    for r in rows:
-                        writer.writerow([_fmt(r[k]) for k in columns])
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                except OSError as e:  # a cut line is dropped on resume (read_per_group)
-                    raise FileOperationError(csv_path, "append to", e) from e
-                for r in rows:
-                    existing[(r["method"], r["group_id"], r["view"])] = r
+                _append_rows(fh, writer, csv_path, rows, existing)
                 computed += 1
             else:
                 reused += 1
@@ -504,14 +487,52 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     if not selected:
         raise InputError("no group to evaluate" + (f" in split {config.split!r}" if config.split else "")
                          + (f" (dataset {dataset.get('path', '')})" if dataset.get("path") else ""))
-    final_rows = sorted(existing.values(), key=lambda r: (r["method"], r["group_id"], r["view"]))
-    _write_rows_atomic(csv_path, final_rows)
-    sel = set(selected)
-    summaries = {name: summarize([r for r in final_rows if r["method"] == name and r["group_id"] in sel],
-                                 config.average) for name in names}
+    summaries = _finish_rows(csv_path, existing, set(selected), names, config)
     return EvalResult(out_dir=out_dir, per_group_csv=csv_path, summaries=summaries, descriptions=descriptions,
                       n_groups_selected=len(selected), n_groups_computed=computed, n_groups_reused=reused,
                       warnings=all_msgs, figures=fig_paths, point_clouds=ply_paths)
+
+
+def _open_append(csv_path: Path):
+    try:
+        return open(csv_path, "a", newline="")
+    except OSError as e:
+        raise FileOperationError(csv_path, "append to", e) from e
+
+
+def _group_needs(group, want_fig: bool, config: EvalConfig, existing: dict, names: list[str], fig_dir: Path,
+                 pred_root: Path | None) -> tuple[bool, bool, bool]:
+    """(every method's rows of ``group`` are already in ``per_group.csv``, a figure is wanted, a
+    wanted figure or saved prediction is missing)."""
+    labels = ["fused"] if config.scoring == "fused" else [str(k) for k in range(group.num_views)]
+    done = all((n, group.group_id, lab) in existing for n in names for lab in labels)
+    need_fig = want_fig and not (fig_dir / (_figure_stem(group.group_id) + ".png")).exists()
+    need_pred = pred_root is not None and not _predictions_exist(pred_root, names, group)
+    return done, want_fig, need_fig or need_pred
+
+
+def _append_rows(fh, writer, csv_path: Path, rows: list[dict], existing: dict) -> None:
+    """Append one group's rows to ``per_group.csv`` durably (flushed and fsynced, so a kill loses at
+    most the line being written, which ``read_per_group`` drops on resume) and record them."""
+    try:
+        columns = per_group_columns()
+        for r in rows:
+            writer.writerow([_fmt(r[k]) for k in columns])
+        fh.flush()
+        os.fsync(fh.fileno())
+    except OSError as e:
+        raise FileOperationError(csv_path, "append to", e) from e
+    for r in rows:
+        existing[(r["method"], r["group_id"], r["view"])] = r
+
+
+def _finish_rows(csv_path: Path, existing: dict, selected: set[str], names: list[str],
+                 config: EvalConfig) -> dict[str, Any]:
+    """Rewrite ``per_group.csv`` sorted (atomically) and summarize each method over the selected groups."""
+    final_rows = sorted(existing.values(), key=lambda r: (r["method"], r["group_id"], r["view"]))
+    _write_rows_atomic(csv_path, final_rows)
+    return {name: summarize([r for r in final_rows if r["method"] == name and r["group_id"] in selected],
+                            config.average) for name in names}
 
 
 def _scale_free_warning(name: str, description: dict | None) -> str:

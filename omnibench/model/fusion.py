@@ -187,8 +187,21 @@ def fuse_views(depth, T_ref_cam, fov_mask, confidence=None, rgb=None, strategy: 
     use = vmask
     if uncovered == "all":
         use = torch.where(vmask.any(0, keepdim=True), vmask, hit & (vrange > 0))
-    n = use.sum(0)
-    cover = n > 0
+    fused_d, fused_c, fused_rgb, cover = _combine(use, vrange, vconf, vrgb, strategy)
+    view_depth = torch.where(hit, vrange, torch.zeros_like(vrange))
+    res = FusionResult(fused_d, fused_c, fused_rgb, cover, view_depth, vmask)
+    if is_numpy:
+        res = FusionResult(*(None if t is None else t.cpu().numpy() for t in
+                             (res.depth, res.confidence, res.rgb, res.coverage, res.view_depth, res.view_mask)))
+    return res
+
+
+def _combine(use, vrange, vconf, vrgb, strategy: str):
+    """Per view-0 pixel, the ``strategy``-weighted average over the views that cover it (``use``
+    [S, H, W] bool) of range (m), confidence and colour ([S, 3, H, W] or None); returns (depth [H, W],
+    confidence [H, W], rgb [H, W, 3] | None, coverage [H, W] bool), zeros where nothing covers."""
+    import torch
+
     uf = use.float()
     if strategy == "mean":
         wts = uf
@@ -199,20 +212,16 @@ def fuse_views(depth, T_ref_cam, fov_mask, confidence=None, rgb=None, strategy: 
         idx = masked.argmin(0)
         wts = torch.zeros_like(uf).scatter_(0, idx[None], 1.0) * uf
     wsum = wts.sum(0)
-    cover = cover & (wsum > 0)
+    cover = (use.sum(0) > 0) & (wsum > 0)
     denom = wsum.clamp_min(1e-12)
     fused_d = torch.where(cover, (wts * vrange).sum(0) / denom, torch.zeros_like(wsum))
     fused_c = torch.where(cover, (wts * vconf).sum(0) / denom, torch.zeros_like(wsum))
     fused_rgb = None
     if vrgb is not None:
+        h, w = wsum.shape
         fused_rgb = torch.where(cover[..., None], (wts[:, None] * vrgb).sum(0).permute(1, 2, 0) /
-                                denom[..., None], torch.zeros(h, w, 3, device=dev))
-    view_depth = torch.where(hit, vrange, torch.zeros_like(vrange))
-    res = FusionResult(fused_d, fused_c, fused_rgb, cover, view_depth, vmask)
-    if is_numpy:
-        res = FusionResult(*(None if t is None else t.cpu().numpy() for t in
-                             (res.depth, res.confidence, res.rgb, res.coverage, res.view_depth, res.view_mask)))
-    return res
+                                denom[..., None], torch.zeros(h, w, 3, device=wsum.device))
+    return fused_d, fused_c, fused_rgb, cover
 
 
 def fused_points(fused_depth, rgb=None):
