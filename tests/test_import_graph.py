@@ -5,6 +5,7 @@ the source with ``ast``, not from what ran."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -170,3 +171,74 @@ def test_the_scoring_loop_does_not_import_the_report_layer():
     reached = _reachable(graph, "omnibench.eval.harness")
     assert "omnibench.eval.paper_data" in reached
     assert "omnibench.eval.tables" not in reached, "omnibench.eval.harness imports omnibench.eval.tables"
+
+
+DESIGN = Path(__file__).resolve().parent.parent / "docs" / "design.md"
+
+
+def documented_layers(text: str) -> list[str]:
+    """The modules and packages of docs/design.md §2's layout block, top (imports the others) first:
+    ``omnibench/eval/`` -> ``omnibench.eval``, ``omnibench/errors.py, provenance.py`` -> two entries."""
+    sec = text[text.index("## 2. Layout"):text.index("## 3.")]
+    block = sec.split("```")[1]
+    layers = []
+    for line in block.splitlines():
+        head = re.match(r"(omnibench/[^\s,]+(?:,\s*\w+\.py)*)", line)
+        if not head:
+            continue
+        parts = [p.strip() for p in head.group(1).split(",")]
+        for p in parts:
+            p = p if p.startswith("omnibench/") else "omnibench/" + p
+            layers.append(p.rstrip("/").removesuffix(".py").replace("/", "."))
+    return layers
+
+
+def upward_imports(graph: dict[str, set[str]], layers: list[str]) -> list[str]:
+    """``module -> import`` for each import that points up the documented order, and each module the
+    order does not place. The package root (the version, and ``OmnibenchError`` for ``omnibench.X``
+    users) sits just above ``omnibench.errors``; ``omnibench.__main__`` counts as the CLI."""
+    rank: dict[str, float] = {name: i for i, name in enumerate(layers)}
+    rank["omnibench"] = rank.get("omnibench.errors", len(layers)) - 0.5
+
+    def layer(mod: str) -> str | None:
+        if mod == "omnibench.__main__":
+            return "omnibench.cli"
+        parts = mod.split(".")
+        for k in range(len(parts), 0, -1):
+            if ".".join(parts[:k]) in rank:
+                return ".".join(parts[:k])
+        return None
+
+    out = []
+    for m, targets in graph.items():
+        lm = layer(m)
+        if lm is None or (lm == "omnibench" and m != "omnibench"):
+            out.append(f"{m}: not placed in docs/design.md §2")
+            continue
+        for t in targets:
+            lt = layer(t)
+            if lt is not None and lt != lm and rank[lt] < rank[lm]:
+                out.append(f"{m} -> {t}")
+    return sorted(out)
+
+
+def test_layer_checker_finds_a_planted_upward_import():
+    layers = ["p.cli", "p.eval", "p.geometry", "p.errors"]
+    graph = {"p.eval.a": {"p.geometry.b", "p.errors"}, "p.geometry.b": {"p.eval.a"}, "p.cli.x": {"p.eval.a"},
+             "p.stray": set()}
+    layers = [name.replace("p.", "omnibench.") for name in layers]
+    graph = {k.replace("p.", "omnibench."): {t.replace("p.", "omnibench.") for t in v} for k, v in graph.items()}
+    assert upward_imports(graph, layers) == ["omnibench.geometry.b -> omnibench.eval.a",
+                                             "omnibench.stray: not placed in docs/design.md §2"]
+
+
+def test_documented_layers_are_read_from_design_md():
+    layers = documented_layers(DESIGN.read_text())
+    assert layers[0] == "omnibench.cli" and "omnibench.errors" in layers and "omnibench.provenance" in layers
+    assert layers.index("omnibench.eval") < layers.index("omnibench.geometry")
+
+
+def test_no_import_points_up_the_documented_layers():
+    found = upward_imports(import_graph(), documented_layers(DESIGN.read_text()))
+    assert not found, "imports that point up docs/design.md §2's order (or modules it does not place):\n" + \
+        "\n".join(found)
