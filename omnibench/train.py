@@ -135,6 +135,8 @@ class TrainResult:
     last_checkpoint: Path | None
     best_checkpoint: Path | None
     model: object = None  # the trained network (unwrapped), in eval mode
+    #: which limit ended the run before ``total_steps`` ("max_minutes" or "max_steps"; None: it finished)
+    stopped_by: str | None = None
 
 
 #: augmentations ``TrainConfig.augment`` may name
@@ -516,24 +518,29 @@ def _train_step(ddp, model, batch, cfg: TrainConfig, o: _Optimisation, procs: _P
     return vals, lr
 
 
-def _limit_reached(cfg: TrainConfig, step: int, t0: float, procs: _Processes) -> bool:
-    """The time or step limit, agreed over every rank."""
+def _limit_reached(cfg: TrainConfig, step: int, t0: float, procs: _Processes) -> str | None:
+    """The limit that stops the run now ("max_steps" or "max_minutes"; None: neither), agreed over
+    every rank (any rank's clock stops them all; the step cap, the same on every rank, names it)."""
     import torch
     import torch.distributed as dist
 
-    hit = (cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes) or \
-        (cfg.max_steps is not None and step >= cfg.max_steps)
+    hit = 0
+    if cfg.max_steps is not None and step >= cfg.max_steps:
+        hit = 2
+    elif cfg.max_minutes is not None and (time.monotonic() - t0) / 60.0 >= cfg.max_minutes:
+        hit = 1
     if procs.world > 1:
-        flag = torch.tensor([1.0 if hit else 0.0])
+        flag = torch.tensor([float(hit)])
         dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-        hit = bool(flag.item() > 0)
-    return hit
+        hit = int(flag.item())
+    return (None, "max_minutes", "max_steps")[hit]
 
 
 def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, cfg: TrainConfig, o: _Optimisation,
                procs: _Processes, pos: _Position, n_train: int, steps_per_epoch: int, total_steps: int, t0: float,
-               progress) -> tuple[dict, int, bool]:
-    """Train one epoch from its step ``first``: (its log row, the step reached in it, stopped by a limit)."""
+               progress) -> tuple[dict, int, str | None]:
+    """Train one epoch from its step ``first``: (its log row, the step reached in it, the limit that
+    stopped it inside the epoch or None)."""
     import torch
 
     idx = epoch_indices(n_train, cfg.batch_size, cfg.seed, epoch, procs.rank, procs.world, first)
@@ -545,7 +552,7 @@ def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, c
     step_in_epoch = first
     last_lr = o.sched.get_last_lr()[0]
     ep_t = time.monotonic()
-    stopped = False
+    stopped = None
     for batch in loader:
         vals, last_lr = _train_step(ddp, model, batch, cfg, o, procs, pos.step)
         sums += vals
@@ -555,8 +562,9 @@ def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, c
         if progress and procs.is_main:
             progress({"event": "step", "step": pos.step, "total_steps": total_steps, "epoch": epoch + 1,
                       "loss": float(vals[0]), "lr": last_lr})
-        if _limit_reached(cfg, pos.step, t0, procs) and step_in_epoch < steps_per_epoch:
-            stopped = True
+        limit = _limit_reached(cfg, pos.step, t0, procs) if step_in_epoch < steps_per_epoch else None
+        if limit:
+            stopped = limit
             break
     row = {"epoch": epoch + 1, "step": pos.step, "lr": last_lr,
            "train_loss": float(sums[0] / max(1, n_steps)), "train_data": float(sums[1] / max(1, n_steps)),
@@ -617,9 +625,12 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
             val_loader = torch.utils.data.DataLoader(val_set, batch_size=procs.per_rank, shuffle=False, **loader_kw)
 
         t0 = time.monotonic()
-        stopped = False
+        # a step cap already reached (a resumed run) trains nothing; the time cap lets every call make
+        # at least one step, so a resumed run always progresses
+        stopped = "max_steps" if pos.step < total_steps and cfg.max_steps is not None and \
+            pos.step >= cfg.max_steps else None
         start_epoch, start_step_in_epoch = pos.epoch, pos.step_in_epoch
-        for epoch in range(start_epoch, cfg.epochs):
+        for epoch in range(start_epoch, cfg.epochs if stopped is None else start_epoch):
             first = start_step_in_epoch if epoch == start_epoch else 0
             row, step_in_epoch, stopped = _run_epoch(epoch, first, train_set, loader_kw, ddp, model, cfg, o, procs,
                                                      pos, n_train, steps_per_epoch, total_steps, t0, progress)
@@ -637,17 +648,17 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
                     progress({"event": "epoch", **row})
             if procs.world > 1:
                 dist.barrier()
-            if epoch + 1 < cfg.epochs and ((cfg.max_steps is not None and pos.step >= cfg.max_steps) or
-                                           (cfg.max_minutes is not None and
-                                            (time.monotonic() - t0) / 60.0 >= cfg.max_minutes)):
-                stopped = True
-                break
+            if epoch + 1 < cfg.epochs:
+                stopped = _limit_reached(cfg, pos.step, t0, procs)
+                if stopped:
+                    break
         best_path = run_dir / "best.safetensors"
         return TrainResult(run_dir=run_dir, epochs_done=len(pos.history), steps=pos.step, total_steps=total_steps,
-                           history=pos.history, best_abs_rel=pos.best, validation=validation, stopped_early=stopped,
+                           history=pos.history, best_abs_rel=pos.best, validation=validation,
+                           stopped_early=stopped is not None,
                            last_checkpoint=run_dir / "last.safetensors" if procs.is_main else None,
                            best_checkpoint=best_path if procs.is_main and best_path.exists() else None,
-                           model=model.eval())
+                           model=model.eval(), stopped_by=stopped)
     finally:
         if procs.own_process_group and dist.is_initialized():
             dist.destroy_process_group()

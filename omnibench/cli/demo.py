@@ -10,17 +10,20 @@ ORDER = 5
 def register(sub) -> None:
     p = sub.add_parser(
         "demo", help="the whole loop on this machine: render, train tiny FastViDAR, evaluate, report",
-        description="Render the demo-train/demo-test presets (procedural scenes), train the tiny FastViDAR for a "
-                    "bounded time, evaluate it and the offline baselines (sgbm) on demo-test under the paper's "
-                    "protocol, then print the leaderboard and where the tables and figures are. Every step is "
-                    "reused on a second run. Target: about 15 minutes on a 2-core CPU.")
+        description="Render the demo-train/demo-test presets (procedural scenes), train the tiny FastViDAR for its "
+                    "planned steps (4 epochs x 256 steps; no time limit unless --train-minutes), evaluate it and "
+                    "the offline baselines (sgbm) on demo-test under the paper's protocol, then print the "
+                    "leaderboard and where the tables and figures are. Every finished step is reused on a second "
+                    "run; a training cut short by --train-minutes is continued. About 4 minutes on a 2-core CPU.")
     from omnibench.workflows.demo import DemoConfig
 
     d = DemoConfig()  # one place for the defaults: the recipe benchmarks/bench_learning.py validated
     p.add_argument("--root", default=d.root, help="where everything goes (relative to the current folder)")
-    p.add_argument("--train-minutes", type=float, default=d.train_minutes, help="training time bound")
+    p.add_argument("--train-minutes", type=float, default=d.train_minutes, metavar="M",
+                   help="stop this call's training after M minutes (default: no limit). A training cut short "
+                        "is reported so, its leaderboard rows say so in 'notes', and the next run continues it")
     p.add_argument("--epochs", type=int, default=d.epochs,
-                   help="epochs of the one-cycle schedule (time bound may stop earlier)")
+                   help="epochs of the one-cycle schedule (256 steps each at the default batch size)")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="training batch size (groups per step)")
     p.add_argument("--lr", type=float, default=d.lr, help="peak learning rate")
     p.add_argument("--workers", type=int, default=d.workers, help="render worker processes")
@@ -69,7 +72,14 @@ def run(args) -> int:
     print(format_table(res.rows))
     print()
     for step, was in res.reused.items():
-        info(args, f"{step:14s} {'reused' if was else 'done'}")
+        if step != "train":
+            info(args, f"{step:14s} {'reused' if was else 'done'}")
+        elif res.training.cut_short:
+            print(f"{'train':14s} {res.training.describe(cfg)}")
+            print(f"{'':14s} (the fastvidar rows above, and in {res.leaderboard}, note "
+                  f"'training cut short at step {res.training.steps} of {res.training.planned}')")
+        else:
+            info(args, f"{'train':14s} {res.training.describe(cfg)}")
     for name, why in res.skipped.items():
         print(f"{name:14s} skipped: {why}")
     print(f"\ndata:        {res.train_dir}, {res.test_dir}")

@@ -44,7 +44,9 @@ def register(subparsers) -> None:
                         "always so with --recipe paper)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentations")
-    p.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this many minutes")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop (resumably) after this many minutes of training in this call; the summary then "
+                        "says the run was cut short (default: none, the steps decide)")
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (0: load in the main process)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
@@ -151,8 +153,14 @@ def run(args) -> int:
     bar.close()
     if main and not args.quiet:
         print(f"validation: {res.validation}")
-        state = "stopped early (resume with --resume)" if res.stopped_early else "finished"
-        print(f"{state}: {res.steps}/{res.total_steps} steps, {res.epochs_done} epochs logged in {res.run_dir}/log.csv")
+        if res.stopped_early:
+            cap = (f"--max-minutes {args.max_minutes:g}" if res.stopped_by == "max_minutes"
+                   else f"--max-steps {args.max_steps}")
+            state = (f"cut short by {cap} at step {res.steps} of {res.total_steps}: the schedule is unfinished "
+                     f"(continue with --resume)")
+        else:
+            state = f"finished: {res.steps}/{res.total_steps} steps"
+        print(f"{state}; {res.epochs_done} epochs logged in {res.run_dir}/log.csv")
         if res.best_abs_rel is not None:
             print(f"best val AbsRel {res.best_abs_rel:.4f} -> {res.best_checkpoint}")
     if main:

@@ -70,9 +70,22 @@ class FastViDARMethod(Method):
 
     def describe(self) -> dict:
         cfg = self.config
+        notes = f"preset={cfg.get('preset', '')}; checkpoint={self.path.name}"
+        cut = training_cut_short(cfg.get("extra") or {})
+        if cut:
+            notes += f"; {cut}"
         return {"variant": str(cfg.get("variant", "")), "checkpoint_sha256": self.sha256,
-                "preset": str(cfg.get("preset", "")),
-                "notes": f"preset={cfg.get('preset', '')}; checkpoint={self.path.name}"}
+                "preset": str(cfg.get("preset", "")), "notes": notes}
+
+
+def training_cut_short(extra: dict) -> str:
+    """``"training cut short at step K of N"`` when a checkpoint's training extras (``omnibench.train``
+    writes ``step`` and ``total_steps`` into ``last.safetensors``) say its schedule stopped before
+    its end (a time or step cap), else ``""``: the leaderboard note that marks such a model's rows."""
+    step, total = extra.get("step"), extra.get("total_steps")
+    if isinstance(step, int) and isinstance(total, int) and step < total:
+        return f"training cut short at step {step} of {total}"
+    return ""
 
 
 def fastvidar_timing_model(options: dict, *, frames: int, height: int, width: int, seed: int,

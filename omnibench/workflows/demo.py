@@ -8,8 +8,12 @@ Steps (each reused when its output is already complete, so a second run only rep
    ``benchmarks/bench_learning.py`` validated (``benchmarks/RESULTS.md (FastViDAR: complexity, latency, learning)`` §3): 4 epochs x 256
    steps of batch 4 on the 1024 demo-train groups, AdamW one-cycle peak lr 1e-3, the loss on log
    range (Huber delta 0.1), mirror + colour augmentation, one torch thread, no validation split
-   (demo-test is the held-out set), at most ``train_minutes`` minutes; a finished run
-   (``demo_train.json``) is reused, an interrupted one is resumed;
+   (demo-test is the held-out set). The step count decides, so the numbers do not depend on the
+   machine's speed; ``train_minutes`` (default none) caps the time of one call. A run that reached
+   its planned steps (``demo_train.json``) is reused; an interrupted or cut-short one is resumed
+   from ``train_state.pt`` (again under ``train_minutes``), and one still short of its steps is
+   reported as cut short (:class:`DemoTraining`), its leaderboard rows noted so
+   (:func:`omnibench.methods.fastvidar.training_cut_short`);
 3. evaluate FastViDAR and every registered method that needs no weights (``sgbm``) on ``demo-test``
    under the paper's protocol (fused, mean fusion, per-method mask, scene averaging), with figures;
    FastViDAR also under the other three fusion strategies (nearest, weighted, and no fusion scored
@@ -26,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from omnibench.errors import OmnibenchError
+from omnibench.errors import InputError, OmnibenchError
 
 #: methods that run offline without weights, evaluated beside FastViDAR when registered
 OFFLINE_BASELINES = ("sgbm",)
@@ -37,10 +41,11 @@ FUSIONS = ("mean", "nearest", "weighted", "none")
 
 @dataclass
 class DemoConfig:
-    """Settings of the demo; the defaults target ≤ 15 min on a 2-core CPU."""
+    """Settings of the demo; the defaults take about 4 minutes on a 2-core CPU (benchmarks/RESULTS.md)."""
 
     root: str = "renders/demo"
-    train_minutes: float = 8.0
+    #: wall-clock cap of one call's training in minutes (None: none, the planned steps decide)
+    train_minutes: float | None = None
     epochs: int = 4
     batch_size: int = 4
     lr: float = 1e-3
@@ -56,8 +61,39 @@ class DemoConfig:
     device: str = "cpu"
     #: RenderJob fields overriding the presets (e.g. a smaller demo: max_scenes, groups_per_scene, height)
     render_overrides: dict = field(default_factory=dict)
-    #: stop training after this many steps (None: the time bound and epochs decide)
+    #: cap the training at this many steps (None: epochs x steps per epoch); a cap below the
+    #: schedule's end leaves the training cut short, like ``train_minutes``
     max_steps: int | None = None
+
+
+@dataclass
+class DemoTraining:
+    """Where the demo's training stands after a call.
+
+    ``planned``: the one-cycle schedule's steps (epochs x steps per epoch); ``steps``: the steps
+    trained so far, ``start``: those trained before this call; ``cut_short``: ``steps < planned``
+    (``stopped_by`` names the cap: ``train_minutes`` or ``max_steps``); ``reused``: nothing to train."""
+
+    steps: int
+    planned: int
+    start: int
+    reused: bool
+    stopped_by: str | None = None
+
+    @property
+    def cut_short(self) -> bool:
+        return self.steps < self.planned
+
+    def describe(self, cfg: "DemoConfig") -> str:
+        """One line for the summary: reused, done, or cut short with the step reached and planned."""
+        if not self.cut_short:
+            if self.reused:
+                return f"reused ({self.steps}/{self.planned} steps)"
+            return f"done ({self.steps}/{self.planned} steps" + (f", from step {self.start})" if self.start else ")")
+        cap = {"train_minutes": f"--train-minutes {cfg.train_minutes:g}" if cfg.train_minutes is not None else "",
+               "max_steps": f"max_steps {cfg.max_steps}"}.get(self.stopped_by or "", "")
+        return (f"CUT SHORT at step {self.steps} of {self.planned}" + (f" by {cap}" if cap else "") +
+                " — its numbers are not the demo's; run the demo again to continue the training")
 
 
 @dataclass
@@ -71,6 +107,7 @@ class DemoResult:
     tables: list[Path]
     figures: list[Path]
     rows: list[dict]
+    training: DemoTraining
     reused: dict[str, bool] = field(default_factory=dict)
     skipped: dict[str, str] = field(default_factory=dict)
 
@@ -94,20 +131,29 @@ def _render(preset: str, out: Path, cfg: DemoConfig, progress: DemoProgress | No
     return summary.groups_rendered == 0
 
 
-def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgress | None) -> bool:
+def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgress | None) -> DemoTraining:
+    from omnibench.fs.atomic import atomic_write_text
     from omnibench.train import TrainConfig, train
 
     marker = run_dir / "demo_train.json"
+    # what defines the trained model; train_minutes does not (it only decides how far one call gets)
     settings = {"preset": "tiny", "variant": "aha", "epochs": cfg.epochs, "batch_size": cfg.batch_size,
                 "lr": cfg.lr, "seed": cfg.seed, "max_steps": cfg.max_steps, "loss_space": cfg.loss_space,
                 "huber_delta": cfg.huber_delta, "augment": list(cfg.augment)}
+    start = 0
     if marker.exists():
         done = json.loads(marker.read_text())
-        if done.get("settings") == settings and (run_dir / "last.safetensors").exists():
-            return True
-        raise OmnibenchError(f"demo: {run_dir} holds a training run with other settings ({done.get('settings')}); "
-                             f"delete it or pass another --root")
+        if done.get("settings") != settings:
+            raise OmnibenchError(f"demo: {run_dir} holds a training run with other settings "
+                                 f"({done.get('settings')}); delete it or pass another --root")
+        start = int(done.get("steps") or 0)
+        finished = done.get("steps") == done.get("total_steps") and not done.get("stopped_early")
+        if finished and (run_dir / "last.safetensors").exists():
+            return DemoTraining(start, int(done["total_steps"]), start, reused=True)
     resume = (run_dir / "last.safetensors").exists() and (run_dir / "train_state.pt").exists()
+    if marker.exists() and not resume:
+        raise OmnibenchError(f"demo: {run_dir} holds a cut-short training run without last.safetensors + "
+                             f"train_state.pt to continue it from; delete it or pass another --root")
     tc = TrainConfig(data=str(train_dir), out=str(run_dir), preset="tiny", variant="aha", epochs=cfg.epochs,
                      batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, max_minutes=cfg.train_minutes,
                      resume=resume, device=cfg.device, max_steps=cfg.max_steps, val_fraction=0.0,
@@ -120,12 +166,12 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
                      f"epoch {ev.get('epoch')} loss {float(ev.get('loss', float('nan'))):.3f}")
 
     res = train(tc, progress=cb)
-    from omnibench.fs.atomic import atomic_write_text
-
-    atomic_write_text(marker, json.dumps({"settings": settings, "max_minutes": cfg.train_minutes, "steps": res.steps, "total_steps": res.total_steps,
-                               "epochs_done": res.epochs_done, "stopped_early": res.stopped_early,
-                               "best_abs_rel": res.best_abs_rel, "validation": res.validation}, indent=2))
-    return False
+    stopped_by = {"max_minutes": "train_minutes", "max_steps": "max_steps"}.get(res.stopped_by or "")
+    atomic_write_text(marker, json.dumps({"settings": settings, "train_minutes": cfg.train_minutes,
+                                          "steps": res.steps, "total_steps": res.total_steps,
+                                          "epochs_done": res.epochs_done, "stopped_early": res.stopped_early,
+                                          "stopped_by": stopped_by, "validation": res.validation}, indent=2))
+    return DemoTraining(res.steps, res.total_steps, start, reused=False, stopped_by=stopped_by)
 
 
 def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = None) -> DemoResult:
@@ -136,13 +182,19 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
     from omnibench.eval.tables import REFERENCE_PATH, load_reference, write_tables
     from omnibench.methods.registry import available_methods
 
+    tm = cfg.train_minutes
+    if tm is not None and (isinstance(tm, bool) or not isinstance(tm, (int, float)) or not 0 < tm < float("inf")):
+        raise InputError(f"demo: --train-minutes must be a positive number of minutes, got {tm!r}")
     root = Path(cfg.root)
     train_dir, test_dir = root / "demo-train", root / "demo-test"
     run_dir, eval_dir = root / "run-tiny-aha", root / "eval"
     lb = root / "leaderboard.csv"
     reused = {"render-train": _render("demo-train", train_dir, cfg, progress),
-              "render-test": _render("demo-test", test_dir, cfg, progress),
-              "train": _train(train_dir, run_dir, cfg, progress)}
+              "render-test": _render("demo-test", test_dir, cfg, progress)}
+    training = _train(train_dir, run_dir, cfg, progress)
+    reused["train"] = training.reused
+    # a checkpoint trained further in this call replaces the one earlier evaluations scored
+    recompute = training.steps != training.start
     known = available_methods()
     methods = ["fastvidar"] + [b for b in cfg.baselines if b in known]
     skipped = {b: "not registered" for b in cfg.baselines if b not in known}
@@ -161,7 +213,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
         try:
             res, r = run_eval([name], test_dir, eval_dir / label, ec,
                               {"checkpoint": str(run_dir), "device": cfg.device, "fusion": fusion},
-                              leaderboard=lb, figures=cfg.figures if fusion == "mean" else 0, progress=cb)
+                              leaderboard=lb, figures=cfg.figures if fusion == "mean" else 0, progress=cb,
+                              force=recompute and name == "fastvidar")
         except OmnibenchError as e:
             if name == "fastvidar":
                 raise
@@ -172,7 +225,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = Non
         figures.extend(res.figures)
     # the demo's tables hold what this run measured beside the paper's numbers; no timings were taken
     tables = write_tables(root / "tables", read_leaderboard(lb), load_reference(REFERENCE_PATH), [])
-    return DemoResult(root, train_dir, test_dir, run_dir, eval_dir, lb, tables, figures, rows, reused, skipped)
+    return DemoResult(root, train_dir, test_dir, run_dir, eval_dir, lb, tables, figures, rows, training, reused,
+                      skipped)
 
 
 def demo_config_dict(cfg: DemoConfig) -> dict[str, Any]:
