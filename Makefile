@@ -1,5 +1,6 @@
 # omnibench: two commands do all set-up on a fresh Debian 12 / Python 3.11 machine.
-#   make demo   render the demo dataset, train tiny FastViDAR, evaluate, print the leaderboard
+#   make demo   render the demo dataset, train tiny FastViDAR for its 1,024 steps (no time limit),
+#               evaluate, print the leaderboard; DEMO_ARGS="--seed 1" passes options to omnibench demo
 #   make test   run the test suite
 # Both create/reuse .venv and install only what is missing (idempotent).
 
@@ -9,11 +10,12 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.omnibench-installed
 PYTEST_ARGS ?=
+DEMO_ARGS ?=
 
 .PHONY: demo test setup system-deps clean-venv
 
 demo: setup
-	$(VENV)/bin/omnibench demo
+	$(VENV)/bin/omnibench demo $(DEMO_ARGS)
 
 test: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS)

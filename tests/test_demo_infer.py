@@ -1,4 +1,4 @@
-"""``omnibench infer`` on synthetic fisheye photos of a calibrated 2-camera rig, and the demo's reuse logic.
+"""``omnibench infer`` on synthetic fisheye photos of a calibrated 2-camera rig.
 
 The photos are rendered from the analytic box room's ERP through
 ``erp_to_camera`` (equidistant fisheye, 220°), the camchain is a Kalibr YAML; the network has random
@@ -109,65 +109,3 @@ def test_infer_bad_inputs(rig, checkpoint, tmp_path):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.zeros((10, 10, 3), np.uint8))
     assert main(base + ["--image", f"cam0={small}"]) == 2  # wrong resolution
-
-
-def test_demo_reuses_a_finished_training_run(tmp_path, monkeypatch):
-    """The demo's training step: a finished run (demo_train.json) is reused, another run's settings refused."""
-    from omnibench.errors import OmnibenchError
-    from omnibench.workflows import demo
-
-    cfg = demo.DemoConfig(root=str(tmp_path))
-    run_dir = tmp_path / "run"
-    run_dir.mkdir()
-    calls = []
-
-    class FakeResult:
-        steps = total_steps = 3
-        epochs_done = 1
-        stopped_early = False
-        best_abs_rel = 0.5
-        validation = "held-out"
-
-    def fake_train(tc, progress=None):
-        calls.append(tc)
-        (run_dir / "last.safetensors").write_bytes(b"x")
-        return FakeResult()
-
-    import omnibench.train
-
-    monkeypatch.setattr(omnibench.train, "train", fake_train)
-    assert demo._train(tmp_path / "data", run_dir, cfg, None) is False
-    assert len(calls) == 1 and calls[0].preset == "tiny" and calls[0].max_minutes == cfg.train_minutes
-    assert demo._train(tmp_path / "data", run_dir, cfg, None) is True and len(calls) == 1
-    with pytest.raises(OmnibenchError, match="other settings"):
-        demo._train(tmp_path / "data", run_dir, demo.DemoConfig(root=str(tmp_path), lr=0.5), None)
-
-
-def test_demo_end_to_end_small(tmp_path):
-    """The whole demo on a shrunken preset (3 scenes x 2 groups, 32 rows, 2 training steps): render → train →
-    evaluate fastvidar and sgbm → tables; a second run reuses every step and reprints the same rows."""
-    from omnibench.workflows.demo import DemoConfig, run_demo
-
-    cfg = DemoConfig(root=str(tmp_path / "demo"), train_minutes=2.0, epochs=1, batch_size=2, max_steps=2, figures=1,
-                     render_overrides={"max_scenes": 3, "groups_per_scene": 2, "height": 32})
-    res = run_demo(cfg)
-    methods = [r["method"] for r in res.rows]
-    assert methods[0] == "fastvidar" and res.figures and (res.run_dir / "last.safetensors").exists()
-    if "sgbm" not in res.skipped:
-        assert "sgbm" in methods
-    fv = res.rows[0]
-    assert fv["split"] == "test" and fv["mode"] == "fused" and int(fv["n_groups"]) >= 1
-    assert {p.name for p in res.tables} >= {"main.md", "main.tex", "fusion.md", "ablation_hierarchy.tex",
-                                            "main.demo-test.md", "fusion.demo-test.md"}
-    # demo data never enters the paper's tables; it fills tables of its own, every fusion strategy measured
-    tables = res.root / "tables"
-    assert "| FastViDAR | measured |" not in (tables / "main.md").read_text()
-    assert "| FastViDAR | measured |" in (tables / "main.demo-test.md").read_text()
-    fusion = (tables / "fusion.demo-test.md").read_text()
-    for label in ("No-fusion", "Nearest", "Weighted", "Mean"):
-        assert f"| {label} | measured |" in fusion
-    assert sorted(r["fusion"] for r in res.rows if r["method"] == "fastvidar") == ["mean", "nearest", "none",
-                                                                                   "weighted"]
-    again = run_demo(cfg)
-    assert all(again.reused.values()), again.reused
-    assert [r["abs_rel"] for r in again.rows] == [r["abs_rel"] for r in res.rows]

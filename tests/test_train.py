@@ -142,7 +142,12 @@ def test_resume_continues_the_schedule_exactly(dataset, tmp_path):
 
     full = train(_cfg(dataset, tmp_path / "full", epochs=2, val_fraction=0.0))
     part = train(_cfg(dataset, tmp_path / "part", epochs=2, val_fraction=0.0, max_steps=1))
-    assert part.stopped_early and part.steps == 1
+    assert part.stopped_early and part.steps == 1 and part.stopped_by == "max_steps"
+    # a step cap already reached trains nothing more on resume (and leaves the checkpoint as it was)
+    before = (tmp_path / "part" / "last.safetensors").read_bytes()
+    again = train(_cfg(dataset, tmp_path / "part", epochs=2, val_fraction=0.0, max_steps=1, resume=True))
+    assert (again.steps, again.stopped_by) == (1, "max_steps")
+    assert (tmp_path / "part" / "last.safetensors").read_bytes() == before
     rest = train(_cfg(dataset, tmp_path / "part", epochs=2, val_fraction=0.0, resume=True))
     assert rest.steps == 4 == full.steps == rest.total_steps  # 2 epochs x 2 steps
     assert [r["lr"] for r in rest.history] == [r["lr"] for r in full.history]
@@ -155,6 +160,25 @@ def test_resume_continues_the_schedule_exactly(dataset, tmp_path):
     # and a finished run is not silently overwritten
     with pytest.raises(InputError, match="resume"):
         train(_cfg(dataset, tmp_path / "full", epochs=2, val_fraction=0.0))
+
+
+def test_time_cap_cuts_the_run_short_and_the_summary_says_so(dataset, tmp_path, capsys):
+    """A wall-clock cap that fires at once (1e-6 min) stops after the first step; the CLI summary names
+    the cap, the step reached and the schedule's length, and a run without a cap says finished."""
+    from omnibench.cli import main
+
+    base = ["train", "--data", str(dataset), "--override", "channels=8", "--override", "heads=2",
+            "--batch-size", "2", "--epochs", "2", "--threads", "1", "--no-progress"]
+    assert main(base + ["--out", str(tmp_path / "cut"), "--max-minutes", "1e-6"]) == 0
+    text = capsys.readouterr().out
+    assert "cut short by --max-minutes 1e-06 at step 1 of 4" in text and "finished:" not in text
+    from omnibench.model.checkpoint import read_checkpoint
+
+    extra = read_checkpoint(tmp_path / "cut" / "last.safetensors")[2]
+    assert (extra["step"], extra["total_steps"]) == (1, 4)
+    assert main(base + ["--out", str(tmp_path / "cut"), "--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "finished: 4/4 steps" in text and "cut short" not in text
 
 
 def test_checkpoint_errors_are_clear(tmp_path):

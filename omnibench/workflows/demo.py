@@ -142,7 +142,12 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
                 "huber_delta": cfg.huber_delta, "augment": list(cfg.augment)}
     start = 0
     if marker.exists():
-        done = json.loads(marker.read_text())
+        try:
+            done = json.loads(marker.read_text())
+            if not isinstance(done, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, UnicodeDecodeError, ValueError) as e:
+            raise OmnibenchError(f"demo: {marker} is unreadable ({e}); delete {run_dir} or pass another --root") from e
         if done.get("settings") != settings:
             raise OmnibenchError(f"demo: {run_dir} holds a training run with other settings "
                                  f"({done.get('settings')}); delete it or pass another --root")
