@@ -14,7 +14,7 @@ def register(sub) -> None:
                     "planned steps (4 epochs x 256 steps; no time limit unless --train-minutes), evaluate it and "
                     "the offline baselines (sgbm) on demo-test under the paper's protocol, then print the "
                     "leaderboard and where the tables and figures are. Every finished step is reused on a second "
-                    "run; a training cut short by --train-minutes is continued. About 4 minutes on a 2-core CPU.")
+                    "run; a training cut short by --train-minutes is continued. About 5 minutes on a 2-core CPU.")
     from omnibench.workflows.demo import DemoConfig
 
     d = DemoConfig()  # one place for the defaults: the recipe benchmarks/bench_learning.py validated

@@ -41,7 +41,7 @@ FUSIONS = ("mean", "nearest", "weighted", "none")
 
 @dataclass
 class DemoConfig:
-    """Settings of the demo; the defaults take about 4 minutes on a 2-core CPU (benchmarks/RESULTS.md)."""
+    """Settings of the demo; the defaults take about 5 minutes on a 2-core CPU (benchmarks/RESULTS.md)."""
 
     root: str = "renders/demo"
     #: wall-clock cap of one call's training in minutes (None: none, the planned steps decide)
