@@ -126,7 +126,8 @@ def score(model, ds) -> dict:
 
 def learn(args) -> dict:
     from omnibench.data import OmniDataset
-    from omnibench.train import TrainConfig, train
+    from omnibench.train.config import TrainConfig
+    from omnibench.train.loop import train
 
     torch.set_num_threads(args.threads)
     test = OmniDataset(args.test)

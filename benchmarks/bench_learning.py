@@ -89,7 +89,8 @@ def score(model, test_ds, height) -> dict:
 
 def main() -> int:
     from omnibench.data import OmniDataset
-    from omnibench.train import TrainConfig, train
+    from omnibench.train.config import TrainConfig
+    from omnibench.train.loop import train
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--train", required=True)

@@ -1,4 +1,4 @@
-"""Training recipes: named sets of :class:`omnibench.train.TrainConfig` settings (docs/model.md).
+"""Training recipes: named sets of :class:`omnibench.train.config.TrainConfig` settings (docs/model.md).
 
 ``paper``: what FastViDAR §IV states, and for everything it leaves open the choice omnibench makes,
 each listed by :func:`recipe_report` (``omnibench train --recipe paper`` prints it). Settings given

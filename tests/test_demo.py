@@ -18,7 +18,8 @@ SMALL = {"max_scenes": 3, "groups_per_scene": 2, "height": 32}
 def test_demo_training_step_reuses_only_a_finished_run(tmp_path, monkeypatch):
     """The demo's training step without training: a finished run (demo_train.json) is reused, a
     cut-short one is resumed (never reused), another run's settings are refused."""
-    import omnibench.train
+    import omnibench.train.config
+    import omnibench.train.loop
     from omnibench.errors import OmnibenchError
     from omnibench.workflows import demo
 
@@ -34,10 +35,10 @@ def test_demo_training_step_reuses_only_a_finished_run(tmp_path, monkeypatch):
         (run_dir / "last.safetensors").write_bytes(b"x")
         (run_dir / "train_state.pt").write_bytes(b"x")
         stopped = outcome["stopped_by"]
-        return omnibench.train.TrainResult(run_dir, 1, outcome["steps"], 8, [], None, "skipped", stopped is not None,
+        return omnibench.train.config.TrainResult(run_dir, 1, outcome["steps"], 8, [], None, "skipped", stopped is not None,
                                            None, None, stopped_by=stopped)
 
-    monkeypatch.setattr(omnibench.train, "train", fake_train)
+    monkeypatch.setattr(omnibench.train.loop, "train", fake_train)
     first = demo._train(tmp_path / "data", run_dir, cfg, None)
     assert (first.steps, first.planned, first.cut_short, first.reused) == (3, 8, True, False)
     assert first.stopped_by == "train_minutes" and "CUT SHORT at step 3 of 8" in first.describe(cfg)
@@ -72,7 +73,8 @@ def _fastvidar_notes(leaderboard):
 def test_cut_short_demo_is_reported_marked_and_continued(tmp_path, monkeypatch, capsys):
     from omnibench.cli import main
     from omnibench.model.checkpoint import read_checkpoint
-    from omnibench.train import TrainConfig, train
+    from omnibench.train.config import TrainConfig
+    from omnibench.train.loop import train
     from omnibench.workflows import demo
 
     monkeypatch.setattr(demo, "DemoConfig", functools.partial(demo.DemoConfig, render_overrides=SMALL))

@@ -86,7 +86,7 @@ def dataset(tmp_path_factory):
 
 
 def _cfg(data, out, **kw):
-    from omnibench.train import TrainConfig
+    from omnibench.train.config import TrainConfig
 
     base = dict(data=str(data), out=str(out), preset="tiny", epochs=2, batch_size=2, lr=1e-3, seed=3,
                 val_fraction=0.5, model_overrides={"channels": 8, "heads": 2})
@@ -104,7 +104,7 @@ def _images(groups_root):
 
 def test_two_step_run_writes_checkpoint_that_reloads_identically(dataset, tmp_path):
     from omnibench.model.checkpoint import load_model
-    from omnibench.train import train
+    from omnibench.train.loop import train
 
     run = tmp_path / "run"
     res = train(_cfg(dataset, run, epochs=1, val_fraction=0.5))  # 2 scenes -> 1 held out, 2 groups train
@@ -138,7 +138,7 @@ def test_two_step_run_writes_checkpoint_that_reloads_identically(dataset, tmp_pa
 
 
 def test_resume_continues_the_schedule_exactly(dataset, tmp_path):
-    from omnibench.train import train
+    from omnibench.train.loop import train
 
     full = train(_cfg(dataset, tmp_path / "full", epochs=2, val_fraction=0.0))
     part = train(_cfg(dataset, tmp_path / "part", epochs=2, val_fraction=0.0, max_steps=1))
@@ -258,7 +258,7 @@ def _batch_of(height, Ts, lo, hi, fov):
 def test_mirror_equals_rendering_the_mirrored_world():
     """Independent check: mirror_group's views are the analytic box renders of the reflected room
     seen by the reflected rig (world reflection P through Y = c_y, camera frames P T D)."""
-    from omnibench.train import mirror_group
+    from omnibench.train.augment import mirror_group
 
     h = 32
     lo, hi, c, Ts, fov = _level_box_group(h)
@@ -280,7 +280,7 @@ def test_mirror_equals_rendering_the_mirrored_world():
 
 def test_fused_gt_of_a_mirrored_group_is_the_mirrored_fused_gt():
     from omnibench.model.fusion import fuse_views
-    from omnibench.train import mirror_group
+    from omnibench.train.augment import mirror_group
 
     h = 32
     lo, hi, c, Ts, fov = _level_box_group(h, views=4, seed=9)
@@ -301,7 +301,9 @@ def test_fused_gt_of_a_mirrored_group_is_the_mirrored_fused_gt():
 
 
 def test_augment_batch_is_seeded_selective_and_keeps_the_fov_zero():
-    from omnibench.train import TrainConfig, augment_batch, train
+    from omnibench.train.config import TrainConfig
+    from omnibench.train.augment import augment_batch
+    from omnibench.train.loop import train
 
     h = 16
     lo, hi, c, Ts, fov = _level_box_group(h, views=2)
@@ -352,7 +354,7 @@ def test_no_validation_hold_out_unless_asked(dataset, tmp_path):
     from omnibench.cli import train as train_cli
     from omnibench.cli.train import config_from_args
     from omnibench.errors import InputError
-    from omnibench.train import train
+    from omnibench.train.loop import train
 
     res = train(_cfg(dataset, tmp_path / "a", epochs=1, val_fraction=0.0))
     assert res.validation.startswith("skipped") and res.steps == 2  # all 4 groups of both scenes trained on

@@ -101,7 +101,7 @@ def _explicit(args) -> dict:
 def config_from_args(args):
     """The TrainConfig the parsed command line asks for (recipe, then explicit options on top)."""
     from omnibench.recipes import get_recipe
-    from omnibench.train import TrainConfig
+    from omnibench.train.config import TrainConfig
 
     settings = dict(_DEFAULTS)
     if getattr(args, "recipe", None):
@@ -122,7 +122,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    from omnibench.train import train
+    from omnibench.train.loop import train
 
     cfg = config_from_args(args)
     main = int(os.environ.get("RANK", "0")) == 0

@@ -4,7 +4,7 @@ Steps (each reused when its output is already complete, so a second run only rep
 
 1. render the ``demo-train`` and ``demo-test`` presets (built-in procedural scenes) with
    ``render_dataset`` (resumable: finished shards are kept);
-2. train the ``tiny`` FastViDAR (``omnibench.train.train``) with the recipe that
+2. train the ``tiny`` FastViDAR (``omnibench.train.loop.train``) with the recipe that
    ``benchmarks/bench_learning.py`` validated (``benchmarks/RESULTS.md (FastViDAR: complexity, latency, learning)`` §3): 4 epochs x 256
    steps of batch 4 on the 1024 demo-train groups, AdamW one-cycle peak lr 1e-3, the loss on log
    range (Huber delta 0.1), mirror + colour augmentation, one torch thread, no validation split
@@ -134,7 +134,8 @@ def _render(preset: str, out: Path, cfg: DemoConfig, progress: DemoProgress | No
 
 def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgress | None) -> DemoTraining:
     from omnibench.fs.atomic import atomic_write_text
-    from omnibench.train import TrainConfig, train
+    from omnibench.train.config import TrainConfig
+    from omnibench.train.loop import train
 
     marker = run_dir / "demo_train.json"
     # what defines the trained model; train_minutes does not (it only decides how far one call gets)
