@@ -401,7 +401,8 @@ def test_scale_free_method_unaligned_warns_and_rows_say_so(tmp_path):
     from test_eval_harness import GTOracle, make_group as harness_group, reader_of, write_dataset
 
     from omnibench.errors import PredictionWarning
-    from omnibench.eval.harness import read_per_group, run_eval
+    from omnibench.eval.per_group import read_per_group
+    from omnibench.eval.runner import run_eval
     from omnibench.eval.protocol import EvalConfig
 
     ds = write_dataset(tmp_path / "ds", [harness_group("s", 0), harness_group("s", 1)])

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from omnibench.errors import InputError, PredictionWarning
-from omnibench.eval.harness import evaluate, read_per_group, run_eval
+from omnibench.eval.harness import evaluate
+from omnibench.eval.per_group import read_per_group
+from omnibench.eval.runner import run_eval
 from omnibench.eval.leaderboard import leaderboard_columns, read_leaderboard
 from omnibench.eval.metrics import MetricConfig, compute_metrics
 from omnibench.eval.protocol import EvalConfig, summarize

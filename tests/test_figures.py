@@ -5,7 +5,7 @@ import pytest
 from test_eval_harness import GTOracle, gt_stack, make_group, reader_of, write_dataset
 
 from omnibench.eval.figures import DARK_BLUE, NO_PRED_GREY, colorize_depth, error_map
-from omnibench.eval.harness import run_eval
+from omnibench.eval.runner import run_eval
 from omnibench.eval.protocol import EvalConfig
 from omnibench.geometry.erp import ray_grid
 

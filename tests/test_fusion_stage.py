@@ -13,7 +13,8 @@ import pytest
 from test_eval_harness import GTOracle, make_group, reader_of, write_dataset
 
 from omnibench.errors import InputError
-from omnibench.eval.harness import read_per_group, run_eval
+from omnibench.eval.per_group import read_per_group
+from omnibench.eval.runner import run_eval
 from omnibench.eval.metrics import compute_metrics
 from omnibench.eval.protocol import EvalConfig, make_group_input
 from omnibench.methods.base import MethodOutput

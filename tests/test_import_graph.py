@@ -168,9 +168,9 @@ def test_reachable_follows_chains():
 def test_the_scoring_loop_does_not_import_the_report_layer():
     # the harness records which paper set a dataset is from eval.paper_data, which the tables read too
     graph = import_graph()
-    reached = _reachable(graph, "omnibench.eval.harness")
-    assert "omnibench.eval.paper_data" in reached
-    assert "omnibench.eval.tables" not in reached, "omnibench.eval.harness imports omnibench.eval.tables"
+    reached = _reachable(graph, "omnibench.eval.runner")
+    assert "omnibench.eval.harness" in reached and "omnibench.eval.paper_data" in reached
+    assert "omnibench.eval.tables" not in reached, "omnibench.eval.runner/harness import omnibench.eval.tables"
 
 
 DESIGN = Path(__file__).resolve().parent.parent / "docs" / "design.md"

@@ -6,7 +6,8 @@ from test_eval_harness import GTOracle, make_group, reader_of, write_dataset
 
 from omnibench.errors import InputError
 from omnibench.errors import PredictionWarning
-from omnibench.eval.harness import read_per_group, run_eval
+from omnibench.eval.per_group import read_per_group
+from omnibench.eval.runner import run_eval
 from omnibench.eval.protocol import EvalConfig
 from omnibench.methods.predictions import read_depth_exr, view_path, write_depth_exr
 

@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from omnibench.eval.harness import read_per_group, run_eval
+from omnibench.eval.per_group import read_per_group
+from omnibench.eval.runner import run_eval
 from omnibench.eval.protocol import EvalConfig
 from test_eval_harness import GTOracle, gt_stack, make_group, reader_of, write_dataset
 
@@ -138,7 +139,7 @@ def test_omnidataset_transform_world_poses_and_unmasked_rgb(dataset):
 
 def test_runtime_column_files_without_it_and_config_provenance(dataset, tmp_path):
     import omnibench
-    from omnibench.eval.harness import legacy_per_group_columns, per_group_columns
+    from omnibench.eval.per_group import legacy_per_group_columns, per_group_columns
 
     r = reader_of(dataset)
     out = tmp_path / "o"

@@ -167,7 +167,7 @@ def run(args) -> int:
         raise InputError("eval needs --method NAME, --data DIR and --out DIR")
     from tqdm import tqdm
 
-    from omnibench.eval.harness import run_eval
+    from omnibench.eval.runner import run_eval
 
     config = config_from_args(args)
     leaderboard = leaderboard_path(args)

@@ -36,7 +36,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from omnibench.cli.eval import config_from_args, method_options
-    from omnibench.eval.harness import run_eval
+    from omnibench.eval.runner import run_eval
     from omnibench.fs.atomic import atomic_write_bytes
     from omnibench.data.manifest import dataset_inputs
     from omnibench.fs.guard import output_folder, refuse_overlap

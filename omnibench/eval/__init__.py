@@ -5,7 +5,8 @@ stays light (no torch); every name is defined in this package.
 
 * :func:`compute_metrics` (``metrics``) — AbsRel, RMSE, Log10, δ1-3, coverage, n_pixels (numpy/torch);
 * :class:`EvalConfig` (``protocol``) — every protocol choice, recorded with the results;
-* :func:`evaluate` / :func:`run_eval` (``harness``) — the evaluation loop (resumable per_group.csv);
+* :func:`evaluate` (``harness``) — the evaluation loop (resumable per_group.csv, ``per_group``);
+  :func:`run_eval` (``runner``) — a whole run: methods, paths, dataset, leaderboard rows;
 * ``leaderboard``, ``tables``, ``figures``.
 
 Inference on a real rig and the demo combine stages above this package: :mod:`omnibench.workflows`.
@@ -18,7 +19,7 @@ import importlib
 _EXPORTS = {
     "compute_metrics": "omnibench.eval.metrics", "MetricConfig": "omnibench.eval.metrics",
     "EvalConfig": "omnibench.eval.protocol",
-    "evaluate": "omnibench.eval.harness", "run_eval": "omnibench.eval.harness", "EvalResult": "omnibench.eval.harness",
+    "evaluate": "omnibench.eval.harness", "run_eval": "omnibench.eval.runner", "EvalResult": "omnibench.eval.harness",
     "append_rows": "omnibench.eval.leaderboard", "read_leaderboard": "omnibench.eval.leaderboard",
     "write_tables": "omnibench.eval.tables",
 }

@@ -31,33 +31,16 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from omnibench.data.names import check_group_id
-from omnibench.errors import FileOperationError, InputError, OmnibenchError, PredictionWarning
-from omnibench.fs.atomic import atomic_open, atomic_write_text
+from omnibench.errors import InputError, OmnibenchError, PredictionWarning
+from omnibench.eval.metrics import compute_metrics, metric_keys
+from omnibench.eval.per_group import PER_GROUP_FILE, append_rows, load_rows, open_append, write_rows_atomic
+from omnibench.eval.protocol import EvalConfig, available, ground_truth, make_group_input, median_align, protocol_differences, summarize
+from omnibench.fs.atomic import atomic_write_text
 from omnibench.fs.fingerprint import changed_files, fingerprint_files, summarize_changes
 from omnibench.fs.guard import output_folder
-from omnibench.eval.metrics import compute_metrics, metric_keys, metric_specs
-from omnibench.eval.protocol import (EvalConfig, available, ground_truth, make_group_input, median_align,
-                                     protocol_differences, summarize)
 from omnibench.methods.base import GroupInput, Method, MethodOutput
 
-_ROW_KEYS = ("method", "group_id", "scene_id", "view")
-#: ``runtime_s``: wall seconds of the method's ``predict`` on the whole group (every view row of a
-#: group repeats it; input adapters included, fusion and metrics not). ``scale``: ``metric``,
-#: ``median-aligned`` (``--align median``) or ``scale-free-unaligned`` (an up-to-scale method scored raw).
-_RUN_KEYS = ("runtime_s", "scale")
 
-
-def per_group_columns() -> tuple[str, ...]:
-    """per_group.csv's header: the row keys, every registered metric (docs/design.md §7), runtime, scale."""
-    return (*_ROW_KEYS, *metric_keys(), *_RUN_KEYS)
-
-
-def legacy_per_group_columns() -> tuple[str, ...]:
-    """The columns before ``runtime_s``/``scale`` existed; such files are read (runtime NaN, scale "")."""
-    return (*_ROW_KEYS, *metric_keys())
-
-
-PER_GROUP_FILE = "per_group.csv"
 CONFIG_FILE = "eval_config.json"
 
 
@@ -78,8 +61,6 @@ class EvalResult:
     figures: list[Path] = field(default_factory=list)
     point_clouds: list[Path] = field(default_factory=list)
 
-
-# --------------------------------------------------------------------------- method outputs
 
 def check_output(name: str, out: MethodOutput, gi: GroupInput, method: Method) -> tuple[MethodOutput, list[str]]:
     """Validate a method's output shapes and sanitise values: NaN/inf/negative → 0 (not predicted), with
@@ -176,49 +157,6 @@ def scored_prediction(out: MethodOutput, gi: GroupInput, config: EvalConfig,
     return out.depth, None
 
 
-# --------------------------------------------------------------------------- per_group.csv
-
-def _fmt(v) -> str:
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return repr(float(v))
-    return str(v)
-
-
-def read_per_group(path: Path) -> list[dict[str, Any]]:
-    """Rows of a per_group.csv as dicts with float metrics and ``runtime_s`` (``n_pixels`` int)."""
-    rows = []
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        fields = tuple(reader.fieldnames or ())
-        if fields not in (per_group_columns(), legacy_per_group_columns()):
-            raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
-        legacy = fields == legacy_per_group_columns()
-        for r in reader:
-            try:
-                d: dict[str, Any] = {k: r[k] for k in _ROW_KEYS}
-                for k, spec in metric_specs().items():
-                    d[k] = int(r[k]) if spec.integer else float(r[k])
-                d["runtime_s"] = float("nan") if legacy else float(r["runtime_s"])
-                d["scale"] = "" if legacy else r["scale"]
-                if d["scale"] is None:
-                    raise ValueError
-            except (TypeError, ValueError):
-                continue  # a line cut by an interrupted write: that group is recomputed
-            rows.append(d)
-    return rows
-
-
-def _write_rows_atomic(path: Path, rows: list[dict[str, Any]]) -> None:
-    with atomic_open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        columns = per_group_columns()
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_fmt(r[k]) for k in columns])
-
-
 def _method_inputs(methods: Mapping[str, Method], old: Mapping[str, Any]) -> dict[str, dict]:
     """Fingerprints of every method's input files (method → label → fingerprint); hashes reused from
     the previous record while a file's size and mtime are unchanged."""
@@ -292,8 +230,6 @@ def _resume_record(out_dir: Path, config: EvalConfig, methods: Mapping[str, Meth
     return record, drop
 
 
-# --------------------------------------------------------------------------- the loop
-
 ProgressFn = Callable[[int, int | None, str], None]
 
 
@@ -319,18 +255,6 @@ def _check_methods(methods: Mapping[str, Method], config: EvalConfig) -> None:
             if m.fuses_itself:
                 raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); "
                                  f"use --mode fused with a fusion other than 'none'")
-
-
-def _load_rows(csv_path: Path, drop: set[str] | None) -> dict[tuple[str, str, str], dict]:
-    """The rows already in ``per_group.csv`` (de-duplicated, cut lines dropped, rows of the ``drop``
-    methods — all when None — removed), rewritten in place; the key is (method, group, view)."""
-    existing: dict[tuple[str, str, str], dict] = {}
-    if csv_path.exists() and drop is not None:
-        for r in read_per_group(csv_path):
-            if r["method"] not in drop:
-                existing[(r["method"], r["group_id"], r["view"])] = r  # later lines win
-    _write_rows_atomic(csv_path, list(existing.values()))
-    return existing
 
 
 def _predict(methods: Mapping[str, Method], gi: GroupInput, config: EvalConfig,
@@ -441,7 +365,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     early_msgs = [_scale_free_warning(name, descriptions[name]) for name in scale_free if config.align == "none"]
     _, drop = _resume_record(out_dir, config, methods, descriptions, dataset, force)
     csv_path = out_dir / PER_GROUP_FILE
-    existing = _load_rows(csv_path, drop)
+    existing = load_rows(csv_path, drop)
 
     pred_root = Path(save_predictions) if save_predictions is not None else None
     fig_dir = out_dir / "figures"
@@ -452,7 +376,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
     fig_paths: list[Path] = []
     ply_paths: list[Path] = []
 
-    with _open_append(csv_path) as fh:
+    with open_append(csv_path) as fh:
         writer = csv.writer(fh)
         for idx, group in enumerate(select_groups(groups, config)):
             check_group_id(group.group_id, dataset.get("path") or "the evaluated groups", scene_id=group.scene_id)
@@ -473,7 +397,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 _save_predictions(pred_root, group.group_id, outs)
             rows, fused = _score(group, gi, outs, config, runtime, scale_free)
             if not done:
-                _append_rows(fh, writer, csv_path, rows, existing)
+                append_rows(fh, writer, csv_path, rows, existing)
                 computed += 1
             else:
                 reused += 1
@@ -493,13 +417,6 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                       warnings=all_msgs, figures=fig_paths, point_clouds=ply_paths)
 
 
-def _open_append(csv_path: Path):
-    try:
-        return open(csv_path, "a", newline="")
-    except OSError as e:
-        raise FileOperationError(csv_path, "append to", e) from e
-
-
 def _group_needs(group, want_fig: bool, config: EvalConfig, existing: dict, names: list[str], fig_dir: Path,
                  pred_root: Path | None) -> tuple[bool, bool, bool]:
     """(every method's rows of ``group`` are already in ``per_group.csv``, a figure is wanted, a
@@ -511,26 +428,11 @@ def _group_needs(group, want_fig: bool, config: EvalConfig, existing: dict, name
     return done, want_fig, need_fig or need_pred
 
 
-def _append_rows(fh, writer, csv_path: Path, rows: list[dict], existing: dict) -> None:
-    """Append one group's rows to ``per_group.csv`` durably (flushed and fsynced, so a kill loses at
-    most the line being written, which ``read_per_group`` drops on resume) and record them."""
-    try:
-        columns = per_group_columns()
-        for r in rows:
-            writer.writerow([_fmt(r[k]) for k in columns])
-        fh.flush()
-        os.fsync(fh.fileno())
-    except OSError as e:
-        raise FileOperationError(csv_path, "append to", e) from e
-    for r in rows:
-        existing[(r["method"], r["group_id"], r["view"])] = r
-
-
 def _finish_rows(csv_path: Path, existing: dict, selected: set[str], names: list[str],
                  config: EvalConfig) -> dict[str, Any]:
     """Rewrite ``per_group.csv`` sorted (atomically) and summarize each method over the selected groups."""
     final_rows = sorted(existing.values(), key=lambda r: (r["method"], r["group_id"], r["view"]))
-    _write_rows_atomic(csv_path, final_rows)
+    write_rows_atomic(csv_path, final_rows)
     return {name: summarize([r for r in final_rows if r["method"] == name and r["group_id"] in selected],
                             config.average) for name in names}
 
@@ -554,94 +456,3 @@ def _predictions_exist(root: Path, names: list[str], group) -> bool:
         if not ((d / "view0.exr").exists() or (d / "fused.exr").exists()):
             return False
     return True
-
-
-# --------------------------------------------------------------------------- dataset-level entry point
-
-def dataset_info(reader, path) -> dict[str, Any]:
-    """What is recorded about a dataset: its name, its hash and its path.
-
-    The hash is the content hash of the manifest (render config + every shard's
-    sha256, ``omnibench.data.manifest.content_sha256``): unlike the manifest file's bytes it does not
-    change when a finished render is re-run (timestamps), so results stay tied to the data itself."""
-    m = reader.manifest
-    cfg = m.get("config", {}) if isinstance(m.get("config"), dict) else {}
-    name = m.get("name") or cfg.get("name") or cfg.get("preset") or Path(path).resolve().name
-    digest = getattr(reader, "content_sha256", None) or reader.manifest_sha256
-    from omnibench.eval.paper_data import paper_data_of
-
-    size = ""
-    if len(reader):
-        g = reader[0]
-        size = f"{g.num_views}x{g.height}x{g.width}"
-    return {"dataset": str(name), "manifest_sha256": digest, "path": str(path), "input_size": size,
-            "paper_data": paper_data_of(m)}
-
-
-def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
-    """Build each registered method once (names must be distinct). ``options``: the dedicated flags
-    (``checkpoint``, ``device`` ...) and ``--option`` settings, checked against each method's
-    registry entry (:func:`omnibench.methods.registry.check_method_options`); fusion, splatting and
-    alignment are not among them (they are the ``EvalConfig``'s)."""
-    from omnibench.methods.registry import build_method, check_method_options
-
-    if len(set(names)) != len(names):
-        raise InputError(f"--method given twice: {list(names)}")
-    given = {k: v for k, v in options.items() if v is not None}
-    typed = {n: check_method_options(n, given, names) for n in names}
-    return {n: build_method(n, **typed[n]) for n in names}  # typed values parse to themselves
-
-
-def _check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Mapping[str, Any]) -> None:
-    """Refuse outputs that would overwrite an input (the dataset's manifest or shards, the checkpoint,
-    the prediction files) and output paths of the wrong kind, before any work is done."""
-    from omnibench.data.manifest import dataset_inputs
-    from omnibench.fs.guard import output_file, refuse_overlap
-
-    inputs: dict[str, Any] = dict(dataset_inputs(data))
-    if options.get("checkpoint"):  # model.checkpoint pulls in torch: only when a checkpoint is given
-        from omnibench.model.checkpoint import checkpoint_input
-
-        inputs["--checkpoint"] = checkpoint_input(options["checkpoint"])
-    for key in ("pred_dir", "weights"):
-        if options.get(key):
-            inputs[f"--{key.replace('_', '-')}"] = options[key]
-    refuse_overlap({"--out": out_dir, "--save-predictions": save_predictions, "--leaderboard": leaderboard},
-                   inputs)
-    output_folder(out_dir, "--out", create=False)
-    if save_predictions is not None:
-        output_folder(save_predictions, "--save-predictions", create=False)
-    if leaderboard is not None:
-        output_file(leaderboard, "--leaderboard", suffixes=(".csv",))
-
-
-def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,
-             leaderboard: str | os.PathLike | None = None, save_predictions=None, figures: int = 0,
-             export_ply: bool = False, ply_ground_truth: bool = False, progress: ProgressFn | None = None,
-             methods: Mapping[str, Method] | None = None, force: bool = False):
-    """Open dataset ``data``, build the methods, :func:`evaluate`, and append one leaderboard row per method
-    (unless ``leaderboard`` is None). Returns (EvalResult, leaderboard rows). ``force``: see :func:`evaluate`."""
-    from omnibench.data import open_dataset
-    from omnibench.eval.leaderboard import append_rows, summary_row
-
-    _check_eval_paths(data, out_dir, leaderboard, save_predictions, options)
-    reader = open_dataset(data)
-    info = dataset_info(reader, data)
-    if config.split is not None and config.split not in set(reader.group_splits):
-        raise InputError(f"--split {config.split!r}: dataset {data} has splits {sorted(set(reader.group_splits))}")
-    total = len(reader) if config.split is None else sum(1 for s in reader.group_splits if s == config.split)
-    if config.limit is not None:
-        total = min(total, config.limit)
-    built = dict(methods) if methods is not None else build_methods(list(method_names), options)
-    try:
-        res = evaluate(built, reader.iter_groups(config.split), config, out_dir, dataset=info, total=total,
-                       save_predictions=save_predictions, figures=figures, export_ply=export_ply,
-                       ply_ground_truth=ply_ground_truth, progress=progress, force=force)
-    finally:
-        if methods is None:
-            for m in built.values():
-                m.close()
-    rows = [summary_row(n, res.descriptions[n], res.summaries[n], config, info, out_dir) for n in built]
-    if leaderboard is not None:
-        append_rows(leaderboard, rows)
-    return res, rows

@@ -183,7 +183,7 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
 
 def run_demo(cfg: DemoConfig = DemoConfig(), progress: DemoProgress | None = None) -> DemoResult:
     """Run (or finish, or just re-report) the demo; see the module docstring."""
-    from omnibench.eval.harness import run_eval
+    from omnibench.eval.runner import run_eval
     from omnibench.eval.leaderboard import read_leaderboard
     from omnibench.eval.protocol import EvalConfig
     from omnibench.eval.tables import REFERENCE_PATH, load_reference, write_tables
