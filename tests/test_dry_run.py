@@ -18,9 +18,10 @@ import pytest
 from omnibench.cli import main as cli
 from omnibench.errors import InputError
 from omnibench.generate import dryrun
-from omnibench.generate.dryrun import DryRunPlan, dry_run, scene_header
+from omnibench.generate.dryrun import DryRunPlan, dry_run
 from omnibench.generate.job import RenderJob
 from omnibench.generate.plan import plan_render
+from omnibench.scenes.sources import scene_source
 from omnibench.scenes.spec import parse_scene_spec
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -57,7 +58,7 @@ def test_estimated_bytes_within_25_percent(rooms, tmp_path, spec, height, groups
 def test_headers_match_the_loaded_scenes(rooms):
     for key in ("glb", "obj"):
         ref = parse_scene_spec(f"mesh:{rooms[key]}")[0]
-        head = scene_header(ref)
+        head = scene_source(ref.dataset).header_facts(ref)
         scene = ref.load()
         assert head.triangles == scene.num_triangles
         distinct = {id(m.texture): m.texture for m in scene.meshes if m.texture is not None}

@@ -314,13 +314,13 @@ def test_render_resume_notices_a_changed_mesh(tmp_path, capsys):
 
 
 def test_render_refuses_to_force_a_scene_whose_files_are_gone(tmp_path, capsys, monkeypatch):
-    import omnibench.scenes.inputs as inputs
+    from omnibench.scenes.mesh_source import MeshSource
 
     room, texture = tmp_path / "room.ply", tmp_path / "wall.png"
     assert cli(["scenes", "export", "demo:0", "--out", str(room)]) == 0
     texture.write_bytes(b"texture")
-    real = inputs.scene_input_files
-    monkeypatch.setattr(inputs, "scene_input_files", lambda d, s: real(d, s) + ([texture] if texture.exists() else []))
+    real = MeshSource.input_files
+    monkeypatch.setattr(MeshSource, "input_files", lambda self, ref: real(self, ref) + ([texture] if texture.exists() else []))
     base = ["render", "--scenes", f"mesh:{room}", "--groups-per-scene", "2", "--height", "16", "--no-progress",
             "--out", tmp_path / "ds"]
     assert run_cli(capsys, *base)[0] == 0
@@ -345,16 +345,21 @@ def test_render_fingerprint_reuses_the_hash_while_size_and_mtime_match(tmp_path,
 
 
 def test_scene_input_files_of_obj_mtl_textures_and_gltf(tmp_path):
-    from omnibench.scenes.inputs import scene_input_files
+    from omnibench.scenes.sources import scene_source
+    from omnibench.scenes.spec import parse_scene_spec
     from scene_fixtures import quadrant_texture, unit_quad_glb, write_two_material_obj
 
+    def input_files(spec):
+        ref, = parse_scene_spec(spec)
+        return scene_source(ref.dataset).input_files(ref)
+
     fx = write_two_material_obj(tmp_path / "obj")
-    files = {p.name for p in scene_input_files("mesh", str(fx["obj"]))}
+    files = {p.name for p in input_files(f"mesh:{fx['obj']}")}
     assert fx["obj"].name in files and any(n.endswith(".mtl") for n in files)
     assert len([n for n in files if n.endswith((".png", ".jpg"))]) >= 2
     glb = unit_quad_glb(tmp_path / "q.glb", quadrant_texture([(255, 0, 0), (0, 255, 0), (0, 0, 255), (9, 9, 9)]))
-    assert scene_input_files("mesh", str(glb)) == [glb.absolute()]
-    assert scene_input_files("demo", "demo:3") == []
+    assert input_files(f"mesh:{glb}") == [glb.absolute()]
+    assert input_files("demo:3") == []
 
 
 def test_eval_resume_notices_replaced_predictions(dataset, predictions, tmp_path, capsys):

@@ -116,7 +116,7 @@ def run_list(args) -> int:
 
         atomic_write_text(out, "".join(f"{r.scene_id}\n" for r in refs))
         print(f"wrote {len(refs)} scene ids to {out}", file=sys.stderr)
-    _print_hm3d_checks(refs)
+    _print_source_notes(refs)
     # resolving a spec reads no mesh: only --triangles builds (procedural) or loads (files) each scene
     rows, failures = _load_rows(args, refs) if args.triangles else ([r.to_dict() for r in refs], 0)
     if not args.json:
@@ -143,25 +143,16 @@ def run_list(args) -> int:
     return 1 if failures else 0
 
 
-def _print_hm3d_checks(refs) -> None:
-    """For HM3D sources, say how what is under ROOT compares with the scene lists."""
-    from pathlib import Path
+def _print_source_notes(refs) -> None:
+    """What each source has to say about its resolved refs (HM3D: the scene lists compared with ROOT)."""
+    from omnibench.scenes.sources import scene_source
 
-    from omnibench.scenes.hm3d import check_split
-
-    seen = set()
+    by_source: dict[str, list] = {}
     for r in refs:
-        if r.dataset != "hm3d":
-            continue
-        root = Path(r.source).parents[2]
-        key = (str(root), r.split)
-        if key in seen:
-            continue
-        seen.add(key)
-        check = check_split(root, r.split)
-        print(check.summary(), file=sys.stderr)
-        if r.split == "test" and r.meta.get("note"):
-            print(f"note: {r.meta['note']}", file=sys.stderr)
+        by_source.setdefault(r.dataset, []).append(r)
+    for name, group in by_source.items():
+        for line in scene_source(name).list_notes(group):
+            print(line, file=sys.stderr)
 
 
 def run_export(args) -> int:
@@ -171,7 +162,7 @@ def run_export(args) -> int:
     from omnibench.scenes import parse_scene_spec
     from omnibench.fs.guard import refuse_overlap
     from omnibench.scenes.export import export_ply
-    from omnibench.scenes.inputs import scene_input_files
+    from omnibench.scenes.sources import scene_source
 
     refs = parse_scene_spec(_spec(args), up=args.up)
     out = Path(args.out)
@@ -189,7 +180,8 @@ def run_export(args) -> int:
                 bar.update(1)
                 tqdm.write(f"{ref.scene_id}: {target} exists, kept", file=sys.stderr)
                 continue
-            refuse_overlap({"--out": target}, {f"scene file {p.name}": p for p in scene_input_files(ref.dataset, ref.source)})
+            inputs = scene_source(ref.dataset).input_files(ref)
+            refuse_overlap({"--out": target}, {f"scene file {p.name}": p for p in inputs})
             try:
                 stats = export_ply(ref.load(), target)
             except OmnibenchError as e:

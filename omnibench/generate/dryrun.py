@@ -1,12 +1,13 @@
 """``render --dry-run``: check a render job without rendering, and estimate its bytes, time and memory.
 
-It loads the rig and reads the header of every scene file (GLB/glTF JSON chunk and image headers,
-OBJ face count + MTL + texture headers, PLY header) without building any scene, so it fails
-(InputError naming the file) on what the render would fail on before any geometry is processed:
-a rig that does not load, a missing or malformed mesh file, a Basis/KTX2 or Draco/meshopt glTF, a
-missing MTL or texture, a texture that is not an image, a file without triangles. Procedural scenes
-(the demo rooms, a plugin's non-file scenes) have no file to read and building one takes about a
-second: they are costed as the largest demo room, and their counts are marked ``estimated``.
+It loads the rig and asks each scene's source for its header facts (``SceneSource.header_facts``:
+for mesh files the GLB/glTF JSON chunk and image headers, OBJ face count + MTL + texture headers,
+PLY header; ``omnibench.scenes.headers``) without building any scene, so it fails (InputError
+naming the file) on what the render would fail on before any geometry is processed: a rig that
+does not load, a missing or malformed mesh file, a Basis/KTX2 or Draco/meshopt glTF, a missing MTL
+or texture, a texture that is not an image, a file without triangles. Procedural scenes (the demo
+rooms, a plugin's non-file scenes) have no file to read and building one takes about a second:
+they are costed as the largest demo room, and their counts are marked ``estimated``.
 
 Estimates, from per-scene costs (triangles, decoded texel bytes) and constants measured on the
 2-vCPU machine of benchmarks/RESULTS.md ("Paper-scale scenes" and "Dry-run estimates"):
@@ -27,11 +28,7 @@ from __future__ import annotations
 
 import math
 import os
-import re
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
-
-from omnibench.errors import InputError
 
 # -- measured constants (see the module docstring) --------------------------------------------
 # bytes per view pixel of whole shards (4-view groups, 4 groups/shard), demo + textured mesh mean
@@ -53,10 +50,7 @@ _WORKER_FIXED_BYTES = 475_000_000    # interpreter + libraries + load transients
 _ATLAS_BYTES_PER_TEXEL_BYTE = 1.0    # the texel atlas stores 3 bytes a texel, as decoded
 _BYTES_PER_TRIANGLE = 260           # scene arrays, renderer + placement copies, two BVHs (fitted)
 _DECODE_IN_FLIGHT = 3                # transient copies per texture being decoded
-_DEMO_TRIANGLES = 11_000             # demo rooms: 6.7k triangles and 3.9 MB of texels on average
-_DEMO_TEXEL_BYTES = 4_915_200        # (maxima used: a worker's peak is its largest scene)
-_DEMO_LOAD_S = 0.65
-_FILE_DATASETS = ("mesh", "hm3d", "s2d3ds")
+_PROCEDURAL_LOAD_S = 0.65            # a scene with no file: the demo rooms' build time
 
 
 @dataclass
@@ -141,178 +135,11 @@ def bytes_per_pixel(height: int, depth_dtype: str) -> float:
     return table[-1][1]
 
 
-# -- scene headers ----------------------------------------------------------------------------
-
-@dataclass
-class _Header:
-    triangles: int
-    texture_sizes: list[tuple[int, int]]   # (w, h) of each distinct texture
-    file_bytes: int
-    estimated: bool = False                # not read from a file: a procedural scene's typical costs
-
-
-def _gltf_header(path: Path) -> _Header:
-    from urllib.parse import unquote
-
-    from omnibench.scenes.gltf import _BASIS_EXTENSIONS, _image_kind, basis_error, check_compression, \
-        read_gltf_document
-    from omnibench.scenes.texture_image import TextureImage
-
-    if path.name.lower().endswith(".basis.glb"):
-        raise basis_error(path)
-    doc, data_start = read_gltf_document(path)
-    if not isinstance(doc, dict):
-        raise InputError(f"mesh file {path}: glTF JSON is not an object")
-    used = set(doc.get("extensionsUsed", [])) | set(doc.get("extensionsRequired", []))
-    if used & _BASIS_EXTENSIONS:
-        raise basis_error(path, "uses " + ", ".join(sorted(used & _BASIS_EXTENSIONS)))
-    check_compression(path, doc)   # the loader's own refusal, so the dry run fails as the render would
-    accessors, views = doc.get("accessors", []), doc.get("bufferViews", [])
-    try:
-        instances: dict[int, int] = {}
-        for node in doc.get("nodes", []):
-            if "mesh" in node:
-                instances[int(node["mesh"])] = instances.get(int(node["mesh"]), 0) + 1
-        triangles = 0
-        for mi_, mesh in enumerate(doc.get("meshes", [])):
-            for prim in mesh.get("primitives", []):
-                mode = int(prim.get("mode", 4))
-                acc = prim.get("indices", prim.get("attributes", {}).get("POSITION"))
-                n = int(accessors[acc]["count"]) if acc is not None else 0
-                per = n // 3 if mode == 4 else max(0, n - 2) if mode in (5, 6) else 0
-                triangles += per * instances.get(mi_, 0)
-    except (KeyError, IndexError, TypeError, ValueError) as e:
-        raise InputError(f"mesh file {path}: malformed glTF meshes/accessors ({type(e).__name__}: {e})") from e
-    if triangles == 0:
-        raise InputError(f"mesh file {path}: empty mesh (no triangles)")
-    sizes = []
-    for i, img in enumerate(doc.get("images", [])):
-        label = f"image {i} of mesh file {path}"
-        mime = str(img.get("mimeType", "")).lower()
-        uri = img.get("uri")
-        if mime in ("image/ktx2", "image/basis") or (uri or "").lower().endswith((".ktx2", ".basis")):
-            raise basis_error(path, f"image {i} is {mime or uri}")
-        if uri is not None and not uri.startswith("data:"):
-            f = path.parent / unquote(uri)
-            if not f.is_file():
-                raise InputError(f"texture file {f} not found (image {i} of mesh file {path})")
-            tex = TextureImage.from_file(f)
-        elif uri is None and "bufferView" in img and data_start is not None:
-            bv = views[img["bufferView"]]
-            off, length = data_start + int(bv.get("byteOffset", 0)), int(bv["byteLength"])
-            with open(path, "rb") as fh:
-                fh.seek(off)
-                kind = _image_kind(fh.read(16))
-            if kind in ("ktx2", "basis"):
-                raise basis_error(path, f"image {i} holds {kind} data")
-            if kind is None:
-                raise InputError(f"mesh file {path}: texture image {i} is not a PNG/JPEG/WebP image "
-                                 f"(mimeType {mime or 'unset'})")
-            tex = TextureImage.from_region(path, off, length, label)
-        else:
-            continue   # data: URIs are decoded at load; not counted
-        sizes.append(tex.size)
-    return _Header(triangles, sizes, path.stat().st_size)
-
-
-def _count_obj(path: Path) -> tuple[int, list[bytes]]:
-    """(face lines, mtllib arguments) of an OBJ, read in 64 MB chunks cut at line ends."""
-    faces, mtllibs = 0, []
-
-    def scan(block: bytes) -> None:   # block starts with the newline that ends the previous line
-        nonlocal faces
-        faces += block.count(b"\nf ") + block.count(b"\nf\t")
-        mtllibs.extend(m.group(1).strip() for m in re.finditer(rb"\nmtllib[ \t]+([^\r\n]+)", block))
-
-    buf = b"\n"
-    with open(path, "rb") as fh:
-        while True:
-            chunk = fh.read(64 << 20)
-            if not chunk:
-                break
-            buf += chunk
-            cut = buf.rfind(b"\n")
-            if cut > 0:
-                scan(buf[:cut])
-                buf = buf[cut:]
-    scan(buf)
-    return faces, mtllibs
-
-
-def _obj_header(path: Path) -> _Header:
-    from omnibench.scenes.obj import _split_names, parse_mtl
-    from omnibench.scenes.texture_image import TextureImage
-
-    faces, mtllibs = _count_obj(path)
-    if faces == 0:
-        raise InputError(f"OBJ file {path}: empty mesh (no faces)")
-    textures: dict[Path, tuple[int, int]] = {}
-    for arg in mtllibs:
-        lib = arg.decode("utf-8", "replace")
-        for name in [lib] if (path.parent / lib).is_file() else _split_names(lib):
-            mtl = path.parent / name.replace("\\", "/")
-            if not mtl.is_file():
-                raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path})")
-            for mat in parse_mtl(mtl).values():
-                if mat.texture_path is not None and mat.texture_path not in textures:
-                    textures[mat.texture_path] = TextureImage.from_file(mat.texture_path).size
-    return _Header(faces, list(textures.values()), path.stat().st_size)
-
-
-def _ply_header(path: Path) -> _Header:
-    from omnibench.scenes.texture_image import TextureImage
-
-    faces, sizes = None, []
-    with open(path, "rb") as fh:
-        if fh.readline().strip() != b"ply":
-            raise InputError(f"mesh file {path}: not a PLY file (no 'ply' magic)")
-        for _ in range(10_000):
-            line = fh.readline()
-            if not line:
-                break
-            words = line.split()
-            if words[:1] == [b"end_header"]:
-                break
-            if words[:2] == [b"element", b"face"] and len(words) > 2:
-                faces = int(words[2])
-            if words[:2] == [b"comment", b"TextureFile"] and len(words) > 2:
-                f = path.parent / b" ".join(words[2:]).decode("utf-8", "replace")
-                if not f.is_file():
-                    raise InputError(f"texture file {f} not found (TextureFile of mesh file {path})")
-                sizes.append(TextureImage.from_file(f).size)
-        else:
-            raise InputError(f"mesh file {path}: PLY header has no end_header")
-    if not faces:
-        raise InputError(f"mesh file {path}: empty mesh (no faces; a point cloud is not a mesh)")
-    return _Header(faces, sizes, path.stat().st_size)
-
-
-def scene_header(ref) -> _Header:
-    """Triangles and texture sizes of a SceneRef, from its file headers (nothing is built)."""
-    path = Path(ref.source)
-    if ref.dataset == "demo" or (ref.dataset not in _FILE_DATASETS and not path.is_file()):
-        # procedural (or a plugin's non-file) scenes: the demo rooms' costs
-        side = int(math.sqrt(_DEMO_TEXEL_BYTES / 3))
-        return _Header(_DEMO_TRIANGLES, [(side, side)], 0, estimated=True)
-    if not path.is_file():
-        raise InputError(f"mesh file {path}: not found (scene {ref.scene_id})")
-    suffix = path.suffix.lower()
-    try:
-        if suffix in (".glb", ".gltf"):
-            return _gltf_header(path)
-        if suffix == ".obj":
-            return _obj_header(path)
-        if suffix == ".ply":
-            return _ply_header(path)
-    except OSError as e:
-        raise InputError(f"mesh file {path}: cannot read it ({e})") from e
-    raise InputError(f"mesh file {path}: unknown format {suffix or '(no suffix)'!r}")
-
-
 # -- the plan -----------------------------------------------------------------------------------
 
 def dry_run(plan) -> DryRunPlan:
     """Check ``plan`` (a ``RenderPlan``) and estimate it; raises InputError on what would fail."""
+    from omnibench.scenes.sources import scene_source
     from omnibench.scenes.texture_image import fit_size
 
     job = plan.job
@@ -324,12 +151,12 @@ def dry_run(plan) -> DryRunPlan:
     mpix = views * h * w / 1e6
     costs = []
     for s in plan.scenes:
-        hd = scene_header(s.ref)
+        hd = scene_source(s.ref.dataset).header_facts(s.ref)
         sizes = [fit_size(tw, th, max_size) for tw, th in hd.texture_sizes]
         texel = sum(3 * a * b for a, b in sizes)
         largest = max((3 * a * b for a, b in sizes), default=0)
         if hd.file_bytes == 0:
-            load_s = _DEMO_LOAD_S
+            load_s = _PROCEDURAL_LOAD_S
         else:
             load_s = _SCENE_FIXED_S + texel * _S_PER_TEXEL_BYTE + hd.triangles * _S_PER_TRIANGLE
         worker = int(_WORKER_FIXED_BYTES + texel * _ATLAS_BYTES_PER_TEXEL_BYTE + _DECODE_IN_FLIGHT * largest

@@ -135,12 +135,12 @@ class ManifestState:
 def _scene_inputs(plan: RenderPlan, previous: dict | None) -> dict[str, dict[str, dict]]:
     """Fingerprints of every scene's input files (scene id → path → fingerprint), hashes reused from
     the previous manifest while a file's size and mtime are unchanged."""
-    from omnibench.scenes.inputs import scene_input_files
+    from omnibench.scenes.sources import scene_source
 
     old = (previous or {}).get("scene_inputs") or {}
     out = {}
     for s in plan.scenes:
-        files = {str(p): p for p in scene_input_files(s.dataset, s.source)}
+        files = {str(p): p for p in scene_source(s.dataset).input_files(s.ref)}
         prev = old.get(s.scene_id) if isinstance(old.get(s.scene_id), dict) else None
         out[s.scene_id] = fingerprint_files(files, prev)
     return out

@@ -2,12 +2,14 @@
 
 Entry points: ``parse_scene_spec(spec, up="z") -> list[SceneRef]`` (cheap, no mesh loading) and
 ``load_scene(ref) -> Scene`` (world frame: metres, +Z up, meshes grouped by material). New sources
-register with ``register_scene_source`` (``omnibench.scenes.sources``; docs/extending.md).
+derive from ``SceneSource`` and register with ``register_scene_source`` (``omnibench.scenes.sources``;
+docs/extending.md).
 """
 
-from omnibench.scenes.base import Scene, SceneMesh
-from omnibench.scenes.sources import SceneRef, SpecContext, available_scene_sources, register_scene_source
+from omnibench.scenes.base import HeaderFacts, Scene, SceneMesh
+from omnibench.scenes.sources import (SceneRef, SceneSource, SpecContext, available_scene_sources,
+                                      register_scene_source)
 from omnibench.scenes.spec import load_scene, parse_scene_spec
 
-__all__ = ["Scene", "SceneMesh", "SceneRef", "SpecContext", "available_scene_sources", "load_scene",
-           "parse_scene_spec", "register_scene_source"]
+__all__ = ["HeaderFacts", "Scene", "SceneMesh", "SceneRef", "SceneSource", "SpecContext", "available_scene_sources",
+           "load_scene", "parse_scene_spec", "register_scene_source"]

@@ -98,3 +98,21 @@ class Scene:
         """[2, 3] axis-aligned bounds (min, max) in world metres."""
         v = np.concatenate([m.vertices for m in self.meshes if len(m.vertices)], axis=0)
         return np.stack([v.min(0), v.max(0)])
+
+
+@dataclass
+class HeaderFacts:
+    """What a scene costs to render, read from its files' headers without building it (the dry run's
+    input; ``SceneSource.header_facts``).
+
+    triangles: faces of the scene (an OBJ n-gon counts once; glTF strips and fans as triangles).
+    texture_sizes: (width, height) in texels of each distinct texture, before ``--texture-max-size``.
+    file_bytes: size of the mesh file, 0 for a scene with no file (then its load time is the
+        procedural rooms' measured one).
+    estimated: not read from a file: a procedural scene's typical costs (the largest demo room's).
+    """
+
+    triangles: int
+    texture_sizes: list[tuple[int, int]]
+    file_bytes: int
+    estimated: bool = False

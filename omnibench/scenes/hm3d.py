@@ -29,7 +29,7 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import Scene
-from omnibench.scenes.sources import SceneRef, SpecContext, register_scene_source
+from omnibench.scenes.sources import MeshFileSource, SceneRef, SpecContext, register_scene_source
 
 SPLITS = ("train", "val", "test", "minival", "all")
 _SCENE_DIR_LOOSE = re.compile(r"^\d{5}-[A-Za-z0-9_]+$")
@@ -214,8 +214,12 @@ def load_hm3d_scene(ref) -> Scene:
 
 @register_scene_source("hm3d", syntax="hm3d:ROOT[:SPLIT]",
                        help="HM3D v0.2 raw textured GLBs (ROOT/<split>/<NNNNN-id>/<id>.glb); val serves as test")
-class HM3DSource:
+class HM3DSource(MeshFileSource):
     """``hm3d:ROOT[:SPLIT]``, SPLIT in train | val | test | minival | all (default train + val)."""
+
+    licence = ("renders of Habitat-Matterport 3D (HM3D) scenes: derived from HM3D, so the HM3D terms of use under "
+               "which you downloaded the scenes (Matterport's academic, non-commercial licence) apply to them; "
+               "do not redistribute them beyond what those terms allow.")
 
     def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
         if not args:
@@ -228,3 +232,22 @@ class HM3DSource:
 
     def load(self, ref: SceneRef) -> Scene:
         return load_hm3d_scene(ref)
+
+    def list_notes(self, refs: list[SceneRef]) -> list[str]:
+        """For each ROOT and split: how the scene folders under ROOT compare with the scene list, and
+        the note that val serves as test where it does."""
+        lines, seen = [], set()
+        for r in refs:
+            root = Path(r.source).parents[2]
+            key = (str(root), r.split)
+            if key in seen:
+                continue
+            seen.add(key)
+            lines.append(check_split(root, r.split).summary())
+            if r.split == "test" and r.meta.get("note"):
+                lines.append(f"note: {r.meta['note']}")
+        return lines
+
+    def paper_data(self, splits: set[str], rig: str) -> str:
+        """``hm3d-test`` (the paper's Tables I-II) when every group is of the test split."""
+        return "hm3d-test" if splits == {"test"} else ""

@@ -1,38 +1,32 @@
-"""The files a scene is loaded from (mesh, MTL, textures, glTF buffers and images), without loading it.
+"""The files a mesh file is loaded from (mesh, MTL, textures, glTF buffers and images), without loading it.
 
-Used to fingerprint a render's inputs (docs/design.md §4): a resumed render whose mesh or textures
-changed must not mix old and new geometry. The lists come from cheap scans: ``mtllib`` lines of an
-OBJ and the ``map_*``/``bump``/``disp``/``norm`` lines of its MTLs; the ``buffers``/``images`` URIs of
-a glTF (or of a GLB's JSON chunk). Files that do not exist are left out (the loader reports them).
+Behind ``SceneSource.input_files``, which fingerprints a render's inputs (docs/design.md §4): a
+resumed render whose mesh or textures changed must not mix old and new geometry. The lists come
+from cheap scans: an OBJ's material files (``omnibench.scenes.obj.obj_material_files``) and the
+``map_*``/``bump``/``disp``/``norm`` lines of those MTLs; the ``buffers``/``images`` URIs of a glTF (or
+of a GLB's JSON chunk). Files that do not exist are left out (the loader reports them).
 """
 
 from __future__ import annotations
 
 import json
-import mmap
 import re
 import struct
 from pathlib import Path
 from urllib.parse import unquote
 
-_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+([^\r\n]+)", re.M)
 _MAP = re.compile(r"^\s*(?:map_\w+|bump|disp|norm|decal|refl)\s+(.+?)\s*$", re.I | re.M)
 
 
 def _obj_files(obj: Path) -> list[Path]:
+    from omnibench.scenes.obj import obj_material_files
+
     files = [obj]
     try:
-        with open(obj, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            mtls = [m.group(1).decode("utf-8", "replace").strip() for m in _MTLLIB.finditer(mm)]
-    except (OSError, ValueError):  # ValueError: an empty file cannot be mapped
+        mtls = obj_material_files(obj)
+    except OSError:
         return files
-    for line in mtls:
-        mtl = obj.parent / line
-        if not mtl.is_file():  # "mtllib a.mtl b.mtl": several names on one line
-            for name in line.split():
-                if (obj.parent / name).is_file():
-                    files += _mtl_files(obj.parent / name)
-            continue
+    for mtl in mtls:
         files += _mtl_files(mtl)
     return files
 
@@ -84,12 +78,9 @@ def _gltf_files(path: Path) -> list[Path]:
     return files
 
 
-def scene_input_files(dataset: str, source: str) -> list[Path]:
-    """The files scene ``source`` (a SceneRef's source: the mesh path, or ``demo:<i>``) is read from,
-    in a stable order without duplicates; [] for procedural scenes."""
-    if dataset == "demo" or not source:
-        return []
-    path = Path(source)
+def mesh_input_files(path: Path) -> list[Path]:
+    """The files mesh file ``path`` is read from (itself first), absolute, in a stable order without
+    duplicates; [] when ``path`` is not a file."""
     if not path.is_file():
         return []
     ext = path.suffix.lower()
@@ -108,4 +99,4 @@ def scene_input_files(dataset: str, source: str) -> list[Path]:
     return out
 
 
-__all__ = ["scene_input_files"]
+__all__ = ["mesh_input_files"]

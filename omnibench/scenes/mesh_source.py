@@ -13,7 +13,7 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import Scene
-from omnibench.scenes.sources import UNSPLIT, SceneRef, SpecContext, register_scene_source
+from omnibench.scenes.sources import UNSPLIT, MeshFileSource, SceneRef, SpecContext, register_scene_source
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 _SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
@@ -52,8 +52,10 @@ def _mesh_files(rest: str, ctx: SpecContext) -> list[Path]:
 
 
 @register_scene_source("mesh", syntax="mesh:PATH", help="mesh files: OBJ+MTL, PLY, GLB/glTF (a file, folder or glob)")
-class MeshSource:
+class MeshSource(MeshFileSource):
     """One scene per mesh file."""
+
+    licence = "renders of meshes you supplied: their licence is that of those meshes."
 
     def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
         refs = []

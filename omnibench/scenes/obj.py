@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 
 from omnibench.errors import InputError
-from omnibench.scenes.base import MeshWarning, SceneMesh
+from omnibench.scenes.base import HeaderFacts, MeshWarning, SceneMesh
 from omnibench.scenes.texture_image import TextureImage
 
 DEFAULT_GREY = (180, 180, 180)
@@ -209,6 +209,105 @@ def load_texture(path: Path) -> np.ndarray:
         raise InputError(f"texture file {path} not found") from None
     except Exception as e:
         raise InputError(f"texture file {path}: cannot decode image ({type(e).__name__}: {e})") from e
+
+
+# ----------------------------------------------------------------------------------------------
+# mtllib: the one reader of material-library statements (the loader, the input-file listing of
+# resume fingerprints and the dry run's header check all go through it)
+# ----------------------------------------------------------------------------------------------
+
+#: ``mtllib`` at the start of a line (after indentation), then its argument up to the line end
+_MTLLIB = re.compile(rb"^[ \t]*mtllib(?![^ \t\r\n])[ \t]*([^\r\n]*)", re.M)
+_SCAN_BLOCK = 64 << 20   # bytes per read of the header scan: bounds its memory on huge scans
+
+
+def mtllib_arguments(text: bytes) -> list[str]:
+    """The argument of every ``mtllib`` statement in ``text`` (whole OBJ lines), in file order,
+    decoded as UTF-8 and stripped; a bare ``mtllib`` gives ``""``."""
+    return [m.group(1).decode("utf-8", "replace").strip() for m in _MTLLIB.finditer(text)]
+
+
+@dataclass(frozen=True)
+class MtlLib:
+    """One material file an ``mtllib`` statement names.
+
+    name: as written; path: the file read (``found``), else where it was looked for;
+    case_only: found only by a case-insensitive match of the name in its folder."""
+
+    name: str
+    path: Path
+    found: bool
+    case_only: bool = False
+
+
+def mtllib_files(obj: Path, argument: str) -> list[MtlLib]:
+    """The material files one ``mtllib`` argument names, relative to the OBJ's folder: the whole
+    argument when it is one existing file name (names may hold spaces), else its shell-split
+    words (several files on one line). Backslashes are read as separators; a name missing as
+    written is matched case-insensitively."""
+    whole = obj.parent / argument.replace("\\", "/")
+    names = [argument] if argument and whole.is_file() else _split_names(argument)
+    out = []
+    for name in names:
+        mtl = obj.parent / name.replace("\\", "/")
+        if mtl.is_file():
+            out.append(MtlLib(name, mtl, True))
+            continue
+        found = _case_insensitive(mtl)
+        out.append(MtlLib(name, found, True, True) if found is not None else MtlLib(name, mtl, False))
+    return out
+
+
+class ObjScan(NamedTuple):
+    """What a streaming read of an OBJ finds: ``faces`` (face lines; an n-gon counts once) and
+    the ``mtllib`` arguments."""
+
+    faces: int
+    mtllibs: list[str]
+
+
+def scan_obj(path: Path) -> ObjScan:
+    """Face lines and ``mtllib`` arguments of an OBJ, read in 64 MB blocks cut at line ends
+    (nothing is parsed into arrays: cheap on multi-gigabyte scans)."""
+    faces, libs = 0, []
+    buf = b"\n"   # every block starts with the newline that ends the previous line
+    with open(path, "rb") as fh:
+        while True:
+            chunk = fh.read(_SCAN_BLOCK)
+            if not chunk:
+                break
+            buf += chunk
+            cut = buf.rfind(b"\n")
+            if cut > 0:
+                faces += buf.count(b"\nf ", 0, cut) + buf.count(b"\nf\t", 0, cut)
+                libs += mtllib_arguments(buf[:cut])
+                buf = buf[cut:]
+    faces += buf.count(b"\nf ") + buf.count(b"\nf\t")
+    libs += mtllib_arguments(buf)
+    return ObjScan(faces, libs)
+
+
+def obj_material_files(path: Path) -> list[Path]:
+    """The material files an OBJ's ``mtllib`` statements name that exist, in file order."""
+    return [ref.path for lib in scan_obj(path).mtllibs for ref in mtllib_files(path, lib) if ref.found]
+
+
+def obj_header(path: Path) -> HeaderFacts:
+    """Face count and distinct ``map_Kd`` texture sizes of an OBJ from a streaming read and its MTL
+    files, without building the mesh; a missing MTL or texture, an image that does not decode or
+    a file without faces is an InputError, as loading would be."""
+    scan = scan_obj(path)
+    if scan.faces == 0:
+        raise InputError(f"OBJ file {path}: empty mesh (no faces)")
+    textures: dict[Path, tuple[int, int]] = {}
+    for lib in scan.mtllibs:
+        for ref in mtllib_files(path, lib):
+            if not ref.found:
+                raise InputError(f"material file {ref.path} not found (mtllib in OBJ file {path})")
+            for mat in parse_mtl(ref.path).values():
+                if mat.texture_path is not None and mat.texture_path not in textures:
+                    textures[mat.texture_path] = TextureImage.from_file(mat.texture_path).size
+    return HeaderFacts(scan.faces, list(textures.values()), path.stat().st_size)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -520,25 +619,19 @@ def _obj_materials(path: Path, text: _ObjText, missing_textures: str,
     is an error, or grey under ``missing_textures="grey"``, noted in ``notes``) and the
     ``usemtl`` lines."""
     materials: dict[str, Material] = {}
-    mtl_lines = [i for i in np.flatnonzero(text.kind == _K_MTLLIB) if text.line(i).startswith(b"mtllib")]
-    for i in mtl_lines:
-        lib = text.line(i)[6:].strip().decode("utf-8", "replace")
-        cand = [lib] if (path.parent / lib.replace("\\", "/")).is_file() else _split_names(lib)
-        for name in cand:
-            mtl = path.parent / name.replace("\\", "/")
-            if not mtl.is_file():
-                found = _case_insensitive(mtl)
-                if found is not None:
-                    notes.append(f"material file {name!r} (mtllib) matched {found} by letter case only")
-                    mtl = found
-                elif missing_textures == "grey":
-                    notes.append(f"material file {mtl} not found (mtllib): its materials render grey")
+    libs = [a for i in np.flatnonzero(text.kind == _K_MTLLIB) for a in mtllib_arguments(text.line(i))]
+    for lib in libs:
+        for ref in mtllib_files(path, lib):
+            if ref.case_only:
+                notes.append(f"material file {ref.name!r} (mtllib) matched {ref.path} by letter case only")
+            elif not ref.found:
+                if missing_textures == "grey":
+                    notes.append(f"material file {ref.path} not found (mtllib): its materials render grey")
                     continue
-                else:
-                    raise InputError(f"material file {mtl} not found (mtllib in OBJ file {path}); pass "
-                                     f"--missing-textures grey to render its materials grey instead")
-            materials.update(parse_mtl(mtl, missing_textures, notes))
-    use_materials = bool(mtl_lines)
+                raise InputError(f"material file {ref.path} not found (mtllib in OBJ file {path}); pass "
+                                 f"--missing-textures grey to render its materials grey instead")
+            materials.update(parse_mtl(ref.path, missing_textures, notes))
+    use_materials = bool(libs)
     use_idx = np.array([i for i in np.flatnonzero(text.kind == _K_USEMTL) if text.line(i).startswith(b"usemtl")],
                        np.int64)
     use_names = [text.line(i)[6:].strip().decode("utf-8", "replace") for i in use_idx]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from omnibench.errors import InputError
 from omnibench.scenes.base import Scene
-from omnibench.scenes.sources import SceneRef, SpecContext, register_scene_source
+from omnibench.scenes.sources import MeshFileSource, SceneRef, SpecContext, register_scene_source
 
 AREAS = ("area_1", "area_2", "area_3", "area_4", "area_5a", "area_5b", "area_6")
 SPLIT = "test"
@@ -92,8 +92,11 @@ _AREA_TOKEN = re.compile(r"^(area_)?(\d)([ab]?)$", re.IGNORECASE)
 
 @register_scene_source("s2d3ds", syntax="s2d3ds:ROOT[:AREAS]",
                        help="Stanford 2D-3D-S areas (ROOT/area_N/3d/rgb.obj); AREAS a comma list, default all")
-class S2D3DSSource:
+class S2D3DSSource(MeshFileSource):
     """``s2d3ds:ROOT[:area_1,area_5a,...]``; ``1``, ``5a`` and ``area_5`` (= 5a + 5b) also work."""
+
+    licence = ("renders of Stanford 2D-3D-Semantics areas: derived from 2D-3D-S, so the terms of use under which "
+               "you obtained it apply to them.")
 
     def continues(self, token: str) -> bool:
         """A bare area name after a comma belongs to the preceding ``s2d3ds:`` item's AREAS."""
@@ -113,3 +116,7 @@ class S2D3DSSource:
 
     def load(self, ref: SceneRef, missing_textures: str = "error") -> Scene:
         return load_s2d3ds_area(ref, missing_textures)
+
+    def paper_data(self, splits: set[str], rig: str) -> str:
+        """``s2d3ds-zeroshot`` (the paper's Table III) when rendered with the paper's ``s2d3ds-ring`` rig."""
+        return "s2d3ds-zeroshot" if Path(rig).stem == "s2d3ds-ring" else ""

@@ -4,16 +4,19 @@ A scene source turns the ``ARGS`` of a spec item into :class:`SceneRef` records 
 list folders and check files, never load a mesh) and loads one ref into a :class:`Scene`::
 
     @register_scene_source("mydata", syntax="mydata:ROOT", help="my scans")
-    class MyData:
+    class MyData(SceneSource):
         def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]: ...
         def load(self, ref: SceneRef) -> Scene: ...
 
 The registered builder takes no argument and returns the source (a class is such a builder).
-Built-in sources: ``demo`` (``omnibench.scenes.demo_source``), ``mesh``
+Everything else omnibench asks a source has a default on :class:`SceneSource` (which files a ref
+is read from, its header facts for the dry run, the licence note of the dataset card, notes for
+``scenes list``, which of the paper's evaluation sets its data is, whether a comma item continues
+its ARGS); a source that does not derive from it gets those defaults for whatever it does not
+define. Built-in sources: ``demo`` (``omnibench.scenes.demo_source``), ``mesh``
 (``omnibench.scenes.mesh_source``), ``hm3d``, ``s2d3ds``; installed packages add theirs through the
-``omnibench.scene_sources`` entry-point group. A source may also define
-``continues(token) -> bool``: True when a bare comma item (``area_5`` in
-``s2d3ds:ROOT:area_1,area_5``) continues its ARGS instead of starting a new item.
+``omnibench.scene_sources`` entry-point group. Only these modules know a dataset by name: every
+other module asks the source.
 """
 
 from __future__ import annotations
@@ -22,11 +25,11 @@ import os
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Callable, Mapping
 
 from omnibench.errors import InputError
 from omnibench.registry import Entry, Registry
-from omnibench.scenes.base import Scene
+from omnibench.scenes.base import HeaderFacts, Scene
 
 UP_AXES = ("z", "y")
 
@@ -125,14 +128,84 @@ def load_with_options(source, ref: SceneRef, missing_textures: str = "error") ->
     return source.load(ref, missing_textures=missing_textures)
 
 
-class SceneSource(Protocol):
-    """What a registered scene source provides (``continues`` is optional)."""
+class SceneSource:
+    """A scene source: ``resolve`` and ``load`` are its own; every other hook has a default that
+    suits a source whose refs name one mesh file (``ref.source`` its path) or none (a procedural
+    source). Built-in sources derive from it; a registered object that does not gets the defaults
+    for the hooks it does not define (:func:`scene_source`)."""
+
+    #: The dataset card's note on what may be done with renders of this source's scenes (renders
+    #: are derived works of the scenes they show, so the scenes' own terms apply).
+    licence: str = "the licence of the source scenes applies."
+    #: The card's Hugging Face ``license:`` id for renders of this source's scenes alone (a dataset
+    #: of several sources whose ids differ is ``other``).
+    licence_id: str = "other"
 
     def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
-        ...
+        """The refs of one spec item's ARGS (cheap: list folders, check files, load no mesh)."""
+        raise NotImplementedError
 
     def load(self, ref: SceneRef) -> Scene:
-        ...
+        """One ref as a Scene in the world frame (metres, +Z up)."""
+        raise NotImplementedError
+
+    def continues(self, token: str) -> bool:
+        """True when a bare comma item continues the preceding item's ARGS (default: never)."""
+        return False
+
+    def input_files(self, ref: SceneRef) -> list[Path]:
+        """The files ``ref`` is loaded from (mesh, MTL, textures, glTF buffers and images; absolute,
+        stable order), fingerprinted so that a resumed render notices a changed input. Default:
+        those of the mesh file ``ref.source`` names, [] when it names no file."""
+        from omnibench.scenes.inputs import mesh_input_files
+
+        return mesh_input_files(Path(ref.source)) if ref.source else []
+
+    def header_facts(self, ref: SceneRef) -> HeaderFacts:
+        """Triangles, texture sizes and file bytes of ``ref`` for ``render --dry-run``, without
+        building it; an InputError for what loading would fail on. Default: the headers of the
+        mesh file ``ref.source`` names, else the procedural estimate (``estimated=True``)."""
+        from omnibench.scenes.headers import mesh_file_header, procedural_header
+
+        path = Path(ref.source)
+        return mesh_file_header(path, ref.scene_id) if ref.source and path.is_file() else procedural_header()
+
+    def list_notes(self, refs: list[SceneRef]) -> list[str]:
+        """Lines ``scenes list`` prints (stderr) about these refs of this source, e.g. how what is on
+        disk compares with the source's scene lists (default: none)."""
+        return []
+
+    def paper_data(self, splits: set[str], rig: str) -> str:
+        """Which of the paper's evaluation sets (``omnibench.eval.paper_data.PAPER_DATA``) a dataset
+        of only this source's scenes is, from its groups' splits and its rig (the manifest's
+        ``config.rig``); "" for none (default)."""
+        return ""
+
+
+class MeshFileSource(SceneSource):
+    """A source whose every ref is one mesh file (``ref.source`` its absolute path): a missing file
+    is an error of the dry run, not a procedural scene."""
+
+    def header_facts(self, ref: SceneRef) -> HeaderFacts:
+        from omnibench.scenes.headers import mesh_file_header
+
+        return mesh_file_header(Path(ref.source), ref.scene_id)
+
+
+#: the hooks a registered object that does not derive from SceneSource may define itself
+_HOOKS = ("resolve", "load", "continues", "input_files", "header_facts", "list_notes", "paper_data",
+          "licence", "licence_id")
+
+
+class _WithDefaults(SceneSource):
+    """A registered source that does not derive from SceneSource: its own hooks, the defaults for
+    the rest (its ``load`` is its own bound method, so ``load_with_options`` sees its signature)."""
+
+    def __init__(self, source: object):
+        self.source = source
+        for name in _HOOKS:
+            if hasattr(source, name):
+                setattr(self, name, getattr(source, name))
 
 
 SCENE_SOURCES: Registry = Registry(
@@ -141,7 +214,14 @@ SCENE_SOURCES: Registry = Registry(
      "omnibench.scenes.s2d3ds"),
     defaults={"syntax": ""})
 
-_instances: dict[str, SceneSource] = {}
+
+@dataclass(frozen=True)
+class _Built:
+    source: SceneSource
+    builder: Callable
+
+
+_instances: dict[str, _Built] = {}
 
 
 def register_scene_source(name: str, *, syntax: str = "", help: str = "") -> Callable:
@@ -153,20 +233,25 @@ def register_scene_source(name: str, *, syntax: str = "", help: str = "") -> Cal
 
 
 def scene_source(name: str) -> SceneSource:
-    """The source registered as ``name`` (built once per process); unknown names list the known ones."""
+    """The source registered as ``name`` (built once per process), with the SceneSource defaults for
+    the hooks it does not define; unknown names list the known ones."""
     entry = SCENE_SOURCES.get(name)
     src = _instances.get(name)
-    if src is None or getattr(src, "_omnibench_builder", None) is not entry.builder:
-        src = entry.builder()
+    if src is None or src.builder is not entry.builder:
+        built = entry.builder()
         for attr in ("resolve", "load"):
-            if not callable(getattr(src, attr, None)):
+            own = getattr(built, attr, None)
+            if not callable(own) or getattr(type(built), attr, None) is getattr(SceneSource, attr):
                 raise InputError(f"scene source {name!r} ({entry.origin}) has no {attr}() method")
-        try:
-            src._omnibench_builder = entry.builder
-        except AttributeError:
-            pass
+        src = _Built(built if isinstance(built, SceneSource) else _WithDefaults(built), entry.builder)
         _instances[name] = src
-    return src
+    return src.source
+
+
+def recorded_source(name: str) -> SceneSource:
+    """The source a manifest's ``dataset`` name stands for: the one registered under ``name``, else
+    (data written with a plugin that is not installed here) the SceneSource defaults."""
+    return scene_source(name) if name in available_scene_sources() else SceneSource()
 
 
 def available_scene_sources() -> dict[str, Entry]:

@@ -61,7 +61,7 @@ def _split_items(spec: str) -> list[str]:
         if not tok:
             raise InputError(f"scene spec {spec!r}: empty item between commas")
         prev = _source_of(items[-1]) if items else None
-        if prev is not None and ":" in items[-1] and getattr(prev, "continues", None) and prev.continues(tok):
+        if prev is not None and ":" in items[-1] and prev.continues(tok):
             items[-1] = items[-1] + "," + tok
         else:
             items.append(tok)
