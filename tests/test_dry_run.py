@@ -132,7 +132,7 @@ def test_fails_on_what_the_render_would_fail_on(rooms, tmp_path, capsys):
 
 
 def test_procedural_scene_counts_are_marked_estimated(rooms, tmp_path, capsys):
-    demo = plan_render(RenderJob(out=str(tmp_path / "x"), scenes="demo:2", groups_per_scene=1, height=16))
+    demo = plan_render(RenderJob.from_options(out=str(tmp_path / "x"), scenes="demo:2", groups_per_scene=1, height=16))
     (cost,) = dry_run(demo).scenes
     assert cost.estimated and dry_run(demo).scenes_estimated == 1
     # the estimate is the largest demo room's: not this room's count, and not below it
