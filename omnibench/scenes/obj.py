@@ -216,15 +216,21 @@ def load_texture(path: Path) -> np.ndarray:
 # resume fingerprints and the dry run's header check all go through it)
 # ----------------------------------------------------------------------------------------------
 
-#: ``mtllib`` at the start of a line (after indentation), then its argument up to the line end
-_MTLLIB = re.compile(rb"^[ \t]*mtllib(?![^ \t\r\n])[ \t]*([^\r\n]*)", re.M)
+#: ``mtllib`` as a word, then its argument up to the line end; a literal first so the search is fast
+#: (``mtllib_arguments`` keeps the matches that start a line)
+_MTLLIB = re.compile(rb"mtllib(?![^ \t\r\n])[ \t]*([^\r\n]*)")
 _SCAN_BLOCK = 64 << 20   # bytes per read of the header scan: bounds its memory on huge scans
 
 
 def mtllib_arguments(text: bytes) -> list[str]:
     """The argument of every ``mtllib`` statement in ``text`` (whole OBJ lines), in file order,
     decoded as UTF-8 and stripped; a bare ``mtllib`` gives ``""``."""
-    return [m.group(1).decode("utf-8", "replace").strip() for m in _MTLLIB.finditer(text)]
+    out = []
+    for m in _MTLLIB.finditer(text):
+        line_start = text.rfind(b"\n", 0, m.start()) + 1
+        if not text[line_start:m.start()].strip(b" \t"):   # only indentation before it
+            out.append(m.group(1).decode("utf-8", "replace").strip())
+    return out
 
 
 @dataclass(frozen=True)
