@@ -61,28 +61,39 @@ def loading_snippet(root: Path, splits: list[str], config: dict) -> list[str]:
             + [f"{c:<{col}}# {note}" if note else c for c, note in code] + ["```"])
 
 
+def _licences(datasets: list[str]) -> tuple[str, list[str]]:
+    """The card's Hugging Face ``license:`` id (the one every source of ``datasets`` shares, else
+    ``other``) and its "Licence of the source scenes" lines, as each scene source words them."""
+    from omnibench.scenes.sources import recorded_source
+
+    sources = {d: recorded_source(d) for d in datasets}
+    ids = {src.licence_id for src in sources.values()} or {_OWN_LICENCE_ID}
+    return (ids.pop() if len(ids) == 1 else "other"), [f"- `{d}`: {src.licence}" for d, src in sources.items()]
+
+
+def _yaml_header(by_split: dict[str, list[str]], licence_id: str) -> list[str]:
+    """The card's YAML header: each split's shard files (``datasets.load_dataset(DIR)`` reads them), the
+    licence id, the task and tags."""
+    head = ["---"]
+    if by_split:
+        head += ["configs:", "- config_name: default", "  data_files:"]
+    for split, files in by_split.items():
+        head += [f"  - split: {_yaml_str(split)}", "    path:"] + [f"    - {_yaml_str(f)}" for f in files]
+    return head + [f"license: {licence_id}", "task_categories:", "- depth-estimation", "tags:", "- omnidirectional",
+                   "- equirectangular", "- fisheye", "- rgb-d", "- omnibench", "---", ""]
+
+
 def card_text(manifest: dict, root: str | Path) -> str:
     """The dataset card of the dataset described by ``manifest`` in folder ``root`` (its snippet
     names ``root``'s absolute path)."""
-    from omnibench.scenes.sources import recorded_source
-
     root = Path(root).resolve()
     by_split: dict[str, list[str]] = {}
     for name, rec in sorted(manifest.get("shards", {}).items()):
         by_split.setdefault(rec["split"], []).append(f"{SHARDS_DIR}/{name}")
     config = manifest.get("config", {})
     counts = manifest.get("counts", {})
-    datasets_used = sorted({s["dataset"] for s in manifest.get("scenes", [])})
-    head = ["---"]
-    if by_split:
-        head += ["configs:", "- config_name: default", "  data_files:"]
-    for split, files in by_split.items():
-        head += [f"  - split: {_yaml_str(split)}", "    path:"] + [f"    - {_yaml_str(f)}" for f in files]
-    sources = {d: recorded_source(d) for d in datasets_used}
-    licence_ids = {src.licence_id for src in sources.values()} or {_OWN_LICENCE_ID}
-    head += [f"license: {licence_ids.pop() if len(licence_ids) == 1 else 'other'}",
-             "task_categories:", "- depth-estimation", "tags:", "- omnidirectional", "- equirectangular",
-             "- fisheye", "- rgb-d", "- omnibench", "---", ""]
+    licence_id, licence_lines = _licences(sorted({s["dataset"] for s in manifest.get("scenes", [])}))
+    head = _yaml_header(by_split, licence_id)
     versions = manifest.get("versions", {})
     h, w = config.get("height"), config.get("width")
     half = config.get("depth_dtype", "half") == "half"
@@ -147,8 +158,7 @@ def card_text(manifest: dict, root: str | Path) -> str:
     body += ["", f"{counts.get('scenes_done', 0)} of {counts.get('scenes_planned', 0)} scenes done, "
                  f"{counts.get('scenes_failed', 0)} failed; {counts.get('bytes', 0) / 1e6:.1f} MB of shards.",
              "", "## Licence of the source scenes", ""]
-    for d, src in sources.items():
-        body.append(f"- `{d}`: {src.licence}")
+    body += licence_lines
     return "\n".join(head + body) + "\n"
 
 

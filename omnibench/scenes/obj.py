@@ -23,6 +23,10 @@ an InputError naming the file, unless ``missing_textures="grey"``: then a missin
 renders the material's ``Kd`` (grey without an MTL) and the substitutions are listed in one
 warning. A face index out of range is always an InputError.
 
+``mtllib`` statements are read here only (``mtllib_arguments``, ``mtllib_files``): by the loader, by
+the input-file listing of resume fingerprints (``obj_material_files``) and by the dry run's header
+check (``obj_header``, from a streaming ``scan_obj``), so the three always agree on an OBJ's MTLs.
+
 Speed: one vectorized pass finds every line and its statement type from its first bytes; each
 run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed as one block by
 ``numpy.fromstring`` (relative, negative indices are resolved per run from the counts before it).
