@@ -149,7 +149,11 @@ def leaderboard_path(args):
 
     if args.no_leaderboard:
         return None
-    return Path(args.leaderboard) if args.leaderboard else Path(args.out) / "leaderboard.csv"
+    if args.leaderboard is None:
+        return Path(args.out) / "leaderboard.csv"
+    from omnibench.fs.guard import given_path
+
+    return given_path(args.leaderboard, "--leaderboard")
 
 
 def run(args) -> int:

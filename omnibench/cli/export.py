@@ -49,8 +49,9 @@ def register(subparsers) -> None:
 def run(args) -> int:
     import torch
 
-    from omnibench.deploy.onnx_export import export_onnx
+    from omnibench.deploy.onnx_export import check_onnx_output, export_onnx
 
+    check_onnx_output(args.onnx)
     if args.checkpoint:
         from omnibench.model.checkpoint import load_model
 

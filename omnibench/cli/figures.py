@@ -41,8 +41,8 @@ def run(args) -> int:
     from omnibench.data.manifest import dataset_inputs
     from omnibench.fs.guard import output_folder, refuse_overlap
 
-    refuse_overlap({"--out": args.out}, dataset_inputs(args.data))
     output_folder(args.out, "--out", create=False)
+    refuse_overlap({"--out": args.out}, dataset_inputs(args.data))
     config = dataclasses.replace(config_from_args(args), limit=args.figures)
     bar = tqdm(desc="figures", unit="group", total=args.figures, disable=not show_progress(args))
 

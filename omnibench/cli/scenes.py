@@ -107,13 +107,16 @@ def _load_rows(args, refs) -> tuple[list[dict], int]:
 def run_list(args) -> int:
     from omnibench.scenes import parse_scene_spec
 
-    refs = parse_scene_spec(_spec(args), up=args.up)
-    if args.write_list:
-        from pathlib import Path
-        out = Path(args.write_list)
-        out.parent.mkdir(parents=True, exist_ok=True)
+    spec = _spec(args)
+    refs = parse_scene_spec(spec, up=args.up)
+    if args.write_list is not None:
         from omnibench.fs.atomic import atomic_write_text
+        from omnibench.fs.guard import given_path, output_file, refuse_overlap
 
+        out = given_path(args.write_list, "--write-list")
+        for label, path in _list_inputs(spec, refs):
+            refuse_overlap({"--write-list": out}, {label: path})
+        output_file(out, "--write-list")
         atomic_write_text(out, "".join(f"{r.scene_id}\n" for r in refs))
         print(f"wrote {len(refs)} scene ids to {out}", file=sys.stderr)
     _print_hm3d_checks(refs)
@@ -141,6 +144,43 @@ def run_list(args) -> int:
     if not args.quiet:
         print(f"{len(refs)} scene(s)" + (f", {failures} failed to load" if failures else ""), file=sys.stderr)
     return 1 if failures else 0
+
+
+def _list_files(spec: str, base, seen: set) -> list:
+    """The ``@FILE`` scene lists ``spec`` reads, nested lists included (relative to the including file's
+    folder, as the spec parser resolves them); a list that cannot be read was already refused by it."""
+    import os
+    import re
+    from pathlib import Path
+
+    found = []
+    for item in (t.strip() for t in spec.split(",")):
+        if not item.startswith("@") or len(item) < 2:
+            continue
+        path = Path(os.path.expanduser(item[1:]))
+        path = path if path.is_absolute() else base / path
+        key = os.path.realpath(path)
+        if key in seen or not path.is_file():
+            continue
+        seen.add(key)
+        found.append(path)
+        for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+            found.extend(_list_files(re.sub(r"(^|\s)#.*$", "", line), path.parent, seen))
+    return found
+
+
+def _list_inputs(spec: str, refs) -> list[tuple[str, object]]:
+    """Every file a ``scenes list`` reads, as (label, path), which ``--write-list`` must not replace:
+    the ``@FILE`` lists, the HM3D split lists omnibench reads, and the scene files themselves."""
+    from pathlib import Path
+
+    from omnibench.scenes.hm3d import lists_dir
+
+    inputs: list[tuple[str, object]] = [("scene list", p) for p in _list_files(spec, Path.cwd(), set())]
+    if any(r.dataset == "hm3d" for r in refs):
+        inputs += [("HM3D scene list", p) for p in sorted(Path(lists_dir()).glob("*.txt"))]
+    inputs += [(f"scene {r.scene_id}", Path(r.source)) for r in refs if r.dataset != "demo" and r.source]
+    return inputs
 
 
 def _print_hm3d_checks(refs) -> None:
@@ -173,8 +213,10 @@ def run_export(args) -> int:
     from omnibench.scenes.export import export_ply
     from omnibench.scenes.inputs import scene_input_files
 
+    from omnibench.fs.guard import given_path
+
+    out = given_path(args.out, "--out")
     refs = parse_scene_spec(_spec(args), up=args.up)
-    out = Path(args.out)
     if len(refs) > 1 and out.suffix.lower() == ".ply":
         raise InputError(f"--out {out}: the spec names {len(refs)} scenes; give a folder for <scene_id>.ply files")
     from tqdm import tqdm

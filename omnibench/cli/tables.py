@@ -42,14 +42,14 @@ def run(args) -> int:
     from omnibench.errors import InputError
     from omnibench.eval.leaderboard import read_leaderboard
     from omnibench.eval.tables import load_reference, load_timings, write_tables
+    from omnibench.fs.guard import output_folder
 
     from pathlib import Path
 
     for flag, path in (("--leaderboard", args.leaderboard), ("--timings", args.timings)):
         if path is not None and not Path(path).is_file():
             raise InputError(f"{flag} {path}: file not found")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise InputError(f"--out {args.out}: exists and is not a folder (the tables are written into a folder)")
+    output_folder(args.out, "--out", create=False)
     measured = read_leaderboard(args.leaderboard) if args.leaderboard else []
     timings = load_timings(args.timings) if args.timings else []
     reference = load_reference(args.reference) if args.reference else load_reference()

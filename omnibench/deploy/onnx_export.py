@@ -312,6 +312,18 @@ def _write_commands(onnx_path: Path, commands: list[str], fp16: bool, frames: in
     return path
 
 
+def check_onnx_output(onnx_path: str | Path, flag: str = "--onnx") -> Path:
+    """``onnx_path`` as the export's output: an ``.onnx`` file path whose folder (created if missing)
+    takes new files, refused now rather than after the minutes of an export."""
+    from omnibench.fs.guard import check_writable, output_file
+
+    path = output_file(onnx_path, flag)
+    if path.suffix != ".onnx":
+        raise InputError(f"{flag} {path}: the output file must end in .onnx")
+    check_writable(path.parent)
+    return path
+
+
 def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320, width: int | None = None,
                 fp16: bool = False, opset: int = DEFAULT_OPSET, check: bool = True,
                 atol: float | None = None, rtol: float | None = None, seed: int = 0,
@@ -333,11 +345,8 @@ def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320
     if not 17 <= int(opset) <= TRT_MAX_OPSET:
         raise InputError(f"--opset must be in 17..{TRT_MAX_OPSET} (LayerNormalization needs >= 17, "
                          f"TensorRT 10.x imports <= {TRT_MAX_OPSET}), got {opset}")
-    onnx_path = Path(onnx_path)
-    if onnx_path.suffix != ".onnx":
-        raise InputError(f"{onnx_path}: the output file must end in .onnx")
+    onnx_path = check_onnx_output(onnx_path)
     width = int(width if width is not None else 2 * height)
-    onnx_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     model = model.float().cpu().eval()
     net = _wrapper(model)

@@ -188,9 +188,10 @@ def _fmt(v) -> str:
 
 def read_per_group(path: Path) -> list[dict[str, Any]]:
     """Rows of a per_group.csv as dicts with float metrics and ``runtime_s`` (``n_pixels`` int)."""
+    from omnibench.fs.csvfile import csv_errors
+
     rows = []
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
+    with open(path, newline="") as f, csv_errors(path, reader := csv.DictReader(f), "per_group.csv"):
         fields = tuple(reader.fieldnames or ())
         if fields not in (per_group_columns(), legacy_per_group_columns()):
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")
@@ -612,7 +613,9 @@ def _check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Map
     if save_predictions is not None:
         output_folder(save_predictions, "--save-predictions", create=False)
     if leaderboard is not None:
-        output_file(leaderboard, "--leaderboard", suffixes=(".csv",))
+        from omnibench.eval.leaderboard import check_leaderboard
+
+        check_leaderboard(output_file(leaderboard, "--leaderboard", suffixes=(".csv",)))
 
 
 def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,

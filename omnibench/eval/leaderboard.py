@@ -7,7 +7,10 @@ commit, date). ``source`` is ``measured`` for every row this code writes (the pa
 ``paper_reference.csv`` and are ``reported``).
 
 Appending is idempotent per ``run_id`` (a hash of method description + dataset + split + protocol):
-re-running the same evaluation replaces its row instead of adding a second one. Writes are atomic.
+re-running the same evaluation replaces its row instead of adding a second one. Writes are atomic,
+and an append (read, merge, rewrite) holds the file's sidecar lock (``omnibench.fs.lock.file_lock``),
+so concurrent evaluations appending to one shared leaderboard all land. Columns a user added to the
+file (notes of their own) are kept, after omnibench's columns.
 """
 
 from __future__ import annotations
@@ -84,39 +87,75 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
     return row
 
 
-def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
-    """Rows of a leaderboard CSV (columns the file lacks read as '')."""
-    path = Path(path)
+def _read(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """(header, rows) of the leaderboard CSV at ``path``; ([], []) when it does not exist or is empty."""
+    from omnibench.fs.csvfile import csv_errors, open_csv
+
     if not path.exists():
-        return []
-    with open(path, newline="") as f:
+        return [], []
+    with open_csv(path) as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames is None:
-            return []
-        missing = {"method", "abs_rel"} - set(reader.fieldnames)
-        if missing:
-            raise InputError(f"{path}: not an omnibench leaderboard (missing columns {sorted(missing)})")
-        columns = leaderboard_columns()
-        return [{c: (r.get(c) or "") for c in (*columns, *[k for k in r if k not in columns])} for r in reader]
+        with csv_errors(path, reader, "leaderboard CSV"):
+            fields = list(reader.fieldnames or [])
+            if not fields:
+                return [], []
+            missing = {"method", "abs_rel"} - set(fields)
+            if missing:
+                raise InputError(f"{path}: not an omnibench leaderboard (missing columns {sorted(missing)})")
+            rows = []
+            for r in reader:
+                if None in r:
+                    raise InputError(f"{path}, line {reader.line_num}: more cells than the header has columns")
+                rows.append({k: (v or "") for k, v in r.items()})
+    return fields, rows
+
+
+def _columns(fields: Iterable[str]) -> list[str]:
+    """omnibench's columns, then the other columns of header ``fields`` in their order."""
+    known = leaderboard_columns()
+    return [*known, *[c for c in fields if c not in known]]
+
+
+def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
+    """Rows of a leaderboard CSV (columns the file lacks read as ''; columns it adds are kept). An
+    InputError naming the file for a foreign, damaged or non-text file."""
+    path = Path(path)
+    fields, rows = _read(path)
+    columns = _columns(fields)
+    return [{c: r.get(c, "") for c in columns} for r in rows]
+
+
+def check_leaderboard(path: str | os.PathLike) -> None:
+    """Refuse, before an evaluation, a leaderboard that :func:`append_rows` could not append to: a
+    foreign or unreadable file, or a folder in which the file cannot be replaced."""
+    from omnibench.fs.guard import check_writable
+
+    path = Path(path)
+    _read(path)
+    check_writable(path.parent)
 
 
 def append_rows(path: str | os.PathLike, rows: Iterable[Mapping[str, str]]) -> Path:
     """Add ``rows`` to the leaderboard at ``path`` (created with its header if needed); a row whose
-    ``run_id`` is already there replaces the old one. Atomic (temp file + rename)."""
+    ``run_id`` is already there replaces the old one. Columns of the file that omnibench does not
+    write are kept (empty in the new rows). Atomic (temp file + rename) and locked against concurrent
+    appends (the sidecar ``.<name>.omnibench.lock``)."""
+    from omnibench.fs.atomic import atomic_open
+    from omnibench.fs.lock import file_lock
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    old = read_leaderboard(path)
     new = list(rows)
     ids = {r.get("run_id") for r in new}
-    kept = [r for r in old if not (r.get("run_id") and r.get("run_id") in ids)]
-    columns = leaderboard_columns()
-    from omnibench.fs.atomic import atomic_open
-
-    with atomic_open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        for r in (*kept, *new):
-            w.writerow({c: r.get(c, "") for c in columns})
+    with file_lock(path):
+        fields, old = _read(path)
+        kept = [r for r in old if not (r.get("run_id") and r.get("run_id") in ids)]
+        columns = _columns(fields)
+        with atomic_open(path, "w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=columns)
+            w.writeheader()
+            for r in (*kept, *new):
+                w.writerow({c: r.get(c, "") for c in columns})
     return path
 
 

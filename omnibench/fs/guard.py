@@ -5,7 +5,9 @@
 caller names the input files (a dataset's: :func:`omnibench.data.manifest.dataset_inputs`; a
 checkpoint's: :func:`omnibench.model.checkpoint.checkpoint_input`), so this module knows no format.
 :func:`output_folder` / :func:`output_file` turn "the output is a file", "the parent is a file" and
-"not writable" into one clear error before hours of work, instead of a traceback after them.
+"not writable" into one clear error before hours of work, instead of a traceback after them; both
+refuse an empty path (``--out ""`` would otherwise mean the working folder).
+:func:`check_writable` proves a folder takes a new file before the work whose result goes there.
 """
 
 from __future__ import annotations
@@ -43,9 +45,18 @@ def refuse_overlap(outputs: Mapping[str, str | os.PathLike | None],
                                  f"destroy it: choose another output path")
 
 
+def given_path(path: str | os.PathLike | None, flag: str) -> Path:
+    """``path`` as a Path; an InputError when it is missing, empty or only whitespace (``Path("")`` is
+    the working folder, never what a user meant to write into)."""
+    if path is None or not os.fspath(path).strip():
+        raise InputError(f"{flag} is empty: give a path to write to")
+    return Path(path)
+
+
 def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = True) -> Path:
-    """``path`` as an output folder: refused when it (or a parent) is a file; created when ``create``."""
-    p = Path(path)
+    """``path`` as an output folder: refused when empty, when it (or a parent) is a file; created when
+    ``create``."""
+    p = given_path(path, flag)
     if p.exists() and not p.is_dir():
         raise InputError(f"{flag} {p}: is a file, not a folder; choose a folder path")
     for parent in p.parents:
@@ -63,8 +74,8 @@ def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = T
 
 def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | None = None) -> Path:
     """``path`` as an output file: refused when it is a folder, its parent is a file, or (with
-    ``suffixes``) its extension is not one of them. Creates the parent folder."""
-    p = Path(path)
+    ``suffixes``) its extension is not one of them, or the path is empty. Creates the parent folder."""
+    p = given_path(path, flag)
     if str(path).endswith(("/", os.sep)) or p.is_dir():
         raise InputError(f"{flag} {p}: is a folder; give a file path")
     if suffixes is not None:
@@ -76,4 +87,22 @@ def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | No
     return p
 
 
-__all__ = ["is_within", "output_file", "output_folder", "refuse_overlap"]
+def check_writable(folder: str | os.PathLike) -> None:
+    """Create and remove one temp file (omnibench's temp naming) in existing ``folder``: a read-only
+    file system, a missing permission or a full inode table is a FileOperationError now, not after the
+    work whose result was meant for it."""
+    from omnibench.fs.atomic import temp_path_for
+
+    probe = temp_path_for(Path(folder) / "write-probe")
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+    except OSError as e:
+        raise FileOperationError(folder, "write in folder", e) from e
+    os.close(fd)
+    try:
+        os.unlink(probe)
+    except OSError as e:
+        raise FileOperationError(probe, "remove", e) from e
+
+
+__all__ = ["check_writable", "given_path", "is_within", "output_file", "output_folder", "refuse_overlap"]

@@ -104,6 +104,12 @@ def _atomic(path: Path, data: bytes) -> Path:
     return atomic_write_bytes(path, data)
 
 
+def output_names(cameras) -> list[str]:
+    """The file names :func:`infer_rig` writes into its output folder for photos of ``cameras``."""
+    per_view = [f"{c}_{kind}" for c in cameras for kind in ("erp.png", "range.exr", "depth.png")]
+    return [*per_view, "fused_range.exr", "fused_depth.png", "fused.ply", "info.json"]
+
+
 def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_dir, *, height: int = 320,
               fusion: str = "mean", device: str = "cpu") -> InferResult:
     """Run FastViDAR on photos of a calibrated rig and write the outputs listed in the module docstring."""
@@ -118,9 +124,12 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
 
     if fusion == "none":
         raise InputError("infer fuses the views: --fusion must be mean, nearest or weighted")
-    refuse_overlap({"--out": out_dir}, {"--checkpoint": checkpoint_input(checkpoint), "--calib": calib,
-                                        **{f"--image {k}": v for k, v in images.items()}})
     output_folder(out_dir, "--out", create=False)
+    inputs = {"--checkpoint": checkpoint_input(checkpoint), "--calib": calib,
+              **{f"--image {k}": v for k, v in images.items()}}
+    # the output folder may hold the inputs (photos beside their results); its files must not be them
+    for target in (out_dir, *(Path(out_dir) / n for n in output_names(images))):
+        refuse_overlap({"--out": target}, inputs)
     gi, names, ref = photos_to_group_input(calib, images, height)
     method = FastViDARMethod(checkpoint, device=device)
     out, _ = check_output("fastvidar", method.predict(gi), gi, method)
