@@ -148,10 +148,12 @@ def table_specs() -> tuple[TableSpec, ...]:
 # --------------------------------------------------------------------------- inputs
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
+    from omnibench.fs.csvfile import csv_errors, open_csv
+
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return [{k: (v or "") for k, v in r.items() if k is not None} for r in csv.DictReader(f)]
+    with open_csv(path) as f, csv_errors(path, reader := csv.DictReader(f)):
+        return [{k: (v or "") for k, v in r.items() if k is not None} for r in reader]
 
 
 def load_reference(path: str | os.PathLike = REFERENCE_PATH) -> list[dict[str, str]]:
