@@ -320,7 +320,7 @@ def test_tables_reads_an_oversized_leaderboard_cell_as_one_line(tmp_path, capsys
     _huge_cell(lb)
     rc, _, err = run_cli(capsys, "tables", "--leaderboard", lb, "--out", tmp_path / "t")
     line = one_error_line(err)
-    assert rc == 2 and str(lb) in line and "field larger than field limit" in line
+    assert rc == 2 and f"{lb}, line 2:" in line and "field larger than field limit" in line
 
 
 def test_eval_resume_with_an_oversized_per_group_cell_is_one_line(dataset, tmp_path, capsys):

@@ -39,7 +39,8 @@ def csv_errors(path: str | os.PathLike, reader=None, what: str = "CSV file") -> 
     try:
         yield
     except csv.Error as e:
-        line = f", line {reader.line_num}" if reader is not None else ""
+        # line_num counts the lines of the records read whole: the failing record starts on the next
+        line = f", line {reader.line_num + 1}" if reader is not None else ""
         raise InputError(f"{path}{line}: not a readable {what} ({e})") from None
     except UnicodeDecodeError as e:
         raise InputError(f"{path}: not a UTF-8 text {what} ({e.reason} at byte {e.start})") from None
