@@ -374,3 +374,30 @@ def test_export_finds_an_unwritable_output_before_exporting(tmp_path, capsys, mo
     line = one_error_line(err)
     assert rc == 1 and str(dst) in line and "EACCES" in line
     assert exported == [] and list(dst.iterdir()) == []
+
+
+def _time_one(path: str, k: int, barrier) -> None:
+    from omnibench.bench.timings_table import TimingRow, append_timing
+
+    row = TimingRow(method=f"m{k:02d}", variant="", preset="", weights="random", backend="torch", device="cpu",
+                    precision="fp32", frames=4, height=32, width=64, warmup=0, iters=1, median_ms=1.0 + k,
+                    p90_ms=1.0 + k, mean_ms=1.0 + k, std_ms=0.0, fps=1000.0 / (1 + k), e2e_median_ms=None,
+                    e2e_p90_ms=None, e2e_mean_ms=None, peak_mem_mb=None, threads=1, driver="", versions="{}",
+                    power_mode="", source="measured", date="2026-01-01", git_commit="")
+    barrier.wait()
+    append_timing(row, path)
+
+
+def test_sixteen_concurrent_timings_appends_all_land(tmp_path):
+    from omnibench.bench.timings_table import read_timings
+
+    path = tmp_path / "timings.csv"
+    ctx = multiprocessing.get_context("fork")
+    barrier = ctx.Barrier(16)
+    procs = [ctx.Process(target=_time_one, args=(str(path), k, barrier)) for k in range(16)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0] * 16
+    assert sorted(r.method for r in read_timings(path)) == [f"m{k:02d}" for k in range(16)]

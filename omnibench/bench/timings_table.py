@@ -139,28 +139,30 @@ def append_timing(row: TimingRow, path: str | os.PathLike) -> Path:
 
     An existing file whose header differs from :data:`COLUMNS` is refused (InputError) rather than
     extended with misaligned columns. The write is atomic: the old content plus the new row go to
-    a temporary file that replaces the table.
+    a temporary file that replaces the table, under the table's sidecar lock
+    (``omnibench.fs.lock.file_lock``), so concurrent appends all land.
     """
+    from omnibench.fs.atomic import atomic_write_text
+    from omnibench.fs.lock import file_lock
+
     validate_row(row)
     path = Path(path)
-    old = ""
-    if path.exists():
-        old = path.read_text(encoding="utf-8")
-        if old.strip():
-            first = old.splitlines()[0].strip()
-            if first != ",".join(COLUMNS):
-                raise InputError(
-                    f"{path}: header does not match the timings columns; expected {','.join(COLUMNS)!r}, "
-                    f"found {first!r}. Move the file away or pass another --timings path.")
-            if not old.endswith("\n"):
-                old += "\n"
-        else:
-            old = ""
-    text = (old or _header_line()) + _row_to_line(row)
     path.parent.mkdir(parents=True, exist_ok=True)
-    from omnibench.fs.atomic import atomic_write_text
-
-    atomic_write_text(path, text)
+    with file_lock(path):
+        old = ""
+        if path.exists():
+            old = path.read_text(encoding="utf-8")
+            if old.strip():
+                first = old.splitlines()[0].strip()
+                if first != ",".join(COLUMNS):
+                    raise InputError(
+                        f"{path}: header does not match the timings columns; expected {','.join(COLUMNS)!r}, "
+                        f"found {first!r}. Move the file away or pass another --timings path.")
+                if not old.endswith("\n"):
+                    old += "\n"
+            else:
+                old = ""
+        atomic_write_text(path, (old or _header_line()) + _row_to_line(row))
     return path
 
 
