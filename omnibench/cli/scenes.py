@@ -209,11 +209,9 @@ def run_export(args) -> int:
 
     from omnibench.errors import InputError, OmnibenchError
     from omnibench.scenes import parse_scene_spec
-    from omnibench.fs.guard import refuse_overlap
+    from omnibench.fs.guard import given_path, refuse_overlap
     from omnibench.scenes.export import export_ply
     from omnibench.scenes.inputs import scene_input_files
-
-    from omnibench.fs.guard import given_path
 
     out = given_path(args.out, "--out")
     refs = parse_scene_spec(_spec(args), up=args.up)
