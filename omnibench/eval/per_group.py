@@ -47,9 +47,10 @@ def _fmt(v) -> str:
 
 def read_per_group(path: Path) -> list[dict[str, Any]]:
     """Rows of a per_group.csv as dicts with float metrics and ``runtime_s`` (``n_pixels`` int)."""
+    from omnibench.fs.csvfile import csv_errors
+
     rows = []
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
+    with open(path, newline="") as f, csv_errors(path, reader := csv.DictReader(f), "per_group.csv"):
         fields = tuple(reader.fieldnames or ())
         if fields not in (per_group_columns(), legacy_per_group_columns()):
             raise InputError(f"{path}: not a per_group.csv written by omnibench eval (columns {reader.fieldnames})")

@@ -68,7 +68,9 @@ def check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Mapp
     if save_predictions is not None:
         output_folder(save_predictions, "--save-predictions", create=False)
     if leaderboard is not None:
-        output_file(leaderboard, "--leaderboard", suffixes=(".csv",))
+        from omnibench.eval.leaderboard import check_leaderboard
+
+        check_leaderboard(output_file(leaderboard, "--leaderboard", suffixes=(".csv",)))
 
 
 def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,
