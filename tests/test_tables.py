@@ -22,7 +22,7 @@ def lb_row(method, abs_rel, variant="", mode="fused", fusion="mean", alignment="
              delta1=str(1 - abs_rel), delta2="0.99", delta3="1.0", coverage="0.97", source="measured", date=date,
              paper_data=dataset if paper_data is None else paper_data, preset=preset, input_size=input_size,
              mask=mask, averaging="scene", range_cap="none", min_depth="none", clamp="none", area_weighting="none",
-             run_id=f"{dataset}-{method}-{variant}-{mode}-{fusion}-{alignment}-{mask}-{date}")
+             eps="1e-06", limit="none", run_id=f"{dataset}-{method}-{variant}-{mode}-{fusion}-{alignment}-{mask}-{date}")
     return r
 
 
@@ -151,7 +151,13 @@ def test_three_tables_with_paper_and_measured_rows(small_leaderboard):
     assert demo_main.splitlines()[2] == main_md.splitlines()[2]  # the same columns
     demo_fusion = (out / "fusion.demo.md").read_text()
     assert "0.350" in _lines(demo_fusion)[("Nearest", "measured")]
-    assert ("Weighted", "missing") in _lines(demo_fusion)
+    # only what was measured on the demo data: no "missing" rows of methods never run on it
+    assert ("Weighted", "missing") not in _lines(demo_fusion) and "missing" not in demo_fusion
+    assert not any(src == "missing" for _, src in dl)
+    # titled by its data and methods, never by the paper's caption
+    assert demo_main.startswith("**FastViDAR, SGBM on demo:test, columns as the paper's Table III (not the paper's data")
+    assert "2D-3D-S" not in demo_main.splitlines()[0]
+    assert main_md.startswith("**Table III of the paper: Performance and efficiency comparison on 2D-3D-S")
 
 
 def test_measured_rows_off_the_paper_protocol_never_enter_paper_tables():
@@ -198,3 +204,66 @@ def test_timing_filters_pick_the_device(small_leaderboard):
     t2 = build_tables(rows, load_reference(REFERENCE), load_timings(timings), timing_device="Orin")
     assert "412.5" not in render_markdown(t2["main"]) and "none recorded" in render_markdown(t2["main"])
     assert "not timed" in _lines(render_markdown(t2["main"]))[("FastViDAR", "measured")]
+
+
+def test_every_protocol_setting_is_checked_from_the_row():
+    """A row enters a paper table only when each recorded setting is the paper's; each deviation (or a
+    setting the row does not record) sends it to a table of its own that names the deviation."""
+    from omnibench.eval.tables import PAPER_PROTOCOL
+
+    ok = fv(0.14, "hm3d-test")
+    off = {"eps": "0.5", "range_cap": "10.0", "min_depth": "0.1", "clamp": "0.1:10", "mask": "weird",
+           "averaging": "group", "area_weighting": "cos_lat", "limit": "4"}
+    assert set(off) == {col for col, _, _ in PAPER_PROTOCOL}
+    for col, value in off.items():
+        for v, said in ((value, f"{col.replace('_', ' ')} {value}"), ("", f"{col.replace('_', ' ')} not recorded")):
+            bad = {**fv(0.0777, "hm3d-test", date="2026-02-01T00:00:00"), col: v, "run_id": f"{col}-{v}"}
+            t = build_tables([ok, bad], load_reference(REFERENCE), [])
+            hier = render_markdown(t["ablation_hierarchy"])
+            assert "0.140" in _lines(hier)[("AHA (w+f+g)", "measured")], (col, v)
+            assert "0.078" not in hier, (col, v)  # the later, better row stays out of Table I
+            own = [render_markdown(x) for k, x in t.items() if k.startswith("ablation_hierarchy.") and "0.078" in
+                   render_markdown(x)]
+            assert len(own) == 1 and said in own[0].splitlines()[0] and "under another protocol" in own[0], (col, v)
+
+
+def test_eps_half_row_stays_out_of_table_one(tmp_path):
+    """An ``omnibench eval --eps 0.5`` row, as the leaderboard writes it, never enters Table I."""
+    from omnibench.eval.leaderboard import read_leaderboard, summary_row
+    from omnibench.eval.metrics import MetricConfig
+    from omnibench.eval.protocol import EvalConfig
+
+    summary = {"abs_rel": 0.1, "rmse": 0.3, "log10": 0.04, "delta1": 0.9, "delta2": 0.95, "delta3": 0.99,
+               "coverage": 1.0, "n_groups": 3, "n_scenes": 2}
+    data = {"dataset": "hm3d-test", "paper_data": "hm3d-test", "input_size": "4x320x640"}
+    desc = {"variant": "aha", "preset": "base"}
+    rows = [summary_row("fastvidar", desc, summary, EvalConfig(metrics=MetricConfig(eps=e), limit=lim), data)
+            for e, lim in ((1e-6, None), (0.5, None), (1e-6, 2))]
+    assert [r["limit"] for r in rows] == ["none", "none", "2"] and rows[1]["eps"] == "0.5"
+    lb = tmp_path / "lb.csv"
+    append_rows(lb, rows[1:])
+    t = build_tables(read_leaderboard(lb), load_reference(REFERENCE), [])
+    assert ("AHA (w+f+g)", "missing") in _lines(render_markdown(t["ablation_hierarchy"]))
+    append_rows(lb, rows[:1])
+    t = build_tables(read_leaderboard(lb), load_reference(REFERENCE), [])
+    assert ("AHA (w+f+g)", "measured") in _lines(render_markdown(t["ablation_hierarchy"]))
+    others = " ".join(render_markdown(x).splitlines()[0] for k, x in t.items() if k.startswith("ablation_hierarchy."))
+    assert "eps 0.5 (the paper's: 1e-06)" in others and "limit 2 (the paper's: none" in others
+
+
+def test_old_leaderboard_without_the_new_columns_reads(tmp_path):
+    """A leaderboard written before ``limit`` / ``splat_ranges`` existed still reads; its rows, whose
+    split completeness is not recorded, stay out of the paper tables."""
+    from omnibench.eval.leaderboard import read_leaderboard
+
+    cols = [c for c in leaderboard_columns() if c not in ("limit", "splat_ranges")]
+    lb = tmp_path / "old.csv"
+    with open(lb, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerow(fv(0.14, "hm3d-test"))
+    rows = read_leaderboard(lb)
+    assert rows[0]["limit"] == "" and rows[0]["abs_rel"] == "0.14"
+    t = build_tables(rows, load_reference(REFERENCE), [])
+    assert "0.140" not in render_markdown(t["ablation_hierarchy"])
+    assert "limit not recorded" in render_markdown(t["ablation_hierarchy.hm3d-test"])

@@ -22,6 +22,10 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
                    help="splatting rule of the ERP fusion: footprint (omnibench's: k from the source pixel's "
                         "magnification, tangent-plane ranges) or paper (FastViDAR §III-C: k from distance only, "
                         "amin depth, sum/count colour); see docs/eval.md")
+    p.add_argument("--splat-ranges", default=None, metavar="R7,R5,R3",
+                   help="--splat paper only: its three distance thresholds in metres at 320 ERP rows (k = 7, 5, 3 "
+                        "nearer than each, else 1; scaled by H/320), e.g. 0.5,0.9,1.6; choose them on training or "
+                        "validation data (benchmarks/bench_splat_ranges.py); default 0.125,0.25,0.5")
     p.add_argument("--mask", choices=("per-method", "common"), default="per-method",
                    help="per-method: M = GT-valid ∧ method-available; common: one M for all --method values "
                         "per group (the paper's 'same M for all methods')")
@@ -74,6 +78,22 @@ def parse_clamp(text: str | None) -> tuple[float | None, float | None]:
         raise InputError(f"--clamp {text!r}: LO and HI must be numbers (metres)") from None
 
 
+def parse_splat_ranges(text: str | None) -> tuple[float, float, float] | None:
+    """``--splat-ranges R7,R5,R3`` -> three floats (metres); None when not given."""
+    from omnibench.errors import InputError
+
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--splat-ranges {text!r}: expected three numbers in metres, e.g. 0.5,0.9,1.6") from None
+    if len(vals) != 3:
+        raise InputError(f"--splat-ranges {text!r}: expected three comma-separated distances (k = 7, 5, 3), "
+                         f"got {len(vals)}")
+    return vals  # type: ignore[return-value]
+
+
 def config_from_args(args):
     from omnibench.errors import InputError
     from omnibench.eval.metrics import MetricConfig
@@ -86,7 +106,8 @@ def config_from_args(args):
     except ValueError as e:
         raise InputError(str(e)) from None
     return EvalConfig(mode=args.mode, fusion=args.fusion, mask=args.mask, align=args.align, average=args.average,
-                      split=args.split, limit=args.limit, metrics=mc, splat=getattr(args, "splat", "footprint"))
+                      split=args.split, limit=args.limit, metrics=mc, splat=getattr(args, "splat", "footprint"),
+                      splat_ranges=parse_splat_ranges(getattr(args, "splat_ranges", None)))
 
 
 def method_options(args) -> dict:

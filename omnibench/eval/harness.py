@@ -117,12 +117,14 @@ class Fused:
     rgb: np.ndarray | None = None
 
 
-def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str, splat: str = "footprint") -> Fused:
+def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str, splat: str = "footprint",
+                splat_ranges=None) -> Fused:
     """View 0's fused depth of a checked method output (:func:`check_output`): for a method that fuses
     itself, its ``fused_depth`` as given (colours from ``info["fused_rgb"]`` if set); for every other
     method the ERP fusion :func:`omnibench.model.fusion.fuse_views` of its per-view range with
     ``strategy`` (``mean``/``nearest``/``weighted``: the confidence-weighted mean of its per-view
-    ``confidence``) and splatting rule ``splat``, carrying FOV masks, confidences and colours along.
+    ``confidence``) and splatting rule ``splat`` (``splat_ranges``: the ``paper`` rule's thresholds,
+    metres at 320 rows; None = the default), carrying FOV masks, confidences and colours along.
 
     Frames and units: per-view range in metres in each view's own camera frame (``gi.T_ref_cam``
     maps it into view 0's); the result is range in metres from view 0's camera on view 0's ERP grid,
@@ -137,7 +139,8 @@ def fuse_output(out: MethodOutput, gi: GroupInput, strategy: str, splat: str = "
         raise OmnibenchError(f"fused scoring needs omnibench.model.fusion.fuse_views, which failed to import: {e}") from e
 
     res = fuse_views(out.depth, gi.T_ref_cam, gi.fov_mask, confidence=out.confidence,
-                     rgb=gi.rgb.astype(np.float32), strategy=strategy, splat=splat)
+                     rgb=gi.rgb.astype(np.float32), strategy=strategy, splat=splat,
+                     paper_ranges_m=splat_ranges)
     depth = np.asarray(res.depth, dtype=np.float32)
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
     rgb = None if res.rgb is None else np.clip(np.round(np.asarray(res.rgb)), 0, 255).astype(np.uint8)
@@ -149,7 +152,7 @@ def scored_prediction(out: MethodOutput, gi: GroupInput, config: EvalConfig,
                       name: str) -> tuple[np.ndarray, Fused | None]:
     """The prediction [K, H, W] that is scored (K = 1 fused, or S per view) and the fused result."""
     if config.scoring == "fused":
-        f = fuse_output(out, gi, config.fusion, config.splat)
+        f = fuse_output(out, gi, config.fusion, config.splat, config.splat_ranges)
         return f.depth[None], f
     if out.depth is None:
         raise InputError(f"method {name!r} predicts only fused depth (view 0's frame); it cannot be scored "

@@ -2,7 +2,8 @@
 
 Columns (docs/design.md §7) record everything that changes a number: method, variant, checkpoint sha256,
 dataset + split + manifest hash, mode, fusion, mask policy, alignment, averaging, the range cap and
-the other metric settings, group/scene counts, the metrics, and provenance (omnibench version, git
+the other metric settings, ``limit`` (``none`` = the complete split), the splatting rule and the
+paper rule's thresholds (``splat_ranges``), group/scene counts, the metrics, and provenance (omnibench version, git
 commit, date). ``source`` is ``measured`` for every row this code writes (the paper's numbers live in
 ``paper_reference.csv`` and are ``reported``).
 
@@ -26,10 +27,10 @@ DEFAULT_LEADERBOARD = Path("leaderboard") / "leaderboard.csv"
 _SETTING_COLUMNS = (
     "method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
     "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth", "clamp", "area_weighting",
-    "eps", "n_groups", "n_scenes",
+    "eps", "limit", "n_groups", "n_scenes",
 )
 _PROVENANCE_COLUMNS = ("source", "notes", "omnibench_version", "git_commit", "date", "run_id", "out_dir",
-                       "preset", "input_size", "paper_data", "splat")
+                       "preset", "input_size", "paper_data", "splat", "splat_ranges")
 
 
 def leaderboard_columns() -> tuple[str, ...]:
@@ -75,11 +76,17 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
         "out_dir": str(out_dir), "preset": description.get("preset", ""),
         "input_size": dataset.get("input_size", ""), "paper_data": dataset.get("paper_data", ""),
         "splat": getattr(config, "splat", "footprint"),
+        # the thresholds the paper rule used (its default when not set); empty for the footprint rule
+        "splat_ranges": (",".join(_s(x) for x in config.paper_ranges_m)
+                         if getattr(config, "splat", "footprint") == "paper" else ""),
+        "limit": "none" if config.limit is None else str(config.limit),
     }
     key = {k: row[k] for k in ("method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
                                "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth",
                                "clamp", "area_weighting", "eps", "notes", "splat")}
     key["limit"] = config.limit
+    if config.splat_ranges is not None:  # set thresholds are another run; the default keeps older run ids
+        key["splat_ranges"] = row["splat_ranges"]
     row["run_id"] = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return row
 

@@ -39,7 +39,9 @@ class EvalConfig:
     scene's groups, then over scenes) or ``group``. split: only groups of this split (None = all).
     limit: at most this many groups (after the split filter; None = all). metrics: the metric settings.
     splat: the splatting rule of the ERP fusion omnibench applies (``footprint`` or the paper's
-    ``paper``; docs/design.md §6); methods that fuse themselves ignore it.
+    ``paper``; docs/design.md §6); methods that fuse themselves ignore it. splat_ranges: the ``paper``
+    rule's three distance thresholds (metres at 320 ERP rows: k = 7 / 5 / 3 nearer than each, else 1;
+    None = :data:`omnibench.geometry.splat.PAPER_RANGES_M`); only with ``splat="paper"``.
     """
 
     mode: str = "fused"
@@ -51,6 +53,7 @@ class EvalConfig:
     limit: int | None = None
     metrics: MetricConfig = field(default_factory=MetricConfig)
     splat: str = "footprint"
+    splat_ranges: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         for name, allowed in (("mode", MODES), ("fusion", FUSIONS), ("mask", MASK_POLICIES), ("splat", SPLATS),
@@ -59,6 +62,22 @@ class EvalConfig:
                 raise InputError(f"evaluation setting {name}={getattr(self, name)!r} is not one of {', '.join(allowed)}")
         if self.limit is not None and self.limit <= 0:
             raise InputError(f"evaluation setting limit must be positive, got {self.limit}")
+        if self.splat_ranges is not None:
+            if self.splat != "paper":
+                raise InputError("evaluation setting splat_ranges applies to the paper splatting rule only "
+                                 f"(--splat paper), not --splat {self.splat}")
+            r = tuple(float(x) for x in self.splat_ranges)
+            if len(r) != 3 or not all(0 < a < b for a, b in zip((0.0, *r), r)) or not all(map(np.isfinite, r)):
+                raise InputError("evaluation setting splat_ranges must be three increasing positive distances "
+                                 f"in metres (k = 7, 5, 3 nearer than each), got {self.splat_ranges!r}")
+            object.__setattr__(self, "splat_ranges", r)
+
+    @property
+    def paper_ranges_m(self) -> tuple[float, float, float]:
+        """The thresholds the ``paper`` splatting rule uses: :attr:`splat_ranges` or the default."""
+        from omnibench.geometry.splat import PAPER_RANGES_M
+
+        return self.splat_ranges if self.splat_ranges is not None else tuple(PAPER_RANGES_M)
 
     @property
     def scoring(self) -> str:
@@ -73,6 +92,8 @@ class EvalConfig:
         d = asdict(self)
         d["metrics"] = self.metrics.to_dict()
         d["scoring"] = self.scoring
+        if self.splat_ranges is not None:
+            d["splat_ranges"] = list(self.splat_ranges)  # as JSON reads it back, so records compare equal
         return d
 
     def scoring_key(self) -> str:
@@ -83,20 +104,23 @@ class EvalConfig:
             d.pop(k)
         if d.get("splat") == "footprint":
             d.pop("splat")  # the default rule keeps the key of results that do not record a rule
+        if d.get("splat_ranges") is None:
+            d.pop("splat_ranges")  # so do the default thresholds
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 #: The ``omnibench eval`` flag of each setting in :meth:`EvalConfig.scoring_key` (``metrics.*`` flattened).
 SETTING_FLAGS = {"mode": "--mode", "fusion": "--fusion", "mask": "--mask", "align": "--align", "splat": "--splat",
-                 "metrics.eps": "--eps", "metrics.min_depth": "--min-range", "metrics.max_depth": "--max-range",
+                 "splat_ranges": "--splat-ranges", "metrics.eps": "--eps", "metrics.min_depth": "--min-range", "metrics.max_depth": "--max-range",
                  "metrics.clamp_min": "--clamp LO", "metrics.clamp_max": "--clamp HI",
                  "metrics.area_weighting": "--area-weighting"}
 
 
 def _keyed_settings(config: dict) -> dict[str, Any]:
     """The settings of a recorded ``EvalConfig.to_dict()`` that enter the scoring key, ``metrics.*``
-    flattened; a record without ``splat`` used the default rule."""
-    flat: dict[str, Any] = {"splat": "footprint"}
+    flattened; a record without ``splat`` used the default rule, one without ``splat_ranges`` its default
+    thresholds."""
+    flat: dict[str, Any] = {"splat": "footprint", "splat_ranges": None}
     for k, v in config.items():
         if k in ("split", "limit", "average", "scoring"):
             continue  # scoring follows from mode and fusion

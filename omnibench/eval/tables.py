@@ -1,23 +1,27 @@
 """The paper's three tables regenerated from the leaderboards, paper rows beside measured rows.
 
-Tables (paper §IV): ``main`` — "Performance and efficiency comparison on 2D-3D-S (zero-shot)" (VGGT,
-OmniStereo, LightStereo, FastViDAR: AbsRel, RMSE, Log10, δ<1.25, Time); ``ablation_hierarchy`` —
-"Ablation A — Hierarchy" (No-Global vs AHA); ``fusion`` — "Fusion strategies" (No-fusion, Nearest,
-Weighted, Mean). Each is written as LaTeX (booktabs, best in bold) and Markdown.
+Tables (paper §IV, numbered in their order in the paper): ``main`` — Table III, "Performance and
+efficiency comparison on 2D-3D-S (zero-shot)" (VGGT, OmniStereo, LightStereo, FastViDAR: AbsRel,
+RMSE, Log10, δ<1.25, Time); ``ablation_hierarchy`` — Table I, "Ablation A — Hierarchy" (No-Global vs
+AHA); ``fusion`` — Table II, "Fusion strategies" (No-fusion, Nearest, Weighted, Mean). Each is written
+as LaTeX (booktabs, best in bold) and Markdown.
 
 Rules (a table never mixes protocols):
 
 * every paper row comes from ``leaderboard/paper_reference.csv`` and is labelled *reported*;
 * a measured row (``leaderboard.csv``, ``source = measured``; the latest matching row wins) enters a
   paper table only when it was measured on that table's data (``paper_data``: ``hm3d-test`` for
-  Tables I-II, ``s2d3ds-zeroshot`` for Table III; :func:`omnibench.eval.paper_data.paper_data_of`) under the paper's protocol
-  (scene averaging, no range cap, clamp or area weighting). Every other measured row goes into a
-  table of its own per dataset, split, mask and protocol (key ``<table>.<dataset>``), with the same
-  columns and no reported rows;
+  Tables I-II, ``s2d3ds-zeroshot`` for Table III; :func:`omnibench.eval.paper_data.paper_data_of`) under
+  the paper's protocol, every setting read from the row's own columns (:data:`PAPER_PROTOCOL`: ε = 1e-6,
+  no range cap, minimum range or clamp, a paper mask, scene averaging, no area weighting, the complete
+  split — no ``--limit``); a setting the row does not record fails. Every other measured row goes into
+  a table of its own per dataset, split, mask and protocol (key ``<table>.<dataset>``), with the same
+  columns, no reported rows and only the methods measured on that data, titled by that data ("SGBM
+  on demo:test, columns as the paper's Table III (not the paper's data; ...)");
 * one table holds one mask and one fusion splatting rule: rows scored with ``--mask common`` form
   ``<key>.common-mask``, rows scored with ``--splat paper`` ``<key>.paper-splat``; every row states its
   mask and alignment;
-* a row with no measured result reads *missing* in every cell, Time included;
+* in a paper table, a row with no measured result reads *missing* in every cell, Time included;
 * the Time of a measured row comes only from a timing (``leaderboard/timings.csv``, model-only
   median ms) of the same method, variant, preset and input size (S x H x W: the data's for methods that
   run on the ERP views as given, the method's own protocol size for VGGT and LightStereo, which
@@ -98,24 +102,66 @@ class TableSpec:
     paper_data: str = "hm3d-test"
     #: include measured rows of methods not in the paper (e.g. sgbm) after the paper's rows
     extras: bool = False
+    #: the table's number in the paper (its tables in order of appearance)
+    number: str = ""
 
 
-#: leaderboard columns whose value must be the paper's for a row to enter a paper table
-_PAPER_PROTOCOL = {"averaging": ("scene", ""), "range_cap": ("none", ""), "min_depth": ("none", ""),
-                   "clamp": ("none", ""), "area_weighting": ("none", "")}
+#: the paper's ε (§IV-B "Unless stated, ε = 10^-6")
+PAPER_EPS = 1e-6
+
+
+def _is(*values: str) -> Callable[[str], bool]:
+    return lambda v: v in values
+
+
+def _eps_ok(v: str) -> bool:
+    return math.isclose(_f(v), PAPER_EPS, rel_tol=1e-9)
+
+
+#: every protocol setting a paper table needs, each read from its leaderboard column: (column, the
+#: paper's value in words, test of the recorded value). An empty cell (a leaderboard written before the
+#: column existed) is "not recorded" and fails: a row enters a paper table only when each is known.
+PAPER_PROTOCOL: tuple[tuple[str, str, Callable[[str], bool]], ...] = (
+    ("eps", "1e-06", _eps_ok),
+    ("range_cap", "none", _is("none")),
+    ("min_depth", "none", _is("none")),
+    ("clamp", "none", _is("none")),
+    # the paper states both readings (docs/design.md §10); a paper table holds one of them
+    ("mask", "per-method or common", _is("per-method", "common")),
+    ("averaging", "scene", _is("scene")),
+    ("area_weighting", "none", _is("none")),
+    ("limit", "none (the complete split)", _is("none")),
+)
+
+
+def paper_protocol_differences(r: Mapping[str, str]) -> list[str]:
+    """The protocol settings in which leaderboard row ``r`` differs from the paper's, one phrase each
+    (``"eps 0.5 (the paper's: 1e-06)"``, ``"limit not recorded"``); [] = the paper's protocol."""
+    out = []
+    for col, paper, ok in PAPER_PROTOCOL:
+        got = (r.get(col) or "").strip()
+        if not got:
+            out.append(f"{col.replace('_', ' ')} not recorded")
+        elif not ok(got):
+            out.append(f"{col.replace('_', ' ')} {got} (the paper's: {paper})")
+    return out
 
 
 def _paper_protocol(r: Mapping[str, str]) -> bool:
-    return all((r.get(k) or "") in ok for k, ok in _PAPER_PROTOCOL.items())
+    return not paper_protocol_differences(r)
 
 
 def _protocol_text(r: Mapping[str, str]) -> str:
-    parts = [f"averaging {r.get('averaging') or 'scene'}"]
-    for k in ("range_cap", "min_depth", "clamp", "area_weighting"):
-        if (r.get(k) or "none") != "none":
-            parts.append(f"{k.replace('_', ' ')} {r.get(k)}")
-    if r.get("eps"):
-        parts.append(f"eps {r.get('eps')}")
+    """The protocol of a row in a table of its own: averaging and ε, then every setting off the paper's."""
+    parts = [f"averaging {r.get('averaging') or 'not recorded'}", f"eps {r.get('eps') or 'not recorded'}"]
+    for col, _, ok in PAPER_PROTOCOL:
+        got = (r.get(col) or "").strip()
+        if col in ("averaging", "eps", "mask"):
+            continue
+        if not got:
+            parts.append(f"{col.replace('_', ' ')} not recorded")
+        elif not ok(got):
+            parts.append(f"first {got} groups only (--limit)" if col == "limit" else f"{col.replace('_', ' ')} {got}")
     return ", ".join(parts)
 
 
@@ -127,13 +173,13 @@ def table_specs() -> tuple[TableSpec, ...]:
          RowSpec("OmniStereo", _eq(method="omnistereo", **_FUSED), _eq(method="omnistereo")),
          RowSpec("LightStereo", _eq(method="lightstereo", **_FUSED), _eq(method="lightstereo")),
          RowSpec("FastViDAR", _eq(method="fastvidar", variant=("aha", ""), fusion="mean", **_FUSED), fv_time("aha"))),
-        time=True, paper_data="s2d3ds-zeroshot", extras=True)
+        time=True, paper_data="s2d3ds-zeroshot", extras=True, number="III")
     hier = TableSpec(
         "ablation_hierarchy", "Ablation A - Hierarchy (w: window, f: frame-level, g: global-level)",
         (RowSpec("No-Global (w+f)", _eq(method="fastvidar", variant="no-global", fusion="mean", **_FUSED),
                  fv_time("no-global")),
          RowSpec("AHA (w+f+g)", _eq(method="fastvidar", variant="aha", fusion="mean", **_FUSED), fv_time("aha"))),
-        time=True)
+        time=True, number="I")
     fusion = TableSpec(
         "fusion", "Fusion strategies comparison",
         (RowSpec("No-fusion", _eq(method="fastvidar", variant=("aha", ""), fusion="none", mode="per-view",
@@ -141,7 +187,7 @@ def table_specs() -> tuple[TableSpec, ...]:
          RowSpec("Nearest", _eq(method="fastvidar", variant=("aha", ""), fusion="nearest", **_FUSED)),
          RowSpec("Weighted", _eq(method="fastvidar", variant=("aha", ""), fusion="weighted", **_FUSED)),
          RowSpec("Mean", _eq(method="fastvidar", variant=("aha", ""), fusion="mean", **_FUSED))),
-        time=False)
+        time=False, number="II")
     return (main, hier, fusion)
 
 
@@ -191,6 +237,7 @@ class Row:
     cells: list[Cell]
     mask: str = ""
     align: str = ""
+    method: str = ""
 
 
 @dataclass
@@ -257,13 +304,15 @@ def _measured_row(label: str, m: Mapping[str, str], spec_timing, spec: TableSpec
     if spec.time:
         cells.append(_time_cell(spec_timing, m, tim, notes))
     cells.append(Cell(_f(m.get(COVERAGE_KEY, ""))))
-    return Row(label, "measured", _data_label(m), cells, m.get("mask") or "per-method", m.get("alignment") or "none")
+    return Row(label, "measured", _data_label(m), cells, m.get("mask") or "per-method", m.get("alignment") or "none",
+               str(m.get("method") or ""))
 
 
 def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]], ref: list[Mapping[str, str]],
-           tim: list[Mapping[str, str]], mask: str) -> Table:
+           tim: list[Mapping[str, str]], mask: str, measured_only: bool = False) -> Table:
     """One table: ``spec``'s rows from the measured rows ``lb`` (one data set, one mask) and, for a
-    paper table, the reported rows ``ref``."""
+    paper table, the reported rows ``ref``. ``measured_only`` (a table of other data): a row nothing
+    was measured for is left out instead of reading *missing*."""
     header = ["Method", "Source", "Data", "Mask", "Align", *[e.label for e in _metrics()]] + \
         ([TIME_HEADER] if spec.time else []) + [_coverage_label()]
     n_cells = len(header) - 5
@@ -280,6 +329,8 @@ def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]],
             cells.append(Cell(math.nan, "—"))
             rows.append(Row(rs.label, "reported", p.get("dataset", ""), cells, "paper", "—"))
         m = _latest([r for r in lb if rs.match(r)])
+        if m is None and measured_only:
+            continue
         if m is None:
             rows.append(Row(rs.label, "missing", "", [Cell(math.nan, "missing") for _ in range(n_cells)], mask, ""))
         else:
@@ -301,13 +352,25 @@ def _table(spec: TableSpec, key: str, caption: str, lb: list[Mapping[str, str]],
 
 
 def _kind(r: Mapping[str, str]) -> tuple[str, str]:
-    """(mask, splatting rule) of a measured row: one table holds one of each."""
-    return (r.get("mask") or "per-method", r.get("splat") or "footprint")
+    """(mask, splatting rule) of a measured row: one table holds one of each. The paper rule at
+    thresholds other than its default is a rule of its own, ``paper@R7,R5,R3``."""
+    from omnibench.geometry.splat import PAPER_RANGES_M
+
+    splat = r.get("splat") or "footprint"
+    ranges = (r.get("splat_ranges") or "").strip()
+    if splat == "paper" and ranges and ranges != ",".join(repr(float(x)) for x in PAPER_RANGES_M):
+        splat = f"paper@{ranges}"
+    return (r.get("mask") or "per-method", splat)
 
 
 def _kind_suffix(mask: str, splat: str) -> str:
     return ("" if mask == "per-method" else f".{_slug(mask)}-mask") + ("" if splat == "footprint" else
                                                                       f".{_slug(splat)}-splat")
+
+
+def _splat_text(splat: str) -> str:
+    rule, _, ranges = splat.partition("@")
+    return f"{rule} (thresholds {ranges} m)" if ranges else rule
 
 
 def _slug(text: str) -> str:
@@ -335,8 +398,8 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
         for mask, splat in kinds:
             key = spec.key + _kind_suffix(mask, splat)
             rows_k = [r for r in on_paper if _kind(r) == (mask, splat)]
-            out[key] = _table(spec, key, f"{spec.caption} (mask: {mask}; fusion splatting: {splat})", rows_k, ref,
-                              tim, mask)
+            out[key] = _table(spec, key, f"Table {spec.number} of the paper: {spec.caption} (mask: {mask}; "
+                              f"fusion splatting: {_splat_text(splat)})", rows_k, ref, tim, mask)
         paper_ids = {id(r) for r in on_paper}
         groups: dict[tuple, list] = {}
         for r in lb:
@@ -346,8 +409,8 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
                 groups.setdefault(gk, []).append(r)
         used: set[str] = set()
         for (ds, sp, mask, splat, proto, pdata), rows_g in sorted(groups.items()):
-            t = _table(spec, "", "", rows_g, [], tim, mask)
-            if not any(r.source == "measured" for r in t.rows):
+            t = _table(spec, "", "", rows_g, [], tim, mask, measured_only=True)
+            if not t.rows:
                 continue
             key = f"{spec.key}.{_slug(ds)}" + ("" if sp in ("test", "all") else f"-{_slug(sp)}")
             key += _kind_suffix(mask, splat)
@@ -355,10 +418,18 @@ def build_tables(leaderboard: Iterable[Mapping[str, str]], reference: Iterable[M
             while key in used:  # the same data under another protocol
                 key, n = f"{base}.protocol{n}", n + 1
             used.add(key)
-            where = "not the paper's data" if not pdata else f"the paper's {pdata} data under another protocol"
+            if pdata and pdata != spec.paper_data:
+                where = f"the paper's {pdata} data, not this table's {spec.paper_data}"
+            elif pdata:
+                diffs = sorted({d for r in rows_g for d in paper_protocol_differences(r)})
+                where = f"the paper's {pdata} data under another protocol: {', '.join(diffs)}"
+            else:
+                where = "not the paper's data"
+            methods = ", ".join(dict.fromkeys(_pretty(r.method) for r in t.rows))
             t.key = key
-            t.caption = (f"{spec.caption}, measured on {ds}:{sp} ({where}; mask: {mask}; fusion splatting: "
-                         f"{splat}; {proto}) - not comparable with the paper's rows")
+            t.caption = (f"{methods} on {ds}:{sp}, columns as the paper's Table {spec.number} ({where}; mask: "
+                         f"{mask}; fusion splatting: {_splat_text(splat)}; {proto}) - not comparable with the "
+                         f"paper's numbers")
             out[key] = t
     return out
 
@@ -466,8 +537,8 @@ def _caption_tail(t: Table) -> str:
     paper = any(r.source == "reported" for r in t.rows)
     s = ("Rows marked reported are the paper's numbers (times on an RTX 4090); " if paper else "") + (
         "measured rows are omnibench's, on the data named, with the mask (per-method: GT-valid and "
-        "method-available; common: one mask for every method of a group) and alignment stated per row; "
-        "missing = not measured. Best per column in bold"
+        "method-available; common: one mask for every method of a group) and alignment stated per row"
+        + ("; missing = not measured" if any(r.source == "missing" for r in t.rows) else "") + ". Best per column in bold"
         + (", within the paper's and within the measured rows." if paper else "."))
     if TIME_HEADER in t.header:
         s += (" Measured times (model only, batch 1; only a timing of the row's method, variant, preset and "
