@@ -67,7 +67,7 @@ class EvalConfig:
                 raise InputError("evaluation setting splat_ranges applies to the paper splatting rule only "
                                  f"(--splat paper), not --splat {self.splat}")
             r = tuple(float(x) for x in self.splat_ranges)
-            if len(r) != 3 or not all(0 < a < b for a, b in zip((0.0, *r), r)) or not all(map(np.isfinite, r)):
+            if len(r) != 3 or not (0 < r[0] < r[1] < r[2]) or not all(map(np.isfinite, r)):
                 raise InputError("evaluation setting splat_ranges must be three increasing positive distances "
                                  f"in metres (k = 7, 5, 3 nearer than each), got {self.splat_ranges!r}")
             object.__setattr__(self, "splat_ranges", r)
