@@ -69,3 +69,20 @@ def test_zero_shot_preset_and_extra_scenes(tmp_path, monkeypatch):
     assert [(r.dataset, r.split) for r in refs] == [("hm3d", "train"), ("hm3d", "val"), ("demo", "train")]
     assert RenderJob.from_options(out="o", scenes="demo:1", extra_scenes="demo:2", groups_per_scene=1).scenes == \
         "demo:1,demo:2"
+
+
+def test_design_section_10_names_every_deviation():
+    """docs/design.md §10 lists each choice the paper leaves open, with the paper's place for it."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    text = (root / "docs" / "design.md").read_text()
+    sec10 = text[text.index("## 10. Deviations from the paper"):]
+    for needle in ("FOV mask", "(x − 0.45)/0.25", "Linear(s − s0)", "log-spaced", "8C", "16C",
+                   "10 cm ball", "SO(3)", "per group", "never\n  pooled", "Table I", "0.111", "0.108",
+                   "518", "512", "every 2^r-th row", "H/2^r", "--splat-ranges", "ε = 1e-6", "--limit"):
+        assert needle in sec10, needle
+    sec6 = text[text.index("## 6. FastViDAR"):text.index("## 7.")]
+    assert "B×S×4×H×W" in sec6 and "(x − 0.45)/0.25" in sec6 and "B×S×3×H×W ERP" not in sec6
+    # the code's attribution matches what the paper says (no figure gives the bias's form)
+    assert "Fig. 4" not in (root / "omnibench" / "model" / "attention.py").read_text()

@@ -46,9 +46,10 @@ _ALLOWED_K = (1, 3, 5, 7)
 #: the footprint rules of :func:`splat_to_erp`
 SPLAT_RULES = ("footprint", "paper")
 
-#: the paper rule's distance thresholds (metres, at the paper's 320-row ERP): k = 7 nearer than the
-#: first, 5 nearer than the second, 3 nearer than the third, else 1 (benchmarks/RESULTS.md, "Paper
-#: fidelity", chose them on the ground-truth oracle)
+#: the paper rule's default distance thresholds (metres, at the paper's 320-row ERP): k = 7 nearer than
+#: the first, 5 nearer than the second, 3 nearer than the third, else 1. The paper gives none; these
+#: fire only on surfaces within 0.5 m at 320 rows. ``omnibench eval --splat-ranges`` sets others, chosen
+#: on training or validation data with benchmarks/bench_splat_ranges.py (benchmarks/RESULTS.md)
 PAPER_RANGES_M = (0.125, 0.25, 0.5)
 
 #: the ERP height at which :data:`PAPER_RANGES_M` hold (the paper's 640 x 320 input)

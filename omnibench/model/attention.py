@@ -70,8 +70,10 @@ def count_attention(execute: bool = True):
 
 
 class RelativePositionBias(nn.Module):
-    """Continuous relative position bias inside a Ph x Pw window (the paper's Fig. 4: an MLP on
-    log-spaced 2D relative offsets). Returns ``[heads, P, P]`` with P = Ph * Pw (row-major)."""
+    """Relative position bias inside a Ph x Pw window. The paper (§III-B, Eqs. 7 and 10) says only
+    "relative positional bias inside the window" (B_rel) without its form; omnibench's reading is a
+    continuous bias, a small MLP on log-spaced 2D relative offsets (docs/design.md §10). Returns
+    ``[heads, P, P]`` with P = Ph * Pw (row-major)."""
 
     def __init__(self, window: tuple[int, int], heads: int, hidden: int = 64):
         super().__init__()
