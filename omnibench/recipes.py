@@ -26,9 +26,9 @@ class Recipe:
 PAPER = Recipe(
     name="paper",
     description="FastViDAR §IV: AdamW, lr 1e-4, batch 20, 20 epochs, OneCycleLR (10 % warm-up, cosine), "
-                "ERP-weighted Huber + multi-scale gradient loss with C = 1",
+                "ERP-weighted Huber + multi-scale gradient loss weighted by the network's confidence C",
     settings=dict(preset="base", variant="aha", epochs=20, batch_size=20, lr=1e-4, warmup_pct=0.1,
-                  loss_space="metric", huber_delta=1.0, confidence_loss=False, augment=(), val_fraction=0.0),
+                  loss_space="metric", huber_delta=1.0, confidence_loss=True, augment=(), val_fraction=0.0),
     stated=(
         ("optimizer", "AdamW"),
         ("learning rate", "1e-4 (peak of the one-cycle schedule)"),
@@ -36,7 +36,9 @@ PAPER = Recipe(
         ("epochs", "20"),
         ("schedule", "OneCycleLR, 10 % warm-up, cosine annealing"),
         ("loss", "ERP cos(latitude)-weighted masked Huber data term (delta = 1) + lambda * multi-scale "
-                 "gradient term, mean over the S views; confidence C = 1, no regulariser"),
+                 "gradient term, mean over the S views, each pixel weighted by a confidence C_s 'from the "
+                 "network or set to 1' (§III-D): from the network here, so weighted fusion and the fused "
+                 "confidence of §III-C have a trained C"),
         ("variant", "aha (window + frame + global attention), window 7 x 7, stage 4 with N4 = 2 layers"),
         ("input", "S = 4 ERP views at 640 x 320 (the dataset's stored size unless --height is given)"),
     ),
@@ -44,6 +46,9 @@ PAPER = Recipe(
         ("width / depth / heads", "preset base: C = 64 (512 at 1/32), L = 4 AHA blocks, 8 heads of 64, MLP "
                                   "ratio 4, conv blocks (2, 2, 3), DPT head 128", "docs/model.md, model/presets.py"),
         ("lambda (gradient term)", "0.5", "not given in the paper"),
+        ("confidence regulariser", "-alpha * log C with alpha = 0.2 inside the data term (C >= 1 from the "
+                                   "head); without a regulariser C * rho is minimised by the smallest C, so "
+                                   "the head would learn nothing", "not given in the paper"),
         ("gradient scales R", "4", "not given in the paper"),
         ("loss space", "metric (range in metres), as the paper writes the loss", "paper's equations"),
         ("weight decay", "0.05", "not given in the paper"),

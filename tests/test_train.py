@@ -344,7 +344,7 @@ def test_recipe_paper_sets_the_papers_settings_and_prints_what_it_leaves_open(da
     assert "overridden on the command line: batch_size=2, epochs=1, preset='tiny'" in text
     args = json.loads((out / "config.json").read_text())["args"]
     assert args["lr"] == 1e-4 and args["warmup_pct"] == 0.1 and args["loss_space"] == "metric"
-    assert args["augment"] == [] and args["confidence_loss"] is False and args["val_fraction"] == 0.0
+    assert args["augment"] == [] and args["confidence_loss"] is True and args["val_fraction"] == 0.0
     assert args["huber_delta"] == 1.0 and args["variant"] == "aha"
 
 
