@@ -33,7 +33,8 @@ _SETTING_COLUMNS = (
     "eps", "limit", "n_groups", "n_scenes",
 )
 _PROVENANCE_COLUMNS = ("source", "notes", "omnibench_version", "git_commit", "date", "run_id", "out_dir",
-                       "preset", "input_size", "paper_data", "splat", "splat_ranges")
+                       "preset", "input_size", "paper_data", "splat", "splat_ranges",
+                       "train_data_sha256", "train_sets", "train_test_overlap")
 
 
 def leaderboard_columns() -> tuple[str, ...]:
@@ -83,6 +84,10 @@ def summary_row(method: str, description: Mapping[str, Any], summary: Mapping[st
         "splat_ranges": (",".join(_s(x) for x in config.paper_ranges_m)
                          if getattr(config, "splat", "footprint") == "paper" else ""),
         "limit": "none" if config.limit is None else str(config.limit),
+        # what the weights were trained on (``Method.training_data``; run_eval fills the overlap)
+        "train_data_sha256": description.get("train_data_sha256", ""),
+        "train_sets": description.get("train_sets", ""),
+        "train_test_overlap": description.get("train_test_overlap", ""),
     }
     key = {k: row[k] for k in ("method", "variant", "checkpoint_sha256", "dataset", "split", "manifest_sha256",
                                "mode", "fusion", "mask", "alignment", "averaging", "range_cap", "min_depth",

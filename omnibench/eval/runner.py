@@ -34,6 +34,18 @@ def dataset_info(reader, path) -> dict[str, Any]:
             "paper_data": paper_data_of(m)}
 
 
+def training_columns(trained: dict | None, test_scenes) -> dict[str, str]:
+    """Leaderboard fields of a method's training data: the training manifest's hash, its
+    ``dataset:split`` sets and how many of the evaluated scenes it trained on (``N (id, id, ...)``,
+    ``0`` for none); empty when the method does not say what it was trained on."""
+    if not trained:
+        return {}
+    common = sorted(set(trained.get("scenes") or ()) & set(test_scenes))
+    overlap = str(len(common)) + (f" ({', '.join(common[:3])}{', ...' if len(common) > 3 else ''})" if common else "")
+    return {"train_data_sha256": str(trained.get("manifest_sha256", "")),
+            "train_sets": "+".join(trained.get("sets") or ()), "train_test_overlap": overlap}
+
+
 def build_methods(names, options: Mapping[str, Any]) -> dict[str, Method]:
     """Build each registered method once (names must be distinct). ``options``: the dedicated flags
     (``checkpoint``, ``device`` ...) and ``--option`` settings, checked against each method's
@@ -95,11 +107,13 @@ def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[s
         res = evaluate(built, reader.iter_groups(config.split), config, out_dir, dataset=info, total=total,
                        save_predictions=save_predictions, figures=figures, export_ply=export_ply,
                        ply_ground_truth=ply_ground_truth, progress=progress, force=force)
+        trained_on = {n: training_columns(m.training_data(), reader.scene_ids) for n, m in built.items()}
     finally:
         if methods is None:
             for m in built.values():
                 m.close()
-    rows = [summary_row(n, res.descriptions[n], res.summaries[n], config, info, out_dir) for n in built]
+    rows = [summary_row(n, {**res.descriptions[n], **trained_on[n]}, res.summaries[n], config, info, out_dir)
+            for n in built]
     if leaderboard is not None:
         append_rows(leaderboard, rows)
     return res, rows

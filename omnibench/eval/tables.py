@@ -144,7 +144,19 @@ def paper_protocol_differences(r: Mapping[str, str]) -> list[str]:
             out.append(f"{col.replace('_', ' ')} not recorded")
         elif not ok(got):
             out.append(f"{col.replace('_', ' ')} {got} (the paper's: {paper})")
+    overlap = _training_overlap(r)
+    if overlap:
+        out.append(overlap)
     return out
+
+
+def _training_overlap(r: Mapping[str, str]) -> str:
+    """A phrase when the row's model was trained on some of its test scenes (``train_test_overlap``
+    of ``N (id, ...)``, N > 0), else "" (none, or a method whose training data is not recorded)."""
+    got = (r.get("train_test_overlap") or "").strip()
+    if not got or got.split()[0] == "0":
+        return ""
+    return f"trained on {got} of its test scenes (training sets {r.get('train_sets') or 'not recorded'})"
 
 
 def _paper_protocol(r: Mapping[str, str]) -> bool:
@@ -162,6 +174,9 @@ def _protocol_text(r: Mapping[str, str]) -> str:
             parts.append(f"{col.replace('_', ' ')} not recorded")
         elif not ok(got):
             parts.append(f"first {got} groups only (--limit)" if col == "limit" else f"{col.replace('_', ' ')} {got}")
+    overlap = _training_overlap(r)
+    if overlap:
+        parts.append(overlap)
     return ", ".join(parts)
 
 

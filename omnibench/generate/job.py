@@ -144,11 +144,26 @@ class RenderJob:
         if preset and scenes:
             scenes = resolve_scene_template(scenes, preset)
         if extra_scenes:
+            if preset and get_preset(preset).training:
+                _refuse_test_scenes(extra_scenes, preset, values.get("up") or "z")
             scenes = f"{scenes},{extra_scenes}" if scenes else extra_scenes
         records = {attr: rec(**{f.name: values.pop(f.name) for f in dataclasses.fields(rec) if f.name in values})
                    for attr, rec in _RECORDS.items()}
         return cls(out=out, scenes=scenes, placement=merged(preset_placement, parse_placement(placement or {})),
                    **records, **values)
+
+
+def _refuse_test_scenes(extra_scenes: str, preset: str, up: str) -> None:
+    """A training preset takes no ``--extra-scenes`` whose source holds only test data: training on
+    the zero-shot test scenes would make every zero-shot score meaningless."""
+    from omnibench.scenes.sources import scene_source
+    from omnibench.scenes.spec import parse_scene_spec
+
+    bad = [r for r in parse_scene_spec(extra_scenes, up=up) if getattr(scene_source(r.dataset), "test_only", False)]
+    if bad:
+        names = ", ".join(r.scene_id for r in bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
+        raise InputError(f"--extra-scenes {extra_scenes!r}: {names} belong to {bad[0].dataset}, a zero-shot test "
+                         f"set; preset {preset!r} is a training set and cannot include them")
 
 
 def option_names() -> set[str]:

@@ -50,6 +50,9 @@ class Preset:
     #: groups for particular scenes, keyed by the end of the scene id (e.g. ``area_5a``)
     groups_by_scene_suffix: dict[str, int] = field(default_factory=dict)
     expected_groups: str = ""
+    #: a training set: ``--extra-scenes`` may not add scenes whose source holds only test data
+    #: (``SceneSource.test_only``: 2D-3D-S, the zero-shot test set)
+    training: bool = False
 
 
 PRESETS: dict[str, Preset] = {p.name: p for p in [
@@ -57,7 +60,7 @@ PRESETS: dict[str, Preset] = {p.name: p for p in [
                          "(FOV 160-360 deg), 640x320, 526 groups/scene",
            {"scenes": "hm3d:{HM3D_ROOT}:train", "rig": "random", "groups_per_scene": 526, "height": 320,
             "up": "z"},
-           expected_groups="800 scenes x 526 = 420,800 (paper: 421,127)"),
+           training=True, expected_groups="800 scenes x 526 = 420,800 (paper: 421,127)"),
     Preset("hm3d-test", "paper §IV-A HM3D test set at the paper's per-scene density; the 100 public "
                         "val scenes stand in for the paper's 200 test scenes",
            {"scenes": "hm3d:{HM3D_ROOT}:test", "rig": "random", "groups_per_scene": 262, "height": 320,
@@ -68,7 +71,7 @@ PRESETS: dict[str, Preset] = {p.name: p for p in [
                                   "glTF exports with --extra-scenes mesh:PATH",
            {"scenes": "hm3d:{HM3D_ROOT}:train,hm3d:{HM3D_ROOT}:val", "rig": "random", "groups_per_scene": 526,
             "height": 320, "up": "z"},
-           expected_groups="900 scenes x 526 = 473,400 + 526 per --extra-scenes scene "
+           training=True, expected_groups="900 scenes x 526 = 473,400 + 526 per --extra-scenes scene "
                            "(paper: 1,000 HM3D + 200 Blender scenes)"),
     Preset("s2d3ds-zeroshot", "paper §IV-A 2D-3D-S zero-shot set: 4 x 220 deg ring (20 mm radius), "
                               "1000 groups per area, areas 5a + 5b share area 5's 1000",

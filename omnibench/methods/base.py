@@ -90,6 +90,13 @@ class Method(ABC):
         files). ``omnibench eval`` fingerprints them, so a resumed run notices when they change."""
         return {}
 
+    def training_data(self) -> dict[str, Any] | None:
+        """What the method's weights were trained on, when it knows: ``{"manifest_sha256": str,
+        "scenes": [scene ids], "sets": ["dataset:split", ...]}``; None (the default) when unknown.
+        Leaderboard rows record it, and the paper tables refuse a row whose training scenes are
+        among its test scenes."""
+        return None
+
     def close(self) -> None:
         """Release resources (GPU memory, subprocesses)."""
 

@@ -11,6 +11,8 @@ and ``splat``, as for every per-view method.
 from __future__ import annotations
 
 
+from pathlib import Path
+
 import numpy as np
 
 from omnibench.errors import InputError
@@ -53,6 +55,9 @@ class FastViDARMethod(Method):
     def input_files(self) -> dict:
         return {"checkpoint": self.path}
 
+    def training_data(self) -> dict | None:
+        return run_training_data(self.path)
+
     def describe(self) -> dict:
         cfg = self.config
         notes = f"preset={cfg.get('preset', '')}; checkpoint={self.path.name}"
@@ -61,6 +66,25 @@ class FastViDARMethod(Method):
             notes += f"; {cut}"
         return {"variant": str(cfg.get("variant", "")), "checkpoint_sha256": self.sha256,
                 "preset": str(cfg.get("preset", "")), "notes": notes}
+
+
+def run_training_data(checkpoint: Path) -> dict | None:
+    """The training data of the run a checkpoint belongs to, from ``config.json`` beside it
+    (``omnibench train`` records the training manifest's hash and its scenes); None for a checkpoint
+    without that record."""
+    import json
+
+    path = Path(checkpoint).parent / "config.json"
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    scenes = info.get("data_scenes") if isinstance(info, dict) else None
+    if not isinstance(scenes, list) or not all(isinstance(s, dict) for s in scenes):
+        return None
+    return {"manifest_sha256": str(info.get("data_manifest_sha256") or ""),
+            "scenes": sorted(str(s.get("scene_id", "")) for s in scenes),
+            "sets": sorted({f"{s.get('dataset', '')}:{s.get('split', '')}" for s in scenes})}
 
 
 def training_cut_short(extra: dict) -> str:

@@ -97,6 +97,8 @@ class S2D3DSSource(MeshFileSource):
 
     licence = ("renders of Stanford 2D-3D-Semantics areas: derived from 2D-3D-S, so the terms of use under which "
                "you obtained it apply to them.")
+    #: the paper's zero-shot test set (Table III): never training data
+    test_only = True
 
     def continues(self, token: str) -> bool:
         """A bare area name after a comma belongs to the preceding ``s2d3ds:`` item's AREAS."""

@@ -140,6 +140,8 @@ class SceneSource:
     #: The card's Hugging Face ``license:`` id for renders of this source's scenes alone (a dataset
     #: of several sources whose ids differ is ``other``).
     licence_id: str = "other"
+    #: the source's scenes are test data only (a zero-shot test set): training presets refuse them
+    test_only: bool = False
 
     def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
         """The refs of one spec item's ARGS (cheap: list folders, check files, load no mesh)."""

@@ -15,6 +15,21 @@ from omnibench.train.config import LOG_FIELDS, TrainConfig
 from omnibench.train.processes import Processes
 
 
+def _manifest_scenes(path) -> list[dict] | None:
+    """``[{"scene_id", "dataset", "split"}]`` of the training dataset's manifest (the provenance that
+    result rows carry), None when it cannot be read."""
+    from omnibench.data.manifest import load_manifest
+
+    try:
+        m = load_manifest(Path(path))
+    except Exception:
+        return None
+    scenes = (m or {}).get("scenes")
+    if not isinstance(scenes, list):
+        return None
+    return [{k: str(s.get(k, "")) for k in ("scene_id", "dataset", "split")} for s in scenes if isinstance(s, dict)]
+
+
 def _manifest_hash(path) -> str | None:
     from omnibench.data.reader import DatasetReader
 
@@ -96,7 +111,7 @@ def write_run_config(run_dir: Path, cfg: TrainConfig, model, procs: Processes, o
 
     run_dir.mkdir(parents=True, exist_ok=True)
     info = {"preset": cfg.preset, "variant": cfg.variant, "model": model.config,
-            "data": cfg.data, "data_manifest_sha256": data_hash,
+            "data": cfg.data, "data_manifest_sha256": data_hash, "data_scenes": _manifest_scenes(cfg.data),
             "val_data": cfg.val_data, "val_manifest_sha256": _manifest_hash(cfg.val_data) if cfg.val_data
             else None, "validation": validation, "train_groups": n_train,
             "steps_per_epoch": steps_per_epoch, "total_steps": total_steps, "world_size": procs.world,
