@@ -28,6 +28,7 @@ def test_the_confidence_term_reaches_the_confidence_head():
     valid = torch.ones_like(target, dtype=torch.bool)
     conf = (1.0 + torch.rand(1, 2, 8, 16, generator=g)).requires_grad_(True)
     terms = erp_depth_loss(pred, target, valid, confidence=conf)
+    assert float(terms.reg.abs()) > 0   # the confidence term is in the loss
     terms.total.backward()
     assert conf.grad is not None and float(conf.grad.abs().sum()) > 0
     plain = erp_depth_loss(pred, target, valid, confidence=None).total
