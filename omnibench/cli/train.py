@@ -42,7 +42,13 @@ def register(subparsers) -> None:
     p.add_argument("--no-confidence-loss", action="store_const", const=True, default=None,
                    help="do not weight the loss by the predicted confidence (and drop its -alpha log C term; "
                         "always so with --recipe paper)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out where its last save left it; refused when the dataset's "
+                        "content, the settings or the recipe differ from the run's")
+    p.add_argument("--force", action="store_true",
+                   help="with --resume: continue although the dataset, settings (lr, weight decay, loss, "
+                        "augmentation, seed ...) or recipe changed; the change is recorded in config.json. "
+                        "The network and the schedule's length can never change")
     p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentations")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop (resumably) after this many minutes of training in this call; the summary then "
@@ -114,18 +120,18 @@ def config_from_args(args):
                        height=args.height, grad_weight=args.grad_weight, resume=args.resume, seed=args.seed,
                        max_minutes=args.max_minutes, max_steps=args.max_steps, num_workers=args.workers,
                        num_threads=args.threads, device=args.device, amp=not args.no_amp,
-                       model_overrides=_overrides(args.override), **settings)
+                       model_overrides=_overrides(args.override), recipe=getattr(args, "recipe", None),
+                       force=args.force, **settings)
 
 
 def run(args) -> int:
-    import os
-
     from tqdm import tqdm
 
     from omnibench.train.loop import train
+    from omnibench.train.processes import dist_info
 
     cfg = config_from_args(args)
-    main = int(os.environ.get("RANK", "0")) == 0
+    main = dist_info()[1] == 0
     if args.recipe and main and not args.quiet:
         from omnibench.recipes import get_recipe, recipe_report
 

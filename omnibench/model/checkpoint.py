@@ -23,12 +23,17 @@ def _unwrap(model):
 
 def save_checkpoint(path, model, extra: dict | None = None) -> Path:
     """Write ``model``'s weights + config (+ JSON-able ``extra``) to ``path`` atomically."""
+    net = _unwrap(model)
+    return save_state_dict(path, {k: v.detach().contiguous().cpu() for k, v in net.state_dict().items()},
+                           net.config, extra)
+
+
+def save_state_dict(path, state: dict, config: dict, extra: dict | None = None) -> Path:
+    """Write a FastViDAR ``state`` dict (CPU tensors) with its model ``config`` (+ ``extra``) to ``path`` atomically."""
     from safetensors.torch import save_file
 
     path = Path(path)
-    net = _unwrap(model)
-    state = {k: v.detach().contiguous().cpu() for k, v in net.state_dict().items()}
-    meta = {CONFIG_KEY: json.dumps(net.config, sort_keys=True), EXTRA_KEY: json.dumps(extra or {}, sort_keys=True)}
+    meta = {CONFIG_KEY: json.dumps(config, sort_keys=True), EXTRA_KEY: json.dumps(extra or {}, sort_keys=True)}
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         save_file(state, str(tmp), metadata=meta)
@@ -80,9 +85,37 @@ def read_checkpoint(path_or_run_dir):
     try:
         config = json.loads(meta[CONFIG_KEY])
         extra = json.loads(meta.get(EXTRA_KEY, "{}"))
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, RecursionError) as e:
         raise InputError(f"checkpoint {p}: metadata is not valid JSON ({e})") from e
+    if not isinstance(config, dict) or not isinstance(extra, dict):
+        raise InputError(f"checkpoint {p}: its model config and extras must be JSON objects, got "
+                         f"{type(config).__name__} and {type(extra).__name__}")
     return state, config, extra, p
+
+
+def _build_fitting(p: Path, state: dict, preset: str, variant: str, cfg: dict):
+    """The network ``cfg`` describes, built only once its parameter shapes (computed on the meta
+    device, no memory) equal the file's tensors: a config that lies (``channels=10**7`` beside tiny
+    weights) is refused before anything is allocated."""
+    import torch
+
+    from omnibench.model.network import build_model
+
+    try:
+        with torch.device("meta"):
+            shape_only = build_model(preset, variant, **cfg)
+    except InputError as e:
+        raise InputError(f"checkpoint {p}: its model config is invalid ({e})") from None
+    except (TypeError, ValueError, RuntimeError, OverflowError) as e:
+        raise InputError(f"checkpoint {p}: its model config cannot build a network ({type(e).__name__}: "
+                         f"{str(e)[:200]})") from None
+    want = {k: tuple(v.shape) for k, v in shape_only.state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in state.items()}
+    if want != have:
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+        raise InputError(f"checkpoint {p} does not match its config (preset {preset!r}, variant {variant!r}): "
+                         f"{len(diff)} tensors missing, unexpected or mis-shaped, e.g. {diff[:3]}")
+    return build_model(preset, variant, **cfg)
 
 
 def load_model(path_or_run_dir, device="cpu", preset: str | None = None, variant: str | None = None):
@@ -91,8 +124,6 @@ def load_model(path_or_run_dir, device="cpu", preset: str | None = None, variant
     ``preset`` / ``variant``, when given, must match the checkpoint's (clear error otherwise); the
     weights must match the config exactly (missing / unexpected / mis-shaped tensors are an error).
     """
-    from omnibench.model.network import build_model
-
     state, config, extra, p = read_checkpoint(path_or_run_dir)
     if preset is not None and config.get("preset") != preset:
         raise InputError(f"checkpoint {p} is preset {config.get('preset')!r}, not the requested {preset!r}")
@@ -103,7 +134,7 @@ def load_model(path_or_run_dir, device="cpu", preset: str | None = None, variant
     # exist on disk, docs/design.md §4)
     cfg.setdefault("pos_bias", "conv")
     pr, va = cfg.pop("preset", "tiny"), cfg.pop("variant", "aha")
-    model = build_model(pr, va, **cfg)
+    model = _build_fitting(p, state, pr, va, cfg)
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as e:

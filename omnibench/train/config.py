@@ -48,14 +48,28 @@ class TrainConfig:
     amp: bool = True
     model_overrides: dict = field(default_factory=dict)
     augment: tuple[str, ...] = ("mirror", "color")  # training-batch augmentations (see AUGMENTATIONS)
+    recipe: str | None = None      # the recipe the settings came from (recorded; resume compares it)
+    force: bool = False            # resume even though settings or data changed (recorded in config.json)
+
+
+#: seeds are drawn into 32-bit generators (numpy) and combined with the epoch for torch's: keep them there
+SEED_MAX = 2 ** 32 - 1
+#: a network with more parameters than this is refused before it is allocated
+MAX_PARAMETERS = 2 ** 31
 
 
 def check_train_config(cfg: TrainConfig) -> None:
     """Refuse settings that would train nothing or nonsense (``max_steps=0``, ``val_fraction=1.5``), an
     ``out`` that is a file or lies on the training data, and model overrides of the wrong type."""
-    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
-        raise InputError(f"train: epochs ({cfg.epochs}), batch size ({cfg.batch_size}) and lr ({cfg.lr}) "
-                         "must be positive")
+    if str(cfg.out).strip() == "":
+        raise InputError("train: --out is empty; give the run folder's path")
+    ints_ok = all(isinstance(v, int) and not isinstance(v, bool) for v in (cfg.epochs, cfg.batch_size))
+    lr_ok = isinstance(cfg.lr, (int, float)) and not isinstance(cfg.lr, bool) and math.isfinite(cfg.lr)
+    if not ints_ok or not lr_ok or cfg.epochs < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
+        raise InputError(f"train: epochs ({cfg.epochs!r}), batch size ({cfg.batch_size!r}) and lr ({cfg.lr!r}) "
+                         "must be positive finite numbers (epochs and batch size integers)")
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed <= SEED_MAX:
+        raise InputError(f"train: --seed must be an integer in [0, {SEED_MAX}], got {cfg.seed!r}")
     if cfg.loss_space not in ("metric", "log"):
         raise InputError(f"train: loss_space must be 'metric' or 'log', got {cfg.loss_space!r}")
     if not 0.0 <= cfg.val_fraction < 1.0:
@@ -65,7 +79,6 @@ def check_train_config(cfg: TrainConfig) -> None:
         raise InputError(f"train: unknown augmentation(s) {unknown_aug}; choose from {list(AUGMENTATIONS)}")
     from omnibench.data.manifest import dataset_inputs
     from omnibench.fs.guard import output_folder, refuse_overlap
-    from omnibench.model.presets import resolve_config
 
     def positive(name, v, kind=int, allow_none=True, zero=False):
         if v is None and allow_none:
@@ -85,12 +98,32 @@ def check_train_config(cfg: TrainConfig) -> None:
     positive("huber_delta (--huber-delta)", cfg.huber_delta, float)
     if not isinstance(cfg.val_fraction, (int, float)) or not 0.0 <= cfg.val_fraction < 1.0:
         raise InputError(f"train: val_fraction (--val-fraction) must be in [0, 1), got {cfg.val_fraction!r}")
-    resolve_config(cfg.preset, cfg.variant, **cfg.model_overrides)  # type-checks --override values
+    _check_network_size(cfg)
     inputs = dict(dataset_inputs(cfg.data))
     if cfg.val_data:
         inputs.update({f"validation {k}": v for k, v in dataset_inputs(cfg.val_data).items()})
     refuse_overlap({"--out": cfg.out}, inputs)
     output_folder(cfg.out, "--out", create=False)
+
+
+def _check_network_size(cfg: TrainConfig) -> None:
+    """Type-check ``--override`` values and refuse a network too large to allocate (counted on the meta
+    device, which allocates nothing)."""
+    import torch
+
+    from omnibench.model.network import build_model
+    from omnibench.model.presets import resolve_config
+
+    resolve_config(cfg.preset, cfg.variant, **cfg.model_overrides)
+    try:
+        with torch.device("meta"):
+            n = sum(p.numel() for p in build_model(cfg.preset, cfg.variant, **cfg.model_overrides).parameters())
+    except (TypeError, ValueError, RuntimeError, OverflowError) as e:
+        raise InputError(f"train: the model settings cannot build a network ({type(e).__name__}: {str(e)[:200]})") \
+            from None
+    if n > MAX_PARAMETERS:
+        raise InputError(f"train: the model settings give {n:.3g} parameters (limit {MAX_PARAMETERS:.3g}); "
+                         f"check --override / --model-size")
 
 
 @dataclass

@@ -44,7 +44,8 @@ from omnibench.train.augment import augment_batch
 from omnibench.train.config import TrainConfig, TrainResult, check_train_config
 from omnibench.train.processes import Processes, setup_processes
 from omnibench.train.sampling import ListSampler, epoch_indices, open_datasets, seed_everything
-from omnibench.train.state import (Optimisation, Position, make_optimisation, restore, save_state, write_log,
+from omnibench.train.state import (STATE_NAME, Optimisation, Position, RunInfo, claim_run_dir, dataset_fingerprints,
+                                   make_optimisation, read_run_config, record_forced_changes, restore, save_state,
                                    write_run_config)
 
 
@@ -150,11 +151,14 @@ def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, c
     loader = torch.utils.data.DataLoader(train_set, batch_size=procs.per_rank, sampler=ListSampler(idx),
                                          drop_last=True, **loader_kw)
     ddp.train()
-    sums = torch.zeros(3, dtype=torch.float64)
-    n_steps = 0
+    # a resumed epoch goes on summing where the saved position left it, so its log row equals an
+    # uninterrupted run's
+    carried = first > 0
+    sums = torch.tensor(pos.epoch_sums if carried else [0.0, 0.0, 0.0], dtype=torch.float64)
+    n_steps = pos.epoch_steps if carried else 0
     step_in_epoch = first
     last_lr = o.sched.get_last_lr()[0]
-    ep_t = time.monotonic()
+    ep_t = time.monotonic() - (pos.epoch_seconds if carried else 0.0)
     stopped = None
     for batch in loader:
         vals, last_lr = _train_step(ddp, model, batch, cfg, o, procs, pos.step)
@@ -173,12 +177,19 @@ def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, c
            "train_loss": float(sums[0] / max(1, n_steps)), "train_data": float(sums[1] / max(1, n_steps)),
            "train_grad": float(sums[2] / max(1, n_steps)), "val_abs_rel": "", "val_rmse": "",
            "val_delta1": "", "val_groups": 0, "seconds": round(time.monotonic() - ep_t, 2)}
+    if stopped:
+        pos.epoch, pos.step_in_epoch = epoch, step_in_epoch
+        pos.epoch_sums, pos.epoch_steps, pos.epoch_seconds = sums.tolist(), n_steps, time.monotonic() - ep_t
+    else:
+        pos.epoch, pos.step_in_epoch = epoch + 1, 0
+        pos.epoch_sums, pos.epoch_steps, pos.epoch_seconds = [0.0, 0.0, 0.0], 0, 0.0
     return row, step_in_epoch, stopped
 
 
 def _validate(row: dict, model, val_loader, run_dir: Path, cfg: TrainConfig, o: Optimisation, procs: Processes,
               pos: Position) -> None:
     """Fill ``row``'s validation metrics and save ``best.safetensors`` on a new best AbsRel."""
+    from omnibench.fs.atomic import fault_point
     from omnibench.model.checkpoint import save_checkpoint
 
     vm = evaluate_views(model, val_loader, procs.device, o.autocast if o.use_amp else None, cfg.val_max_groups)
@@ -187,6 +198,24 @@ def _validate(row: dict, model, val_loader, run_dir: Path, cfg: TrainConfig, o: 
         pos.best = vm["abs_rel"]
         save_checkpoint(run_dir / "best.safetensors", model,
                         {"epoch": row["epoch"], "step": pos.step, "val_abs_rel": pos.best, "seed": cfg.seed})
+        fault_point("train-best-written")
+
+
+def _open_run_dir(cfg: TrainConfig, run_dir: Path, procs: Processes, stack) -> RunInfo:
+    """Rank 0: check ``--out`` may hold this run, create it, take its lock for the whole run (a second
+    ``train`` into it is refused) and clear omnibench's leftover temps; other ranks read what is there."""
+    from omnibench.fs.atomic import clear_temps
+    from omnibench.fs.guard import output_folder
+    from omnibench.fs.lock import folder_lock
+
+    if not procs.is_main:
+        return RunInfo(read_run_config(run_dir), (run_dir / STATE_NAME).is_file())
+    claim_run_dir(run_dir, cfg.resume)  # before the lock file is made inside a folder that is not ours
+    output_folder(run_dir, "--out")
+    stack.enter_context(folder_lock(run_dir, "train"))
+    run = claim_run_dir(run_dir, cfg.resume)  # again, now that no other run can change it
+    clear_temps(run_dir)
+    return run
 
 
 def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, datasets=None) -> TrainResult:
@@ -194,73 +223,87 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
     (``step``, ``total_steps``, ``epoch``, ``loss``, ``lr``) and per epoch (``event="epoch"``).
     ``datasets``: optional (train_dataset, val_dataset | None) torch Datasets with OmniDataset items,
     used instead of reading ``config.data`` (programmatic use, synthetic data)."""
-    import torch
-    import torch.distributed as dist
+    import contextlib
 
-    from omnibench.model.network import build_model
+    import torch.distributed as dist
 
     cfg = config
     check_train_config(cfg)
     procs = setup_processes(cfg)
     run_dir = Path(cfg.out)
     try:
-        train_set, val_set, validation, data_hash = open_datasets(cfg, datasets)
-        n_train = len(train_set)
-        steps_per_epoch = n_train // cfg.batch_size
-        if steps_per_epoch < 1:
-            raise InputError(f"train: {n_train} training groups are fewer than the batch size {cfg.batch_size}")
-        total_steps = steps_per_epoch * cfg.epochs
-
-        seed_everything(cfg.seed)
-        model = build_model(cfg.preset, cfg.variant, **cfg.model_overrides).to(procs.device)
-        o = make_optimisation(cfg, model, total_steps, procs.device)
-        pos = restore(cfg, run_dir, model, o, total_steps)
-        ddp = model if procs.world == 1 else torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[procs.device.index] if procs.device.type == "cuda" else None)
-        if procs.is_main:
-            write_run_config(run_dir, cfg, model, procs, o, validation, data_hash, n_train, steps_per_epoch,
-                              total_steps)
-        loader_kw = dict(num_workers=cfg.num_workers, pin_memory=procs.device.type == "cuda",
-                         persistent_workers=False)
-        val_loader = None
-        if val_set is not None and procs.is_main:
-            val_loader = torch.utils.data.DataLoader(val_set, batch_size=procs.per_rank, shuffle=False, **loader_kw)
-
-        t0 = time.monotonic()
-        # a step cap already reached (a resumed run) trains nothing; the time cap lets every call make
-        # at least one step, so a resumed run always progresses
-        stopped = "max_steps" if pos.step < total_steps and cfg.max_steps is not None and \
-            pos.step >= cfg.max_steps else None
-        start_epoch, start_step_in_epoch = pos.epoch, pos.step_in_epoch
-        for epoch in range(start_epoch, cfg.epochs if stopped is None else start_epoch):
-            first = start_step_in_epoch if epoch == start_epoch else 0
-            row, step_in_epoch, stopped = _run_epoch(epoch, first, train_set, loader_kw, ddp, model, cfg, o, procs,
-                                                     pos, n_train, steps_per_epoch, total_steps, t0, progress)
-            if stopped:
-                if procs.is_main:
-                    save_state(run_dir, model, o, pos, total_steps, cfg, epoch, step_in_epoch)
-                break
-            if procs.is_main:
-                if val_loader is not None:
-                    _validate(row, model, val_loader, run_dir, cfg, o, procs, pos)
-                pos.history.append(row)
-                save_state(run_dir, model, o, pos, total_steps, cfg, epoch + 1, 0)
-                write_log(run_dir / "log.csv", pos.history)
-                if progress:
-                    progress({"event": "epoch", **row})
-            if procs.world > 1:
-                dist.barrier()
-            if epoch + 1 < cfg.epochs:
-                stopped = _limit_reached(cfg, pos.step, t0, procs)
-                if stopped:
-                    break
-        best_path = run_dir / "best.safetensors"
-        return TrainResult(run_dir=run_dir, epochs_done=len(pos.history), steps=pos.step, total_steps=total_steps,
-                           history=pos.history, best_abs_rel=pos.best, validation=validation,
-                           stopped_early=stopped is not None,
-                           last_checkpoint=run_dir / "last.safetensors" if procs.is_main else None,
-                           best_checkpoint=best_path if procs.is_main and best_path.exists() else None,
-                           model=model.eval(), stopped_by=stopped)
+        with contextlib.ExitStack() as stack:
+            run = _open_run_dir(cfg, run_dir, procs, stack)
+            return _train_locked(cfg, run_dir, run, procs, progress, datasets)
     finally:
         if procs.own_process_group and dist.is_initialized():
             dist.destroy_process_group()
+
+
+def _train_locked(cfg: TrainConfig, run_dir: Path, run: RunInfo, procs: Processes, progress,
+                  datasets) -> TrainResult:
+    import torch
+    import torch.distributed as dist
+
+    from omnibench.model.network import build_model
+
+    train_set, val_set, validation, data_hash = open_datasets(cfg, datasets)
+    content = dataset_fingerprints(cfg, datasets)
+    n_train = len(train_set)
+    steps_per_epoch = n_train // cfg.batch_size
+    if steps_per_epoch < 1:
+        raise InputError(f"train: {n_train} training groups are fewer than the batch size {cfg.batch_size}")
+    total_steps = steps_per_epoch * cfg.epochs
+
+    seed_everything(cfg.seed)
+    model = build_model(cfg.preset, cfg.variant, **cfg.model_overrides).to(procs.device)
+    o = make_optimisation(cfg, model, total_steps, procs.device)
+    pos, changed = restore(cfg, run_dir, run, model, o, total_steps, content[0], content[1], procs.is_main)
+    ddp = model if procs.world == 1 else torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[procs.device.index] if procs.device.type == "cuda" else None)
+    if procs.is_main:
+        if not run.has_state:
+            write_run_config(run_dir, cfg, model, procs, o, validation, data_hash, n_train, steps_per_epoch,
+                             total_steps, content)
+        elif changed:
+            record_forced_changes(run_dir, run.config or {}, cfg, changed, pos.step, content)
+    loader_kw = dict(num_workers=cfg.num_workers, pin_memory=procs.device.type == "cuda",
+                     persistent_workers=False)
+    val_loader = None
+    if val_set is not None and procs.is_main:
+        val_loader = torch.utils.data.DataLoader(val_set, batch_size=procs.per_rank, shuffle=False, **loader_kw)
+
+    t0 = time.monotonic()
+    # a step cap already reached (a resumed run) trains nothing; the time cap lets every call make
+    # at least one step, so a resumed run always progresses
+    stopped = "max_steps" if pos.step < total_steps and cfg.max_steps is not None and \
+        pos.step >= cfg.max_steps else None
+    start_epoch, start_step_in_epoch = pos.epoch, pos.step_in_epoch
+    for epoch in range(start_epoch, cfg.epochs if stopped is None else start_epoch):
+        first = start_step_in_epoch if epoch == start_epoch else 0
+        row, step_in_epoch, stopped = _run_epoch(epoch, first, train_set, loader_kw, ddp, model, cfg, o, procs,
+                                                 pos, n_train, steps_per_epoch, total_steps, t0, progress)
+        if stopped:
+            if procs.is_main:
+                save_state(run_dir, model, o, pos, total_steps, cfg)
+            break
+        if procs.is_main:
+            if val_loader is not None:
+                _validate(row, model, val_loader, run_dir, cfg, o, procs, pos)
+            pos.history.append(row)
+            save_state(run_dir, model, o, pos, total_steps, cfg)
+            if progress:
+                progress({"event": "epoch", **row})
+        if procs.world > 1:
+            dist.barrier()
+        if epoch + 1 < cfg.epochs:
+            stopped = _limit_reached(cfg, pos.step, t0, procs)
+            if stopped:
+                break
+    best_path = run_dir / "best.safetensors"
+    return TrainResult(run_dir=run_dir, epochs_done=len(pos.history), steps=pos.step, total_steps=total_steps,
+                       history=pos.history, best_abs_rel=pos.best, validation=validation,
+                       stopped_early=stopped is not None,
+                       last_checkpoint=run_dir / "last.safetensors" if procs.is_main else None,
+                       best_checkpoint=best_path if procs.is_main and best_path.exists() else None,
+                       model=model.eval(), stopped_by=stopped)

@@ -9,11 +9,44 @@ from omnibench.errors import InputError
 from omnibench.train.config import TrainConfig
 
 
-def _dist_info():
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local = int(os.environ.get("LOCAL_RANK", "0"))
+def dist_info() -> tuple[int, int, int]:
+    """(world size, rank, local rank) from torchrun's environment; a value that is not a whole number in
+    range (``RANK=x``, ``WORLD_SIZE=abc``, a rank beyond the world) is a clear error."""
+    vals = {}
+    for name, default in (("WORLD_SIZE", "1"), ("RANK", "0"), ("LOCAL_RANK", "0")):
+        text = os.environ.get(name, default).strip()
+        try:
+            vals[name] = int(text)
+        except ValueError:
+            raise InputError(f"train: environment variable {name}={text[:40]!r} is not a whole number "
+                             f"(torchrun sets it; unset it to train in one process)") from None
+    world, rank, local = vals["WORLD_SIZE"], vals["RANK"], vals["LOCAL_RANK"]
+    if world < 1 or not 0 <= rank < world or local < 0:
+        raise InputError(f"train: environment WORLD_SIZE={world}, RANK={rank}, LOCAL_RANK={local} is not a "
+                         f"valid process layout (need WORLD_SIZE >= 1 and 0 <= RANK < WORLD_SIZE)")
     return world, rank, local
+
+
+def train_device(name: str, local_rank: int = 0):
+    """The torch device ``--device`` names (auto | cpu | cuda | cuda:N); a clear error for a name torch
+    does not know and for CUDA where none is available."""
+    import torch
+
+    if name == "auto":
+        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise InputError(f"train: --device {name!r} is not a device; use auto, cpu, cuda or cuda:N") from None
+    if device.type not in ("cpu", "cuda"):
+        raise InputError(f"train: --device {name!r}: training runs on cpu or cuda")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError(f"train: --device {name}: CUDA is not available here (torch "
+                             f"{torch.__version__}); use --device cpu or auto")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise InputError(f"train: --device {name}: only {torch.cuda.device_count()} CUDA device(s) here")
+    return device
 
 
 @dataclass
@@ -35,15 +68,12 @@ def setup_processes(cfg: TrainConfig) -> Processes:
     import torch
     import torch.distributed as dist
 
-    world, rank, local_rank = _dist_info()
+    world, rank, local_rank = dist_info()
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     if cfg.batch_size % world:
         raise InputError(f"train: global batch size {cfg.batch_size} is not divisible by the {world} processes")
-    if cfg.device == "auto":
-        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    else:
-        device = torch.device(cfg.device)
+    device = train_device(cfg.device, local_rank)
     if device.type == "cuda":
         torch.cuda.set_device(device)
     own = False
