@@ -38,8 +38,9 @@ from omnibench.methods.base import TimingModel
 from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD
 from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
-from omnibench.methods.stereo_common import (STEREO_OPTIONS, TRUST_PICKLE_OPTION, StereoConfig, StereoMethod, StereoPairInput, check_weights,
-                                             checkout_path, prepend_sys_path, torch_device)
+from omnibench.methods.stereo_common import (STEREO_OPTIONS, TRUST_PICKLE_OPTION, StereoConfig, StereoMethod,
+                                             StereoPairInput, check_weights, checkout_path, load_torch_weights,
+                                             prepend_sys_path, torch_device)
 
 PAD_MULTIPLE = 32
 OPENSTEREO_URL = "https://github.com/XiandaGuo/OpenStereo (branch v2)"
