@@ -157,10 +157,11 @@ def _train(train_dir: Path, run_dir: Path, cfg: DemoConfig, progress: DemoProgre
         finished = done.get("steps") == done.get("total_steps") and not done.get("stopped_early")
         if finished and (run_dir / "last.safetensors").exists():
             return DemoTraining(start, int(done["total_steps"]), start, reused=True)
-    resume = (run_dir / "last.safetensors").exists() and (run_dir / "train_state.pt").exists()
+    # train_state.pt is the run's commit (weights included); last.safetensors is rewritten from it on resume
+    resume = (run_dir / "train_state.pt").exists()
     if marker.exists() and not resume:
-        raise OmnibenchError(f"demo: {run_dir} holds a cut-short training run without last.safetensors + "
-                             f"train_state.pt to continue it from; delete it or pass another --root")
+        raise OmnibenchError(f"demo: {run_dir} holds a cut-short training run without train_state.pt to "
+                             f"continue it from; delete it or pass another --root")
     tc = TrainConfig(data=str(train_dir), out=str(run_dir), preset="tiny", variant="aha", epochs=cfg.epochs,
                      batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, max_minutes=cfg.train_minutes,
                      resume=resume, device=cfg.device, max_steps=cfg.max_steps, val_fraction=0.0,
