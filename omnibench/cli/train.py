@@ -14,7 +14,8 @@ def register(subparsers) -> None:
         "train", help="train FastViDAR (AHA) on a rendered dataset",
         description="Train FastViDAR on a dataset made by 'omnibench render'. AdamW + OneCycleLR (10% warm-up, "
                     "cosine), AMP on CUDA, gradient clipping, per-epoch CSV log and checkpoints in --out "
-                    "(last.safetensors, best.safetensors when validated, config.json, log.csv). Under torchrun "
+                    "(config.json first, then per save train_state.pt, last.safetensors, best.safetensors when "
+                    "validated, log.csv); --out must be new, empty or a training run. Under torchrun "
                     "the same command trains data-parallel (DDP; NCCL on GPUs, gloo on CPU).")
     p.add_argument("--data", required=True, help="training dataset folder (manifest.json + shards/)")
     p.add_argument("--val-data", default=None, help="validation dataset folder; without it validation is "

@@ -25,11 +25,14 @@
   scene only) skipped: nothing is held out silently. The log says which.
   Metrics per view on the whole-sphere GT (``omnibench.eval.metrics.compute_metrics``), averaged
   over views.
-* Files (rank 0) at the top of ``out``: ``last.safetensors`` (every epoch and on a time-limit stop),
-  ``best.safetensors`` (lowest validation AbsRel), ``config.json``, ``log.csv`` (one row per epoch),
-  ``train_state.pt`` (optimiser, scheduler, RNG, position) for ``resume``.
-* ``resume=True`` continues the exact schedule (same step count, LR and data order) from the last
-  saved position; the schedule length (epochs, batch size, dataset size) must match.
+* Files (rank 0) at the top of ``out``, which must be new, empty or a training run (``config.json``'s
+  marker, written first) and is locked for the run: ``train_state.pt`` (the commit of a save: weights,
+  optimiser, scheduler, RNG, position, log rows), then ``last.safetensors`` and ``log.csv`` written from
+  it (every epoch and on a limit stop), ``best.safetensors`` (lowest validation AbsRel)
+  (:mod:`omnibench.train.state`).
+* ``resume=True`` continues the exact schedule (same step count, LR, data order and log rows) from the
+  last commit; the schedule length and network must match, and the data content and settings too
+  unless ``force``.
 """
 
 from __future__ import annotations

@@ -212,12 +212,9 @@ def load_state(path: Path) -> dict:
     import torch
 
     try:
-        with open(path, "rb") as f:
-            data = f.read()
+        st = torch.load(str(path), map_location="cpu", weights_only=True)
     except OSError as e:
         raise FileOperationError(path, "read", e) from e
-    try:
-        st = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError, AttributeError, KeyError,
             IndexError, ImportError, UnicodeDecodeError, OverflowError, MemoryError) as e:
         first = (str(e).strip().splitlines() or [""])[0][:200]
