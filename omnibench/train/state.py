@@ -223,6 +223,10 @@ def load_state(path: Path) -> dict:
     if not isinstance(st, dict):
         raise InputError(f"train --resume: {path} holds a {type(st).__name__}, not a training state")
     bad = [k for k, t in _STATE_TYPES.items() if not isinstance(st.get(k), t) or isinstance(st.get(k), bool)]
+    if st.get("best") is not None and not isinstance(st.get("best"), float):
+        bad.append("best")
+    if not all(isinstance(r, dict) for r in st.get("history") or []):
+        bad.append("history")
     if bad or not isinstance(st.get("torch_rng"), torch.Tensor):
         raise InputError(f"train --resume: {path} is not a training state omnibench wrote (missing or wrong "
                          f"{', '.join(bad or ['torch_rng'])})")
