@@ -10,8 +10,8 @@ import pytest
 
 from omnibench.cli import main as cli
 from omnibench.errors import InputError
+from test_paper_fidelity import s2d3ds_tree  # noqa: F401  (the 2D-3D-S layout fixture)
 
-AREAS = ("area_1", "area_2")
 
 
 def _tiny_run(tmp_path, scenes: str):
@@ -60,17 +60,7 @@ def test_an_overlapping_row_stays_out_of_the_paper_tables():
     assert len(own) == 1 and "trained on 2 (00800-TEEsavR23oF" in own[0].splitlines()[0]
 
 
-@pytest.fixture
-def s2d3ds_root(tmp_path):
-    root = tmp_path / "s2d3ds"
-    for a in AREAS:
-        d = root / a / "3d"
-        d.mkdir(parents=True)
-        (d / "rgb.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    return root
-
-
-def test_a_training_preset_refuses_zero_shot_test_scenes(tmp_path, monkeypatch, s2d3ds_root):
+def test_a_training_preset_refuses_zero_shot_test_scenes(tmp_path, monkeypatch, s2d3ds_tree):
     from omnibench.generate.job import RenderJob
 
     hm3d = tmp_path / "hm3d"
@@ -81,9 +71,9 @@ def test_a_training_preset_refuses_zero_shot_test_scenes(tmp_path, monkeypatch, 
     monkeypatch.setenv("OMNIBENCH_HM3D_ROOT", str(hm3d))
     with pytest.raises(InputError, match="zero-shot test set.*training set"):
         RenderJob.from_options(str(tmp_path / "o"), preset="hm3d-zeroshot-train",
-                               extra_scenes=f"s2d3ds:{s2d3ds_root}:area_1")
+                               extra_scenes=f"s2d3ds:{s2d3ds_tree}:area_1")
     # other extra scenes are fine, and a test preset may hold 2D-3D-S scenes
     job = RenderJob.from_options(str(tmp_path / "o"), preset="hm3d-zeroshot-train", extra_scenes="demo:3")
     assert job.scenes.endswith(",demo:3")
-    monkeypatch.setenv("OMNIBENCH_S2D3DS_ROOT", str(s2d3ds_root))
-    RenderJob.from_options(str(tmp_path / "p"), preset="s2d3ds-zeroshot", extra_scenes=f"s2d3ds:{s2d3ds_root}:area_2")
+    monkeypatch.setenv("OMNIBENCH_S2D3DS_ROOT", str(s2d3ds_tree))
+    RenderJob.from_options(str(tmp_path / "p"), preset="s2d3ds-zeroshot", extra_scenes=f"s2d3ds:{s2d3ds_tree}:area_2")
