@@ -328,8 +328,9 @@ def _file_takes_threads() -> bool:
 _FILE_TAKES_THREADS = _file_takes_threads()
 
 
-def decode_exr(data: bytes) -> np.ndarray:
-    """Decode a single-channel EXR cell to an [H, W] float32 range map (half is widened exactly)."""
+def decode_exr(data: bytes, as_stored: bool = False) -> np.ndarray:
+    """Decode a single-channel EXR cell to an [H, W] float32 range map (half is widened exactly), or
+    with ``as_stored`` in its stored pixel type (float16 for half cells, float32 otherwise)."""
     import OpenEXR
 
     if bytes(data[:4]) != _EXR_MAGIC:
@@ -346,6 +347,8 @@ def decode_exr(data: bytes) -> np.ndarray:
     else:
         raise InputError(f"EXR cell has channels {sorted(channels)}; expected one channel "
                          f"{DEPTH_CHANNEL!r}")
+    if as_stored and px.dtype in (np.float16, np.float32):
+        return np.ascontiguousarray(px)
     return np.ascontiguousarray(px, dtype=np.float32)
 
 

@@ -107,14 +107,14 @@ class DatasetReader:
         return (f"run 'omnibench verify --data {self.root}', then re-run 'omnibench render' with the same options "
                 f"to repair it")
 
-    def _decode(self, index: int, decode: bool = True):
+    def _decode(self, index: int, decode: bool = True, depth_as_stored: bool = False):
         """Group ``index`` as a raw row dict, or decoded when ``decode``; damage is an InputError naming
         the shard, the row and the group."""
         loc = self._locs[index]
         try:
             table = self._row_group(loc)
             row = {k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()}
-            return row_to_group(row) if decode else row
+            return row_to_group(row, depth_as_stored=depth_as_stored) if decode else row
         except Exception as e:  # pyarrow (ArrowInvalid, OSError "ZSTD decompression failed"), codecs, schema
             self._last_key = self._last_table = None
             try:
@@ -184,6 +184,14 @@ class DatasetReader:
         if not -len(self) <= index < len(self):
             raise IndexError(f"group index {index} out of range for {len(self)} groups")
         return self._decode(index)
+
+    def read(self, index: int, depth_as_stored: bool = False) -> Group:
+        """``self[index]``; with ``depth_as_stored`` each view's ``depth`` (and ``valid``) come in the
+        stored pixel type (float16 for ``--depth-dtype half`` datasets) instead of float32."""
+        index = int(index)
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"group index {index} out of range for {len(self)} groups")
+        return self._decode(index, depth_as_stored=depth_as_stored)
 
     def index_of(self, group_id: str) -> int:
         try:

@@ -140,8 +140,11 @@ def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=SCHEMA)
 
 
-def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
+def row_to_group(row: dict[str, Any], decode: bool = True, depth_as_stored: bool = False) -> Group:
     """One Parquet row (dict of Python values) -> a decoded :class:`Group`.
+
+    ``depth_as_stored``: each view's ``depth`` keeps its stored pixel type (float16 for ``half``
+    cells) instead of being widened to float32.
 
     The valid mask is ``depth > 0`` (docs/design.md §3: 0 means invalid).
     """
@@ -155,7 +158,7 @@ def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
     for i in range(s):
         try:
             rgb = codecs.decode_png(cell_bytes(row["rgb"][i]))
-            depth = codecs.decode_exr(row["depth"][i])
+            depth = codecs.decode_exr(row["depth"][i], as_stored=depth_as_stored)
         except InputError as e:
             raise InputError(f"group {gid!r} view {i}: {e}") from e
         normals = None
