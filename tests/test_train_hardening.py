@@ -77,7 +77,7 @@ def _weights(path):
 
 def _log_rows(run):
     with open(Path(run) / "log.csv", newline="") as f:
-        return [{k: v for k, v in r.items() if k != "seconds"} for r in csv.DictReader(f)]
+        return [{k: v for k, v in r.items() if k not in ("seconds", "data_wait_share")} for r in csv.DictReader(f)]
 
 
 def assert_same_run(run, ref):

@@ -11,7 +11,8 @@ from omnibench.train.augment import AUGMENTATIONS
 
 
 LOG_FIELDS = ["epoch", "step", "lr", "train_loss", "train_data", "train_grad", "val_abs_rel", "val_rmse",
-              "val_delta1", "val_groups", "seconds"]
+              "val_delta1", "val_groups", "seconds",
+              "data_wait_share"]
 
 
 @dataclass

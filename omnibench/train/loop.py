@@ -1,7 +1,8 @@
 """Training loop for FastViDAR (the library behind ``omnibench train``).
 
-* Data: ``omnibench.data.OmniDataset`` items (``images`` [S,3,H,W] FOV-masked, ``depth`` [S,H,W]
-  range in metres over the whole sphere, ``valid``, ``fov_mask``); the loss is
+* Data: ``omnibench.data.OmniDataset(image_dtype="uint8")`` items, made float (``images`` [S,3,H,W]
+  FOV-masked in [0, 1], ``depth`` [S,H,W] float32 range in metres over the whole sphere, ``valid``,
+  ``fov_mask``) on the training device by ``omnibench.data.to_device``, before augmentation; the loss is
   ``omnibench.model.loss.erp_depth_loss`` on every view's whole-sphere ground truth.
 * Optimiser: AdamW; OneCycleLR (``warmup_pct`` = 10 % warm-up, cosine annealing) over
   ``epochs * steps_per_epoch`` steps; gradient clipping; AMP (bf16, or fp16 + GradScaler) on CUDA.
@@ -28,7 +29,8 @@
 * Files (rank 0) at the top of ``out``, which must be new, empty or a training run (``config.json``'s
   marker, written first) and is locked for the run: ``train_state.pt`` (the commit of a save: weights,
   optimiser, scheduler, RNG, position, log rows), then ``last.safetensors`` and ``log.csv`` written from
-  it (every epoch and on a limit stop), ``best.safetensors`` (lowest validation AbsRel)
+  it (every epoch and on a limit stop; ``log.csv``'s ``data_wait_share`` is the share of the epoch's
+  training time spent waiting for the next batch), ``best.safetensors`` (lowest validation AbsRel)
   (:mod:`omnibench.train.state`).
 * ``resume=True`` continues the exact schedule (same step count, LR, data order and log rows) from the
   last commit; the schedule length and network must match, and the data content and settings too
@@ -50,10 +52,6 @@ from omnibench.train.sampling import ListSampler, epoch_indices, open_datasets, 
 from omnibench.train.state import (STATE_NAME, Optimisation, Position, RunInfo, claim_run_dir, dataset_fingerprints,
                                    make_optimisation, read_run_config, record_forced_changes, restore, save_state,
                                    write_run_config)
-
-
-def _to_device(batch, device):
-    return {k: (v.to(device, non_blocking=True) if hasattr(v, "to") else v) for k, v in batch.items()}
 
 
 def _compute_loss(model_out, batch, cfg: TrainConfig):
@@ -78,6 +76,7 @@ def evaluate_views(model, loader, device, amp_ctx=None, max_groups: int | None =
 
     import torch
 
+    from omnibench.data import to_device
     from omnibench.eval.metrics import compute_metrics
 
     model.eval()
@@ -85,7 +84,7 @@ def evaluate_views(model, loader, device, amp_ctx=None, max_groups: int | None =
     groups = 0
     with torch.no_grad():
         for batch in loader:
-            batch = _to_device(batch, device)
+            batch = to_device(batch, device)
             with amp_ctx() if amp_ctx else contextlib.nullcontext():
                 out = model(batch["images"], batch["fov_mask"])
             m = compute_metrics(out["depth"].float(), batch["depth"], mask=batch["valid"], per_item=True)
@@ -105,8 +104,9 @@ def _train_step(ddp, model, batch, cfg: TrainConfig, o: Optimisation, procs: Pro
     import torch
     import torch.distributed as dist
 
-    batch = augment_batch(batch, cfg.augment, cfg.seed, step, procs.rank, procs.world)
-    batch = _to_device(batch, procs.device)
+    from omnibench.data import to_device
+
+    batch = augment_batch(to_device(batch, procs.device), cfg.augment, cfg.seed, step, procs.rank, procs.world)
     with o.autocast():
         out = ddp(batch["images"], batch["fov_mask"])
     terms = _compute_loss(out, batch, cfg)
@@ -162,8 +162,16 @@ def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, c
     step_in_epoch = first
     last_lr = o.sched.get_last_lr()[0]
     ep_t = time.monotonic() - (pos.epoch_seconds if carried else 0.0)
+    wait = pos.epoch_wait_seconds if carried else 0.0
     stopped = None
-    for batch in loader:
+    batches = iter(loader)
+    while True:
+        # the time the step waits for its batch (DataLoader workers behind, or loading in this process)
+        t_wait = time.monotonic()
+        batch = next(batches, None)
+        wait += time.monotonic() - t_wait
+        if batch is None:
+            break
         vals, last_lr = _train_step(ddp, model, batch, cfg, o, procs, pos.step)
         sums += vals
         n_steps += 1
@@ -176,16 +184,20 @@ def _run_epoch(epoch: int, first: int, train_set, loader_kw: dict, ddp, model, c
         if limit:
             stopped = limit
             break
+    seconds = time.monotonic() - ep_t
     row = {"epoch": epoch + 1, "step": pos.step, "lr": last_lr,
            "train_loss": float(sums[0] / max(1, n_steps)), "train_data": float(sums[1] / max(1, n_steps)),
            "train_grad": float(sums[2] / max(1, n_steps)), "val_abs_rel": "", "val_rmse": "",
-           "val_delta1": "", "val_groups": 0, "seconds": round(time.monotonic() - ep_t, 2)}
+           "val_delta1": "", "val_groups": 0, "seconds": round(seconds, 2),
+           "data_wait_share": round(wait / seconds, 4) if seconds > 0 else 0.0}
     if stopped:
         pos.epoch, pos.step_in_epoch = epoch, step_in_epoch
-        pos.epoch_sums, pos.epoch_steps, pos.epoch_seconds = sums.tolist(), n_steps, time.monotonic() - ep_t
+        pos.epoch_sums, pos.epoch_steps, pos.epoch_seconds = sums.tolist(), n_steps, seconds
+        pos.epoch_wait_seconds = wait
     else:
         pos.epoch, pos.step_in_epoch = epoch + 1, 0
         pos.epoch_sums, pos.epoch_steps, pos.epoch_seconds = [0.0, 0.0, 0.0], 0, 0.0
+        pos.epoch_wait_seconds = 0.0
     return row, step_in_epoch, stopped
 
 

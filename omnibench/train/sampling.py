@@ -72,9 +72,12 @@ def open_datasets(cfg: TrainConfig, datasets):
                 "skipped (no validation dataset given)", None)
     from omnibench.data import OmniDataset
 
-    full = OmniDataset(cfg.data, resize=cfg.height)
+    # uint8 items (a quarter of the float bytes, no float copy in the readers); the loop's
+    # omnibench.data.to_device makes the float batch on the training device
+    full = OmniDataset(cfg.data, resize=cfg.height, image_dtype="uint8")
     if cfg.val_data:
-        return full, OmniDataset(cfg.val_data, resize=cfg.height), f"--val-data {cfg.val_data}", \
+        return full, OmniDataset(cfg.val_data, resize=cfg.height, image_dtype="uint8"), \
+            f"--val-data {cfg.val_data}", \
             full.reader.manifest_sha256
     tr, va, validation = _split_by_scene(full.reader, cfg.val_fraction, cfg.seed)
     return (torch.utils.data.Subset(full, tr), torch.utils.data.Subset(full, va) if va else None, validation,

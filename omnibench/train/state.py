@@ -98,7 +98,8 @@ def make_optimisation(cfg: TrainConfig, model, total_steps: int, device) -> Opti
 @dataclass
 class Position:
     """Where the schedule stands: the next epoch and step in it, steps done, logged epochs, best AbsRel,
-    and the running loss sums [total, data, grad], step count and seconds of a partly trained epoch."""
+    and the running loss sums [total, data, grad], step count, seconds and seconds spent waiting for
+    data of a partly trained epoch."""
 
     epoch: int = 0
     step_in_epoch: int = 0
@@ -108,6 +109,7 @@ class Position:
     epoch_sums: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     epoch_steps: int = 0
     epoch_seconds: float = 0.0
+    epoch_wait_seconds: float = 0.0
 
 
 @dataclass
@@ -211,12 +213,14 @@ def _state_dict(model, o: Optimisation, pos: Position, total_steps: int, cfg: Tr
             "torch_rng": torch.get_rng_state(), "epoch": pos.epoch, "step_in_epoch": pos.step_in_epoch,
             "step": pos.step, "total_steps": total_steps, "batch_size": cfg.batch_size, "seed": cfg.seed,
             "history": pos.history, "best": pos.best, "epoch_sums": list(pos.epoch_sums),
-            "epoch_steps": pos.epoch_steps, "epoch_seconds": pos.epoch_seconds}
+            "epoch_steps": pos.epoch_steps, "epoch_seconds": pos.epoch_seconds,
+            "epoch_wait_seconds": pos.epoch_wait_seconds}
 
 
 _STATE_TYPES = {"model": dict, "model_config": str, "optimizer": dict, "scheduler": dict, "scaler": dict,
                 "epoch": int, "step_in_epoch": int, "step": int, "total_steps": int, "batch_size": int,
-                "history": list, "epoch_sums": list, "epoch_steps": int, "epoch_seconds": (int, float)}
+                "history": list, "epoch_sums": list, "epoch_steps": int, "epoch_seconds": (int, float),
+                "epoch_wait_seconds": (int, float)}
 
 
 def load_state(path: Path) -> dict:
@@ -353,7 +357,7 @@ def restore(cfg: TrainConfig, run_dir: Path, run: RunInfo, model, o: Optimisatio
     if is_main and not _derived_in_step(run_dir, st):
         _write_derived(run_dir, st, cfg)
     pos = Position(st["epoch"], st["step_in_epoch"], st["step"], st["history"], st["best"], list(sums),
-                   st["epoch_steps"], float(st["epoch_seconds"]))
+                   st["epoch_steps"], float(st["epoch_seconds"]), float(st["epoch_wait_seconds"]))
     return pos, diff
 
 
