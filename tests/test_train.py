@@ -119,6 +119,8 @@ def test_two_step_run_writes_checkpoint_that_reloads_identically(dataset, tmp_pa
     assert cfg["preset"] == "tiny" and cfg["variant"] == "aha" and len(cfg["data_manifest_sha256"]) == 64
     rows = list(csv.DictReader(open(run2 / "log.csv")))
     assert [int(r["epoch"]) for r in rows] == [1] and int(rows[0]["step"]) == 2
+    from omnibench.train.config import LOG_FIELDS
+    assert list(rows[0]) == LOG_FIELDS and 0.0 <= float(rows[0]["data_wait_share"]) <= 1.0
     images, fov = _images(dataset)
     loaded, lcfg = load_model(run2)  # no best (not validated) -> last
     assert lcfg["checkpoint"].endswith("last.safetensors")
