@@ -68,3 +68,14 @@ def test_to_device_moves_float_batches_unchanged(dataset):
 def test_bad_image_dtype_is_one_line_error(dataset):
     with pytest.raises(InputError, match="image_dtype"):
         OmniDataset(dataset[0], image_dtype="float16")
+
+
+def test_depth_valid_matches_the_float_comparison_for_every_half_value():
+    from omnibench.data.codecs import depth_valid
+
+    every = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16)
+    with np.errstate(invalid="ignore"):
+        want = every.astype(np.float32) > 0
+    assert np.array_equal(depth_valid(every), want)
+    f32 = np.array([-1.0, -0.0, 0.0, 1e-30, 3.0, np.inf, np.nan], dtype=np.float32)
+    assert np.array_equal(depth_valid(f32), f32 > 0)

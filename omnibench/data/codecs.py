@@ -352,6 +352,17 @@ def decode_exr(data: bytes, as_stored: bool = False) -> np.ndarray:
     return np.ascontiguousarray(px, dtype=np.float32)
 
 
+def depth_valid(depth: np.ndarray) -> np.ndarray:
+    """``depth > 0`` (bool, same shape) for float16 or float32 range maps.
+
+    numpy compares float16 without vector instructions (about 10x slower than the rest of decoding a
+    half cell); on the bit pattern, a float16 is > 0 exactly when it is +subnormal..+inf, i.e. its
+    bits minus 1 (wrapping at 0) are < 0x7C00: +0, every negative (sign bit set) and NaN fall outside."""
+    if depth.dtype == np.float16:
+        return (depth.view(np.uint16) - np.uint16(1)) < np.uint16(0x7C00)
+    return depth > 0
+
+
 def exr_pixel_type(data: bytes) -> str:
     """``float32`` or ``half``: the stored pixel type of an EXR cell (for verify / inspect)."""
     import OpenEXR

@@ -167,7 +167,7 @@ def row_to_group(row: dict[str, Any], decode: bool = True, depth_as_stored: bool
                 normals = codecs.decode_normals_exr(row["normals"][i])
             except (InputError, IndexError) as e:
                 raise InputError(f"group {gid!r} view {i}: normals: {e}") from e
-        views.append(View(rgb=rgb, depth=depth, valid=depth > 0, fov_deg=float(row["fov_deg"][i]),
+        views.append(View(rgb=rgb, depth=depth, valid=codecs.depth_valid(depth), fov_deg=float(row["fov_deg"][i]),
                           T_world_cam=T[i], normals=normals))
     try:
         rig = json.loads(row["rig"]) if row["rig"] else {}

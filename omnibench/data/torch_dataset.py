@@ -32,23 +32,35 @@ Safe with ``num_workers > 0``: the reader opens Parquet files lazily in each wor
 from __future__ import annotations
 
 import functools
+import math
 import os
 
 import numpy as np
 import torch
 import torch.utils.data
 
+from omnibench.data.codecs import depth_valid
 from omnibench.data.reader import DatasetReader
 from omnibench.errors import InputError
-from omnibench.geometry.erp import fov_mask as _fov_mask
+from omnibench.geometry.erp import angle_to_axis, fov_mask as _fov_mask, ray_grid
 from omnibench.records import Group
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=8)
+def _axis_angles(height: int) -> np.ndarray:
+    """[H, 2H] angle (radians) of each ERP pixel's centre ray to the camera's +z axis (camera frame)."""
+    a = angle_to_axis(ray_grid(height))
+    a.setflags(write=False)
+    return a
+
+
 def _cached_fov_mask(height: int, fov_deg: float) -> np.ndarray:
-    m = _fov_mask(height, fov_deg)
-    m.setflags(write=False)
-    return m
+    """``omnibench.geometry.erp.fov_mask(height, fov_deg)``, from the angle map cached per height: views
+    rendered with random FOVs would miss any cache keyed by the FOV, and the angle map is most of the
+    cost (the same comparison, so the same mask)."""
+    if not 0 < fov_deg < 360.0:
+        return _fov_mask(height, fov_deg)
+    return _axis_angles(height) <= math.radians(fov_deg) / 2.0
 
 
 def _target_size(resize, height: int) -> tuple[int, int] | None:
@@ -124,7 +136,7 @@ def _common_keys(group: Group, depth: np.ndarray, fov_t, normals: list, world_po
     T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
     item = {
         "depth": torch.from_numpy(depth),
-        "valid": torch.from_numpy(depth > 0),
+        "valid": torch.from_numpy(depth_valid(depth)),
         "fov_mask": fov_t,
         "T_ref_cam": torch.from_numpy(T),
         "fov_deg": torch.tensor(group.fov_deg, dtype=torch.float32),
