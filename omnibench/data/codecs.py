@@ -328,8 +328,9 @@ def _file_takes_threads() -> bool:
 _FILE_TAKES_THREADS = _file_takes_threads()
 
 
-def decode_exr(data: bytes) -> np.ndarray:
-    """Decode a single-channel EXR cell to an [H, W] float32 range map (half is widened exactly)."""
+def decode_exr(data: bytes, as_stored: bool = False) -> np.ndarray:
+    """Decode a single-channel EXR cell to an [H, W] float32 range map (half is widened exactly), or
+    with ``as_stored`` in its stored pixel type (float16 for half cells, float32 otherwise)."""
     import OpenEXR
 
     if bytes(data[:4]) != _EXR_MAGIC:
@@ -346,7 +347,20 @@ def decode_exr(data: bytes) -> np.ndarray:
     else:
         raise InputError(f"EXR cell has channels {sorted(channels)}; expected one channel "
                          f"{DEPTH_CHANNEL!r}")
+    if as_stored and px.dtype in (np.float16, np.float32):
+        return np.ascontiguousarray(px)
     return np.ascontiguousarray(px, dtype=np.float32)
+
+
+def depth_valid(depth: np.ndarray) -> np.ndarray:
+    """``depth > 0`` (bool, same shape) for float16 or float32 range maps.
+
+    numpy compares float16 without vector instructions (about 10x slower than the rest of decoding a
+    half cell); on the bit pattern, a float16 is > 0 exactly when it is +subnormal..+inf, i.e. its
+    bits minus 1 (wrapping at 0) are < 0x7C00: +0, every negative (sign bit set) and NaN fall outside."""
+    if depth.dtype == np.float16:
+        return (depth.view(np.uint16) - np.uint16(1)) < np.uint16(0x7C00)
+    return depth > 0
 
 
 def exr_pixel_type(data: bytes) -> str:
