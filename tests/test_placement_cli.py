@@ -13,7 +13,7 @@ from omnibench.data.reader import open_dataset
 from omnibench.errors import InputError
 from omnibench.rigs.placement import PlacementConfig
 from omnibench.rigs.placement_options import parse_placement
-from omnibench.rigs.loader import load_rig_with_placement
+from omnibench.rigs.loader import read_rig
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def test_placement_in_rig_yaml_is_overridden_by_the_command_line(yard, tmp_path)
     rig = tmp_path / "myrig.yaml"
     rig.write_text("type: random\nnum_cameras: 2\nfov_deg: [180, 180]\nradius: 0.05\n"
                    "placement:\n  indoor: false\n  height_range: [1.5, 1.6]\n  clearance: 0.1\n")
-    assert load_rig_with_placement(str(rig))[1] == {"indoor": False, "height_range": (1.5, 1.6), "clearance": 0.1}
+    assert read_rig(str(rig)).placement == {"indoor": False, "height_range": (1.5, 1.6), "clearance": 0.1}
     out = tmp_path / "ds"
     assert cli(["render", "--scenes", f"mesh:{yard}", "--rig", str(rig), "--groups-per-scene", "1",
                 "--height", "16", "--placement", "clearance=0.15", "--no-progress", "--out", str(out)]) == 0

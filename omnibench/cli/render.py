@@ -60,7 +60,8 @@ def register(sub) -> None:
     p.add_argument("--max-scenes", type=int, help="use only the first N scenes of the spec")
     p.add_argument("--force", action="store_true",
                    help="re-render the scenes whose mesh/texture files changed since their shards were "
-                        "rendered (without it such a resume stops with an error)")
+                        "rendered, and every shard when the rig's YAML or camchain changed (without it "
+                        "such a resume stops with an error)")
     p.add_argument("--placement", action="append", metavar="KEY=VALUE",
                    help="rig placement rule, repeatable: indoor=true|false|auto (auto, the default for "
                         "mesh: scenes, probes each scene for a ceiling), clearance=M, height_range=MIN,MAX "
@@ -230,7 +231,7 @@ def _report(args, s) -> int:
     if s.rerendered:
         info(args, f"re-rendered {len(s.rerendered)} damaged shard(s): {', '.join(s.rerendered[:10])}")
     if s.outdated:
-        info(args, f"re-rendered {len(s.outdated)} shard(s) of scenes whose input files changed (--force): "
+        info(args, f"re-rendered {len(s.outdated)} shard(s) of scenes whose input files changed, or of a changed rig (--force): "
                    f"{', '.join(s.outdated[:10])}")
     if s.failed_scenes:
         print(f"FAILED {len(s.failed_scenes)} scene(s) (recorded in {s.manifest_path}):")

@@ -120,7 +120,7 @@ def check_manifest(data: dict, path) -> None:
         names = s.get("shards", [])
         if not isinstance(names, list) or not all(valid_shard_name(n) for n in names):
             raise _bad(path, f"scene {s.get('scene_id')!r}: 'shards' holds a name that is not a shard name")
-    for key in ("config", "counts", "scene_inputs"):
+    for key in ("config", "counts", "scene_inputs", "rig_inputs"):
         if key in data and not isinstance(data[key], dict):
             raise _bad(path, f"{key!r} is not a mapping")
     if not isinstance(data.get("failed_scenes", []), list):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from omnibench.data import codecs
@@ -42,7 +43,8 @@ class PlannedScene:
 @dataclass
 class RenderPlan:
     """A checked job, its scenes and shards, the rig sampler and merged placement every worker
-    uses, and the data config (hashed: a resumed run must match it exactly)."""
+    uses, and the data config (hashed: a resumed run must match it exactly). ``rig_files``: the
+    files the rig was read from (fingerprinted in the manifest's ``rig_inputs``)."""
 
     job: RenderJob
     scenes: list[PlannedScene]
@@ -51,6 +53,7 @@ class RenderPlan:
     config_sha256: str
     rig: RigSampler
     placement: PlacementConfig
+    rig_files: tuple[Path, ...] = ()
 
     @property
     def num_groups(self) -> int:
@@ -110,11 +113,11 @@ def data_config(job: RenderJob, placement: dict[str, Any], scene_ids: list[str])
 
 def plan_render(job: RenderJob) -> RenderPlan:
     """List ``job``'s scenes and shards, load its rig (no mesh is loaded, nothing is written)."""
-    from omnibench.rigs.loader import load_rig_with_placement
+    from omnibench.rigs.loader import read_rig
     from omnibench.rigs.placement_options import check, make_config, merged, to_json
     from omnibench.scenes.spec import parse_scene_spec
 
-    rig, rig_placement = load_rig_with_placement(job.rig)
+    rig, rig_placement, rig_files = read_rig(job.rig)
     placement = to_json(merged(rig_placement, job.placement))
     check(placement, f"placement of rig {job.rig!r} with the job's overrides")
     refs = parse_scene_spec(job.scenes, up=job.up)
@@ -140,4 +143,4 @@ def plan_render(job: RenderJob) -> RenderPlan:
         scenes.append(PlannedScene(i, ref.scene_id, ref.dataset, ref.split, str(getattr(ref, "source", "")),
                                    n, names, ref))
     config = data_config(job, placement, [s.scene_id for s in scenes])
-    return RenderPlan(job, scenes, shards, config, config_sha256(config), rig, make_config(placement))
+    return RenderPlan(job, scenes, shards, config, config_sha256(config), rig, make_config(placement), rig_files)

@@ -2,7 +2,9 @@
 
 Under the pipeline's advisory lock on the output folder: refuse a folder rendered with a different
 config, or one whose scenes' input files (mesh, MTL, textures: fingerprinted in the manifest's
-``scene_inputs``) changed unless ``force`` re-renders those scenes; delete omnibench's own stale
+``scene_inputs``) changed unless ``force`` re-renders those scenes, or whose rig files (the rig
+YAML and the camchain it names, or a camchain given as the rig: ``rig_inputs``) changed unless
+``force`` re-renders every shard (the rig shapes every group); delete omnibench's own stale
 temp files (only in a folder with a manifest); keep a finished shard only when its size, sha256 and
 row count match the manifest (a shard file the manifest does not list yet — the main process died
 between rename and manifest update — is adopted when its footer names this config and shard and
@@ -146,6 +148,18 @@ def _scene_inputs(plan: RenderPlan, previous: dict | None) -> dict[str, dict[str
     return out
 
 
+def _rig_inputs(plan: RenderPlan, previous: dict | None) -> tuple[dict[str, dict], list[str]]:
+    """Fingerprints of the rig's files (path → fingerprint) and how they differ from those of the
+    shards already in ``previous`` (nothing to compare for a manifest without shards or without
+    ``rig_inputs``)."""
+    old = (previous or {}).get("rig_inputs")
+    old = old if isinstance(old, dict) else None
+    new = fingerprint_files({str(p): p for p in plan.rig_files}, old)
+    if old is None or not (previous or {}).get("shards"):
+        return new, []
+    return new, changed_files(old, new)
+
+
 def _changed_scenes(plan: RenderPlan, previous: dict, inputs: dict) -> dict[str, list[str]]:
     """Scenes with shards in ``previous`` whose input fingerprints differ from ``inputs``."""
     old = previous.get("scene_inputs")
@@ -206,6 +220,13 @@ def resume(plan: RenderPlan, root: Path, previous: dict | None) -> Resumed:
         raise InputError(f"{root}: the input files of scene {sid} changed since its shards were rendered: "
                          f"{summarize_changes(changes)}{more}; re-run with --force to re-render the scenes "
                          f"whose inputs changed, or choose a new --out")
+    rig_inputs, rig_changes = _rig_inputs(plan, previous)
+    if rig_changes and not job.force:
+        raise InputError(f"{root}: the files of rig {job.rig} changed since its shards were rendered: "
+                         f"{summarize_changes(rig_changes)}; re-run with --force to re-render every shard "
+                         f"(the rig shapes every group), or choose a new --out")
+    if rig_changes:
+        changed = {s.scene_id: rig_changes for s in plan.scenes}
     try:
         shards_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -215,6 +236,7 @@ def resume(plan: RenderPlan, root: Path, previous: dict | None) -> Resumed:
 
     state = ManifestState(root, plan, previous)
     state.data["scene_inputs"] = inputs
+    state.data["rig_inputs"] = rig_inputs
     prev_shards = (previous or {}).get("shards", {})
     todo: list[ShardTask] = []
     rerendered: list[str] = []

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,24 +99,40 @@ def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampl
         if not isinstance(cams, list) or not cams:
             raise InputError(f"{where}: type fixed needs a non-empty 'cameras' list")
         return FixedRigSampler([camera_from_yaml(c, f"{where} camera {i}") for i, c in enumerate(cams)], name=name)
-    chain = opts.get("camchain")
-    if not chain:
+    chain_path = _camchain_path(data, base_dir)
+    if chain_path is None:
         raise InputError(f"{where}: type kalibr needs 'camchain: PATH'")
-    chain_path = Path(chain) if os.path.isabs(chain) else base_dir / chain
     T0 = opts.get("T_rig_cam0")
     T0 = None if T0 is None else np.asarray(T0, dtype=np.float64).reshape(4, 4)
     return kalibr_rig(str(chain_path), fov_deg=opts.get("fov_deg"), T_rig_cam0=T0, name=name)
 
 
+class RigRead(NamedTuple):
+    """What :func:`read_rig` read: the sampler, the typed ``placement:`` mapping of the YAML
+    (``PlacementConfig`` fields, see ``omnibench.rigs.placement_options``; {} for a rig without one
+    or a Kalibr camchain) and the files the rig was read from (the YAML or camchain, and the
+    camchain a ``type: kalibr`` YAML names), for a render's manifest to fingerprint."""
+
+    sampler: RigSampler
+    placement: dict
+    files: tuple[Path, ...]
+
+
 def load_rig(name_or_path: str) -> RigSampler:
     """Rig sampler from a preset name (``rigs/<name>.yaml``), a rig YAML path or a Kalibr camchain path."""
-    return load_rig_with_placement(name_or_path)[0]
+    return read_rig(name_or_path).sampler
 
 
-def load_rig_with_placement(name_or_path: str) -> tuple[RigSampler, dict]:
-    """The rig sampler of ``name_or_path`` (see :func:`load_rig`) and the typed ``placement:``
-    mapping of its YAML (``PlacementConfig`` fields, see ``omnibench.rigs.placement_options``;
-    {} for a rig without one or a Kalibr camchain), from one read of the file."""
+def _camchain_path(data: dict, base_dir: Path) -> Path | None:
+    chain = data.get("camchain") if data.get("type") == "kalibr" else None
+    if not isinstance(chain, str) or not chain:
+        return None
+    return Path(chain) if os.path.isabs(chain) else base_dir / chain
+
+
+def read_rig(name_or_path: str) -> RigRead:
+    """The rig of ``name_or_path`` (see :func:`load_rig`) with its placement mapping and the files
+    it came from, from one read of the file."""
     from omnibench.rigs.placement_options import parse_placement
 
     if not name_or_path:
@@ -137,6 +154,8 @@ def load_rig_with_placement(name_or_path: str) -> tuple[RigSampler, dict]:
                                  f"(presets: {', '.join(list_presets()) or 'none found in ' + str(PRESET_DIR)})")
     data = _read_yaml(path)
     if _is_camchain(data):
-        return kalibr_rig(str(path)), {}
+        return RigRead(kalibr_rig(str(path)), {}, (path.absolute(),))
     placement = parse_placement(data.get("placement") or {}, f"rig file {path}: placement")
-    return rig_from_dict(data, path.stem, path.parent, f"rig file {path}"), placement
+    sampler = rig_from_dict(data, path.stem, path.parent, f"rig file {path}")
+    chain = _camchain_path(data, path.parent)
+    return RigRead(sampler, placement, (path.absolute(),) + ((chain.absolute(),) if chain is not None else ()))

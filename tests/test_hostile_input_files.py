@@ -1,0 +1,67 @@
+"""Hostile and mistaken input files: the ``Inputs`` cases of docs/robustness.md.
+
+A changed rig, corrupt shard rows met by ``eval``, partial saved predictions, prediction files that
+are FIFOs or devices, absurd group counts, decompression bombs, malformed calibrations, absurd sizes,
+unknown devices, huge seeds, deeply nested JSON/YAML and an OBJ naming an MTL outside its folder:
+each ends in one error line and a non-zero exit (or the correct result), never a traceback or a hang.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from omnibench.cli import main as cli
+from omnibench.data.manifest import load_manifest
+from omnibench.data.verify import verify_dataset
+
+
+def run_cli(capsys, *argv):
+    """(exit code, stdout, stderr) of one in-process ``omnibench`` call; never a traceback."""
+    capsys.readouterr()
+    rc = cli([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    return rc, out, err
+
+
+def one_error_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()
+            and p.name != ".omnibench.lock"}
+
+
+def _ring(fov: float, pitch: str = "0") -> str:
+    return f"type: ring\nnum_cameras: 2\nfov_deg: {fov}\nradius: 0.05\npitch_deg: {pitch}\n"
+
+
+def test_render_resume_notices_a_changed_rig_yaml(tmp_path, capsys):
+    rig = tmp_path / "myrig.yaml"
+    rig.write_text(_ring(190))
+    base = ["render", "--scenes", "demo:0", "--groups-per-scene", "2", "--groups-per-shard", "1",
+            "--height", "16", "--no-progress", "--rig", rig]
+    out = tmp_path / "ds"
+    assert run_cli(capsys, *base, "--out", out)[0] == 0
+    assert list(load_manifest(out)["rig_inputs"]) == [str(rig)]
+    assert run_cli(capsys, *base, "--out", out)[0] == 0  # unchanged: a plain resume
+    (out / "shards" / "demo_0000-00001.parquet").unlink()
+    rig.write_text(_ring(250))
+    before = tree(out)
+    rc, _, err = run_cli(capsys, *base, "--out", out)
+    line = one_error_line(err)
+    assert rc == 2 and str(rig) in line and "changed" in line and "--force" in line
+    assert tree(out) == before  # no shard of the 250° rig beside those of the 190° one
+    assert not verify_dataset(out).ok  # the deleted shard is still missing; verify reports it as before
+    rc, stdout, _ = run_cli(capsys, *base, "--out", out, "--force")
+    assert rc == 0 and "changed rig" in stdout
+    fresh = tmp_path / "fresh"
+    assert run_cli(capsys, *base, "--out", fresh)[0] == 0
+    a, b = load_manifest(out)["shards"], load_manifest(fresh)["shards"]
+    assert {n: r["sha256"] for n, r in a.items()} == {n: r["sha256"] for n, r in b.items()}
+    assert verify_dataset(out).ok
