@@ -8,13 +8,20 @@ each ends in one error line and a non-zero exit (or the correct result), never a
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
 
 from omnibench.cli import main as cli
-from omnibench.data.manifest import load_manifest
+from omnibench.data.manifest import load_manifest, save_manifest
+from omnibench.data.schema import rows_to_table
 from omnibench.data.verify import verify_dataset
+from omnibench.data.writer import sha256_bytes, table_to_parquet_bytes
+
+RENDER = ["render", "--scenes", "demo:0", "--groups-per-scene", "2", "--height", "16", "--seed", "4",
+          "--groups-per-shard", "1", "--no-progress"]
 
 
 def run_cli(capsys, *argv):
@@ -35,6 +42,32 @@ def one_error_line(err: str) -> str:
 def tree(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()
             and p.name != ".omnibench.lock"}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("inputs") / "ds"
+    assert cli([*RENDER, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture
+def ds(dataset, tmp_path):
+    """A private copy of the dataset to damage."""
+    copy = tmp_path / "ds"
+    shutil.copytree(dataset, copy)
+    return copy
+
+
+def rewrite_shard(ds: Path, name: str, mutate_rows) -> None:
+    """Rewrite shard ``name`` with ``mutate_rows(rows)`` applied, manifest sha256/bytes updated to match."""
+    m = load_manifest(ds)
+    rows = pq.read_table(ds / "shards" / name).to_pylist()
+    mutate_rows(rows)
+    data = table_to_parquet_bytes(rows_to_table(rows), m["config_sha256"], name)
+    (ds / "shards" / name).write_bytes(data)
+    m["shards"][name].update(sha256=sha256_bytes(data), bytes=len(data))
+    save_manifest(ds, m)
 
 
 def _ring(fov: float, pitch: str = "0") -> str:
@@ -65,3 +98,29 @@ def test_render_resume_notices_a_changed_rig_yaml(tmp_path, capsys):
     a, b = load_manifest(out)["shards"], load_manifest(fresh)["shards"]
     assert {n: r["sha256"] for n, r in a.items()} == {n: r["sha256"] for n, r in b.items()}
     assert verify_dataset(out).ok
+
+
+def _nan_pose(rows):
+    rows[0]["T_world_cam"][3] = float("nan")
+
+
+def _lying_size(rows):
+    rows[0]["height"] *= 2
+    rows[0]["width"] *= 2
+
+
+def _odd_width(rows):
+    rows[0]["width"] += 1
+
+
+@pytest.mark.parametrize("mutate", [_nan_pose, _lying_size, _odd_width])
+def test_eval_refuses_rows_that_verify_calls_corrupt(ds, tmp_path, capsys, mutate):
+    name = sorted(load_manifest(ds)["shards"])[0]
+    rewrite_shard(ds, name, mutate)
+    report = verify_dataset(ds)
+    assert [p.shard for p in report.corrupt] == [name]
+    first_problem = report.corrupt[0].problem.split("; ")[0]
+    rc, _, err = run_cli(capsys, "eval", "--method", "sgbm", "--data", ds, "--out", tmp_path / "ev",
+                         "--no-leaderboard")
+    line = one_error_line(err)
+    assert rc == 2 and name in line and first_problem in line and "omnibench verify" in line

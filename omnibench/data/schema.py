@@ -14,6 +14,7 @@ exist on disk (docs/design.md §4).
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -140,16 +141,55 @@ def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=SCHEMA)
 
 
+def row_problems(row: dict[str, Any]) -> list[str]:
+    """What is wrong with one shard row's scalar and pose columns (cells not decoded): the size
+    (``width == 2 * height``), list columns of ``num_views`` entries, ``T_world_cam`` (row-major 4x4
+    per view, metres) finite, ``fov_deg`` positive and finite. ``verify`` reports every problem;
+    :func:`row_to_group` refuses a row with any, so readers (``eval``, ``train``) stop where
+    ``verify`` says CORRUPT."""
+    gid = row.get("group_id")
+    s, h, w = row.get("num_views"), row.get("height"), row.get("width")
+    problems = []
+    if not all(isinstance(v, int) and v > 0 for v in (s, h, w)):
+        return [f"{gid}: num_views {s!r}, height {h!r}, width {w!r} are not positive counts"]
+    if w != 2 * h:
+        problems.append(f"{gid}: width {w} != 2 x height {h}")
+    if any(not isinstance(row.get(k), list) or len(row[k]) != s for k in ("fov_deg", "rgb", "depth")):
+        problems.append(f"{gid}: list columns do not hold num_views={s} entries")
+        return problems
+    T = np.asarray(row["T_world_cam"] if row.get("T_world_cam") is not None else [], dtype=np.float64)
+    if T.size != 16 * s or not np.all(np.isfinite(T)):
+        problems.append(f"{gid}: T_world_cam holds {T.size} values (expected {16 * s}) or non-finite ones")
+    if not all(f is not None and 0 < f and math.isfinite(f) for f in row["fov_deg"]):
+        problems.append(f"{gid}: fov_deg {row['fov_deg']} not positive/finite")
+    return problems
+
+
+def view_problems(gid: str, k: int, height: int, width: int, rgb: np.ndarray, depth: np.ndarray) -> list[str]:
+    """What is wrong with view ``k``'s decoded cells: the PNG (h, w, 3) and the EXR (h, w) of the
+    row's stated size, depth (range, metres) finite and non-negative."""
+    problems = []
+    if rgb.shape != (height, width, 3):
+        problems.append(f"{gid} view {k}: PNG is {rgb.shape}, expected {(height, width, 3)}")
+    if depth.shape != (height, width):
+        problems.append(f"{gid} view {k}: EXR is {depth.shape}, expected {(height, width)}")
+    elif not np.all(np.isfinite(depth)) or depth.min() < 0:
+        problems.append(f"{gid} view {k}: depth has negative or non-finite values")
+    return problems
+
+
 def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
-    """One Parquet row (dict of Python values) -> a decoded :class:`Group`.
+    """One Parquet row (dict of Python values) -> a decoded :class:`Group`; a row with any of
+    :func:`row_problems` or :func:`view_problems` is an InputError naming the first.
 
     The valid mask is ``depth > 0`` (docs/design.md §3: 0 means invalid).
     """
-    s = int(row["num_views"])
+    problems = row_problems(row)
+    if problems:
+        raise InputError(problems[0])
+    s, h, w = int(row["num_views"]), int(row["height"]), int(row["width"])
     gid = row.get("group_id", "?")
     T = np.asarray(row["T_world_cam"], dtype=np.float64)
-    if T.size != 16 * s or len(row["fov_deg"]) != s or len(row["rgb"]) != s or len(row["depth"]) != s:
-        raise InputError(f"group {gid!r}: columns disagree with num_views={s}")
     T = T.reshape(s, 4, 4)
     views = []
     for i in range(s):
@@ -158,6 +198,9 @@ def row_to_group(row: dict[str, Any], decode: bool = True) -> Group:
             depth = codecs.decode_exr(row["depth"][i])
         except InputError as e:
             raise InputError(f"group {gid!r} view {i}: {e}") from e
+        problems = view_problems(gid, i, h, w, rgb, depth)
+        if problems:
+            raise InputError(problems[0])
         normals = None
         if row.get("normals") is not None:
             try:

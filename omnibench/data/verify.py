@@ -10,19 +10,17 @@ the manifest does not know and stale temp files are reported too.
 
 from __future__ import annotations
 
-import math
 import os
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import pyarrow.parquet as pq
 
 from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
-from omnibench.data.schema import META_SHARD, SCHEMAS, cell_bytes
+from omnibench.data.schema import META_SHARD, SCHEMAS, cell_bytes, row_problems, view_problems
 from omnibench.data.writer import is_temp_name
 from omnibench.fs.fingerprint import sha256_file
 from omnibench.errors import InputError
@@ -63,29 +61,19 @@ def _check_rows(table, name: str, rec: dict, decode: bool, report: VerifyReport)
         gid = d["group_id"][r]
         if scene is not None and first is not None and gid != f"{scene}/{first + r}":
             problems.append(f"row {r}: group id {gid!r}, expected {scene}/{first + r}")
-        s, h, w = d["num_views"][r], d["height"][r], d["width"][r]
-        if w != 2 * h:
-            problems.append(f"{gid}: width {w} != 2 x height {h}")
-        if len(d["fov_deg"][r]) != s or len(d["rgb"][r]) != s or len(d["depth"][r]) != s:
-            problems.append(f"{gid}: list columns do not hold num_views={s} entries")
-            continue
-        T = np.asarray(d["T_world_cam"][r], dtype=np.float64)
-        if T.size != 16 * s or not np.all(np.isfinite(T)):
-            problems.append(f"{gid}: T_world_cam holds {T.size} values (expected {16 * s}) or non-finite ones")
-        if not all(0 < f and math.isfinite(f) for f in d["fov_deg"][r]):
-            problems.append(f"{gid}: fov_deg {d['fov_deg'][r]} not positive/finite")
+        row = {k: d[k][r] for k in ("group_id", "num_views", "height", "width", "fov_deg", "rgb", "depth",
+                                     "T_world_cam")}
+        problems += row_problems(row)
+        s, h, w = row["num_views"], row["height"], row["width"]
+        if not (isinstance(s, int) and all(isinstance(row[c], list) and len(row[c]) == s for c in ("rgb", "depth"))):
+            continue  # cells cannot be matched to views
         if not decode:
             continue
         for k in range(s):
             try:
                 rgb = codecs.decode_png(cell_bytes(d["rgb"][r][k]))
-                if rgb.shape != (h, w, 3):
-                    problems.append(f"{gid} view {k}: PNG is {rgb.shape}, expected {(h, w, 3)}")
                 depth = codecs.decode_exr(d["depth"][r][k])
-                if depth.shape != (h, w):
-                    problems.append(f"{gid} view {k}: EXR is {depth.shape}, expected {(h, w)}")
-                elif not np.all(np.isfinite(depth)) or depth.min() < 0:
-                    problems.append(f"{gid} view {k}: depth has negative or non-finite values")
+                problems += view_problems(gid, k, h, w, rgb, depth)
             except InputError as e:
                 problems.append(f"{gid} view {k}: {e}")
             report.cells_checked += 2
