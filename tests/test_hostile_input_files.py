@@ -124,3 +124,50 @@ def test_eval_refuses_rows_that_verify_calls_corrupt(ds, tmp_path, capsys, mutat
                          "--no-leaderboard")
     line = one_error_line(err)
     assert rc == 2 and name in line and first_problem in line and "omnibench verify" in line
+
+
+def test_eval_saves_again_a_group_whose_saved_predictions_are_partial(dataset, tmp_path, capsys):
+    from omnibench.methods.predictions import read_depth_exr
+
+    pred = tmp_path / "pred"
+    argv = ["eval", "--method", "sgbm", "--data", dataset, "--out", tmp_path / "ev", "--no-leaderboard",
+            "--save-predictions", pred]
+    assert run_cli(capsys, *argv)[0] == 0
+    group = sorted(p.parent for p in pred.rglob("view0.exr"))[0]
+    views = sorted(group.glob("view?.exr"))
+    assert len(views) >= 3
+    kept = read_depth_exr(views[-1])
+    # what a disk that filled after the first views of an already-scored run leaves (each file is atomic)
+    for p in views[2:]:
+        p.unlink()
+    rc, out, _ = run_cli(capsys, *argv)
+    assert rc == 0
+    assert all(p.is_file() for p in views)
+    assert (read_depth_exr(views[-1]) == kept).all()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero", "huge"])
+def test_prediction_file_that_is_a_fifo_a_device_or_too_large_is_refused(dataset, tmp_path, capsys, kind):
+    import os
+    import subprocess
+    import sys
+
+    pred = tmp_path / "pred"
+    assert run_cli(capsys, "eval", "--method", "sgbm", "--data", dataset, "--out", tmp_path / "ev",
+                   "--no-leaderboard", "--save-predictions", pred)[0] == 0
+    victim = sorted(pred.rglob("view0.exr"))[0]
+    victim.unlink()
+    if kind == "fifo":
+        os.mkfifo(victim)
+    elif kind == "dev_zero":
+        victim.symlink_to("/dev/zero")
+    else:  # a sparse regular file far larger than any EXR of the dataset's 16 x 32 views
+        with open(victim, "wb") as f:
+            f.truncate(1 << 32)
+    # a separate process with a deadline: reading a FIFO with no writer would block forever
+    cmd = [sys.executable, "-m", "omnibench", "eval", "--method", "predictions", "--pred-dir", str(pred),
+           "--data", str(dataset), "--out", str(tmp_path / "ev2"), "--no-leaderboard"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    line = one_error_line(r.stderr)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and str(victim) in line
+    assert ("not a regular file" if kind != "huge" else "refusing to read it") in line

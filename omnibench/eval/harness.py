@@ -451,8 +451,8 @@ def _scale_free_warning(name: str, description: dict | None) -> str:
 
 
 def _predictions_exist(root: Path, names: list[str], group) -> bool:
-    for n in names:
-        d = (root if len(names) == 1 else root / n) / group.group_id
-        if not ((d / "view0.exr").exists() or (d / "fused.exr").exists()):
-            return False
-    return True
+    """Every method's saved prediction of ``group`` is complete (a partial one is saved again)."""
+    from omnibench.methods.predictions import saved_output_complete
+
+    return all(saved_output_complete(root if len(names) == 1 else root / n, group.group_id, group.num_views)
+               for n in names)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import warnings
 from pathlib import Path
 
@@ -69,18 +70,53 @@ def write_depth_exr(path: Path, depth: np.ndarray) -> None:
     atomic_write_bytes(path, encode_exr(np.asarray(depth, dtype=np.float32), "float32"))
 
 
-def read_depth_exr(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Read a single-channel EXR as [H, W] float32; InputError naming the file when unreadable or of
-    the wrong ``shape``."""
-    from omnibench.data.codecs import decode_exr
+#: Largest prediction file read when the expected size is not known (bytes).
+MAX_PREDICTION_BYTES = 1 << 30
 
-    path = Path(path)
+
+def max_prediction_bytes(shape: tuple[int, int] | None) -> int:
+    """The largest plausible EXR of an [H, W] map: 4 channels of float32 uncompressed (a
+    single-channel file needs a quarter of that) plus 1 MiB of header and offset tables."""
+    if shape is None:
+        return MAX_PREDICTION_BYTES
+    return 16 * int(shape[0]) * int(shape[1]) + (1 << 20)
+
+
+def _read_prediction_bytes(path: Path, limit: int) -> bytes:
+    """The bytes of ``path`` if it is a regular file of at most ``limit`` bytes. Opened non-blocking
+    and checked on the open descriptor, so a FIFO neither hangs the open nor is read, and a device
+    (``/dev/zero``) is refused before any byte is read."""
     try:
-        data = path.read_bytes()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise InputError(f"prediction file missing: {path}") from None
     except OSError as e:
-        raise InputError(f"cannot read prediction file {path}: {e}") from e
+        raise InputError(f"cannot read prediction file {path}: {e.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"prediction file {path} is not a regular file; refusing to read it")
+        if st.st_size > limit:
+            raise InputError(f"prediction file {path} is {st.st_size} B, more than the {limit} B an EXR of "
+                             f"this size can need; refusing to read it")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            data = f.read(limit + 1)
+    except OSError as e:
+        raise InputError(f"cannot read prediction file {path}: {e.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:  # grew while being read
+        raise InputError(f"prediction file {path} is more than {limit} B; refusing to read it")
+    return data
+
+
+def read_depth_exr(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a single-channel EXR as [H, W] float32; InputError naming the file when it is not a
+    regular file, is larger than an EXR of ``shape`` can be, is unreadable or of the wrong ``shape``."""
+    from omnibench.data.codecs import decode_exr
+
+    path = Path(path)
+    data = _read_prediction_bytes(path, max_prediction_bytes(shape))
     try:
         arr = decode_exr(data)
     except InputError as e:
@@ -112,6 +148,19 @@ def save_method_output(root: str | os.PathLike, group_id: str, out: MethodOutput
                 write_depth_exr(confidence_path(root, group_id, k), out.confidence[k])
     else:
         write_depth_exr(fused_path(root, group_id), out.fused_depth)
+
+
+def saved_output_complete(root: str | os.PathLike, group_id: str, num_views: int) -> bool:
+    """True when :func:`save_method_output` finished group ``group_id`` under ``root``: its
+    ``fused.exr``, or ``view<k>.exr`` for every one of ``num_views`` views with
+    ``view<k>_confidence.exr`` for all or none of them. Each file is written atomically, so a save
+    cut short (a full disk, a kill) leaves some of a group's files missing, never one half-written."""
+    root = Path(root)
+    if fused_path(root, group_id).is_file():
+        return True
+    views = [view_path(root, group_id, k).is_file() for k in range(num_views)]
+    confs = [confidence_path(root, group_id, k).is_file() for k in range(num_views)]
+    return all(views) and (all(confs) or not any(confs))
 
 
 class PredictionsMethod(Method):
