@@ -171,3 +171,38 @@ def test_prediction_file_that_is_a_fifo_a_device_or_too_large_is_refused(dataset
     line = one_error_line(r.stderr)
     assert r.returncode == 2 and "Traceback" not in r.stderr and str(victim) in line
     assert ("not a regular file" if kind != "huge" else "refusing to read it") in line
+
+
+def _plan_peak_bytes(tmp_path, groups: int) -> tuple[int, object]:
+    import tracemalloc
+
+    from omnibench.generate.dryrun import dry_run
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.plan import plan_render
+
+    job = RenderJob.from_options(out=str(tmp_path / "x"), scenes="demo:0,demo:1", groups_per_scene=groups,
+                                 groups_per_shard=1, height=16)
+    tracemalloc.start()
+    try:
+        plan = plan_render(job)
+        dry_run(plan)
+        return tracemalloc.get_traced_memory()[1], plan
+    finally:
+        tracemalloc.stop()
+
+
+def test_planning_memory_does_not_grow_with_the_group_count(tmp_path, capsys):
+    _plan_peak_bytes(tmp_path, 2)  # imports and caches out of the way
+    small, _ = _plan_peak_bytes(tmp_path, 2)
+    big, _ = _plan_peak_bytes(tmp_path, 10**6)  # a million shards: ~300 MB if each were a record
+    assert big < small + (1 << 20), (small, big)
+    _, plan = _plan_peak_bytes(tmp_path, 10**12)
+    last = plan.shards[-1]
+    assert len(plan.shards) == 2 * 10**12 and last.scene_id == "demo_0001" and last.first == 10**12 - 1
+    assert last.name in plan.scenes[1].shards and last.name not in plan.scenes[0].shards
+    assert list(plan.shards[:3]) == [plan.shards[0], plan.shards[1], plan.shards[2]]
+    argv = ["render", "--scenes", "demo:0", "--groups-per-scene", 10**12, "--out", tmp_path / "big"]
+    rc, out, _ = run_cli(capsys, *argv, "--dry-run")
+    assert rc == 0 and "15625000000 shards" in out and "refused above" in out
+    rc, _, err = run_cli(capsys, *argv)
+    assert rc == 2 and "shards fit a manifest" in one_error_line(err) and not (tmp_path / "big").exists()

@@ -130,9 +130,14 @@ def _print_dry_run(d) -> None:
 
 def plan_json(plan, dry) -> dict:
     """The render plan (job, config, scenes, shards, rig, placement) and its dry-run estimate
-    (``DryRunPlan.to_dict()``) as JSON-ready data."""
+    (``DryRunPlan.to_dict()``) as JSON-ready data; it lists every shard, so a plan too large to
+    render is refused (``check_size``)."""
+    from omnibench.generate.plan import check_size
+
+    check_size(plan)
     return {"job": dataclasses.asdict(plan.job), "config": plan.config, "config_sha256": plan.config_sha256,
-            "scenes": [dataclasses.asdict(s) for s in plan.scenes],
+            "scenes": [{**dataclasses.asdict(dataclasses.replace(s, shards=())), "shards": list(s.shards)}
+                       for s in plan.scenes],
             "shards": [dataclasses.asdict(t) for t in plan.shards],
             "rig": {"name": plan.rig.name, "params": plan.rig.params},
             "placement": dataclasses.asdict(plan.placement), "num_groups": plan.num_groups,

@@ -175,6 +175,11 @@ def dry_run(plan) -> DryRunPlan:
         warnings.append(f"--workers {job.workers} x ~{worker_bytes / gb:.1f} GB per worker (largest scene) = "
                         f"{job.workers * worker_bytes / gb:.1f} GB exceeds this machine's "
                         f"{machine / gb:.1f} GB of RAM: use --workers {fit} or less, or --texture-max-size")
+    from omnibench.generate.plan import MAX_SHARDS
+
+    if len(plan.shards) > MAX_SHARDS:
+        warnings.append(f"{len(plan.shards)} shards planned: a render is refused above {MAX_SHARDS} shards (the "
+                        f"manifest lists every shard); lower --groups-per-scene or raise --groups-per-shard")
     total = per_group * plan.num_groups + _SHARD_OVERHEAD_BYTES * len(plan.shards) + _MANIFEST_BYTES
     return DryRunPlan(
         out=str(job.out), num_scenes=len(plan.scenes), num_groups=plan.num_groups, num_shards=len(plan.shards),

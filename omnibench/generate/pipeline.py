@@ -30,7 +30,7 @@ from omnibench.fs.guard import output_folder
 from omnibench.fs.lock import folder_lock
 from omnibench.generate.executors import InProcessExecutor, LocalPoolExecutor, RayExecutor, ShardDone, ShardFailed
 from omnibench.generate.job import RenderJob
-from omnibench.generate.plan import RenderPlan, plan_render
+from omnibench.generate.plan import RenderPlan, check_size, plan_render
 from omnibench.generate.resume import ManifestState, resume
 from omnibench.generate.shard_builder import ShardTask, WorkerSettings
 
@@ -177,6 +177,7 @@ def render_dataset(job: RenderJob, progress: Callable[[ProgressEvent], None] | N
     """
     t0 = time.perf_counter()
     plan = plan or plan_render(job)
+    check_size(plan)
     root = output_folder(plan.job.out)
     with folder_lock(root, "render"):
         previous = load_manifest(root)

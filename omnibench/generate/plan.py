@@ -9,8 +9,10 @@ parse or read nothing again.
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,45 @@ from omnibench.rigs.placement import PlacementConfig
 from omnibench.rigs.spec import RigSampler
 from omnibench.scenes.sources import SceneRef
 
-__all__ = ["PlannedScene", "RenderPlan", "data_config", "groups_for", "plan_render", "shard_name"]
+__all__ = ["MAX_SHARDS", "PlannedScene", "PlannedShards", "RenderPlan", "SceneShardNames", "check_size",
+           "data_config", "groups_for", "plan_render", "shard_name"]
+
+#: Most shards one render may plan: the manifest lists every shard (a few hundred bytes each) and
+#: readers refuse a manifest over ``MANIFEST_MAX_BYTES`` (256 MiB).
+MAX_SHARDS = 500_000
+
+
+class SceneShardNames(Sequence):
+    """The shard names of one scene, ``shard_name(scene_id, k)`` for ``k < count``, made on access:
+    a plan costs memory per scene, not per shard or group."""
+
+    def __init__(self, scene_id: str, count: int):
+        self.scene_id, self.count = scene_id, count
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(self.count))]
+        if k < 0:
+            k += self.count
+        if not 0 <= k < self.count:
+            raise IndexError(f"shard {k} of scene {self.scene_id!r} out of range ({self.count} shards)")
+        return shard_name(self.scene_id, k)
+
+    def __contains__(self, name) -> bool:
+        prefix = shard_name(self.scene_id, 0)[: -len("00000.parquet")]
+        if not isinstance(name, str) or not name.startswith(prefix) or not name.endswith(".parquet"):
+            return False
+        digits = name[len(prefix): -len(".parquet")]
+        return digits.isdigit() and int(digits) < self.count and shard_name(self.scene_id, int(digits)) == name
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other) if isinstance(other, Sequence) else NotImplemented
+
+    def __repr__(self) -> str:
+        return f"SceneShardNames({self.scene_id!r}, {self.count})"
 
 
 @dataclass
@@ -36,8 +76,42 @@ class PlannedScene:
     split: str
     source: str
     num_groups: int
-    shards: list[str]
+    shards: SceneShardNames
     ref: SceneRef
+
+
+class PlannedShards(Sequence):
+    """Every shard of a plan in order (scene by scene, groups consecutive), each
+    :class:`ShardTask` computed from the scene's group count on access; memory is O(scenes)."""
+
+    def __init__(self, scenes: list[PlannedScene], groups_per_shard: int):
+        self.scenes, self.per_shard = scenes, groups_per_shard
+        self.starts: list[int] = []   # index of each scene's first shard
+        total = 0
+        for sc in scenes:
+            self.starts.append(total)
+            total += len(sc.shards)
+        self.total = total
+
+    def __len__(self) -> int:
+        return self.total
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(self.total))]
+        if i < 0:
+            i += self.total
+        if not 0 <= i < self.total:
+            raise IndexError(f"shard {i} out of range ({self.total} shards)")
+        si = bisect.bisect_right(self.starts, i) - 1
+        sc, k = self.scenes[si], i - self.starts[si]
+        first = k * self.per_shard
+        return ShardTask(name=sc.shards[k], scene_index=sc.index, scene_id=sc.scene_id, dataset=sc.ref.dataset,
+                         split=sc.split, first=first, count=min(self.per_shard, sc.num_groups - first))
+
+    def __iter__(self):
+        for i in range(self.total):
+            yield self[i]
 
 
 @dataclass
@@ -48,7 +122,7 @@ class RenderPlan:
 
     job: RenderJob
     scenes: list[PlannedScene]
-    shards: list[ShardTask]
+    shards: PlannedShards
     config: dict[str, Any]
     config_sha256: str
     rig: RigSampler
@@ -126,21 +200,25 @@ def plan_render(job: RenderJob) -> RenderPlan:
     if not refs:
         raise InputError(f"scene spec {job.scenes!r} lists no scenes")
     seen: dict[str, int] = {}
-    scenes, shards = [], []
+    scenes = []
     for i, ref in enumerate(refs):
         if ref.scene_id in seen:
             raise InputError(f"scene spec {job.scenes!r} lists scene {ref.scene_id!r} twice "
                              f"(positions {seen[ref.scene_id]} and {i})")
         seen[ref.scene_id] = i
         n = groups_for(job, ref.scene_id)
-        names = []
-        for k, first in enumerate(range(0, n, job.groups_per_shard)):
-            t = ShardTask(name=shard_name(ref.scene_id, k), scene_index=i, scene_id=ref.scene_id,
-                          dataset=ref.dataset, split=ref.split, first=first,
-                          count=min(job.groups_per_shard, n - first))
-            shards.append(t)
-            names.append(t.name)
+        names = SceneShardNames(ref.scene_id, -(-n // job.groups_per_shard))
         scenes.append(PlannedScene(i, ref.scene_id, ref.dataset, ref.split, str(getattr(ref, "source", "")),
                                    n, names, ref))
     config = data_config(job, placement, [s.scene_id for s in scenes])
-    return RenderPlan(job, scenes, shards, config, config_sha256(config), rig, make_config(placement), rig_files)
+    return RenderPlan(job, scenes, PlannedShards(scenes, job.groups_per_shard), config, config_sha256(config),
+                      rig, make_config(placement), rig_files)
+
+
+def check_size(plan: RenderPlan) -> None:
+    """Refuse a plan of more than :data:`MAX_SHARDS` shards (InputError): its manifest, which lists
+    every shard, would be larger than readers accept. Asked before anything is written."""
+    if len(plan.shards) > MAX_SHARDS:
+        raise InputError(f"the render plans {len(plan.shards)} shards ({plan.num_groups} groups); at most "
+                         f"{MAX_SHARDS} shards fit a manifest: lower --groups-per-scene or raise "
+                         f"--groups-per-shard")

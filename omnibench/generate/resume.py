@@ -112,7 +112,7 @@ class ManifestState:
             done = sum(1 for n in s.shards if n in shards)
             status = "failed" if s.scene_id in failed else ("done" if done == len(s.shards) else "pending")
             entry = {"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
-                     "groups": s.num_groups, "shards": s.shards, "status": status}
+                     "groups": s.num_groups, "shards": list(s.shards), "status": status}
             facts = next((shards[n]["scene"] for n in s.shards if n in shards and shards[n].get("scene")), None)
             if facts:
                 entry.update(facts)   # placement (indoor decision), load_warnings
