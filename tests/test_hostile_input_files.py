@@ -206,3 +206,79 @@ def test_planning_memory_does_not_grow_with_the_group_count(tmp_path, capsys):
     assert rc == 0 and "15625000000 shards" in out and "refused above" in out
     rc, _, err = run_cli(capsys, *argv)
     assert rc == 2 and "shards fit a manifest" in one_error_line(err) and not (tmp_path / "big").exists()
+
+
+def _bomb_obj(folder: Path) -> Path:
+    """An OBJ whose MTL names a 30000 x 30000 PNG (a header only: PIL refuses it as a decompression bomb)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "big.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 30000, 30000, 8, 2, 0, 0, 0))
+                                     + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b""))
+    (folder / "room.mtl").write_text("newmtl wall\nKd 0.5 0.5 0.5\nmap_Kd big.png\n")
+    obj = folder / "room.obj"
+    obj.write_text("mtllib room.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\n"
+                   "usemtl wall\nf 1/1 2/2 3/3\nf 1/1 2/2 4/3\n")
+    return obj
+
+
+def test_decompression_bomb_texture_is_one_line(tmp_path, capsys):
+    obj = _bomb_obj(tmp_path / "bomb")
+    for argv in (["scenes", "list", "--scenes", f"mesh:{obj}", "--triangles"],
+                 ["scenes", "export", f"mesh:{obj}", "--out", tmp_path / "o.ply"],
+                 ["render", "--scenes", f"mesh:{obj}", "--groups-per-scene", 1, "--dry-run", "--out", tmp_path / "ds"]):
+        rc, out, err = run_cli(capsys, *argv)
+        text = out + err
+        assert rc != 0 and "big.png" in text and "too large to decode" in text, argv
+    assert not (tmp_path / "o.ply").exists() and not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize("rig_text, key", [
+    ("type: kalibr\ncamchain: chain.yaml\nT_rig_cam0: [1, 2, 3]\n", "T_rig_cam0"),
+    ("type: kalibr\ncamchain: chain.yaml\nT_rig_cam0: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, .nan], [0, 0, 0, 1]]\n",
+     "T_rig_cam0"),
+    (_ring(190, ".nan"), "pitch_deg"),
+    (_ring(190, "abc"), "pitch_deg"),
+    ("type: ring\nnum_cameras: abc\nfov_deg: 190\n", "num_cameras"),
+    ("type: random\nnum_cameras: 4\nfov_deg: [160, 360]\nradius: .inf\n", "radius"),
+    ("type: fixed\ncameras:\n  - {fov_deg: 190, position: [0, .nan, 0]}\n", "position"),
+    ("type: fixed\ncameras:\n  - {fov_deg: 190, yaw_deg: .nan}\n", "yaw_deg"),
+    ("[" * 20000, "nested too deeply"),
+])
+def test_bad_rig_values_are_refused_at_rig_load(tmp_path, capsys, rig_text, key):
+    import yaml
+
+    (tmp_path / "chain.yaml").write_text(yaml.safe_dump({"cam0": {
+        "camera_model": "pinhole", "intrinsics": [40.0, 40.0, 47.5, 35.5], "distortion_model": "none",
+        "distortion_coeffs": [], "resolution": [96, 72]}}))
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(rig_text)
+    rc, _, err = run_cli(capsys, "render", "--scenes", "demo:0", "--groups-per-scene", 1, "--rig", rig, "--dry-run",
+                         "--out", tmp_path / "ds")
+    line = one_error_line(err)
+    assert rc == 2 and str(rig) in line and key in line
+
+
+def test_deeply_nested_calibration_and_trtexec_json_are_one_line(tmp_path, capsys):
+    deep_yaml, deep_json = tmp_path / "deep.yaml", tmp_path / "deep.json"
+    deep_yaml.write_text("[" * 20000)
+    deep_json.write_text("[" * 100000 + "]" * 100000)
+    photo = tmp_path / "p.png"
+    photo.write_bytes(b"")
+    rc, _, err = run_cli(capsys, "convert", "--calib", deep_yaml, "--image", photo, "--height", 16,
+                         "--out", tmp_path / "o.png")
+    assert rc == 2 and "nested too deeply" in one_error_line(err)
+    import json
+
+    times = tmp_path / "times.json"
+    times.write_text(json.dumps([{"computeMs": 1.0 + i / 10, "latencyMs": 1.5 + i / 10} for i in range(10)]))
+    labels = ["--device", "Jetson", "--power-mode", "MAXN", "--precision", "fp16", "--no-write"]
+    assert run_cli(capsys, "bench", "import-trtexec", "--times", times, *labels)[0] == 0  # the valid file passes
+    for extra in (["--times", deep_json], ["--times", times, "--profile", deep_json]):
+        rc, _, err = run_cli(capsys, "bench", "import-trtexec", *extra, *labels)
+        line = one_error_line(err)
+        assert rc == 2 and str(deep_json) in line and "nested too deeply" in line, line

@@ -117,6 +117,11 @@ _DEVICE = re.compile(_PREFIX + r"(?:Selected Device|Device):\s*(?P<v>.+?)\s*$")
 _SHAPES = re.compile(r"--shapes=(\S+)")
 
 
+def _json_problem(e: Exception) -> str:
+    # the JSON decoder recurses once per nesting level: a deeply nested file is refused, not a crash
+    return "nested too deeply" if isinstance(e, RecursionError) else str(e)
+
+
 def _parse_stat_body(body: str, where: str) -> SummaryStats:
     values: dict[str, float] = {}
     percentiles: dict[float, float] = {}
@@ -237,8 +242,8 @@ def parse_export_times(data: Any, where: str = "times JSON", warmup: int | None 
     if isinstance(data, (str, bytes)):
         try:
             data = json.loads(data)
-        except json.JSONDecodeError as e:
-            raise InputError(f"{where}: not valid JSON ({e})") from None
+        except (json.JSONDecodeError, RecursionError) as e:
+            raise InputError(f"{where}: not valid JSON ({_json_problem(e)})") from None
     if not isinstance(data, list) or not data:
         raise InputError(f"{where}: expected a non-empty JSON array of per-query objects (trtexec --exportTimes)")
     entries = data[warmup:] if warmup else data
@@ -284,8 +289,8 @@ def parse_export_profile(data: Any, where: str = "profile JSON", top: int = 5) -
     if isinstance(data, (str, bytes)):
         try:
             data = json.loads(data)
-        except json.JSONDecodeError as e:
-            raise InputError(f"{where}: not valid JSON ({e})") from None
+        except (json.JSONDecodeError, RecursionError) as e:
+            raise InputError(f"{where}: not valid JSON ({_json_problem(e)})") from None
     if not isinstance(data, list) or not data or not isinstance(data[0], dict) or "count" not in data[0]:
         raise InputError(f"{where}: expected an array starting with {{\"count\": N}} (trtexec --exportProfile)")
     layers = []
@@ -334,8 +339,8 @@ def load_trtexec(log: str | Path | None = None, times: str | Path | None = None,
         text = _read(times, "trtexec times JSON")
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise InputError(f"{times}: not valid JSON ({e})") from None
+        except (json.JSONDecodeError, RecursionError) as e:
+            raise InputError(f"{times}: not valid JSON ({_json_problem(e)})") from None
         drop = 0
         if log_run is not None and log_run.iterations and isinstance(data, list) and len(data) > log_run.iterations:
             drop = len(data) - log_run.iterations

@@ -8,6 +8,22 @@ import argparse
 from omnibench.errors import InputError
 
 
+#: Largest ``--seed``: torch and numpy take any seed of 63 bits.
+MAX_SEED = 2**63 - 1
+
+
+def seed(text: str) -> int:
+    """argparse type of ``--seed``: an integer in 0..2**63-1 (torch refuses seeds past 64 bits with
+    an overflow deep inside, after the work has started)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..2**63-1, got {text}")
+    return value
+
+
 def key_values(items, flag: str, form: str = "KEY=VALUE") -> dict[str, str]:
     """Parse repeated ``KEY=VALUE`` options into a dict; malformed or repeated keys are an error
     naming ``flag``."""

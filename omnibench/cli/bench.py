@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+from omnibench.cli._args import seed
 from omnibench.cli._style import add_output_options, info, show_progress
 
 ORDER = 60
@@ -54,7 +55,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     h.add_argument("--fusion", default="mean", choices=("mean", "nearest", "weighted"),
                    help="fusion strategy for --end-to-end (mean is the paper's)")
     h.add_argument("--workdir", default=None, help="keep the ONNX/engine files here (default: a temporary folder)")
-    h.add_argument("--seed", type=int, default=0, help="seed of the random weights and inputs")
+    h.add_argument("--seed", type=seed, default=0, help="seed of the random weights and inputs")
     _add_table_options(p)
 
 

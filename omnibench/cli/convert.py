@@ -60,10 +60,10 @@ def run(args) -> int:
 
     from omnibench.errors import InputError
     from omnibench.geometry.kalibr import load_camchain
+    from omnibench.geometry.erp import check_height
     from omnibench.geometry.resample import camera_to_erp
 
-    if args.height <= 0:
-        raise InputError(f"--height must be a positive integer, got {args.height}")
+    check_height(args.height)
     chain = load_camchain(args.calib)
     images = args.image
     cams = args.cam or [f"cam{i}" for i in range(len(images))]

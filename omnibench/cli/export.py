@@ -4,6 +4,7 @@ See docs/deploy.md."""
 
 from __future__ import annotations
 
+from omnibench.cli._args import seed
 from omnibench.cli._style import add_output_options, info
 
 ORDER = 65
@@ -41,7 +42,7 @@ def register(subparsers) -> None:
     p.add_argument("--atol", type=float, default=None, help="parity tolerance, absolute (default 1e-4; fp16 2e-2)")
     p.add_argument("--rtol", type=float, default=None, help="parity tolerance, relative (default 1e-3; fp16 2e-2)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
-    p.add_argument("--seed", type=int, default=0, help="seed of random weights and parity inputs")
+    p.add_argument("--seed", type=seed, default=0, help="seed of random weights and parity inputs")
     add_output_options(p)
     p.set_defaults(func=run)
 

@@ -39,6 +39,19 @@ def erp_width(height: int) -> int:
     return 2 * int(height)
 
 
+#: Largest ERP height ``convert`` and ``infer`` produce (width 2x): 8192 x 16384 is 134 M pixels per
+#: image, several GB of float32 rays and maps; more is a typo, not a panorama.
+MAX_HEIGHT = 8192
+
+
+def check_height(height, flag: str = "--height") -> int:
+    """``height`` when it is an integer ERP height in 1..:data:`MAX_HEIGHT`, else InputError naming ``flag``."""
+    if isinstance(height, bool) or not isinstance(height, int) or not 1 <= height <= MAX_HEIGHT:
+        raise InputError(f"{flag} must be an integer in 1..{MAX_HEIGHT} (ERP height in pixels, width 2x), "
+                         f"got {height!r}")
+    return height
+
+
 def _check_hw(height: int, width: int | None) -> tuple[int, int]:
     width = erp_width(height) if width is None else int(width)
     if width != 2 * height:

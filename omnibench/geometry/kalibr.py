@@ -92,7 +92,9 @@ def _numbers(path: str, key: str, value, n: int | None = None) -> list[float]:
     return vals
 
 
-def _matrix(path: str, key: str, value) -> np.ndarray:
+def rigid_matrix(path: str, key: str, value) -> np.ndarray:
+    """``value`` (4 rows of 4 finite numbers) as a rigid 4x4 transform (metres), re-orthonormalized;
+    InputError naming ``path`` and ``key`` otherwise."""
     if not isinstance(value, (list, tuple)) or len(value) != 4:
         raise InputError(f"{path}: '{key}' must be a 4x4 matrix (4 rows of 4 numbers), got {value!r}")
     T = np.array([_numbers(path, key, row, 4) for row in value], dtype=np.float64)
@@ -176,8 +178,8 @@ def parse_camchain(data, path: str = "camchain") -> Camchain:
         if i > 0:
             if "T_cn_cnm1" not in entry:
                 raise InputError(f"{path}: {name} has no 'T_cn_cnm1' (its pose relative to cam{i - 1})")
-            T_cn_cam0 = _matrix(path, f"{name}.T_cn_cnm1", entry["T_cn_cnm1"]) @ T_cn_cam0
-        T_imu = _matrix(path, f"{name}.T_cam_imu", entry["T_cam_imu"]) if "T_cam_imu" in entry else None
+            T_cn_cam0 = rigid_matrix(path, f"{name}.T_cn_cnm1", entry["T_cn_cnm1"]) @ T_cn_cam0
+        T_imu = rigid_matrix(path, f"{name}.T_cam_imu", entry["T_cam_imu"]) if "T_cam_imu" in entry else None
         cameras.append(CalibratedCamera(name=name, model=model, T_cam0_cam=poses.invert(T_cn_cam0),
                                         T_cam_imu=T_imu, rostopic=str(entry.get("rostopic", ""))))
     extra = {k: v for k, v in data.items() if k not in names}
@@ -196,6 +198,8 @@ def load_camchain(path) -> Camchain:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as e:
         raise InputError(f"{p}: not valid YAML: {e}") from None
+    except RecursionError:  # the YAML composer recurses once per nesting level
+        raise InputError(f"{p}: not valid YAML: nested too deeply") from None
     except UnicodeDecodeError:
         raise InputError(f"{p}: not a text file (expected a Kalibr camchain YAML)") from None
     return parse_camchain(data, str(p))

@@ -304,9 +304,19 @@ def torch_device(device: str | None, method: str, need_cuda: bool = False) -> st
     dev = (device or "auto").lower()
     if dev == "auto":
         dev = "cuda" if has_cuda else "cpu"
+    try:
+        parsed = torch.device(dev)
+    except (RuntimeError, ValueError):
+        raise InputError(f"{method}: --device {device!r} is not a torch device (auto, cpu, cuda, cuda:N)") from None
+    if parsed.type not in ("cpu", "cuda", "mps"):
+        raise InputError(f"{method}: --device {device!r}: choose auto, cpu, cuda or cuda:N")
+    if parsed.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise DependencyError(f"{method}: --device mps but torch sees no MPS device on this machine; use --device cpu")
     if dev.startswith("cuda") and not has_cuda:
         raise DependencyError(f"{method}: --device {dev} but torch sees no CUDA GPU on this machine"
                               + (f" ({method} runs on CUDA only)" if need_cuda else "; use --device cpu"))
+    if has_cuda and parsed.index is not None and parsed.index >= torch.cuda.device_count():
+        raise DependencyError(f"{method}: --device {dev} but torch sees {torch.cuda.device_count()} CUDA GPU(s)")
     if need_cuda and not dev.startswith("cuda"):
         raise DependencyError(f"{method} runs on a CUDA GPU only (its code calls .cuda()); "
                               f"this machine has {'a GPU: pass --device cuda' if has_cuda else 'no CUDA GPU'}")

@@ -23,8 +23,6 @@ import os
 from pathlib import Path
 from typing import NamedTuple
 
-import numpy as np
-
 from omnibench.errors import InputError
 from omnibench.resources import asset_path
 from omnibench.rigs.samplers import (FixedRigSampler, RandomRigSampler, RingRigSampler, camera_from_yaml,
@@ -57,6 +55,8 @@ def _read_yaml(path: Path) -> dict:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
         raise InputError(f"rig file {path}: not valid YAML ({e})") from None
+    except RecursionError:  # the YAML composer recurses once per nesting level
+        raise InputError(f"rig file {path}: not valid YAML (nested too deeply)") from None
     except OSError as e:
         raise InputError(f"rig file {path}: cannot be read ({e})") from None
     if not isinstance(data, dict):
@@ -92,7 +92,7 @@ def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampl
             return RandomRigSampler(name=name, **opts)
         if kind == "ring":
             return RingRigSampler(name=name, **opts)
-    except TypeError as e:
+    except (TypeError, InputError) as e:
         raise InputError(f"{where}: {e}") from None
     if kind == "fixed":
         cams = opts.get("cameras")
@@ -103,7 +103,10 @@ def rig_from_dict(data: dict, name: str, base_dir: Path, where: str) -> RigSampl
     if chain_path is None:
         raise InputError(f"{where}: type kalibr needs 'camchain: PATH'")
     T0 = opts.get("T_rig_cam0")
-    T0 = None if T0 is None else np.asarray(T0, dtype=np.float64).reshape(4, 4)
+    if T0 is not None:
+        from omnibench.geometry.kalibr import rigid_matrix
+
+        T0 = rigid_matrix(where, "T_rig_cam0", T0)
     return kalibr_rig(str(chain_path), fov_deg=opts.get("fov_deg"), T_rig_cam0=T0, name=name)
 
 

@@ -28,6 +28,29 @@ def _fov(value, where: str) -> float:
     return f
 
 
+def _degrees(value, where: str, key: str) -> float:
+    """``value`` as a finite number of degrees (a NaN pitch would fail every scene at render time)."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: {key} must be a number of degrees, got {value!r}") from None
+    if not math.isfinite(f):
+        raise InputError(f"{where}: {key} must be a finite number of degrees, got {value!r}")
+    return f
+
+
+def _count(value, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise InputError(f"{where}: num_cameras must be a positive integer, got {value!r}")
+    return value
+
+
+def _metres(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (value >= 0 and math.isfinite(value)):
+        raise InputError(f"{where}: radius must be >= 0 metres, got {value!r}")
+    return float(value)
+
+
 def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
     """A rotation matrix drawn uniformly from SO(3) (normalised Gaussian quaternion)."""
     q = rng.standard_normal(4)
@@ -60,20 +83,19 @@ class RandomRigSampler(RigSampler):
 
     def __init__(self, num_cameras: int = 4, fov_deg: Sequence[float] = (160.0, 360.0), radius: float = 0.1,
                  rotation: str = "uniform", max_tilt_deg: float = 15.0, name: str = "random"):
-        if int(num_cameras) != num_cameras or num_cameras < 1:
-            raise InputError(f"rig {name!r}: num_cameras must be a positive integer, got {num_cameras!r}")
-        if len(fov_deg) != 2:
+        where = f"rig {name!r}"
+        num_cameras = _count(num_cameras, where)
+        if not isinstance(fov_deg, (list, tuple)) or len(fov_deg) != 2:
             raise InputError(f"rig {name!r}: fov_deg must be [min, max] degrees, got {fov_deg!r}")
-        lo, hi = _fov(fov_deg[0], f"rig {name!r}"), _fov(fov_deg[1], f"rig {name!r}")
+        lo, hi = _fov(fov_deg[0], where), _fov(fov_deg[1], where)
         if lo > hi:
             raise InputError(f"rig {name!r}: fov_deg min {lo} exceeds max {hi}")
-        if not (radius >= 0 and math.isfinite(radius)):
-            raise InputError(f"rig {name!r}: radius must be >= 0 metres, got {radius!r}")
+        radius = _metres(radius, where)
         if rotation not in ("uniform", "level"):
             raise InputError(f"rig {name!r}: rotation must be 'uniform' or 'level', got {rotation!r}")
         self.name = name
-        self.num_cameras, self.fov_range, self.radius = int(num_cameras), (lo, hi), float(radius)
-        self.rotation, self.max_tilt_deg = rotation, float(max_tilt_deg)
+        self.num_cameras, self.fov_range, self.radius = num_cameras, (lo, hi), radius
+        self.rotation, self.max_tilt_deg = rotation, _degrees(max_tilt_deg, where, "max_tilt_deg")
         self.params = {"type": "random", "num_cameras": self.num_cameras, "fov_deg": [lo, hi],
                        "radius": self.radius, "rotation": rotation, "max_tilt_deg": self.max_tilt_deg}
 
@@ -102,13 +124,10 @@ class RingRigSampler(RigSampler):
 
     def __init__(self, num_cameras: int = 4, fov_deg: float = 220.0, radius: float = 0.02,
                  pitch_deg: float = 0.0, name: str = "ring"):
-        if int(num_cameras) != num_cameras or num_cameras < 1:
-            raise InputError(f"rig {name!r}: num_cameras must be a positive integer, got {num_cameras!r}")
-        if not (radius >= 0 and math.isfinite(radius)):
-            raise InputError(f"rig {name!r}: radius must be >= 0 metres, got {radius!r}")
+        where = f"rig {name!r}"
         self.name = name
-        self.num_cameras, self.fov, self.radius = int(num_cameras), _fov(fov_deg, f"rig {name!r}"), float(radius)
-        self.pitch_deg = float(pitch_deg)
+        self.num_cameras, self.fov, self.radius = _count(num_cameras, where), _fov(fov_deg, where), _metres(radius, where)
+        self.pitch_deg = _degrees(pitch_deg, where, "pitch_deg")
         self.params = {"type": "ring", "num_cameras": self.num_cameras, "fov_deg": self.fov,
                        "radius": self.radius, "pitch_deg": self.pitch_deg}
         cams = []
@@ -165,11 +184,12 @@ def camera_from_yaml(entry: dict, where: str) -> RigCamera:
         pos = entry.get("position", [0.0, 0.0, 0.0])
         try:
             t = np.asarray(pos, dtype=np.float64).reshape(3)
-            R = poses.camera_rotation(math.radians(float(entry.get("yaw_deg", 0.0))),
-                                      math.radians(float(entry.get("pitch_deg", 0.0))),
-                                      math.radians(float(entry.get("roll_deg", 0.0))))
         except (TypeError, ValueError):
-            raise InputError(f"{where}: position must be [x, y, z] metres and angles numbers of degrees") from None
+            raise InputError(f"{where}: position must be [x, y, z] metres") from None
+        if not np.all(np.isfinite(t)):
+            raise InputError(f"{where}: position must be finite metres, got {pos!r}")
+        R = poses.camera_rotation(*(math.radians(_degrees(entry.get(k, 0.0), where, k))
+                                    for k in ("yaw_deg", "pitch_deg", "roll_deg")))
         T = poses.se3(R, t)
     return RigCamera(T, fov, name=str(entry.get("name", "")))
 

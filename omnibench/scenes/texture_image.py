@@ -176,6 +176,8 @@ def _header_size(opener, label: str, missing: str | None = None) -> tuple[int, i
             return im.size
     except FileNotFoundError:
         raise InputError(missing or f"{label} not found") from None
+    except Image.DecompressionBombError as e:  # PIL refuses headers far above its pixel limit
+        raise InputError(f"{label}: too large to decode ({e}); shrink the image") from None
     except UnidentifiedImageError:
         raise InputError(f"{label}: not an image PIL can decode") from None
     except OSError as e:

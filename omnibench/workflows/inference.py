@@ -116,8 +116,13 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
     from omnibench.fs.guard import output_folder, refuse_overlap
     from omnibench.model.checkpoint import checkpoint_input
 
+    from omnibench.geometry.erp import check_height
+    from omnibench.methods.stereo_common import torch_device
+
     if fusion == "none":
         raise InputError("infer fuses the views: --fusion must be mean, nearest or weighted")
+    check_height(height)
+    device = torch_device(device, "infer")
     refuse_overlap({"--out": out_dir}, {"--checkpoint": checkpoint_input(checkpoint), "--calib": calib,
                                         **{f"--image {k}": v for k, v in images.items()}})
     output_folder(out_dir, "--out", create=False)
