@@ -282,3 +282,45 @@ def test_deeply_nested_calibration_and_trtexec_json_are_one_line(tmp_path, capsy
         rc, _, err = run_cli(capsys, "bench", "import-trtexec", *extra, *labels)
         line = one_error_line(err)
         assert rc == 2 and str(deep_json) in line and "nested too deeply" in line, line
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    import torch
+
+    from omnibench.model import build_model
+    from omnibench.model.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "random.safetensors", build_model("tiny", "aha"))
+
+
+def test_absurd_height_device_and_seed_are_refused_up_front(dataset, checkpoint, tmp_path, capsys):
+    import torch
+
+    calib, photo = tmp_path / "chain.yaml", tmp_path / "p.png"
+    calib.write_text("cam0: {camera_model: pinhole}\n")
+    photo.write_bytes(b"")
+    rc, _, err = run_cli(capsys, "convert", "--calib", calib, "--image", photo, "--height", 1000000,
+                         "--out", tmp_path / "o.png")
+    assert rc == 2 and "--height must be an integer in 1..8192" in one_error_line(err)
+    infer = ["infer", "--checkpoint", checkpoint, "--calib", calib, "--image", f"cam0={photo}", "--out", tmp_path / "inf"]
+    rc, _, err = run_cli(capsys, *infer, "--height", 1000000)
+    assert rc == 2 and "--height must be an integer in 1..8192" in one_error_line(err)
+    evaluate = ["eval", "--method", "fastvidar", "--checkpoint", checkpoint, "--data", dataset,
+                "--out", tmp_path / "ev", "--no-leaderboard"]
+    devices = ["bogus", "cuda:x"] + ([] if torch.cuda.is_available() else ["cuda"])
+    for dev in devices:
+        for argv in (infer, evaluate):
+            rc, _, err = run_cli(capsys, *argv, "--device", dev)
+            line = one_error_line(err)
+            assert rc != 0 and f"--device {dev}" in line.replace("'", ""), line
+    assert not (tmp_path / "inf").exists() and not (tmp_path / "ev" / "per_group.csv").exists()
+    for argv in (["bench", "--method", "sgbm", "--frames", 2, "--height", 16],
+                 ["export", "--model-size", "tiny", "--onnx", tmp_path / "m.onnx"]):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as stop:  # an argument error: argparse's usage and one error line
+            cli([str(a) for a in [*argv, "--seed", 2**70]])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and "Traceback" not in err and "2**63-1" in one_error_line(err)
+    assert not (tmp_path / "m.onnx").exists()
