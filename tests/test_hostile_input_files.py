@@ -324,3 +324,32 @@ def test_absurd_height_device_and_seed_are_refused_up_front(dataset, checkpoint,
         err = capsys.readouterr().err
         assert stop.value.code == 2 and "Traceback" not in err and "2**63-1" in one_error_line(err)
     assert not (tmp_path / "m.onnx").exists()
+
+
+@pytest.mark.parametrize("form", ["absolute", "climbing"])
+def test_mtllib_outside_the_obj_folder_is_not_read_nor_listed(tmp_path, capsys, form):
+    import warnings
+
+    from omnibench.scenes.obj import load_obj
+    from omnibench.scenes.sources import scene_source
+    from omnibench.scenes.spec import parse_scene_spec
+
+    secret = tmp_path / "outside" / "secret.mtl"
+    secret.parent.mkdir()
+    secret.write_text("newmtl wall\nKd 1 0 0\n")
+    obj = _bomb_obj(tmp_path / "mesh")
+    (tmp_path / "mesh" / "big.png").unlink()
+    name = str(secret) if form == "absolute" else "../outside/secret.mtl"
+    obj.write_text(obj.read_text().replace("mtllib room.mtl", f"mtllib {name}"))
+    ref, = parse_scene_spec(f"mesh:{obj}")
+    assert secret not in scene_source(ref.dataset).input_files(ref) and \
+        secret.absolute() not in scene_source(ref.dataset).input_files(ref)
+    rc, _, err = run_cli(capsys, "render", "--scenes", f"mesh:{obj}", "--groups-per-scene", 1, "--dry-run",
+                         "--out", tmp_path / "ds")
+    line = one_error_line(err)
+    assert rc == 2 and "outside the OBJ's folder" in line and name in line
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        meshes = load_obj(obj, missing_textures="grey")
+    assert any("outside the OBJ's folder" in str(w.message) for w in caught)
+    assert meshes and all(tuple(m.base_color) != (255, 0, 0) for m in meshes)  # the secret red Kd is unread

@@ -35,6 +35,7 @@ Only a run of faces with mixed polygon sizes or corner formats is parsed line by
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 import warnings
@@ -242,24 +243,43 @@ class MtlLib:
     """One material file an ``mtllib`` statement names.
 
     name: as written; path: the file read (``found``), else where it was looked for;
-    case_only: found only by a case-insensitive match of the name in its folder."""
+    case_only: found only by a case-insensitive match of the name in its folder; outside: the name
+    leaves the OBJ's folder (absolute, or ``..`` past it), so it is neither read nor listed."""
 
     name: str
     path: Path
     found: bool
     case_only: bool = False
+    outside: bool = False
+
+    def problem(self, obj: Path) -> str:
+        """Why this file is not read (``found`` is False), naming the OBJ."""
+        if self.outside:
+            return (f"mtllib {self.name!r} in OBJ file {obj} names a file outside the OBJ's folder; material "
+                    f"files are read only from the OBJ's folder and below (not read)")
+        return f"material file {self.path} not found (mtllib in OBJ file {obj})"
+
+
+def _leaves_folder(name: str) -> bool:
+    """A material name that is absolute or climbs out of the OBJ's folder (judged on the text)."""
+    norm = os.path.normpath(name.replace("\\", "/"))
+    return os.path.isabs(norm) or norm == ".." or norm.startswith("../")
 
 
 def mtllib_files(obj: Path, argument: str) -> list[MtlLib]:
     """The material files one ``mtllib`` argument names, relative to the OBJ's folder: the whole
     argument when it is one existing file name (names may hold spaces), else its shell-split
     words (several files on one line). Backslashes are read as separators; a name missing as
-    written is matched case-insensitively."""
+    written is matched case-insensitively; a name that leaves the OBJ's folder is never looked at
+    (``outside``)."""
     whole = obj.parent / argument.replace("\\", "/")
-    names = [argument] if argument and whole.is_file() else _split_names(argument)
+    names = [argument] if argument and not _leaves_folder(argument) and whole.is_file() else _split_names(argument)
     out = []
     for name in names:
         mtl = obj.parent / name.replace("\\", "/")
+        if _leaves_folder(name):
+            out.append(MtlLib(name, mtl, False, outside=True))
+            continue
         if mtl.is_file():
             out.append(MtlLib(name, mtl, True))
             continue
@@ -313,7 +333,7 @@ def obj_header(path: Path) -> HeaderFacts:
     for lib in scan.mtllibs:
         for ref in mtllib_files(path, lib):
             if not ref.found:
-                raise InputError(f"material file {ref.path} not found (mtllib in OBJ file {path})")
+                raise InputError(ref.problem(path))
             for mat in parse_mtl(ref.path).values():
                 if mat.texture_path is not None and mat.texture_path not in textures:
                     textures[mat.texture_path] = TextureImage.from_file(mat.texture_path).size
@@ -636,10 +656,10 @@ def _obj_materials(path: Path, text: _ObjText, missing_textures: str,
                 notes.append(f"material file {ref.name!r} (mtllib) matched {ref.path} by letter case only")
             elif not ref.found:
                 if missing_textures == "grey":
-                    notes.append(f"material file {ref.path} not found (mtllib): its materials render grey")
+                    notes.append(f"{ref.problem(path)}: its materials render grey")
                     continue
-                raise InputError(f"material file {ref.path} not found (mtllib in OBJ file {path}); pass "
-                                 f"--missing-textures grey to render its materials grey instead")
+                raise InputError(f"{ref.problem(path)}; pass --missing-textures grey to render its "
+                                 f"materials grey instead")
             materials.update(parse_mtl(ref.path, missing_textures, notes))
     use_materials = bool(libs)
     use_idx = np.array([i for i in np.flatnonzero(text.kind == _K_USEMTL) if text.line(i).startswith(b"usemtl")],
