@@ -353,3 +353,20 @@ def test_mtllib_outside_the_obj_folder_is_not_read_nor_listed(tmp_path, capsys, 
         meshes = load_obj(obj, missing_textures="grey")
     assert any("outside the OBJ's folder" in str(w.message) for w in caught)
     assert meshes and all(tuple(m.base_color) != (255, 0, 0) for m in meshes)  # the secret red Kd is unread
+
+
+def test_rig_files_are_the_yaml_and_the_camchain_it_names(tmp_path):
+    import yaml
+
+    from omnibench.rigs.loader import read_rig
+
+    chain = tmp_path / "chain.yaml"
+    chain.write_text(yaml.safe_dump({"cam0": {
+        "camera_model": "pinhole", "intrinsics": [40.0, 40.0, 47.5, 35.5], "distortion_model": "none",
+        "distortion_coeffs": [], "resolution": [96, 72]}}))
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("type: kalibr\ncamchain: chain.yaml\n")
+    assert read_rig(str(rig)).files == (rig, chain)
+    assert read_rig(str(chain)).files == (chain,)
+    preset = read_rig("random").files
+    assert len(preset) == 1 and preset[0].name == "random.yaml" and preset[0].is_file()
