@@ -171,6 +171,36 @@ def _changed_scenes(plan: RenderPlan, previous: dict, inputs: dict) -> dict[str,
             and (changes := changed_files(old[s.scene_id], inputs[s.scene_id]))}
 
 
+def _input_changes(plan: RenderPlan, root: Path, previous: dict | None
+                   ) -> tuple[dict[str, dict], dict[str, dict], dict[str, list[str]]]:
+    """The scene and rig input fingerprints now, and the scenes to re-render because their files
+    (or the rig's) changed; InputError for a change without ``force``, or for a scene whose files
+    are gone."""
+    job = plan.job
+    inputs = _scene_inputs(plan, previous)
+    changed = _changed_scenes(plan, previous, inputs) if previous is not None else {}
+    gone = {sid: [c for c in ch if c.endswith(" is gone")] for sid, ch in changed.items()}
+    gone = {sid: g for sid, g in gone.items() if g}
+    if gone:  # --force would delete finished shards of a scene that can no longer be rendered
+        sid, missing = next(iter(gone.items()))
+        raise InputError(f"{root}: scene {sid} was rendered from files that are no longer there: "
+                         f"{summarize_changes(missing)}; restore them, or render into a new --out")
+    if changed and not job.force:
+        sid, changes = next(iter(changed.items()))
+        more = f" (and {len(changed) - 1} more scene(s))" if len(changed) > 1 else ""
+        raise InputError(f"{root}: the input files of scene {sid} changed since its shards were rendered: "
+                         f"{summarize_changes(changes)}{more}; re-run with --force to re-render the scenes "
+                         f"whose inputs changed, or choose a new --out")
+    rig_inputs, rig_changes = _rig_inputs(plan, previous)
+    if rig_changes and not job.force:
+        raise InputError(f"{root}: the files of rig {job.rig} changed since its shards were rendered: "
+                         f"{summarize_changes(rig_changes)}; re-run with --force to re-render every shard "
+                         f"(the rig shapes every group), or choose a new --out")
+    if rig_changes:
+        changed = {s.scene_id: rig_changes for s in plan.scenes}
+    return inputs, rig_inputs, changed
+
+
 @dataclass
 class Resumed:
     """What :func:`resume` decided: the manifest being maintained (finished shards already in it),
@@ -206,27 +236,7 @@ def resume(plan: RenderPlan, root: Path, previous: dict | None) -> Resumed:
     if previous is None and shards_dir.is_dir() and any(p.suffix == ".parquet" for p in shards_dir.iterdir()):
         raise InputError(f"{shards_dir} holds shards but {root}/manifest.json is missing; "
                          f"pick another --out or delete the folder")
-    inputs = _scene_inputs(plan, previous)
-    changed = _changed_scenes(plan, previous, inputs) if previous is not None else {}
-    gone = {sid: [c for c in ch if c.endswith(" is gone")] for sid, ch in changed.items()}
-    gone = {sid: g for sid, g in gone.items() if g}
-    if gone:  # --force would delete finished shards of a scene that can no longer be rendered
-        sid, missing = next(iter(gone.items()))
-        raise InputError(f"{root}: scene {sid} was rendered from files that are no longer there: "
-                         f"{summarize_changes(missing)}; restore them, or render into a new --out")
-    if changed and not job.force:
-        sid, changes = next(iter(changed.items()))
-        more = f" (and {len(changed) - 1} more scene(s))" if len(changed) > 1 else ""
-        raise InputError(f"{root}: the input files of scene {sid} changed since its shards were rendered: "
-                         f"{summarize_changes(changes)}{more}; re-run with --force to re-render the scenes "
-                         f"whose inputs changed, or choose a new --out")
-    rig_inputs, rig_changes = _rig_inputs(plan, previous)
-    if rig_changes and not job.force:
-        raise InputError(f"{root}: the files of rig {job.rig} changed since its shards were rendered: "
-                         f"{summarize_changes(rig_changes)}; re-run with --force to re-render every shard "
-                         f"(the rig shapes every group), or choose a new --out")
-    if rig_changes:
-        changed = {s.scene_id: rig_changes for s in plan.scenes}
+    inputs, rig_inputs, changed = _input_changes(plan, root, previous)
     try:
         shards_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
