@@ -2,7 +2,9 @@
 
 Under the pipeline's advisory lock on the output folder: refuse a folder rendered with a different
 config, or one whose scenes' input files (mesh, MTL, textures: fingerprinted in the manifest's
-``scene_inputs``) changed unless ``force`` re-renders those scenes; delete omnibench's own stale
+``scene_inputs``) changed unless ``force`` re-renders those scenes, or whose rig files (the rig
+YAML and the camchain it names, or a camchain given as the rig: ``rig_inputs``) changed unless
+``force`` re-renders every shard (the rig shapes every group); delete omnibench's own stale
 temp files (only in a folder with a manifest); keep a finished shard only when its size, sha256 and
 row count match the manifest (a shard file the manifest does not list yet — the main process died
 between rename and manifest update — is adopted when its footer names this config and shard and
@@ -110,7 +112,7 @@ class ManifestState:
             done = sum(1 for n in s.shards if n in shards)
             status = "failed" if s.scene_id in failed else ("done" if done == len(s.shards) else "pending")
             entry = {"scene_id": s.scene_id, "dataset": s.dataset, "split": s.split, "source": s.source,
-                     "groups": s.num_groups, "shards": s.shards, "status": status}
+                     "groups": s.num_groups, "shards": list(s.shards), "status": status}
             facts = next((shards[n]["scene"] for n in s.shards if n in shards and shards[n].get("scene")), None)
             if facts:
                 entry.update(facts)   # placement (indoor decision), load_warnings
@@ -146,6 +148,18 @@ def _scene_inputs(plan: RenderPlan, previous: dict | None) -> dict[str, dict[str
     return out
 
 
+def _rig_inputs(plan: RenderPlan, previous: dict | None) -> tuple[dict[str, dict], list[str]]:
+    """Fingerprints of the rig's files (path → fingerprint) and how they differ from those of the
+    shards already in ``previous`` (nothing to compare for a manifest without shards or without
+    ``rig_inputs``)."""
+    old = (previous or {}).get("rig_inputs")
+    old = old if isinstance(old, dict) else None
+    new = fingerprint_files({str(p): p for p in plan.rig_files}, old)
+    if old is None or not (previous or {}).get("shards"):
+        return new, []
+    return new, changed_files(old, new)
+
+
 def _changed_scenes(plan: RenderPlan, previous: dict, inputs: dict) -> dict[str, list[str]]:
     """Scenes with shards in ``previous`` whose input fingerprints differ from ``inputs``."""
     old = previous.get("scene_inputs")
@@ -155,6 +169,36 @@ def _changed_scenes(plan: RenderPlan, previous: dict, inputs: dict) -> dict[str,
     return {s.scene_id: changes for s in plan.scenes
             if s.scene_id in rendered and s.scene_id in old
             and (changes := changed_files(old[s.scene_id], inputs[s.scene_id]))}
+
+
+def _input_changes(plan: RenderPlan, root: Path, previous: dict | None
+                   ) -> tuple[dict[str, dict], dict[str, dict], dict[str, list[str]]]:
+    """The scene and rig input fingerprints now, and the scenes to re-render because their files
+    (or the rig's) changed; InputError for a change without ``force``, or for a scene whose files
+    are gone."""
+    job = plan.job
+    inputs = _scene_inputs(plan, previous)
+    changed = _changed_scenes(plan, previous, inputs) if previous is not None else {}
+    gone = {sid: [c for c in ch if c.endswith(" is gone")] for sid, ch in changed.items()}
+    gone = {sid: g for sid, g in gone.items() if g}
+    if gone:  # --force would delete finished shards of a scene that can no longer be rendered
+        sid, missing = next(iter(gone.items()))
+        raise InputError(f"{root}: scene {sid} was rendered from files that are no longer there: "
+                         f"{summarize_changes(missing)}; restore them, or render into a new --out")
+    if changed and not job.force:
+        sid, changes = next(iter(changed.items()))
+        more = f" (and {len(changed) - 1} more scene(s))" if len(changed) > 1 else ""
+        raise InputError(f"{root}: the input files of scene {sid} changed since its shards were rendered: "
+                         f"{summarize_changes(changes)}{more}; re-run with --force to re-render the scenes "
+                         f"whose inputs changed, or choose a new --out")
+    rig_inputs, rig_changes = _rig_inputs(plan, previous)
+    if rig_changes and not job.force:
+        raise InputError(f"{root}: the files of rig {job.rig} changed since its shards were rendered: "
+                         f"{summarize_changes(rig_changes)}; re-run with --force to re-render every shard "
+                         f"(the rig shapes every group), or choose a new --out")
+    if rig_changes:
+        changed = {s.scene_id: rig_changes for s in plan.scenes}
+    return inputs, rig_inputs, changed
 
 
 @dataclass
@@ -192,20 +236,7 @@ def resume(plan: RenderPlan, root: Path, previous: dict | None) -> Resumed:
     if previous is None and shards_dir.is_dir() and any(p.suffix == ".parquet" for p in shards_dir.iterdir()):
         raise InputError(f"{shards_dir} holds shards but {root}/manifest.json is missing; "
                          f"pick another --out or delete the folder")
-    inputs = _scene_inputs(plan, previous)
-    changed = _changed_scenes(plan, previous, inputs) if previous is not None else {}
-    gone = {sid: [c for c in ch if c.endswith(" is gone")] for sid, ch in changed.items()}
-    gone = {sid: g for sid, g in gone.items() if g}
-    if gone:  # --force would delete finished shards of a scene that can no longer be rendered
-        sid, missing = next(iter(gone.items()))
-        raise InputError(f"{root}: scene {sid} was rendered from files that are no longer there: "
-                         f"{summarize_changes(missing)}; restore them, or render into a new --out")
-    if changed and not job.force:
-        sid, changes = next(iter(changed.items()))
-        more = f" (and {len(changed) - 1} more scene(s))" if len(changed) > 1 else ""
-        raise InputError(f"{root}: the input files of scene {sid} changed since its shards were rendered: "
-                         f"{summarize_changes(changes)}{more}; re-run with --force to re-render the scenes "
-                         f"whose inputs changed, or choose a new --out")
+    inputs, rig_inputs, changed = _input_changes(plan, root, previous)
     try:
         shards_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -215,6 +246,7 @@ def resume(plan: RenderPlan, root: Path, previous: dict | None) -> Resumed:
 
     state = ManifestState(root, plan, previous)
     state.data["scene_inputs"] = inputs
+    state.data["rig_inputs"] = rig_inputs
     prev_shards = (previous or {}).get("shards", {})
     todo: list[ShardTask] = []
     rerendered: list[str] = []
