@@ -307,6 +307,11 @@ def test_absurd_height_device_and_seed_are_refused_up_front(dataset, checkpoint,
     infer = ["infer", "--checkpoint", checkpoint, "--calib", calib, "--image", f"cam0={photo}", "--out", tmp_path / "inf"]
     rc, _, err = run_cli(capsys, *infer, "--height", 1000000)
     assert rc == 2 and "--height must be an integer in 1..8192" in one_error_line(err)
+    for dry in ([], ["--dry-run"]):   # render too, before any planning or writing
+        rc, _, err = run_cli(capsys, "render", "--scenes", "demo:0", "--groups-per-scene", 1, "--height", 1000000,
+                             *dry, "--out", tmp_path / "big")
+        assert rc == 2 and "--height must be at most 8192" in one_error_line(err)
+    assert not (tmp_path / "big").exists()
     evaluate = ["eval", "--method", "fastvidar", "--checkpoint", checkpoint, "--data", dataset,
                 "--out", tmp_path / "ev", "--no-leaderboard"]
     devices = ["bogus", "cuda:x"] + ([] if torch.cuda.is_available() else ["cuda"])

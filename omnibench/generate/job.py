@@ -92,6 +92,10 @@ class RenderJob:
                             ("groups-per-shard", self.groups_per_shard, 1), ("workers", self.workers, 1)):
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 raise InputError(f"--{flag} must be an integer >= {lo}, got {v!r}")
+        from omnibench.geometry.erp import MAX_HEIGHT
+
+        if r.height > MAX_HEIGHT:
+            raise InputError(f"--height must be at most {MAX_HEIGHT} (ERP rows; width 2x), got {r.height}")
         if not isinstance(r.spp, int) or isinstance(r.spp, bool) or not 1 <= r.spp <= 256:
             raise InputError(f"--spp must be an integer in 1..256, got {r.spp!r}")
         if not r.max_range > 0:

@@ -39,7 +39,7 @@ def erp_width(height: int) -> int:
     return 2 * int(height)
 
 
-#: Largest ERP height ``convert`` and ``infer`` produce (width 2x): 8192 x 16384 is 134 M pixels per
+#: Largest ERP height ``render``, ``convert`` and ``infer`` produce (width 2x): 8192 x 16384 is 134 M pixels per
 #: image, several GB of float32 rays and maps; more is a typo, not a panorama.
 MAX_HEIGHT = 8192
 
