@@ -256,3 +256,16 @@ def test_card_licences_and_paper_tables_from_the_sources(tmp_path):
     assert paper([("s2d3ds", "test")], "rigs/s2d3ds-ring.yaml") == "s2d3ds-zeroshot"
     assert paper([("s2d3ds", "test")], "s2d3ds-ring") == "s2d3ds-zeroshot" and paper([("s2d3ds", "test")]) == ""
     assert paper([("demo", "test")], "s2d3ds-ring") == "" and paper([("gone", "test")]) == ""
+
+
+def test_data_of_a_source_not_installed_gets_defaults_and_a_clear_refusal(tmp_path):
+    """A manifest may name a plugin that is not installed here: its scenes get every default, and
+    loading one is a one-line error saying why (not a bare NotImplementedError)."""
+    from omnibench.errors import InputError
+    from omnibench.scenes.sources import SceneRef, recorded_source
+
+    src = recorded_source("a_plugin_not_installed")
+    ref = SceneRef(scene_id="x_0", dataset="a_plugin_not_installed", split="test", source="")
+    assert src.input_files(ref) == [] and src.licence_id == "other" and not src.test_only
+    with pytest.raises(InputError, match="scene source is not installed"):
+        src.load(ref)

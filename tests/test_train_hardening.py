@@ -127,31 +127,28 @@ def test_a_pickle_payload_in_train_state_never_runs(data, reference, tmp_path, c
     code, cap = _cli(["--data", str(data), "--out", str(run), "--resume", *CLI_RUN], capsys)
     assert_one_line_error(code, cap, "train_state.pt", "not a training state")
     assert not victim.exists()
-    # the same file does run code under a full unpickle: the check above can fail
+    # the payload is live (what an unpickle would call writes the file), so the check above can fail
     control = tmp_path / "control.txt"
-    torch.save({"optimizer": _Payload(control)}, tmp_path / "control.pt")
-    torch.load(tmp_path / "control.pt", weights_only=False)
+    fn, args = _Payload(control).__reduce__()
+    fn(*args)
     assert control.read_text() == "payload ran"
 
 
-def test_third_party_checkpoints_load_as_plain_data_unless_trusted(tmp_path):
+def test_third_party_checkpoints_load_only_as_plain_data(tmp_path):
     from omnibench.methods.lightstereo import load_state
-    from omnibench.methods.registry import METHODS, check_method_options
+    from omnibench.methods.registry import METHODS
 
     victim = tmp_path / "victim.txt"
     ckpt = tmp_path / "weights.pth"
     torch.save({"model_state": {"w": torch.zeros(2)}, "optimizer": _Payload(victim)}, ckpt)
-    with pytest.raises(InputError, match="trust_pickle=true"):
+    with pytest.raises(InputError, match=r"not loaded.*weights_only=False\)\['STATE_KEY'\]"):
         load_state(ckpt)
     assert not victim.exists()
-    assert load_state(ckpt, trust_pickle=True)["w"].shape == (2,)  # the explicit opt-in, and only it
-    assert victim.exists()
     plain = tmp_path / "plain.pth"
     torch.save({"model_state": {"module.w": torch.ones(3)}}, plain)
     assert torch.equal(load_state(plain)["w"], torch.ones(3))
-    for method in ("lightstereo", "omnistereo"):
-        assert "trust_pickle" in METHODS.get(method).options
-        assert check_method_options(method, {"trust_pickle": "true"})["trust_pickle"] is True
+    for method in ("lightstereo", "omnistereo"):  # no opt-in to unpickle exists
+        assert not any("pickle" in k for k in (METHODS.get(method).options or {}))
 
 
 # ---------------------------------------------------------------------------------------------- the run folder

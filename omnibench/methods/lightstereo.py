@@ -38,7 +38,7 @@ from omnibench.methods.base import TimingModel
 from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD
 from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
-from omnibench.methods.stereo_common import (STEREO_OPTIONS, TRUST_PICKLE_OPTION, StereoConfig, StereoMethod,
+from omnibench.methods.stereo_common import (STEREO_OPTIONS, StereoConfig, StereoMethod,
                                              StereoPairInput, check_weights, checkout_path, load_torch_weights,
                                              prepend_sys_path, torch_device)
 
@@ -242,11 +242,11 @@ def lightstereo_config(repo: Path, config: str | None = None) -> _Cfg:
     return _Cfg(cfg)
 
 
-def load_state(path: Path, trust_pickle: bool = False) -> dict:
+def load_state(path: Path) -> dict:
     """An OpenStereo checkpoint's state dict: key ``model_state`` or ``model`` or a raw state dict;
-    ``module.`` prefixes (DataParallel) stripped. Loaded as plain data unless ``trust_pickle``
+    ``module.`` prefixes (DataParallel) stripped. Read as plain data only
     (:func:`omnibench.methods.stereo_common.load_torch_weights`)."""
-    ckpt = load_torch_weights(path, "lightstereo", trust_pickle)
+    ckpt = load_torch_weights(path, "lightstereo")
     state = ckpt
     if isinstance(ckpt, dict):
         for key in ("model_state", "model", "state_dict"):
@@ -258,15 +258,14 @@ def load_state(path: Path, trust_pickle: bool = False) -> dict:
     return {(k[7:] if k.startswith("module.") else k): v for k, v in state.items()}
 
 
-def build_lightstereo_model(repo: Path, weights: Path | None, config: str | None = None, device: str = "cpu",
-                            trust_pickle: bool = False):
+def build_lightstereo_model(repo: Path, weights: Path | None, config: str | None = None, device: str = "cpu"):
     """LightStereo from the checkout; ``weights`` None leaves random weights (shape tests, timing)."""
     LightStereo = import_lightstereo(repo)
     cfg = lightstereo_config(repo, config)
     with _timm_for_lightstereo():
         model = LightStereo(cfg)
     if weights is not None:
-        state = load_state(weights, trust_pickle)
+        state = load_state(weights)
         result = model.load_state_dict(state, strict=False)
         if result.missing_keys:
             raise InputError(f"lightstereo: {weights} does not fit {cfg.get('BACKBONE', 'MobileNetv2')} LightStereo "
@@ -313,15 +312,14 @@ def lightstereo_timing_model(options: dict, *, frames: int, height: int, width: 
 @register_method("lightstereo", help="LightStereo-M (OpenStereo checkout + weights) on rectified adjacent pairs",
                  label="LightStereo", protocol_size=(4, 512, 512), input_norm=IMAGENET,
                  timing_model=lightstereo_timing_model,
-                 options={**STEREO_OPTIONS, **TRUST_PICKLE_OPTION,
+                 options={**STEREO_OPTIONS,
                           "lightstereo_config": OptionType("str", "OpenStereo config file of the weights"),
                           "finetuned": OptionType("bool", "the weights were fine-tuned on this data")})
 def build_lightstereo(**options) -> StereoMethod:
     """Options: ``repo`` (OpenStereo v2 checkout, or $OMNIBENCH_OPENSTEREO_REPO), ``weights``
     (checkpoint), ``device``, ``lightstereo_config`` (yaml, default LightStereo-M SceneFlow),
     ``finetuned`` (say whether the weights are a fine-tune; inferred from the file name otherwise),
-    ``rectification`` (spherical|pinhole), ``oversample`` (1), ``min_range`` (0.3), ``trust_pickle`` (false: the
-    checkpoint is read as plain data only)."""
+    ``rectification`` (spherical|pinhole), ``oversample`` (1), ``min_range`` (0.3). The checkpoint is read as plain data only."""
     problems = []
     repo = weights = None
     try:
@@ -337,8 +335,7 @@ def build_lightstereo(**options) -> StereoMethod:
         raise DependencyError(" | ".join(problems))
     device = torch_device(options.get("device"), "lightstereo")
     wfile = weights.files[0] if weights.path.is_dir() else weights.path
-    model, cfg = build_lightstereo_model(repo, wfile, options.get("lightstereo_config"), device,
-                                         bool(options.get("trust_pickle")))
+    model, cfg = build_lightstereo_model(repo, wfile, options.get("lightstereo_config"), device)
     finetuned = _truthy(options.get("finetuned"))
     if finetuned is None:
         finetuned = not PUBLIC_CHECKPOINTS.match(wfile.name)

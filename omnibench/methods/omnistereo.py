@@ -50,7 +50,7 @@ from omnibench.methods.base import GroupInput, Method, MethodOutput
 from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD  # noqa: F401 (re-exported)
 from omnibench.methods.options import OptionType
 from omnibench.methods.registry import register_method
-from omnibench.methods.stereo_common import (TRUST_PICKLE_OPTION, check_weights, checkout_path, load_torch_weights,
+from omnibench.methods.stereo_common import (check_weights, checkout_path, load_torch_weights,
                                              prepend_sys_path, torch_device)
 
 OMNISTEREO_URL = "https://github.com/DengJiaxi1/OmniStereo"
@@ -184,9 +184,8 @@ class OmniStereoNetwork:
     """OmniStereo from its checkout: builds its model for a rig (cached per rig files) and runs it on CUDA."""
 
     def __init__(self, repo: Path, checkpoint: Path, device: str = "cuda", max_disp: int = 128,
-                 max_depth: float = 1000.0, trust_pickle: bool = False):
+                 max_depth: float = 1000.0):
         self.repo, self.checkpoint, self.device = repo, checkpoint, device
-        self.trust_pickle = trust_pickle
         self.max_disp, self.max_depth = max_disp, max_depth
         self._models: dict[str, Any] = {}
         self._state = None
@@ -206,7 +205,7 @@ class OmniStereoNetwork:
         model = torch.nn.DataParallel(OmniStereo(ocams, poses, self.max_disp, self.max_depth))
         model.cuda()
         if self._state is None:
-            ckpt = load_torch_weights(self.checkpoint, "omnistereo", self.trust_pickle)
+            ckpt = load_torch_weights(self.checkpoint, "omnistereo")
             self._state = ckpt["state_dict"] if isinstance(ckpt, dict) and "state_dict" in ckpt else ckpt
         model.load_state_dict(self._state)
         model.eval()
@@ -290,12 +289,10 @@ def import_omnistereo(repo: Path):
 
 @register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)",
                  label="OmniStereo", protocol_size=(4, 320, 640), input_norm=IMAGENET, fuses_itself=True,
-                 options={"fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096),
-                          **TRUST_PICKLE_OPTION})
+                 options={"fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096)})
 def build_omnistereo(**options) -> OmniStereoMethod:
     """Options: ``repo`` (OmniStereo checkout, or $OMNIBENCH_OMNISTEREO_REPO), ``weights`` (default the
-    committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768),
-    ``trust_pickle`` (false: the checkpoint is read as plain data only)."""
+    committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768). The checkpoint is read as plain data only."""
     problems = []
     repo = None
     try:
@@ -325,7 +322,7 @@ def build_omnistereo(**options) -> OmniStereoMethod:
     checked = check_weights(ckpt, "omnistereo")
     desc = {"variant": "OmniStereo", "checkpoint_sha256": checked.sha256,
             "notes": f"checkpoint {ckpt.name} (pre-trained, no adaptation); {checked.note()}"}
-    net = OmniStereoNetwork(repo, ckpt, device, trust_pickle=bool(options.get("trust_pickle")))
+    net = OmniStereoNetwork(repo, ckpt, device)
     return OmniStereoMethod(net, int(options.get("fisheye_size") or 768), desc)
 
 

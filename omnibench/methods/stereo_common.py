@@ -271,22 +271,14 @@ def check_weights(path: str | os.PathLike | None, method: str, option: str = "--
     return CheckedWeights(p, sha, status, files)
 
 
-#: ``--option trust_pickle=true``: the opt-in that lets a third-party checkpoint run its pickled code
-TRUST_PICKLE_OPTION = {"trust_pickle": OptionType(
-    "bool", "load the weights file with full pickle (runs code the file names; only for a file you trust)")}
-
-
-def load_torch_weights(path: str | os.PathLike, method: str, trust_pickle: bool = False):
-    """A third-party ``torch.save`` file's contents. By default ``weights_only=True``: tensors and plain
-    containers only, so a file cannot run code; a file that needs more is refused with the opt-in named.
-    ``trust_pickle`` (the method's ``--option trust_pickle=true``) loads it with full pickle, which
-    runs whatever code the file names: the caller vouches for the file."""
+def load_torch_weights(path: str | os.PathLike, method: str):
+    """A third-party ``torch.save`` file's contents, read with ``weights_only=True``: tensors and plain
+    containers only, so a file cannot run code. A file that pickles anything else is refused, with
+    how to save its weights as plain data in a Python the user trusts; omnibench never unpickles it."""
     import pickle
 
     import torch
 
-    if trust_pickle:
-        return torch.load(str(path), map_location="cpu", weights_only=False)
     try:
         return torch.load(str(path), map_location="cpu", weights_only=True)
     except OSError as e:
@@ -295,8 +287,10 @@ def load_torch_weights(path: str | os.PathLike, method: str, trust_pickle: bool 
             ImportError, UnicodeDecodeError) as e:
         first = (str(e).strip().splitlines() or [""])[0][:240]
         raise InputError(f"{method}: {path} holds more than tensors and plain containers ({type(e).__name__}: "
-                         f"{first}); it is not loaded, as its pickle could run code. If you trust the file, pass "
-                         f"--option trust_pickle=true") from None
+                         f"{first}); it is not loaded, as its pickle could run code. If you trust the file, save its "
+                         f"weights as plain tensors in your own Python and pass that file: "
+                         f"torch.save(torch.load('{path}', weights_only=False)['STATE_KEY'], 'weights.pth') "
+                         f"(STATE_KEY: the checkpoint's state-dict key, e.g. state_dict or model_state)") from None
 
 
 # =============================================================================== user checkouts

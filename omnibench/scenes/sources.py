@@ -144,12 +144,15 @@ class SceneSource:
     test_only: bool = False
 
     def resolve(self, args: str, ctx: SpecContext) -> list[SceneRef]:
-        """The refs of one spec item's ARGS (cheap: list folders, check files, load no mesh)."""
-        raise NotImplementedError
+        """The refs of one spec item's ARGS (cheap: list folders, check files, load no mesh). Every
+        registered source defines its own (:func:`scene_source` refuses one that does not); the base
+        answers only for data whose source is not installed (:func:`recorded_source`)."""
+        raise InputError(f"scene spec item {ctx.item!r}: no installed scene source reads it")
 
     def load(self, ref: SceneRef) -> Scene:
-        """One ref as a Scene in the world frame (metres, +Z up)."""
-        raise NotImplementedError
+        """One ref as a Scene in the world frame (metres, +Z up); see :meth:`resolve` for the base's."""
+        raise InputError(f"scene {ref.scene_id!r} ({ref.dataset}): its scene source is not installed here, so it "
+                         f"cannot be loaded")
 
     def continues(self, token: str) -> bool:
         """True when a bare comma item continues the preceding item's ARGS (default: never)."""
