@@ -19,29 +19,10 @@ from omnibench.data.manifest import load_manifest, save_manifest
 from omnibench.data.schema import rows_to_table
 from omnibench.data.verify import verify_dataset
 from omnibench.data.writer import sha256_bytes, table_to_parquet_bytes
+from cli_helpers import one_error_line, run_cli, tree
 
 RENDER = ["render", "--scenes", "demo:0", "--groups-per-scene", "2", "--height", "16", "--seed", "4",
           "--groups-per-shard", "1", "--no-progress"]
-
-
-def run_cli(capsys, *argv):
-    """(exit code, stdout, stderr) of one in-process ``omnibench`` call; never a traceback."""
-    capsys.readouterr()
-    rc = cli([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    assert "Traceback" not in out + err
-    return rc, out, err
-
-
-def one_error_line(err: str) -> str:
-    lines = [line for line in err.splitlines() if "error:" in line]
-    assert len(lines) == 1, err
-    return lines[0]
-
-
-def tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()
-            and p.name != ".omnibench.lock"}
 
 
 @pytest.fixture(scope="module")

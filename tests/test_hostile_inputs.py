@@ -34,24 +34,10 @@ from omnibench.data.writer import sha256_bytes, table_to_parquet_bytes
 from omnibench.errors import InputError
 from omnibench.fs.atomic import atomic_write_bytes, clear_temps, is_temp_name, temp_path_for
 from omnibench.fs.lock import folder_lock
+from cli_helpers import one_error_line, run_cli, tree
 
 RENDER = ["render", "--scenes", "demo:0,demo:1", "--groups-per-scene", "2", "--height", "32", "--seed", "4",
           "--groups-per-shard", "1", "--no-progress"]
-
-
-def run_cli(capsys, *argv):
-    """(exit code, stdout, stderr) of one in-process ``omnibench`` call; never a traceback."""
-    capsys.readouterr()
-    rc = cli([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    assert "Traceback" not in out + err
-    return rc, out, err
-
-
-def one_error_line(err: str) -> str:
-    lines = [line for line in err.splitlines() if "error:" in line]
-    assert len(lines) == 1, err
-    return lines[0]
 
 
 def temps_under(root: Path) -> list[Path]:
@@ -70,11 +56,6 @@ def write_camchain(path: Path, n: int, width: int = 96, height: int = 72) -> Pat
             cams[f"cam{i}"]["T_cn_cnm1"] = np.eye(4).tolist()
     path.write_text(yaml.safe_dump(cams))
     return path
-
-
-def tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()
-            and p.name != ".omnibench.lock"}
 
 
 @pytest.fixture(scope="module")

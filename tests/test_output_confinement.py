@@ -18,28 +18,10 @@ import pytest
 from omnibench.cli import main as cli
 from omnibench.errors import InputError
 from omnibench.fs.lock import file_lock, folder_lock, sidecar_lock_path
+from cli_helpers import files_under, one_error_line, run_cli
 
 RENDER = ["render", "--scenes", "demo:0", "--groups-per-scene", "1", "--height", "16", "--seed", "2",
           "--no-progress"]
-
-
-def run_cli(capsys, *argv):
-    """(exit code, stdout, stderr) of one in-process ``omnibench`` call; never a traceback."""
-    capsys.readouterr()
-    rc = cli([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    assert "Traceback" not in out + err
-    return rc, out, err
-
-
-def one_error_line(err: str) -> str:
-    lines = [line for line in err.splitlines() if "error:" in line]
-    assert len(lines) == 1, err
-    return lines[0]
-
-
-def files_under(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")

@@ -35,12 +35,7 @@ SAVE_POINTS = ["train-best-written", "train-state-written", "train-state-committ
                "train-log-written"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")   # conftest.py: one torch thread, restored after
 
 
 @pytest.fixture(scope="module")
