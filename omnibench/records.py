@@ -13,6 +13,26 @@ import numpy as np
 
 
 @dataclass
+class NativeView:
+    """What a rig camera itself sees (``render --native``), in its own model and resolution.
+
+    rgb: [h, w, 3] uint8 sRGB; depth: [h, w] float32 range in metres along the ray of
+    ``camera.unproject(u, v)`` (pixel centres at integers, OpenCV convention), 0 where invalid
+    (outside the model's valid region, outside the FOV, or no hit within range); camera: the model
+    exactly as rendered (``omnibench.geometry.cameras``); normals: [h, w, 3] float32 unit normals in
+    the camera frame (OpenCV), facing the camera, 0 where invalid, or None."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    camera: Any
+    normals: np.ndarray | None = None
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.depth > 0
+
+
+@dataclass
 class View:
     """One ERP view of a group.
 
@@ -25,6 +45,8 @@ class View:
         that writing ``half`` depth cells needs no second cast); None when not computed.
     normals: [H, W, 3] float32 unit surface normals in this camera's frame (OpenCV), facing the
         camera, 0 where invalid; None unless rendered with ``--normals``.
+    native: the camera's own image and depth (:class:`NativeView`), None unless rendered with
+        ``--native``.
     """
 
     rgb: np.ndarray
@@ -34,6 +56,7 @@ class View:
     T_world_cam: np.ndarray
     depth_half: np.ndarray | None = None
     normals: np.ndarray | None = None
+    native: NativeView | None = None
 
     @property
     def height(self) -> int:

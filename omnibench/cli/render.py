@@ -70,11 +70,7 @@ def register(sub) -> None:
     p.add_argument("--missing-textures", choices=list(MISSING_TEXTURES),
                    help=f"OBJ: a missing MTL or texture file is an error (default {textures.missing_textures}), "
                         "or grey renders the material's Kd colour (recorded in the manifest)")
-    p.add_argument("--spp", type=int,
-                   help="colour samples per pixel (stratified, averaged in linear light); depth, "
-                        f"validity and masks stay those of the pixel-centre ray (default {render.spp})")
-    p.add_argument("--normals", action="store_true",
-                   help="also write a per-view surface-normal cell (camera frame, EXR half X Y Z)")
+    _add_content_options(p, render)
     p.add_argument("--texture-max-size", type=int, metavar="N",
                    help="shrink textures whose longer side exceeds N pixels to fit (area filter; less "
                         "memory and load time, less texture detail; recorded in the manifest). Default: off")
@@ -82,6 +78,24 @@ def register(sub) -> None:
                                                           "e.g. mesh:exports/*.glb for your own Blender glTF exports)")
     add_output_options(p)
     p.set_defaults(func=run)
+
+
+def _add_content_options(p, render) -> None:
+    """The flags of what each view holds beyond RGB-D: antialiasing, normals, native views."""
+    p.add_argument("--spp", type=int,
+                   help="colour samples per pixel (stratified, averaged in linear light); depth, "
+                        f"validity and masks stay those of the pixel-centre ray (default {render.spp})")
+    p.add_argument("--normals", action="store_true",
+                   help="also write a per-view surface-normal cell (camera frame, EXR half X Y Z)")
+    p.add_argument("--native", action="store_true",
+                   help="also write each camera's own image and depth (columns native_rgb, native_depth, "
+                        "native_camera): ray-cast per pixel through its calibrated model, or an equidistant "
+                        "fisheye of its FOV for FOV-only rigs (mitsuba renderer)")
+    p.add_argument("--native-size", type=int, metavar="N",
+                   help=f"--native: the N x N equidistant fisheye of a FOV-only camera (default {render.native_size})")
+    p.add_argument("--native-scale", type=float, metavar="F",
+                   help="--native: scale a calibrated camera's resolution and intrinsics by F "
+                        f"(recorded scaled; default {render.native_scale:g})")
 
 
 def _fmt_bytes(n: float) -> str:
@@ -170,7 +184,8 @@ def run(args) -> int:
         renderer=args.renderer, depth_dtype=args.depth_dtype, groups_per_shard=args.groups_per_shard,
         executor=args.executor, ray_address=args.ray_address, up=args.up, max_range=args.max_range,
         max_scenes=args.max_scenes, missing_textures=args.missing_textures, spp=args.spp,
-        normals=args.normals or None, texture_max_size=args.texture_max_size, force=args.force or None)
+        normals=args.normals or None, texture_max_size=args.texture_max_size, force=args.force or None,
+        native=args.native or None, native_size=args.native_size, native_scale=args.native_scale)
     plan = plan_render(job)
     if args.dry_run:
         from omnibench.generate.dryrun import dry_run

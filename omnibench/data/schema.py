@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from omnibench.data import codecs
 from omnibench.errors import InputError
-from omnibench.records import Group, View
+from omnibench.records import Group, NativeView, View
 
 #: Bumped when the on-disk layout changes incompatibly.
 FORMAT_VERSION = 2
@@ -54,14 +54,13 @@ SCHEMA = pa.schema([
 
 #: The format 1 schema (``rgb`` cells as plain PNG bytes); its shards are read and verified.
 SCHEMA_V1 = SCHEMA.set(SCHEMA.get_field_index("rgb"), pa.field("rgb", pa.list_(pa.large_binary()), nullable=False))
-SCHEMAS = (SCHEMA, SCHEMA_V1)   # + SCHEMA_WITH_NORMALS below
+SCHEMAS = (SCHEMA, SCHEMA_V1)   # + the optional-column schemas below
 
 #: The ``huggingface`` schema metadata of every shard: the features ``datasets`` applies to the
 #: columns. ``Sequence`` (not ``List``) so that datasets 2.x/3.x read it too; 4.x maps it to List.
 HF_FEATURES = {"rgb": {"feature": {"_type": "Image"}, "_type": "Sequence"},
                "depth": {"feature": {"dtype": "large_binary", "_type": "Value"}, "_type": "Sequence"}}
 META_HUGGINGFACE = b"huggingface"
-HF_METADATA = {META_HUGGINGFACE: json.dumps({"info": {"features": HF_FEATURES}}, sort_keys=True).encode()}
 
 
 def cell_bytes(cell) -> bytes:
@@ -73,18 +72,47 @@ def cell_bytes(cell) -> bytes:
 #: normals in the camera frame (OpenCV), facing the camera, 0 where invalid. Shards without it use
 #: :data:`SCHEMA` unchanged.
 NORMALS_FIELD = pa.field("normals", pa.list_(pa.large_binary()), nullable=True)
-SCHEMA_WITH_NORMALS = SCHEMA.append(NORMALS_FIELD)
-SCHEMAS = SCHEMAS + (SCHEMA_WITH_NORMALS,)
+
+#: Optional columns (``render --native``): per view the camera's own image (PNG cells, the Hugging
+#: Face ``Image`` storage like ``rgb``), its range along each pixel's ray (EXR like ``depth``, at the
+#: camera's resolution) and its model as one JSON string of Kalibr camchain keys
+#: (``omnibench.geometry.kalibr.camera_to_camchain``); ``native_normals`` with ``--normals`` too.
+NATIVE_FIELDS = (
+    pa.field("native_rgb", pa.list_(pa.struct([pa.field("bytes", pa.binary()), pa.field("path", pa.string())]))),
+    pa.field("native_depth", pa.list_(pa.large_binary()), nullable=True),
+    pa.field("native_camera", pa.list_(pa.string()), nullable=True),
+)
+NATIVE_NORMALS_FIELD = pa.field("native_normals", pa.list_(pa.large_binary()), nullable=True)
+NATIVE_COLUMNS = tuple(f.name for f in NATIVE_FIELDS)
 
 
-def schema_for(normals: bool) -> pa.Schema:
-    """The shard schema with or without the normals column."""
-    return SCHEMA_WITH_NORMALS if normals else SCHEMA
+def schema_for(normals: bool = False, native: bool = False) -> pa.Schema:
+    """The shard schema with or without the normals and native columns (in that order)."""
+    schema = SCHEMA.append(NORMALS_FIELD) if normals else SCHEMA
+    if native:
+        for f in NATIVE_FIELDS + ((NATIVE_NORMALS_FIELD,) if normals else ()):
+            schema = schema.append(f)
+    return schema
+
+
+#: Every schema a shard may have (format 1, and format 2 with each optional column set).
+SCHEMAS = SCHEMAS + tuple(schema_for(n, k) for n in (False, True) for k in (False, True) if n or k)
+#: The schema with every optional column.
+FULL_SCHEMA = schema_for(True, True)
+
+
+def hf_metadata(native: bool = False) -> dict[bytes, bytes]:
+    """The ``huggingface`` schema metadata of a shard: :data:`HF_FEATURES`, plus ``native_rgb`` as a
+    sequence of images for a shard with native views."""
+    features = dict(HF_FEATURES)
+    if native:
+        features["native_rgb"] = HF_FEATURES["rgb"]
+    return {META_HUGGINGFACE: json.dumps({"info": {"features": features}}, sort_keys=True).encode()}
 
 
 #: Columns holding encoded image files: no dictionary encoding (identical blobs would otherwise
 #: collapse and fake tiny shards); their Parquet compression is ``writer.BLOB_COMPRESSION``.
-BLOB_COLUMNS = ("rgb", "depth")
+BLOB_COLUMNS = ("rgb", "depth", "native_rgb", "native_depth")
 SCALAR_COLUMNS = tuple(n for n in SCHEMA.names if n not in BLOB_COLUMNS)
 
 
@@ -115,7 +143,31 @@ def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
         "renderer": group.renderer,
         **({"normals": [codecs.encode_normals_exr(_normals_of(group, i)) for i in range(len(group.views))]}
            if any(v.normals is not None for v in group.views) else {}),
+        **(_native_cells(group, depth_dtype) if any(v.native is not None for v in group.views) else {}),
     }
+
+
+def _native_cells(group: Group, depth_dtype: str) -> dict[str, list]:
+    """The native columns of a group whose views all carry a :class:`~omnibench.records.NativeView`."""
+    from omnibench.geometry.kalibr import camera_to_camchain
+
+    natives = []
+    for i, v in enumerate(group.views):
+        n = v.native
+        if n is None:
+            raise InputError(f"group {group.group_id!r} view {i}: no native view while others have one")
+        shape = (n.camera.height, n.camera.width)
+        if n.rgb.shape != shape + (3,) or n.depth.shape != shape:
+            raise InputError(f"group {group.group_id!r} view {i}: native rgb {n.rgb.shape} / depth {n.depth.shape} "
+                             f"do not match its camera's {shape[1]}x{shape[0]}")
+        natives.append(n)
+    cells = {"native_rgb": [{"bytes": codecs.encode_png(n.rgb, codecs.PNG_LEVEL), "path": None} for n in natives],
+             "native_depth": [codecs.encode_exr(n.depth, depth_dtype) for n in natives],
+             "native_camera": [json.dumps(camera_to_camchain(n.camera), sort_keys=True, separators=(",", ":"))
+                               for n in natives]}
+    if any(n.normals is not None for n in natives):
+        cells["native_normals"] = [codecs.encode_normals_exr(n.normals) for n in natives]
+    return cells
 
 
 def _normals_of(group: Group, i: int) -> np.ndarray:
@@ -157,6 +209,9 @@ def row_problems(row: dict[str, Any]) -> list[str]:
     if any(not isinstance(row.get(k), list) or len(row[k]) != s for k in ("fov_deg", "rgb", "depth")):
         problems.append(f"{gid}: list columns do not hold num_views={s} entries")
         return problems
+    present = [k for k in NATIVE_COLUMNS if row.get(k) is not None]
+    if present and (len(present) < len(NATIVE_COLUMNS) or any(len(row[k]) != s for k in NATIVE_COLUMNS)):
+        problems.append(f"{gid}: native columns {present} do not all hold num_views={s} entries")
     T = np.asarray(row["T_world_cam"] if row.get("T_world_cam") is not None else [], dtype=np.float64)
     if T.size != 16 * s or not np.all(np.isfinite(T)):
         problems.append(f"{gid}: T_world_cam holds {T.size} values (expected {16 * s}) or non-finite ones")
@@ -210,8 +265,9 @@ def row_to_group(row: dict[str, Any], decode: bool = True, depth_as_stored: bool
                 normals = codecs.decode_normals_exr(row["normals"][i])
             except (InputError, IndexError) as e:
                 raise InputError(f"group {gid!r} view {i}: normals: {e}") from e
+        native = native_view(row, i, as_stored=depth_as_stored) if row.get("native_rgb") is not None else None
         views.append(View(rgb=rgb, depth=depth, valid=codecs.depth_valid(depth), fov_deg=float(row["fov_deg"][i]),
-                          T_world_cam=T[i], normals=normals))
+                          T_world_cam=T[i], normals=normals, native=native))
     try:
         rig = json.loads(row["rig"]) if row["rig"] else {}
     except json.JSONDecodeError as e:
@@ -219,3 +275,35 @@ def row_to_group(row: dict[str, Any], decode: bool = True, depth_as_stored: bool
     return Group(group_id=row["group_id"], dataset=row["dataset"], scene_id=row["scene_id"],
                  split=row["split"], views=views, rig=rig, seed=int(row["seed"]),
                  renderer=row["renderer"])
+
+
+def native_camera_of(row: dict[str, Any], i: int):
+    """View ``i``'s native camera model from the row's ``native_camera`` JSON (InputError if bad)."""
+    from omnibench.geometry.kalibr import camera_from_camchain
+
+    gid = row.get("group_id", "?")
+    try:
+        entry = json.loads(row["native_camera"][i])
+    except (TypeError, ValueError, IndexError) as e:
+        raise InputError(f"group {gid!r} view {i}: native_camera is not a JSON object ({e})") from None
+    return camera_from_camchain(entry, f"group {gid!r} view {i} native_camera", "camera")
+
+
+def native_view(row: dict[str, Any], i: int, as_stored: bool = False) -> NativeView:
+    """View ``i``'s decoded :class:`~omnibench.records.NativeView`: PNG and EXR of the size its
+    ``native_camera`` states, depth (range, metres) finite and non-negative; InputError otherwise."""
+    gid = row.get("group_id", "?")
+    camera = native_camera_of(row, i)
+    try:
+        rgb = codecs.decode_png(cell_bytes(row["native_rgb"][i]))
+        depth = codecs.decode_exr(row["native_depth"][i], as_stored=as_stored)
+        normals = codecs.decode_normals_exr(row["native_normals"][i]) if row.get("native_normals") is not None \
+            else None
+    except (InputError, IndexError) as e:
+        raise InputError(f"group {gid!r} view {i}: native: {e}") from e
+    problems = view_problems(f"{gid} native", i, camera.height, camera.width, rgb, depth)
+    if normals is not None and normals.shape != rgb.shape:
+        problems.append(f"{gid} native view {i}: normals are {normals.shape}, expected {rgb.shape}")
+    if problems:
+        raise InputError(problems[0])
+    return NativeView(rgb=rgb, depth=depth, camera=camera, normals=normals)

@@ -12,9 +12,8 @@ from dataclasses import dataclass, field
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, HF_METADATA, META_CONFIG, META_FORMAT, \
-    META_SHARD, SCALAR_COLUMNS, SCHEMA, SCHEMA_WITH_NORMALS, cell_bytes, \
-    schema_for
+from omnibench.data.schema import BLOB_COLUMNS, FORMAT_VERSION, FULL_SCHEMA, META_CONFIG, META_FORMAT, \
+    META_SHARD, SCALAR_COLUMNS, SCHEMA, cell_bytes, hf_metadata, schema_for
 # the one atomic-write implementation; re-exported here for the shard writers' callers
 from omnibench.fs.atomic import TEMP_SUFFIX, atomic_write_bytes, clear_temps, commit_temp, fsync_dir, \
     is_temp_name, temp_path_for, write_temp  # noqa: F401
@@ -29,7 +28,9 @@ ROW_GROUP_BYTES = 1024 * 1024
 #: Parquet page compression of the blob columns: ``rgb`` cells are stored PNGs (codecs.PNG_LEVEL = 0)
 #: that zstd's fast level -1 shrinks well at little cost (other levels, lz4 and no compression are
 #: compared in benchmarks/RESULTS.md, "Dataset writing"); ``depth`` cells are ZIP EXRs already.
-BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None), "normals": ("none", None)}
+BLOB_COMPRESSION = {"rgb": ("zstd", -1), "depth": ("none", None), "normals": ("none", None),
+                    "native_rgb": ("zstd", -1), "native_depth": ("none", None), "native_normals": ("none", None),
+                    "native_camera": ("zstd", 1)}
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class ShardInfo:
 def _leaves(name: str) -> list[str]:
     """Parquet leaf column paths of column ``name`` (a list's values live in "<name>.list.element",
     a struct's in "<...>.<child>")."""
-    t = SCHEMA_WITH_NORMALS.field(name).type
+    t = FULL_SCHEMA.field(name).type
     if not pa.types.is_list(t):
         return [name]
     v = t.value_type
@@ -69,10 +70,10 @@ class ShardWriter:
     """
 
     def __init__(self, config_sha256: str, shard_name: str, row_group_bytes: int = ROW_GROUP_BYTES,
-                 normals: bool = False):
+                 normals: bool = False, native: bool = False):
         meta = {META_FORMAT: str(FORMAT_VERSION).encode(), META_CONFIG: config_sha256.encode(),
-                META_SHARD: shard_name.encode(), **HF_METADATA}
-        self.schema = schema_for(normals).with_metadata(meta)
+                META_SHARD: shard_name.encode(), **hf_metadata(native)}
+        self.schema = schema_for(normals, native).with_metadata(meta)
         self.row_group_bytes = min(row_group_bytes, ROW_GROUP_MAX_BYTES)
         self._sink = pa.BufferOutputStream()
         # keys are leaf column paths (_leaves)
@@ -95,7 +96,8 @@ class ShardWriter:
     def add_row(self, row: dict) -> None:
         self._pending.append(row)
         self._pending_bytes += sum(len(cell_bytes(c)) for c in row["rgb"]) + sum(len(c) for c in row["depth"]) \
-            + sum(len(c) for c in row.get("normals") or ())
+            + sum(len(cell_bytes(c)) for k in ("normals", "native_rgb", "native_depth", "native_normals")
+                  for c in row.get(k) or ())
         self.rows += 1
         if self._pending_bytes >= self.row_group_bytes:
             self._flush()

@@ -98,6 +98,9 @@ class RenderJob:
             raise InputError(f"--height must be at most {MAX_HEIGHT} (ERP rows; width 2x), got {r.height}")
         if not isinstance(r.spp, int) or isinstance(r.spp, bool) or not 1 <= r.spp <= 256:
             raise InputError(f"--spp must be an integer in 1..256, got {r.spp!r}")
+        from omnibench.render.postprocess import validate_config
+
+        validate_config(r)
         if not r.max_range > 0:
             raise InputError(f"--max-range must be > 0 m, got {r.max_range}")
         if not 0 <= r.depth_noise < 1:
@@ -113,12 +116,16 @@ class RenderJob:
             raise InputError(f"--depth-dtype {self.depth_dtype!r}: choose one of {', '.join(codecs.DEPTH_DTYPES)}")
         if self.executor not in EXECUTORS:
             raise InputError(f"--executor {self.executor!r}: choose {' or '.join(EXECUTORS)}")
-        from omnibench.render.registry import available_renderers
+        from omnibench.render.registry import available_renderers, renderer_entry
 
         if self.renderer not in available_renderers():
             raise InputError(f"--renderer {self.renderer!r}: choose one of {', '.join(available_renderers())}")
         if self.up not in UP_AXES:
             raise InputError(f"--up {self.up!r}: choose {' or '.join(UP_AXES)}")
+        if r.native and not renderer_entry(self.renderer).meta.get("native"):
+            native = [n for n, e in available_renderers().items() if e.meta.get("native")]
+            raise InputError(f"--native: renderer {self.renderer!r} cannot cast the rays of a camera model; "
+                             f"use --renderer {' or '.join(native) or 'mitsuba'}")
 
     @classmethod
     def from_options(cls, out: str, *, preset: str | None = None, extra_scenes: str | None = None,

@@ -180,6 +180,9 @@ def data_config(job: RenderJob, placement: dict[str, Any], scene_ids: list[str])
         **({"normals": True, "normals_codec": "exr half, channels X Y Z, camera frame (OpenCV)"}
            if r.normals else {}),
         **({"texture_max_size": int(t.texture_max_size)} if t.texture_max_size is not None else {}),
+        **({"native": {"size": r.native_size, "scale": float(r.native_scale),
+                       "codecs": "native_rgb png, native_depth exr like depth, native_camera JSON camchain keys"}}
+           if r.native else {}),
         "scene_ids": list(scene_ids),
     }
     return config

@@ -149,12 +149,25 @@ def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
     poses = sample_group_poses(scene, s.rig, seed, placement=s.placement, caster=caster_for_renderer(renderer))
     T = np.asarray(poses.T_world_cam, dtype=np.float64)
     rendered = renderer.render([T[i] for i in range(T.shape[0])], s.job.render, seed=seed)
+    natives = _native_views(renderer, poses, T, s.job.render, seed)
     views = [View(rgb=rv.rgb, depth=rv.depth, valid=rv.valid, fov_deg=float(poses.fov_deg[i]),
-                  T_world_cam=T[i], depth_half=getattr(rv, "depth_half", None), normals=rv.normals)
-                  for i, rv in enumerate(rendered)]
+                  T_world_cam=T[i], depth_half=getattr(rv, "depth_half", None), normals=rv.normals,
+                  native=natives[i]) for i, rv in enumerate(rendered)]
     return Group(group_id=f"{task.scene_id}/{index}", dataset=task.dataset, scene_id=task.scene_id,
                  split=task.split, views=views, rig=dict(poses.rig), seed=seed,
                  renderer=getattr(renderer, "name", s.job.renderer))
+
+
+def _native_views(renderer, poses, T: np.ndarray, config, seed: int) -> list:
+    """Each view's :class:`~omnibench.records.NativeView` with ``config.native`` (its camera from
+    ``omnibench.render.native.native_camera``), else None per view."""
+    if not config.native:
+        return [None] * T.shape[0]
+    from omnibench.render.native import native_camera, render_native
+
+    models = list(poses.models) or [None] * T.shape[0]
+    cameras = [native_camera(models[i], float(poses.fov_deg[i]), config) for i in range(T.shape[0])]
+    return render_native(renderer, T, cameras, poses.fov_deg, config, seed=seed)
 
 
 def build_shard(cache: SceneCache, task: ShardTask,
@@ -165,7 +178,8 @@ def build_shard(cache: SceneCache, task: ShardTask,
     renders the next group: the codecs are single-threaded, so done in line they would leave a
     core idle while Dr.Jit waits. One thread keeps rows in order; at most two groups wait for it.
     """
-    writer = ShardWriter(cache.settings.config_sha256, task.name, normals=cache.settings.job.render.normals)
+    writer = ShardWriter(cache.settings.config_sha256, task.name, normals=cache.settings.job.render.normals,
+                         native=cache.settings.job.render.native)
     dtype = cache.settings.job.depth_dtype
 
     def encode(group: Group) -> None:

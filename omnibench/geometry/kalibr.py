@@ -7,7 +7,15 @@ Supported ``camera_model`` / ``distortion_model`` pairs and their ``intrinsics``
   ``equidistant`` (or ``equi``) [k1, k2, k3, k4] -> :class:`KannalaBrandt`, ``none`` -> :class:`Pinhole`;
 * ``omni`` [xi, fu, fv, pu, pv] with ``radtan`` or ``none`` -> :class:`Omni`;
 * ``ds`` [xi, alpha, fu, fv, pu, pv] with ``none`` -> :class:`DoubleSphere`;
-* ``eucm`` [alpha, beta, fu, fv, pu, pv] with ``none`` -> :class:`EUCM`.
+* ``eucm`` [alpha, beta, fu, fv, pu, pv] with ``none`` -> :class:`EUCM`;
+* beyond Kalibr's list (the same keys, so that every model of :mod:`omnibench.geometry.cameras` has
+  one description): ``ucm`` [alpha, fu, fv, pu, pv] with ``none`` -> :class:`UCM`, and ``ocam``
+  [xc, yc, c, d, e] with ``none`` plus the keys ``pol``, ``invpol`` (OCamCalib's polynomials) and
+  ``fov_deg`` -> :class:`~omnibench.geometry.ocam.OCamCalib`. ``pinhole`` + ``equidistant`` with
+  four zero coefficients reads as :class:`Equidistant`.
+
+:func:`camera_to_camchain` writes one camera in these keys (``camera_model``, ``intrinsics``,
+``distortion_model``, ``distortion_coeffs``, ``resolution``); :func:`camera_from_camchain` reads one.
 
 ``resolution`` is [width, height]. Kalibr pixel coordinates use the OpenCV convention (centres at
 integers), as the camera models here do, so intrinsics are taken as they are.
@@ -30,7 +38,9 @@ import numpy as np
 
 from omnibench.errors import InputError
 from omnibench.geometry import poses
-from omnibench.geometry.cameras import (EUCM, CameraModel, DoubleSphere, KannalaBrandt, Omni, Pinhole)
+from omnibench.geometry.cameras import (EUCM, UCM, CameraModel, DoubleSphere, Equidistant, KannalaBrandt, Omni,
+                                        Pinhole)
+from omnibench.geometry.ocam import OCamCalib
 
 
 @dataclass
@@ -107,7 +117,12 @@ def rigid_matrix(path: str, key: str, value) -> np.ndarray:
     return T
 
 
-def _make_model(path: str, name: str, entry: dict) -> CameraModel:
+def camera_from_camchain(entry: dict, path: str = "camchain", name: str = "camera") -> CameraModel:
+    """One camera of a camchain (or a ``native_camera`` JSON mapping) -> its :class:`CameraModel`
+    (OpenCV pixel convention); an :class:`InputError` names ``path``, ``name`` and the key."""
+    if not isinstance(entry, dict):
+        raise InputError(f"{path}: {name} must be a mapping of camchain keys, got {type(entry).__name__}")
+
     def get(key):
         if key not in entry:
             raise InputError(f"{path}: {name} has no '{key}'")
@@ -120,41 +135,86 @@ def _make_model(path: str, name: str, entry: dict) -> CameraModel:
     w, h = res
     if w != int(w) or h != int(h) or w <= 0 or h <= 0:
         raise InputError(f"{path}: '{name}.resolution' must be two positive integers [width, height], got {res}")
-    w, h = int(w), int(h)
     coeffs = entry.get("distortion_coeffs", [])
-    coeffs = [] if coeffs is None else coeffs
-    k = f"{name}.distortion_coeffs"
     try:
-        if model == "pinhole":
-            fx, fy, cx, cy = _numbers(path, f"{name}.intrinsics", intr, 4)
-            if dist in ("equidistant", "equi"):
-                return KannalaBrandt(fx, fy, cx, cy, w, h, *_numbers(path, k, coeffs, 4))
-            if dist == "radtan":
-                return Pinhole(fx, fy, cx, cy, w, h, *_numbers(path, k, coeffs, 4))
-            if dist == "none":
-                return Pinhole(fx, fy, cx, cy, w, h)
-        elif model == "omni":
-            xi, fx, fy, cx, cy = _numbers(path, f"{name}.intrinsics", intr, 5)
-            if dist == "radtan":
-                return Omni(fx, fy, cx, cy, w, h, xi, *_numbers(path, k, coeffs, 4))
-            if dist == "none":
-                return Omni(fx, fy, cx, cy, w, h, xi)
-        elif model == "ds":
-            xi, alpha, fx, fy, cx, cy = _numbers(path, f"{name}.intrinsics", intr, 6)
-            if dist == "none":
-                return DoubleSphere(fx, fy, cx, cy, w, h, xi, alpha)
-        elif model == "eucm":
-            alpha, beta, fx, fy, cx, cy = _numbers(path, f"{name}.intrinsics", intr, 6)
-            if dist == "none":
-                return EUCM(fx, fy, cx, cy, w, h, alpha, beta)
-        else:
-            raise InputError(f"{path}: '{name}.camera_model' is {model!r}; supported: pinhole, omni, ds, eucm")
+        made = _model_of(path, name, model, dist, intr, [] if coeffs is None else coeffs, int(w), int(h), entry)
     except InputError as e:
         if str(e).startswith(path):
             raise
         raise InputError(f"{path}: {name}: {e}") from None
-    raise InputError(f"{path}: '{name}.distortion_model' {dist!r} is not supported with camera_model {model!r} "
-                     f"(supported: pinhole + equidistant/radtan/none, omni + radtan/none, ds + none, eucm + none)")
+    if made is None:
+        raise InputError(f"{path}: '{name}.distortion_model' {dist!r} is not supported with camera_model "
+                         f"{model!r} (supported: pinhole + equidistant/radtan/none, omni + radtan/none, "
+                         "ds/eucm/ucm/ocam + none)")
+    return made
+
+
+def _model_of(path, name, model, dist, intr, coeffs, w, h, entry) -> CameraModel | None:
+    """The model of one camchain entry's parsed keys; None for an unsupported distortion model."""
+    k = f"{name}.distortion_coeffs"
+    n = {"pinhole": 4, "omni": 5, "ds": 6, "eucm": 6, "ucm": 5, "ocam": 5}
+    if model not in n:
+        raise InputError(f"{path}: '{name}.camera_model' is {model!r}; supported: {', '.join(n)}")
+    vals = _numbers(path, f"{name}.intrinsics", intr, n[model])
+    if model == "pinhole":
+        if dist in ("equidistant", "equi"):
+            kb = _numbers(path, k, coeffs, 4)
+            return Equidistant(*vals, w, h) if not any(kb) else KannalaBrandt(*vals, w, h, *kb)
+        if dist in ("radtan", "none"):
+            return Pinhole(*vals, w, h, *(_numbers(path, k, coeffs, 4) if dist == "radtan" else ()))
+        return None
+    if model == "omni" and dist in ("radtan", "none"):
+        return Omni(*vals[1:], w, h, vals[0], *(_numbers(path, k, coeffs, 4) if dist == "radtan" else ()))
+    if dist != "none":
+        return None
+    if model == "ds":
+        return DoubleSphere(*vals[2:], w, h, vals[0], vals[1])
+    if model == "eucm":
+        return EUCM(*vals[2:], w, h, vals[0], vals[1])
+    if model == "ucm":
+        return UCM(*vals[1:], w, h, vals[0])
+    if model == "ocam":
+        xc, yc, c, d, e = vals
+        pol = _numbers(path, f"{name}.pol", entry.get("pol"))
+        invpol = _numbers(path, f"{name}.invpol", entry.get("invpol"))
+        fov = _numbers(path, f"{name}.fov_deg", [entry.get("fov_deg", 360.0)], 1)[0]
+        return OCamCalib(pol, invpol, xc, yc, w, h, c, d, e, fov)
+    return None
+
+
+def camera_to_camchain(model: CameraModel) -> dict:
+    """The camchain keys of ``model`` (``camera_model``, ``intrinsics``, ``distortion_model``,
+    ``distortion_coeffs``, ``resolution`` [W, H]; OpenCV pixel convention, pixels): the inverse of
+    :func:`camera_from_camchain`, JSON- and YAML-able (plain floats and ints)."""
+    p = {k: float(v) for k, v in model.params.items()}
+    f = [p["fx"], p["fy"], p["cx"], p["cy"]]
+    if isinstance(model, OCamCalib):
+        out = {"camera_model": "ocam", "intrinsics": [model.xc, model.yc, model.c, model.d, model.e],
+               "distortion_model": "none", "distortion_coeffs": [],
+               "pol": [float(x) for x in model.pol], "invpol": [float(x) for x in model.invpol],
+               "fov_deg": float(model.fov_deg)}
+    elif isinstance(model, KannalaBrandt):   # Equidistant included: its coefficients are zero
+        out = {"camera_model": "pinhole", "intrinsics": f, "distortion_model": "equidistant",
+               "distortion_coeffs": [float(x) for x in model.k]}
+    elif isinstance(model, Pinhole):
+        out = {"camera_model": "pinhole", "intrinsics": f, "distortion_model": "radtan",
+               "distortion_coeffs": [p["k1"], p["k2"], p["p1"], p["p2"]]}
+    elif isinstance(model, Omni):
+        out = {"camera_model": "omni", "intrinsics": [p["xi"]] + f, "distortion_model": "radtan",
+               "distortion_coeffs": [p["k1"], p["k2"], p["p1"], p["p2"]]}
+    elif isinstance(model, DoubleSphere):
+        out = {"camera_model": "ds", "intrinsics": [p["xi"], p["alpha"]] + f, "distortion_model": "none",
+               "distortion_coeffs": []}
+    elif isinstance(model, UCM):
+        out = {"camera_model": "ucm", "intrinsics": [p["alpha"]] + f, "distortion_model": "none",
+               "distortion_coeffs": []}
+    elif isinstance(model, EUCM):
+        out = {"camera_model": "eucm", "intrinsics": [p["alpha"], p["beta"]] + f, "distortion_model": "none",
+               "distortion_coeffs": []}
+    else:
+        raise InputError(f"camera model {type(model).__name__} has no camchain description")
+    out["resolution"] = [int(model.width), int(model.height)]
+    return out
 
 
 def parse_camchain(data, path: str = "camchain") -> Camchain:
@@ -174,7 +234,7 @@ def parse_camchain(data, path: str = "camchain") -> Camchain:
         entry = data[name]
         if not isinstance(entry, dict):
             raise InputError(f"{path}: '{name}' must be a mapping, got {type(entry).__name__}")
-        model = _make_model(path, name, entry)
+        model = camera_from_camchain(entry, path, name)
         if i > 0:
             if "T_cn_cnm1" not in entry:
                 raise InputError(f"{path}: {name} has no 'T_cn_cnm1' (its pose relative to cam{i - 1})")

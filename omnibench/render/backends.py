@@ -18,7 +18,7 @@ def _drjit_threads(n: int) -> None:
 
 
 @register_renderer("mitsuba", help="Mitsuba 3 path tracer (LLVM CPU or CUDA); the reference renderer",
-                   set_threads=_drjit_threads)
+                   set_threads=_drjit_threads, native=True)
 def build_mitsuba(scene, **options):
     """Options: ``variant`` (e.g. ``"llvm_ad_rgb"``; default auto: CUDA if present)."""
     from omnibench.render.mitsuba_backend import MitsubaRenderer

@@ -24,6 +24,9 @@ class RenderConfig:
     spp: colour samples per pixel: 1 = the pixel-centre ray; N > 1 = the mean, in linear light, of N
         stratified sub-pixel samples (``omnibench.render.supersample``); depth/valid stay the centre ray's.
     normals: also return per-view unit surface normals in the camera frame (``RenderedView.normals``).
+    native: also render each camera's own image and depth (``omnibench.render.native``): a
+        calibrated camera in its model at ``native_scale`` times its resolution (intrinsics scaled
+        alike), a FOV-only camera as an equidistant fisheye of its FOV, ``native_size`` pixels square.
     """
 
     height: int = 320
@@ -31,6 +34,9 @@ class RenderConfig:
     depth_noise: float = 0.0
     spp: int = 1
     normals: bool = False
+    native: bool = False
+    native_size: int = 512
+    native_scale: float = 1.0
 
 
 @dataclass
@@ -61,6 +67,21 @@ class Renderer(Protocol):
         ...
 
     def close(self) -> None:
+        ...
+
+
+@runtime_checkable
+class CameraRayCaster(Protocol):
+    """The optional part of the renderer interface that ``render --native`` needs: casting one
+    view's arbitrary rays (``omnibench.render.native`` makes them from each camera model)."""
+
+    def cast_camera_rays(self, T_world_cam: np.ndarray, directions: np.ndarray, max_range: float,
+                         normals: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Cast rays from the camera centre of ``T_world_cam`` [4, 4] (camera OpenCV -> world Z-up,
+        metres) along ``directions`` [N, 3] float32 unit vectors in the camera frame. Returns range
+        [N] float32 (metres, 0 = no hit within ``max_range``), colour [N, 3] uint8 sRGB (black for a
+        miss) and, with ``normals``, unit normals [N, 3] float32 in the camera frame facing the camera
+        (0 for a miss), else None."""
         ...
 
 

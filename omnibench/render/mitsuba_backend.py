@@ -292,6 +292,39 @@ class MitsubaRenderer:
         dr.eval(packed)
         return rng, packed
 
+    def cast_camera_rays(self, T_world_cam: np.ndarray, directions: np.ndarray, max_range: float,
+                         normals: bool = False):
+        """``CameraRayCaster``: cast from the camera centre of ``T_world_cam`` [4, 4] (camera OpenCV
+        -> world Z-up, metres) along ``directions`` [N, 3] (unit, camera frame) in one batch, the
+        rays rotated into the world in the kernel (pose entries as opaque scalars, as ``erp_rays``).
+        Returns range [N] float32 (m, 0 = no hit within ``max_range``), colour [N, 3] uint8 (shaded
+        as ERP views are, black for a miss) and, with ``normals``, camera-frame unit normals [N, 3]
+        facing the camera (0 for a miss), else None."""
+        mi, dr = self._mi, self._dr
+        T = np.asarray(T_world_cam, dtype=np.float64).reshape(1, 4, 4)
+        d = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
+        n = d.shape[0]
+        if n == 0:
+            return np.zeros(0, np.float32), np.zeros((0, 3), np.uint8), (np.zeros((0, 3), np.float32)
+                                                                        if normals else None)
+        x, y, z = (mi.Float(np.ascontiguousarray(d[:, i])) for i in range(3))
+        e = self._pose_entries(T, n)
+        ray = mi.Ray3f(mi.Point3f(e[3], e[7], e[11]),
+                       mi.Vector3f(e[0] * x + e[1] * y + e[2] * z, e[4] * x + e[5] * y + e[6] * z,
+                                   e[8] * x + e[9] * y + e[10] * z))
+        rng, code = self.shade(ray, max_range)
+        dr.eval(rng, code)
+        words = self.rgb_words(code)
+        dr.eval(words)
+        depth = np.array(rng.numpy(), dtype=np.float32)
+        rgb = words.numpy().view(np.uint8)[:n * 3].reshape(n, 3).copy()
+        cam_normals = None
+        if normals:
+            world, _ = self._world_normals(ray)
+            cam_normals = np.ascontiguousarray((world.astype(np.float64) @ T[0, :3, :3]).astype(np.float32))
+            cam_normals[depth <= 0] = 0.0
+        return depth, rgb, cam_normals
+
     def intersection_scene(self):
         """``(mitsuba, drjit, mi.Scene, V [N, 3] float32, F [M, 3] uint32)``: the loaded one-mesh
         scene (world frame, metres; ``prim_index`` is the face index) and its mesh arrays (views of

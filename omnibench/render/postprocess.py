@@ -14,6 +14,10 @@ from omnibench.geometry import poses
 from omnibench.render.base import RenderConfig, RenderedView
 
 
+#: The longest side of a native view (pixels), as ``geometry.erp.MAX_HEIGHT`` bounds an ERP view.
+MAX_NATIVE_SIZE = 8192
+
+
 def validate_config(config: RenderConfig) -> None:
     """Reject render settings no backend can honour (named in the message)."""
     if int(config.height) != config.height or config.height < 2:
@@ -25,6 +29,13 @@ def validate_config(config: RenderConfig) -> None:
     from omnibench.render.supersample import strata
 
     strata(config.spp)  # raises for a bad sample count
+    if config.native:
+        if isinstance(config.native_size, bool) or not isinstance(config.native_size, int) \
+                or not 2 <= config.native_size <= MAX_NATIVE_SIZE:
+            raise InputError(f"--native-size must be an integer in 2..{MAX_NATIVE_SIZE} (pixels), "
+                             f"got {config.native_size!r}")
+        if not (isinstance(config.native_scale, (int, float)) and 0 < config.native_scale <= 8):
+            raise InputError(f"--native-scale must be a number in (0, 8], got {config.native_scale!r}")
 
 
 def validate_poses(T_world_cam: Sequence[np.ndarray]) -> np.ndarray:

@@ -6,6 +6,8 @@ Built-ins live in ``omnibench.render.backends``; installed packages add renderer
 
 * ``set_threads``: ``set_threads(n)`` sizes the renderer's own thread pool (called once per render
   worker when the workers share the cores), or None when it has none to size.
+* ``native``: True when the renderer implements ``omnibench.render.base.CameraRayCaster``, so that
+  ``render --native`` can cast each camera model's own rays with it.
 """
 
 from __future__ import annotations
@@ -17,12 +19,13 @@ from omnibench.registry import Entry, Registry
 DEFAULT_RENDERER = "mitsuba"
 
 RENDERERS_REGISTRY: Registry = Registry("renderer", "omnibench.renderers", ("omnibench.render.backends",),
-                                        defaults={"set_threads": None})
+                                        defaults={"set_threads": None, "native": False})
 
 
-def register_renderer(name: str, *, help: str = "", set_threads: Callable[[int], None] | None = None) -> Callable:
+def register_renderer(name: str, *, help: str = "", set_threads: Callable[[int], None] | None = None,
+                      native: bool = False) -> Callable:
     """Decorator registering ``builder(scene, **options) -> Renderer`` under ``name``."""
-    return RENDERERS_REGISTRY.register(name, help=help, set_threads=set_threads)
+    return RENDERERS_REGISTRY.register(name, help=help, set_threads=set_threads, native=native)
 
 
 def available_renderers() -> dict[str, Entry]:

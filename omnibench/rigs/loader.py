@@ -8,7 +8,7 @@ Rig YAML (angles in degrees, lengths in metres, rig frame Z-up)::
     fov_deg: [160, 360]     # random: [min, max]; ring: one value
     radius: 0.1             # random: camera centres in a ball of this radius; ring: circle radius
     rotation: uniform       # random: uniform | level (with max_tilt_deg)
-    cameras:                # fixed: list of {fov_deg, T_rig_cam | position + yaw/pitch/roll_deg}
+    cameras:                # fixed: list of {fov_deg, T_rig_cam | position + yaw/pitch/roll_deg, camera}
     camchain: cams.yaml     # kalibr: path relative to this file; optional fov_deg, T_rig_cam0
     placement:              # any type: PlacementConfig fields (omnibench.rigs.placement_options);
       indoor: auto          #   a preset's and --placement KEY=VALUE override them key by key

@@ -81,12 +81,14 @@ class PlacementConfig:
 @dataclass
 class GroupPoses:
     """Poses of one group: ``T_world_cam`` [S, 4, 4] float64 (camera OpenCV -> world Z-up, metres),
-    ``fov_deg`` [S] float64, ``rig`` JSON-able (name, params, T_world_rig as 16 floats)."""
+    ``fov_deg`` [S] float64, ``rig`` JSON-able (name, params, T_world_rig as 16 floats);
+    ``models``: each camera's own model (``RigCamera.model``), None for a FOV-only camera."""
 
     T_world_cam: np.ndarray
     fov_deg: np.ndarray
     rig: dict[str, Any] = field(default_factory=dict)
     T_world_rig: np.ndarray | None = None
+    models: list = field(default_factory=list)
 
 
 def _free_boxes(scene: Scene, bounds: np.ndarray) -> np.ndarray:
@@ -339,4 +341,5 @@ def sample_group_poses(scene: Scene, rig_sampler: RigSampler, seed: int,
     T_world_rig = place_rig(scene, spec, rng, placement, caster)
     T_world_cam = poses.matmul(T_world_rig[None], spec.T_rig_cam)
     rig = {"name": rig_sampler.name, "params": rig_sampler.params, "T_world_rig": poses.to_flat16(T_world_rig)}
-    return GroupPoses(T_world_cam=T_world_cam, fov_deg=spec.fov_deg, rig=rig, T_world_rig=T_world_rig)
+    return GroupPoses(T_world_cam=T_world_cam, fov_deg=spec.fov_deg, rig=rig, T_world_rig=T_world_rig,
+                      models=spec.models)

@@ -150,9 +150,7 @@ class FixedRigSampler(RigSampler):
             raise InputError(f"rig {name!r} has no cameras")
         self.name = name
         self.params = params if params is not None else {
-            "type": "fixed",
-            "cameras": [{"name": c.name, "fov_deg": c.fov_deg, "T_rig_cam": poses.to_flat16(c.T_rig_cam)}
-                        for c in cameras]}
+            "type": "fixed", "cameras": [_camera_params(c) for c in cameras]}
         self._spec = RigSpec(list(cameras), name=name, params=self.params)
         self.num_cameras = len(cameras)
 
@@ -160,19 +158,36 @@ class FixedRigSampler(RigSampler):
         return self._spec
 
 
+def _camera_params(c: RigCamera) -> dict[str, Any]:
+    """A fixed rig camera as the manifest records it (its ``camera`` model only when it has one)."""
+    out = {"name": c.name, "fov_deg": c.fov_deg, "T_rig_cam": poses.to_flat16(c.T_rig_cam)}
+    if c.model is not None:
+        from omnibench.geometry.kalibr import camera_to_camchain
+
+        out["camera"] = camera_to_camchain(c.model)
+    return out
+
+
 def camera_from_yaml(entry: dict, where: str) -> RigCamera:
     """One YAML camera: ``fov_deg`` plus either ``T_rig_cam`` (16 floats row-major or 4x4 nested,
     camera OpenCV -> rig Z-up, metres) or ``position`` [x, y, z] m with ``yaw_deg``/``pitch_deg``/
-    ``roll_deg`` (``poses.camera_rotation`` order; yaw 0 looks along rig +X)."""
+    ``roll_deg`` (``poses.camera_rotation`` order; yaw 0 looks along rig +X). Optional ``camera``:
+    the camera's own model in Kalibr camchain keys (``omnibench.geometry.kalibr.camera_from_camchain``;
+    ``render --native`` renders it); ``fov_deg`` then defaults to the cone its image spans."""
     if not isinstance(entry, dict):
         raise InputError(f"{where}: each camera must be a mapping, got {entry!r}")
-    known = {"name", "fov_deg", "T_rig_cam", "position", "yaw_deg", "pitch_deg", "roll_deg"}
+    known = {"name", "fov_deg", "T_rig_cam", "position", "yaw_deg", "pitch_deg", "roll_deg", "camera"}
     unknown = set(entry) - known
     if unknown:
         raise InputError(f"{where}: unknown camera keys {sorted(unknown)} (allowed: {sorted(known)})")
-    if "fov_deg" not in entry:
-        raise InputError(f"{where}: camera needs fov_deg")
-    fov = _fov(entry["fov_deg"], where)
+    model = None
+    if "camera" in entry:
+        from omnibench.geometry.kalibr import camera_from_camchain
+
+        model = camera_from_camchain(entry["camera"], where, "camera")
+    if "fov_deg" not in entry and model is None:
+        raise InputError(f"{where}: camera needs fov_deg (or a camera: model)")
+    fov = _fov(entry["fov_deg"], where) if "fov_deg" in entry else _calibrated_fov(model)
     if "T_rig_cam" in entry:
         try:
             T = np.asarray(entry["T_rig_cam"], dtype=np.float64).reshape(4, 4)
@@ -191,15 +206,15 @@ def camera_from_yaml(entry: dict, where: str) -> RigCamera:
         R = poses.camera_rotation(*(math.radians(_degrees(entry.get(k, 0.0), where, k))
                                     for k in ("yaw_deg", "pitch_deg", "roll_deg")))
         T = poses.se3(R, t)
-    return RigCamera(T, fov, name=str(entry.get("name", "")))
+    return RigCamera(T, fov, name=str(entry.get("name", "")), model=model)
 
 
-def _calibrated_fov(cam) -> float:
-    """FOV of a calibrated camera: the cone its image spans (``CalibratedCamera.fov_deg``) where the
-    reader provides it, never more than the model's ``max_fov_deg``, capped at 360 degrees."""
-    fov = float(cam.model.max_fov_deg)
-    image_fov = getattr(cam, "fov_deg", None)
-    if image_fov is not None and float(image_fov) > 0:
+def _calibrated_fov(model) -> float:
+    """FOV of a calibrated camera model: the cone its image spans (``image_fov_deg``), never more
+    than the model's ``max_fov_deg``, capped at 360 degrees."""
+    fov = float(model.max_fov_deg)
+    image_fov = model.image_fov_deg()
+    if image_fov > 0:
         fov = min(fov, float(image_fov))
     return min(fov, 360.0)
 
@@ -221,7 +236,7 @@ def kalibr_rig(camchain_path: str, fov_deg: float | Sequence[float] | None = Non
     if not cams_in:
         raise InputError(f"Kalibr camchain {camchain_path} has no cameras")
     if fov_deg is None:
-        fovs = [_calibrated_fov(c) for c in cams_in]
+        fovs = [_calibrated_fov(c.model) for c in cams_in]
     elif np.ndim(fov_deg) == 0:
         fovs = [float(fov_deg)] * len(cams_in)
     else:
@@ -230,7 +245,7 @@ def kalibr_rig(camchain_path: str, fov_deg: float | Sequence[float] | None = Non
             raise InputError(f"rig {name or camchain_path}: {len(fovs)} fov_deg values for {len(cams_in)} cameras")
     T0 = poses.se3(poses.camera_rotation(0.0)) if T_rig_cam0 is None else np.asarray(T_rig_cam0, dtype=np.float64)
     cams = [RigCamera(poses.matmul(T0, c.T_cam0_cam), _fov(f, f"{camchain_path} {c.name}"),
-                      name=str(c.name)) for c, f in zip(cams_in, fovs)]
+                      name=str(c.name), model=c.model) for c, f in zip(cams_in, fovs)]
     label = name or os.path.splitext(os.path.basename(camchain_path))[0]
     params = {"type": "kalibr", "camchain": os.path.abspath(camchain_path),
               "cameras": [{"name": c.name, "fov_deg": c.fov_deg, "T_rig_cam": poses.to_flat16(c.T_rig_cam)}

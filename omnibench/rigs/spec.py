@@ -13,16 +13,20 @@ from typing import Any
 import numpy as np
 
 from omnibench.geometry import poses
+from omnibench.geometry.cameras import CameraModel
 
 
 @dataclass
 class RigCamera:
-    """One camera of a rig: ``T_rig_cam`` 4x4 float64 (camera OpenCV -> rig Z-up, metres) and its
-    field of view in degrees (docs/design.md §3: a cone of full angle ``fov_deg`` around +z)."""
+    """One camera of a rig: ``T_rig_cam`` 4x4 float64 (camera OpenCV -> rig Z-up, metres), its
+    field of view in degrees (docs/design.md §3: a cone of full angle ``fov_deg`` around +z) and,
+    for a calibrated camera (Kalibr camchain, or a rig YAML's ``camera:``), its own model (pixels
+    in the OpenCV convention), which ``render --native`` renders; None for a FOV-only camera."""
 
     T_rig_cam: np.ndarray
     fov_deg: float
     name: str = ""
+    model: CameraModel | None = None
 
     def __post_init__(self):
         self.T_rig_cam = np.asarray(self.T_rig_cam, dtype=np.float64).reshape(4, 4)
@@ -50,6 +54,11 @@ class RigSpec:
     def fov_deg(self) -> np.ndarray:
         """[S] float64 fields of view in degrees."""
         return np.array([c.fov_deg for c in self.cameras], dtype=np.float64)
+
+    @property
+    def models(self) -> list[CameraModel | None]:
+        """[S] each camera's own model, None for a FOV-only camera."""
+        return [c.model for c in self.cameras]
 
     @property
     def centres(self) -> np.ndarray:
