@@ -152,10 +152,10 @@ def _flat_room(path):
     return path
 
 
-def _render_rig(scenes, out, rig, height):
+def _render_rig(scenes, out, rig, height, *extra):
     from omnibench.cli import main as cli
     assert cli(["render", "--scenes", scenes, "--groups-per-scene", "1", "--height", str(height), "--rig", str(rig),
-                "--native", "--out", str(out)]) == 0
+                "--native", "--out", str(out), *extra]) == 0
     return open_dataset(out)[0], _rows(out)[0]
 
 
@@ -167,13 +167,22 @@ def models_run(tmp_path_factory):
     return (*_render_rig("demo:0", root / "out", rig, 32), entries, fovs)
 
 
+ROOM_RANGE = 3.0          # m: the room run's --max-range, so that far walls fall beyond it
+
+
 @pytest.fixture(scope="module")
 def room_run(tmp_path_factory):
     """Every model but DS in the flat-coloured room, ERP height 96 (3x finer in angle than the
-    narrowest native camera, so that bilinear ERP samples of flat regions are exact)."""
+    narrowest native camera, so that bilinear ERP samples of flat regions are exact), range
+    capped at ROOM_RANGE: (group, the room's MeshCaster)."""
+    import trimesh
+
     root = tmp_path_factory.mktemp("room")
     rig, _, _ = _models_rig(root)
-    return _render_rig(f"mesh:{_flat_room(root / 'room.ply')}", root / "out", rig, 96)[0]
+    ply = _flat_room(root / "room.ply")
+    group = _render_rig(f"mesh:{ply}", root / "out", rig, 96, "--max-range", str(ROOM_RANGE))[0]
+    mesh = trimesh.load(ply, process=False)
+    return group, MeshCaster(mesh.vertices, mesh.faces)
 
 
 # ----------------------------------------------------------------------------- 1. unprojection
@@ -206,17 +215,17 @@ def test_unproject_matches_the_published_formulas(name):
 
 
 # ----------------------------------------------------------------------------- 2. depth
-def _reference_depth(caster, entry, view) -> tuple[np.ndarray, np.ndarray]:
+def _reference_depth(caster, entry, view, max_range=MAX_RANGE) -> tuple[np.ndarray, np.ndarray]:
     """(reference range [h, w] m, 0 = invalid; reference rays [h, w, 3]) of one native view."""
     rays, ok = reference_grid(entry)
     ok = ok & (rays[..., 2] >= math.cos(math.radians(view.fov_deg) / 2))
     depth = np.zeros(ok.shape)
-    depth[ok] = caster.ranges(view.T_world_cam, rays[ok], MAX_RANGE)
+    depth[ok] = caster.ranges(view.T_world_cam, rays[ok], max_range)
     return depth, rays
 
 
-def _depth_agreement(caster, entry, view, stats, name):
-    ref, _ = _reference_depth(caster, entry, view)
+def _depth_agreement(caster, entry, view, stats, name, max_range=MAX_RANGE):
+    ref, _ = _reference_depth(caster, entry, view, max_range)
     got = view.native.depth.astype(np.float64)
     assert got.shape == ref.shape
     both = (got > 0) & (ref > 0)
@@ -254,6 +263,20 @@ def test_every_model_depth_matches_a_mesh_ray_cast(models_run, caster):
     print(stats)
 
 
+def test_range_cap_is_part_of_the_invalid_set(room_run):
+    """In the room with --max-range 3 m, hits beyond 3 m are invalid exactly where the reference
+    ray cast (capped alike) finds them beyond; the rest agree within 1 %."""
+    group, room = room_run
+    stats, far = {}, {}
+    for view, (name, (entry, _)) in zip(group.views, _model_entries().items()):
+        rays, ok = reference_grid(entry)
+        ok = ok & (rays[..., 2] >= math.cos(math.radians(view.fov_deg) / 2))
+        far[name] = int(np.sum(room.ranges(view.T_world_cam, rays[ok], MAX_RANGE) > ROOM_RANGE))
+        _depth_agreement(room, entry, view, stats, name, ROOM_RANGE)
+    assert sum(v > 50 for v in far.values()) >= 3, far     # the cap does cut several views
+    print(stats, far)
+
+
 def test_invalid_pixels_are_zero_in_every_native_channel(models_run):
     group = models_run[0]
     for view in group.views:
@@ -268,7 +291,7 @@ def test_native_colour_matches_the_resampled_erp_view(room_run):
     colour sampled along the same ray (``erp_to_camera``, bilinear): within 1 level per channel.
     Over all valid pixels (edges included) the mean difference stays small."""
     diffs = {}
-    for view, name in zip(room_run.views, _model_entries()):
+    for view, name in zip(room_run[0].views, _model_entries()):
         n = view.native
         resampled, ok = erp_to_camera(view.rgb, n.camera)
         rgb = np.pad(n.rgb.astype(int), [(1, 1), (1, 1), (0, 0)])
@@ -382,6 +405,7 @@ def test_native_with_spp_and_normals(capsys, tmp_path, random_pair):
                      "--native-size", "24", "--spp", "4", "--normals")
     assert "native_normals" in pq.read_schema(next((tmp_path / "out" / "shards").glob("*.parquet"))).names
     plain = open_dataset(random_pair[1])[0]
+    changed = 0
     for view, ref in zip(reader[0].views, plain.views):
         n = view.native
         assert n.normals is not None and n.normals.shape == (24, 24, 3)
@@ -392,6 +416,8 @@ def test_native_with_spp_and_normals(capsys, tmp_path, random_pair):
         rays, _ = n.camera.unproject(n.camera.pixel_grid())
         assert np.all(np.sum(n.normals[n.valid] * rays[n.valid], axis=-1) < 1e-3)
         assert np.abs(n.rgb.astype(int) - ref.native.rgb.astype(int)).mean() < 20
+        changed += int(np.sum(np.any(n.rgb != ref.native.rgb, axis=-1)))
+    assert changed > 0   # the sub-pixel samples did blend colours (at edges and in textures)
 
 
 PRE_NATIVE_COLUMNS = ["group_id", "dataset", "scene_id", "split", "num_views", "height", "width", "fov_deg",
