@@ -172,9 +172,9 @@ ROOM_RANGE = 3.0          # m: the room run's --max-range, so that far walls fal
 
 @pytest.fixture(scope="module")
 def room_run(tmp_path_factory):
-    """Every model but DS in the flat-coloured room, ERP height 96 (3x finer in angle than the
-    narrowest native camera, so that bilinear ERP samples of flat regions are exact), range
-    capped at ROOM_RANGE: (group, the room's MeshCaster)."""
+    """Every model but DS in the flat-coloured room, ERP height 96 (π/96 rad per ERP pixel, as fine
+    as the narrowest native camera's 1/30 rad, so that a flat native 3x3 patch samples a flat ERP
+    region), range capped at ROOM_RANGE: (group, the room's MeshCaster)."""
     import trimesh
 
     root = tmp_path_factory.mktemp("room")
