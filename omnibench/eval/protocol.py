@@ -16,7 +16,7 @@ import numpy as np
 
 from omnibench.errors import InputError
 from omnibench.eval.metrics import MetricConfig, mean_metrics, metric_keys
-from omnibench.methods.base import GroupInput
+from omnibench.methods.base import GroupInput, NativeInput
 
 MODES = ("fused", "per-view")
 MASK_POLICIES = ("per-method", "common")
@@ -162,8 +162,25 @@ def make_group_input(group) -> GroupInput:
     fov = group_fov_masks(group)
     rgb = np.stack([v.rgb for v in group.views]).astype(np.uint8, copy=True)
     rgb[~fov] = 0
+    native = None
+    if group.views and all(v.native is not None for v in group.views):
+        native = [native_input(v.native.rgb, v.native.camera, float(v.fov_deg)) for v in group.views]
     return GroupInput(group_id=group.group_id, scene_id=group.scene_id, rgb=rgb, fov_mask=fov,
-                      fov_deg=group.fov_deg, T_ref_cam=group.T_ref_cam)
+                      fov_deg=group.fov_deg, T_ref_cam=group.T_ref_cam, dataset=group.dataset, native=native)
+
+
+def native_input(rgb: np.ndarray, camera, fov_deg: float) -> NativeInput:
+    """A camera's own image [h, w, 3] uint8 as a method sees it: 0 outside the pixels whose centre
+    unprojects through ``camera`` (OpenCV pixel convention, rays in the camera frame) to a ray
+    within the FOV cone of full angle ``fov_deg`` degrees about +z. The mask comes from the model
+    and the FOV, never from the native depth (which would tell where the scene has surfaces)."""
+    rays, ok = camera.ray_grid()
+    if fov_deg < 360.0:
+        with np.errstate(invalid="ignore"):
+            ok &= np.nan_to_num(rays[..., 2], nan=-2.0) >= np.cos(np.radians(fov_deg) / 2.0)
+    img = np.asarray(rgb, dtype=np.uint8).copy()
+    img[~ok] = 0
+    return NativeInput(rgb=img, valid=ok, camera=camera)
 
 
 def ground_truth(group, scoring: str) -> tuple[list[str], np.ndarray]:

@@ -6,7 +6,7 @@ Modules (frames and units per docs/design.md §3, docs/conventions.md):
   row weights, solid angles (numpy and torch);
 * :mod:`~omnibench.geometry.poses` — SE(3) helpers, ``T_a_b`` maps b -> a, Z-up world;
 * :mod:`~omnibench.geometry.cameras` — calibrated camera models (OpenCV pixel convention);
-* :mod:`~omnibench.geometry.resample` — camera <-> ERP, ERP -> ERP, ERP -> pinhole resampling;
+* :mod:`~omnibench.geometry.resample` — camera <-> ERP, camera -> camera, ERP -> ERP, ERP -> pinhole resampling;
 * :mod:`~omnibench.geometry.kalibr` — Kalibr camchain YAML reader;
 * :mod:`~omnibench.geometry.splat` — the one splatting routine (points -> ERP).
 """

@@ -23,8 +23,9 @@ image is the left one shifted to the left by the disparity (the convention of ev
 * ``pinhole``: an ideal pinhole looking along +z_rect, limited to < 180 deg (in practice ~ 90-120 deg),
   z = f * B / d and range = z * |(x/z, y/z, 1)|.
 
-Rectified images are sampled from the views' ERP images through :mod:`omnibench.geometry.resample`
-(the rectified projection is a :class:`~omnibench.geometry.cameras.CameraModel`), ranges go back to the
+Rectified images are sampled from the views' ERP images, or from the cameras' own images in their own
+models (:func:`rectify_camera_images`), through :mod:`omnibench.geometry.resample` (the rectified
+projection is a :class:`~omnibench.geometry.cameras.CameraModel`), ranges go back to the
 left view's ERP grid by the same module and to the right view's grid (a different centre) through
 :func:`omnibench.geometry.splat.splat_to_erp`.
 """
@@ -313,6 +314,28 @@ def rectify_images(pair: RectifiedPair, left_erp: np.ndarray, right_erp: np.ndar
     return out[0][0], out[1][0], out[0][1], out[1][1]
 
 
+def rectify_camera_images(pair: RectifiedPair, left_image: np.ndarray, left_camera: CameraModel,
+                          right_image: np.ndarray, right_camera: CameraModel,
+                          left_valid: np.ndarray | None = None, right_valid: np.ndarray | None = None,
+                          mode: str = "bilinear"):
+    """Resample the two cameras' own images (each in its own model and camera frame, e.g. native
+    fisheyes) onto the rectified grid, as :func:`rectify_images` does for ERP views.
+
+    ``left_camera`` / ``right_camera``: the models the images were taken with (OpenCV pixel
+    convention, rays in the left / right camera frame, the frames of ``pair.R_left_rect`` /
+    ``pair.R_right_rect``); ``left_valid`` / ``right_valid`` [h, w] bool: the source pixels that
+    hold data (e.g. inside the FOV cone), None: every pixel with a ray. Returns (left [h', w', ...],
+    right [h', w', ...], left_valid [h', w'], right_valid [h', w']) on the rectified grid; a
+    rectified pixel is valid when its ray projects into the camera's image onto a valid pixel."""
+    from omnibench.geometry.resample import camera_to_camera
+
+    out = []
+    for img, cam, valid, R in ((left_image, left_camera, left_valid, pair.R_left_rect),
+                               (right_image, right_camera, right_valid, pair.R_right_rect)):
+        out.append(camera_to_camera(img, cam, pair.camera, R_src_dst=R, mode=mode, src_valid=valid))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
 def right_match_valid(pair: RectifiedPair, disparity: np.ndarray, right_valid: np.ndarray) -> np.ndarray:
     """Bool [h, w]: the right image pixel that a left pixel's disparity points at (same row,
     column - disparity, rounded) exists and is valid in ``right_valid``."""
@@ -371,6 +394,7 @@ def erp_alpha(pair: RectifiedPair, side: str, erp_height: int) -> np.ndarray:
     return np.arcsin(np.clip(d_rect[..., 0], -1.0, 1.0))
 
 
-__all__ = ["CassiniCamera", "RectifiedPair", "rectify_pair", "rectify_images", "right_match_valid",
+__all__ = ["CassiniCamera", "RectifiedPair", "rectify_pair", "rectify_images", "rectify_camera_images",
+           "right_match_valid",
            "range_to_left_erp", "range_to_right_erp", "points_in_right", "erp_alpha",
            "PROJECTIONS"]

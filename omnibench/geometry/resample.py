@@ -1,4 +1,5 @@
-"""Resampling images between projections: calibrated camera <-> ERP, ERP -> ERP, ERP -> pinhole.
+"""Resampling images between projections: calibrated camera <-> ERP, camera -> camera, ERP -> ERP,
+ERP -> pinhole.
 
 Frames and units (docs/design.md §3):
 
@@ -200,6 +201,39 @@ def erp_to_camera(erp_image: np.ndarray, camera: CameraModel, R_erp_cam=None,
     R = _rotation(R_erp_cam)
     rays_cam, valid = camera.ray_grid()
     out = sample_erp(erp_image, rays_cam @ R.T, mode, ok=valid)
+    return out, valid
+
+
+def camera_to_camera(image: np.ndarray, src: CameraModel, dst: CameraModel, R_src_dst=None,
+                     mode: str = "bilinear", src_valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Resample an image [h, w(, C)] of camera ``src`` into camera ``dst``'s image [h', w'(, C)]
+    (e.g. a fisheye into another fisheye or a rectified projection).
+
+    Frames: both cameras share their centre; ``R_src_dst`` rotates ``dst``-frame vectors into the
+    ``src`` frame, d_src = R_src_dst @ d_dst (None: the same frame). Each ``dst`` pixel centre
+    (OpenCV convention) is unprojected, rotated and projected with ``src.project``; it is valid when
+    both are valid, the projection lands inside ``src``'s image and, when ``src_valid`` [h, w] bool
+    is given, the source pixel containing it is True there (e.g. the FOV cone of a native image).
+    Bilinear interpolates only between source pixels that hold data (``src_valid``, else the
+    pixels whose centre has a ray), so nothing from outside an image circle bleeds in; depth
+    (range, metres: unchanged by a rotation about the centre) or labels: ``mode="nearest"``.
+    Returns (image with the input dtype, valid [h', w'] bool); invalid pixels are 0."""
+    _check_mode(mode)
+    image = np.asarray(image)
+    if image.ndim not in (2, 3) or image.shape[:2] != (src.height, src.width):
+        raise InputError(f"camera_to_camera: image shape {image.shape} does not match the source camera's "
+                         f"{src.width}x{src.height} (width x height)")
+    if src_valid is not None and np.shape(src_valid) != (src.height, src.width):
+        raise InputError(f"camera_to_camera: src_valid shape {np.shape(src_valid)} does not match the source "
+                         f"camera's {src.width}x{src.height}")
+    R = _rotation(R_src_dst, "R_src_dst")
+    rays_dst, valid = dst.ray_grid()
+    px, ok = src.project(np.nan_to_num(rays_dst) @ R.T)
+    valid = valid & ok & src.in_image(px)
+    have = src.valid_pixel_mask() if src_valid is None else np.asarray(src_valid, dtype=bool)
+    if src_valid is not None:
+        valid &= _sample_opencv(have, px[..., 0], px[..., 1], valid, "nearest")
+    out = _sample_opencv(image, px[..., 0], px[..., 1], valid, mode, have if mode == "bilinear" else None)
     return out, valid
 
 

@@ -12,6 +12,10 @@ A method turns one group into per-view ERP range depth. Frames and units (docs/d
   A method whose registry entry declares ``fuses_itself=True`` (it predicts in view 0's frame by its
   own means, e.g. OmniStereo, VGGT) instead fills only ``fused_depth`` [H, W] (range in view 0's
   frame), optional ``fused_confidence`` [H, W] and ``info["fused_rgb"]`` [H, W, 3] uint8.
+* Native inputs (datasets rendered with ``render --native``): ``native``, per view the camera's own
+  image in its own model (:class:`NativeInput`: pixels in the OpenCV convention of
+  :mod:`omnibench.geometry.cameras`, rays in the view's camera frame, the same frame as its ERP);
+  None when the dataset has none. A method that asks for them calls :func:`native_inputs`.
 """
 
 from __future__ import annotations
@@ -22,10 +26,29 @@ from typing import Any, Callable
 
 import numpy as np
 
+from omnibench.errors import InputError
+
+
+@dataclass
+class NativeInput:
+    """One camera's own image as a method may see it (no depth, no normals: never the ground truth).
+
+    rgb: [h, w, 3] uint8, 0 where ``valid`` is False; valid: [h, w] bool, the pixel centre unprojects
+    through ``camera`` to a ray inside the view's FOV cone (full angle ``fov_deg`` about +z);
+    camera: the :class:`~omnibench.geometry.cameras.CameraModel` the image was rendered in, its rays
+    in the view's own camera frame (OpenCV axes, the frame of the view's ERP and of ``T_ref_cam``)."""
+
+    rgb: np.ndarray
+    valid: np.ndarray
+    camera: Any
+
 
 @dataclass
 class GroupInput:
-    """What a method may see of a group (never the ground truth, never RGB outside the FOV)."""
+    """What a method may see of a group (never the ground truth, never RGB outside the FOV).
+
+    ``dataset``: the dataset's name (``Group.dataset``), for messages; ``native``: one
+    :class:`NativeInput` per view when the dataset was rendered with ``--native``, else None."""
 
     group_id: str
     scene_id: str
@@ -33,6 +56,8 @@ class GroupInput:
     fov_mask: np.ndarray
     fov_deg: list[float]
     T_ref_cam: np.ndarray
+    dataset: str = ""
+    native: list[NativeInput] | None = None
 
     @property
     def num_views(self) -> int:
@@ -45,6 +70,20 @@ class GroupInput:
     @property
     def width(self) -> int:
         return int(self.rgb.shape[2])
+
+
+def native_inputs(group: GroupInput, method: str) -> list[NativeInput]:
+    """The native views of ``group`` for a method run with ``--option input=native``; a group
+    without them is an :class:`InputError` naming the dataset and how to render them."""
+    if group.native is None:
+        where = f"dataset {group.dataset!r}" if group.dataset else "the dataset"
+        raise InputError(f"{method}: --option input=native needs each camera's own image, but {where} (group "
+                         f"{group.group_id}) has none: render it with omnibench render --native, or use "
+                         f"--option input=resampled")
+    if len(group.native) != group.num_views:
+        raise InputError(f"{method}: group {group.group_id} has {len(group.native)} native views for "
+                         f"{group.num_views} views")
+    return group.native
 
 
 @dataclass

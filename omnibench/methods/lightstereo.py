@@ -2,7 +2,8 @@
 
 The paper fine-tuned LightStereo-M on its own training data and "split ERP into stereo pairs and
 convert disparity to depth". Here the pairs are the ring's adjacent pairs, rectified spherically
-(Cassini; ``--option rectification=pinhole`` for the limited-coverage pinhole variant) by
+(Cassini; ``--option rectification=pinhole`` for the limited-coverage pinhole variant), from the
+ERP views or (``--option input=native``) from the cameras' own images, by
 :mod:`omnibench.methods.stereo_common`, which also turns disparity into range and merges the pairs
 into each view's ERP. This module is the matcher:
 
@@ -319,7 +320,9 @@ def build_lightstereo(**options) -> StereoMethod:
     """Options: ``repo`` (OpenStereo v2 checkout, or $OMNIBENCH_OPENSTEREO_REPO), ``weights``
     (checkpoint), ``device``, ``lightstereo_config`` (yaml, default LightStereo-M SceneFlow),
     ``finetuned`` (say whether the weights are a fine-tune; inferred from the file name otherwise),
-    ``rectification`` (spherical|pinhole), ``oversample`` (1), ``min_range`` (0.3). The checkpoint is read as plain data only."""
+    ``rectification`` (spherical|pinhole), ``oversample`` (1), ``min_range`` (0.3), ``input``
+    (resampled|native: pairs rectified from the ERP views or from the cameras' own images of a
+    dataset rendered with ``--native``). The checkpoint is read as plain data only."""
     problems = []
     repo = weights = None
     try:
@@ -350,7 +353,8 @@ def build_lightstereo(**options) -> StereoMethod:
     }
     config = StereoConfig(projection=options.get("rectification") or "spherical",
                           oversample=float(options.get("oversample") or 1.0),
-                          min_range=float(options.get("min_range") or 0.3))
+                          min_range=float(options.get("min_range") or 0.3),
+                          input=options.get("input") or "resampled")
     return StereoMethod(LightStereoMatcher(model, device), config, name="lightstereo", description=desc)
 
 

@@ -8,7 +8,13 @@ compiled CUDA splatting extension). Three stages:
 1. **input adapter** :meth:`OmniStereoMethod.prepare` — per view, an equidistant fisheye of the view's
    FOV (``fisheye_size`` pixels square, our choice; the image circle fills the image) is rendered from
    the view's ERP (:func:`omnibench.geometry.resample.erp_to_camera`, the fisheye shares the view's frame),
-   an OCamCalib model is fitted to that fisheye (:func:`omnibench.geometry.ocam.fit_ocam`, sub-0.05 px),
+   an OCamCalib model is fitted to that fisheye (:func:`omnibench.geometry.ocam.fit_ocam`, sub-0.05 px)
+   — with ``input=native`` (a dataset rendered with ``--native``) each camera's own image instead:
+   used as rendered when OCamCalib represents its model over the FOV and the FOV cone lies inside
+   the image (the native equidistant fisheye of a FOV-only rig; ``fisheye_size``, when given, must
+   also equal its side), the OCamCalib model then fitted to the native camera, else the native
+   image — not the ERP — resampled to the fisheye above
+   (:func:`omnibench.geometry.resample.camera_to_camera`, same camera frame) —
    and the rig poses are written in OmniStereo's units: per camera one line ``rx ry rz tx ty tz`` —
    the rotation vector (radians) of R_rig_cam and the camera centre in the rig frame in **centimetres**
    (its ``utils/load_ocam.py`` divides by 100; its ``calibration.py`` example is a +-60 cm square).
@@ -34,7 +40,7 @@ import hashlib
 import importlib
 import math
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -43,12 +49,12 @@ import numpy as np
 from omnibench.errors import DependencyError, InputError
 from omnibench.geometry import erp
 from omnibench.geometry.cameras import Equidistant
-from omnibench.geometry.ocam import OCamCalib, fit_ocam
+from omnibench.geometry.ocam import OCamCalib, OCamFit, fit_ocam
 from omnibench.geometry.poses import invert, matrix_to_rotvec, se3
-from omnibench.geometry.resample import erp_to_camera
-from omnibench.methods.base import GroupInput, Method, MethodOutput
+from omnibench.geometry.resample import camera_to_camera, erp_to_camera
+from omnibench.methods.base import GroupInput, Method, MethodOutput, NativeInput, native_inputs
 from omnibench.methods.normalization import IMAGENET, IMAGENET_MEAN, IMAGENET_STD  # noqa: F401 (re-exported)
-from omnibench.methods.options import OptionType
+from omnibench.methods.options import INPUT_OPTION, INPUT_SOURCES, OptionType
 from omnibench.methods.registry import register_method
 from omnibench.methods.stereo_common import (check_weights, checkout_path, load_torch_weights,
                                              prepend_sys_path, torch_device)
@@ -57,6 +63,7 @@ OMNISTEREO_URL = "https://github.com/DengJiaxi1/OmniStereo"
 OMNISTEREO_ERP_HEIGHT = 320
 OMNISTEREO_NUM_CAMERAS = 4
 DEFAULT_CHECKPOINT = "checkpoints/finetune/epoch29.tar"
+DEFAULT_FISHEYE_SIZE = 768
 CAMERA_NAMES = ("cam1", "cam2", "cam3", "cam4")
 
 
@@ -78,6 +85,22 @@ def rig_pose_lines(T_rig_cam: np.ndarray) -> str:
     return "\n".join(lines) + "\n"
 
 
+def native_fits(camera, fov_deg: float) -> OCamFit | None:
+    """The OCamCalib fit of a native ``camera`` (rays in its camera frame, OpenCV pixels) when
+    OmniStereo can take its image as rendered: the model is radially symmetric and OCamCalib
+    reproduces it within 0.05 px over the FOV cone of full angle ``fov_deg`` degrees, and that cone
+    projects inside the image (checked just inside its edge); None otherwise."""
+    try:
+        fit = fit_ocam(camera, fov_deg=fov_deg)
+    except InputError:
+        return None
+    edge = math.radians(min(float(fov_deg), 359.0)) / 2 * (1 - 1e-6)
+    phi = np.linspace(0.0, 2 * math.pi, 64, endpoint=False)
+    rays = np.stack([np.sin(edge) * np.cos(phi), np.sin(edge) * np.sin(phi), np.full_like(phi, math.cos(edge))], -1)
+    px, ok = camera.project(rays)
+    return fit if bool(np.all(ok & camera.in_image(px))) else None
+
+
 @dataclass
 class OmniStereoInput:
     """OmniStereo's inputs built from one group.
@@ -86,6 +109,8 @@ class OmniStereoInput:
     ocams: the four fitted OCamCalib models; ocam_errors_px: their fit errors.
     T_ref_rig: [4, 4] our rig frame in the reference (view 0) frame; T_rig_cam: [4, 4, 4].
     poses_txt: the ``poses.txt`` text (rotation vectors, centimetres); fov_deg: FOV given to its loader.
+    sources: per view where its image came from: ``resampled`` (from the ERP view), ``native`` (the
+    camera's own image as rendered) or ``native-resampled`` (the own image resampled to the fisheye).
     """
 
     images: list[np.ndarray]
@@ -96,6 +121,7 @@ class OmniStereoInput:
     T_rig_cam: np.ndarray
     poses_txt: str
     fov_deg: int
+    sources: list[str] = field(default_factory=list)
 
     def write(self, folder: str | Path) -> Path:
         """Write ``ocam1..4.txt`` and ``poses.txt`` into ``folder`` (OmniStereo's ``--ocam-path`` layout)."""
@@ -113,46 +139,90 @@ class OmniStereoMethod(Method):
 
     name = "omnistereo"
 
-    def __init__(self, network: Callable[[OmniStereoInput], np.ndarray], fisheye_size: int = 768,
-                 description: dict[str, Any] | None = None):
+    def __init__(self, network: Callable[[OmniStereoInput], np.ndarray], fisheye_size: int | None = None,
+                 description: dict[str, Any] | None = None, input: str = "resampled"):
+        if input not in INPUT_SOURCES:
+            raise InputError(f"omnistereo: input must be one of {', '.join(INPUT_SOURCES)}, got {input!r}")
         self.network = network
-        self.fisheye_size = int(fisheye_size)
+        self.input = input
+        # resampled: the fisheye side (768 unless given); native: None keeps each camera's own size
+        self.fisheye_size = int(fisheye_size) if fisheye_size else (
+            None if input == "native" else DEFAULT_FISHEYE_SIZE)
         self._description = description or {"variant": "OmniStereo", "checkpoint_sha256": "", "notes": ""}
 
     def describe(self) -> dict[str, Any]:
         d = dict(self._description)
-        geo = (f"equidistant fisheyes {self.fisheye_size}x{self.fisheye_size} rendered from the ERP views, "
-               f"OCamCalib fitted, one FOV for all cameras (floor of the smallest; wider cameras cropped), "
+        if self.input == "native":
+            size = f"{self.fisheye_size}x{self.fisheye_size}" if self.fisheye_size else "native-size"
+            images = (f"the cameras' native images as rendered where OCamCalib represents their model over the FOV "
+                      f"(else resampled from the native image to {size} equidistant fisheyes)")
+        else:
+            images = f"equidistant fisheyes {self.fisheye_size}x{self.fisheye_size} rendered from the ERP views"
+        geo = (f"{images}, OCamCalib fitted, one FOV for all cameras (floor of the smallest; wider cameras cropped), "
                f"rig origin at the camera centroid; pred_refine splatted to view 0's ERP")
         d["notes"] = "; ".join(x for x in (d.get("notes", ""), geo) if x)
         return d
 
     # ------------------------------------------------------------------ input adapter
+    @staticmethod
+    def fisheye_camera(size: int, fov_deg: float) -> Equidistant:
+        """The ``size`` x ``size`` equidistant fisheye the method renders for a camera of ``fov_deg``
+        degrees (capped at 359): centred, the FOV edge 1 px inside the image border."""
+        half = math.radians(min(float(fov_deg), 359.0)) / 2
+        f = (size / 2.0 - 1.0) / half
+        return Equidistant(f, f, (size - 1) / 2.0, (size - 1) / 2.0, size, size)
+
+    def fisheye_from_erp(self, group: GroupInput, s: int) -> tuple[np.ndarray, Any, OCamFit]:
+        """View ``s``'s fisheye [n, n, 3] uint8 resampled from its FOV-masked ERP (the fisheye shares
+        the view's camera frame), its camera and the OCamCalib fit."""
+        fov = min(float(group.fov_deg[s]), 359.0)
+        cam = self.fisheye_camera(self.fisheye_size or DEFAULT_FISHEYE_SIZE, fov)
+        img, ok = erp_to_camera(group.rgb[s], cam)
+        inside, _ = erp_to_camera(group.fov_mask[s], cam, mode="nearest")
+        img = np.where((np.asarray(ok, bool) & np.asarray(inside, bool))[..., None], img, 0).astype(np.uint8)
+        return img, cam, fit_ocam(cam, fov_deg=fov)
+
+    def fisheye_from_native(self, nat: NativeInput, fov_deg: float) -> tuple[np.ndarray, Any, OCamFit, str]:
+        """A camera's own image, used as rendered when it fits OmniStereo (:func:`native_fits`), else
+        resampled to the method's equidistant fisheye (fisheye -> fisheye, same camera frame).
+        Returns (image, its camera, the OCamCalib fit, ``native`` or ``native-resampled``)."""
+        fov = min(float(fov_deg), 359.0)
+        cam = nat.camera
+        if self.fisheye_size is None or cam.width == cam.height == self.fisheye_size:
+            fit = native_fits(cam, fov)
+            if fit is not None:
+                return np.asarray(nat.rgb, dtype=np.uint8), cam, fit, "native"
+        n = self.fisheye_size or max(cam.width, cam.height)
+        fish = self.fisheye_camera(n, fov)
+        img, ok = camera_to_camera(nat.rgb, cam, fish, src_valid=nat.valid)
+        img = np.where(ok[..., None], img, 0).astype(np.uint8)
+        return img, fish, fit_ocam(fish, fov_deg=fov), "native-resampled"
+
     def prepare(self, group: GroupInput) -> OmniStereoInput:
         S = group.num_views
         if S != OMNISTEREO_NUM_CAMERAS:
             raise InputError(f"omnistereo handles exactly {OMNISTEREO_NUM_CAMERAS} cameras (its code is written "
                              f"for 4), but group {group.group_id} has {S} views")
-        n = self.fisheye_size
+        native = native_inputs(group, self.name) if self.input == "native" else None
         fov = min(float(f) for f in group.fov_deg)
         fov_int = int(math.floor(min(fov, 359.0)))
-        images, cams, ocams, errs = [], [], [], []
+        images, cams, ocams, errs, sources = [], [], [], [], []
         for s in range(S):
-            half = math.radians(min(float(group.fov_deg[s]), 359.0)) / 2
-            f = (n / 2.0 - 1.0) / half  # the FOV edge 1 px inside the image border
-            cam = Equidistant(f, f, (n - 1) / 2.0, (n - 1) / 2.0, n, n)
-            img, ok = erp_to_camera(group.rgb[s], cam)
-            inside, _ = erp_to_camera(group.fov_mask[s], cam, mode="nearest")
-            img = np.where((np.asarray(ok, bool) & np.asarray(inside, bool))[..., None], img, 0).astype(np.uint8)
-            fit = fit_ocam(cam, fov_deg=min(float(group.fov_deg[s]), 359.0))
+            if native is None:
+                img, cam, fit = self.fisheye_from_erp(group, s)
+                source = "resampled"
+            else:
+                img, cam, fit, source = self.fisheye_from_native(native[s], float(group.fov_deg[s]))
             images.append(img)
             cams.append(cam)
             ocams.append(fit.model)
             errs.append(fit.max_reprojection_px)
+            sources.append(source)
         centres = group.T_ref_cam[:, :3, 3]
         T_ref_rig = se3(np.eye(3), centres.mean(axis=0))
         T_rig_cam = np.einsum("ij,sjk->sik", invert(T_ref_rig), group.T_ref_cam)
-        return OmniStereoInput(images, cams, ocams, errs, T_ref_rig, T_rig_cam, rig_pose_lines(T_rig_cam), fov_int)
+        return OmniStereoInput(images, cams, ocams, errs, T_ref_rig, T_rig_cam, rig_pose_lines(T_rig_cam), fov_int,
+                               sources)
 
     # ------------------------------------------------------------------ output adapter
     def finish(self, group: GroupInput, inp: OmniStereoInput, depth_rig: np.ndarray) -> MethodOutput:
@@ -289,10 +359,13 @@ def import_omnistereo(repo: Path):
 
 @register_method("omnistereo", help="OmniStereo (checkout + checkpoint, CUDA, exactly 4 cameras)",
                  label="OmniStereo", protocol_size=(4, 320, 640), input_norm=IMAGENET, fuses_itself=True,
-                 options={"fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096)})
+                 options={"fisheye_size": OptionType("int", "fisheye image size in pixels", min=64, max=4096),
+                          "input": INPUT_OPTION})
 def build_omnistereo(**options) -> OmniStereoMethod:
     """Options: ``repo`` (OmniStereo checkout, or $OMNIBENCH_OMNISTEREO_REPO), ``weights`` (default the
-    committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768). The checkpoint is read as plain data only."""
+    committed checkpoints/finetune/epoch29.tar), ``device`` (must be CUDA), ``fisheye_size`` (768; with
+    ``input=native`` unset keeps each camera's own image size), ``input`` (resampled|native: fisheyes
+    from the ERP views or from the cameras' own images). The checkpoint is read as plain data only."""
     problems = []
     repo = None
     try:
@@ -323,8 +396,8 @@ def build_omnistereo(**options) -> OmniStereoMethod:
     desc = {"variant": "OmniStereo", "checkpoint_sha256": checked.sha256,
             "notes": f"checkpoint {ckpt.name} (pre-trained, no adaptation); {checked.note()}"}
     net = OmniStereoNetwork(repo, ckpt, device)
-    return OmniStereoMethod(net, int(options.get("fisheye_size") or 768), desc)
+    return OmniStereoMethod(net, options.get("fisheye_size"), desc, input=options.get("input") or "resampled")
 
 
 __all__ = ["OmniStereoMethod", "OmniStereoInput", "OmniStereoNetwork", "omnistereo_erp_rays", "rig_pose_lines",
-           "build_omnistereo"]
+           "native_fits", "build_omnistereo"]

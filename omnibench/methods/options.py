@@ -23,6 +23,11 @@ COMMON_OPTIONS = ("checkpoint", "weights", "repo", "pred_dir", "device", "thread
 PROTOCOL_SETTINGS = ("fusion", "splat", "align")
 
 
+#: What a method builds its camera images from: ``resampled`` from the ERP views, or ``native``, each
+#: camera's own image (datasets rendered with ``render --native``).
+INPUT_SOURCES = ("resampled", "native")
+
+
 @dataclass(frozen=True)
 class OptionType:
     """One setting: ``kind`` int | float | bool | str | choice; bounds for numbers; ``choices``; ``check``
@@ -90,6 +95,12 @@ class OptionType:
         return v
 
 
+#: ``--option input=resampled|native`` of the methods that build camera images (OmniStereo's fisheyes,
+#: the stereo methods' rectified pairs).
+INPUT_OPTION = OptionType("choice", "camera images resampled from the ERP views, or each camera's own image",
+                          choices=INPUT_SOURCES)
+
+
 def check_options(method: str, declared: Mapping[str, OptionType] | None, options: Mapping[str, Any],
                   others: Iterable[Mapping[str, OptionType] | None] = ()) -> dict[str, Any]:
     """``options`` for building ``method``, whose registry entry declares ``declared`` (None: no
@@ -121,4 +132,4 @@ def check_options(method: str, declared: Mapping[str, OptionType] | None, option
     return out
 
 
-__all__ = ["COMMON_OPTIONS", "PROTOCOL_SETTINGS", "OptionType", "check_options"]
+__all__ = ["COMMON_OPTIONS", "PROTOCOL_SETTINGS", "INPUT_OPTION", "INPUT_SOURCES", "OptionType", "check_options"]

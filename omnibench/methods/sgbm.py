@@ -80,13 +80,15 @@ def _float(options: dict, key: str, default: float) -> float:
                                                   min=1.0, max=90.0)})
 def build_sgbm(**options) -> StereoMethod:
     """Options (all optional): ``sgbm_block_size`` (9), ``rectification`` (spherical|pinhole),
-    ``oversample`` (2), ``min_range`` metres (0.3), ``alpha_max`` degrees (80)."""
+    ``oversample`` (2), ``min_range`` metres (0.3), ``alpha_max`` degrees (80), ``input``
+    (resampled|native: pairs from the ERP views or the cameras' own images)."""
     import cv2
 
     config = StereoConfig(projection=options.get("rectification") or "spherical",
                           oversample=_float(options, "oversample", 2.0),
                           min_range=_float(options, "min_range", 0.3),
-                          alpha_max_deg=_float(options, "alpha_max", 80.0))
+                          alpha_max_deg=_float(options, "alpha_max", 80.0),
+                          input=options.get("input") or "resampled")
     matcher = SGBMMatcher(block_size=int(options.get("sgbm_block_size") or 9))
     bs = matcher.block_size
     desc = {"variant": f"SGBM-3way bs{bs}", "checkpoint_sha256": "",

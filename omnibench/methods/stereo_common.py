@@ -5,7 +5,8 @@ Stereo adapters are three stages (the robustmvd pattern of :mod:`omnibench.metho
 
 1. **input adapter** :meth:`StereoMethod.prepare` — for every adjacent pair (i, i+1 mod S) of the
    ring, rectify the two views (:mod:`omnibench.geometry.rectify`, spherical by default) and resample
-   their FOV-masked ERP images and FOV masks onto the rectified grid;
+   their FOV-masked ERP images and FOV masks onto the rectified grid, or with ``input=native`` the
+   cameras' own images (``render --native``) through their own models;
 2. **forward** — a *matcher*: ``matcher(StereoPairInput) -> disparity [h, w]`` in rectified pixels
    (left image, the right one is shifted left), NaN or <= 0 where it has no match. This is the only
    part a network replaces, and the only part oracle tests swap;
@@ -39,16 +40,17 @@ import numpy as np
 from omnibench.errors import DependencyError, InputError
 from omnibench.resources import asset_path
 from omnibench.geometry.rectify import (RectifiedPair, erp_alpha, range_to_left_erp, range_to_right_erp,
-                                        rectify_images, rectify_pair, right_match_valid)
-from omnibench.methods.base import GroupInput, Method, MethodOutput
+                                        rectify_camera_images, rectify_images, rectify_pair, right_match_valid)
+from omnibench.methods.base import GroupInput, Method, MethodOutput, native_inputs
 from omnibench.fs.fingerprint import sha256_file
-from omnibench.methods.options import OptionType
+from omnibench.methods.options import INPUT_OPTION, INPUT_SOURCES, OptionType
 
 #: The ``--option`` settings every rectified-pair stereo method accepts (part of its registry entry's ``options``).
 STEREO_OPTIONS = {
     "rectification": OptionType("choice", "pair rectification", choices=("spherical", "pinhole")),
     "oversample": OptionType("float", "rectified-image oversampling", min=0.1, max=8.0),
     "min_range": OptionType("float", "nearest range in metres", min=0.0),
+    "input": INPUT_OPTION,
 }
 
 # =============================================================================== stereo pairs
@@ -80,6 +82,8 @@ class StereoConfig:
     min_range: nearest range (metres) the disparity search must reach (0.3 m indoors).
     alpha_max_deg: pixels whose ray is closer than 90 - alpha_max_deg to the baseline are dropped.
     pinhole_fov_deg: field of view of the pinhole rectification.
+    input: ``resampled`` (rectified images from the ERP views) or ``native`` (from each camera's own
+        image through its own model: ``GroupInput.native``).
     """
 
     projection: str = "spherical"
@@ -87,6 +91,7 @@ class StereoConfig:
     min_range: float = 0.3
     alpha_max_deg: float = 80.0
     pinhole_fov_deg: float = 110.0
+    input: str = "resampled"
 
     def __post_init__(self):
         from omnibench.geometry.rectify import PROJECTIONS
@@ -99,6 +104,8 @@ class StereoConfig:
             raise InputError(f"alpha_max_deg must be in (0, 90), got {self.alpha_max_deg}")
         if not 0 < self.pinhole_fov_deg < 170:
             raise InputError(f"pinhole_fov_deg must be in (0, 170), got {self.pinhole_fov_deg}")
+        if self.input not in INPUT_SOURCES:
+            raise InputError(f"stereo input must be one of {', '.join(INPUT_SOURCES)}, got {self.input!r}")
 
 
 def ring_pairs(num_views: int) -> list[tuple[int, int]]:
@@ -125,6 +132,8 @@ class StereoMethod(Method):
         c = self.config
         geo = (f"{c.projection} rectification of adjacent ring pairs, oversample {c.oversample:g}, "
                f"min range {c.min_range:g} m, |alpha| <= {c.alpha_max_deg:g} deg, best-conditioned pair per pixel")
+        if c.input == "native":
+            geo += "; pairs rectified from the cameras' native images, not the ERP views"
         d["notes"] = "; ".join(x for x in (d.get("notes", ""), geo) if x)
         return d
 
@@ -146,11 +155,17 @@ class StereoMethod(Method):
         return pairs
 
     def prepare(self, group: GroupInput) -> list[StereoPairInput]:
-        """Rectified image pairs of a group (see the module docstring)."""
+        """Rectified image pairs of a group (see the module docstring): resampled from the FOV-masked
+        ERP views, or (``input=native``) from the cameras' own images in their own models."""
+        native = native_inputs(group, self.name) if self.config.input == "native" else None
         out = []
         for pair in self.rectify(group):
             i, j = pair.left, pair.right
-            L, R, Lv, Rv = rectify_images(pair, group.rgb[i], group.rgb[j], group.fov_mask[i], group.fov_mask[j])
+            if native is None:
+                L, R, Lv, Rv = rectify_images(pair, group.rgb[i], group.rgb[j], group.fov_mask[i], group.fov_mask[j])
+            else:
+                a, b = native[i], native[j]
+                L, R, Lv, Rv = rectify_camera_images(pair, a.rgb, a.camera, b.rgb, b.camera, a.valid, b.valid)
             L = np.where(Lv[..., None], L, 0).astype(np.uint8)
             R = np.where(Rv[..., None], R, 0).astype(np.uint8)
             out.append(StereoPairInput(pair, L, R, Lv, Rv, pair.max_disparity_px(self.config.min_range)))
