@@ -53,22 +53,27 @@ def gt_erp_range(T_ref_cam, height):
     return np.stack([box_range(T[:3, 3], rays @ T[:3, :3].T) for T in T_ref_cam]).astype(np.float32)
 
 
-def textured_erp(T_ref_cam, height, seed=0):
-    """Colour ERP views of the box room with a procedural texture fixed to the walls (a function of the
-    3D hit point), so that stereo can match: [S, H, W, 3] uint8."""
+def wall_colour(P, seed=0):
+    """The box room's procedural wall texture at 3D points P [..., 3] (reference frame, metres):
+    [..., 3] uint8, a function of the point only, so any camera sees the same colours there."""
     rng = np.random.default_rng(seed)
     freqs = rng.uniform(2.0, 9.0, size=(6, 3))
     phases = rng.uniform(0, 2 * math.pi, size=6)
+    s = sum(np.sin(P @ freqs[i] + phases[i]) for i in range(6))
+    cells = (np.floor(P * 4).sum(-1) % 2) * 0.6
+    g = 0.5 + 0.12 * s + 0.2 * cells
+    img = np.stack([g, 0.8 * g + 0.1, 1.1 * g - 0.05], axis=-1)
+    return np.clip(img * 255, 0, 255).astype(np.uint8)
+
+
+def textured_erp(T_ref_cam, height, seed=0):
+    """Colour ERP views of the box room with a procedural texture fixed to the walls (a function of the
+    3D hit point), so that stereo can match: [S, H, W, 3] uint8."""
     rays = erp.ray_grid(height, dtype=np.float64)
     out = []
     for T in T_ref_cam:
         d = rays @ T[:3, :3].T
-        P = T[:3, 3] + d * box_range(T[:3, 3], d)[..., None]
-        s = sum(np.sin(P @ freqs[i] + phases[i]) for i in range(6))
-        cells = (np.floor(P * 4).sum(-1) % 2) * 0.6
-        g = 0.5 + 0.12 * s + 0.2 * cells
-        img = np.stack([g, 0.8 * g + 0.1, 1.1 * g - 0.05], axis=-1)
-        out.append(np.clip(img * 255, 0, 255).astype(np.uint8))
+        out.append(wall_colour(T[:3, 3] + d * box_range(T[:3, 3], d)[..., None], seed))
     return np.stack(out)
 
 
