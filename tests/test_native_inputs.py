@@ -277,3 +277,18 @@ def test_camera_to_camera_matches_the_scene_under_a_rotation():
     assert np.median(np.abs(out.astype(int) - truth.astype(int))) <= 6
     with pytest.raises(InputError, match="does not match the source camera"):
         camera_to_camera(img[:10], src, dst)
+
+
+def test_evaluate_names_the_dataset_folder_when_native_views_are_missing(tmp_path):
+    from omnibench.eval.harness import evaluate
+    from omnibench.eval.protocol import EvalConfig
+    from omnibench.methods.registry import build_method
+    from omnibench.records import Group, View
+
+    T = ring_poses(n=2, radius=0.1)
+    views = [View(rgb=np.zeros((16, 32, 3), np.uint8), depth=np.ones((16, 32), np.float32),
+                  valid=np.ones((16, 32), bool), fov_deg=FOV, T_world_cam=t) for t in T]
+    group = Group("s_0/0", "ds", "s_0", "test", views)
+    with pytest.raises(InputError, match=r"dataset '.*my-data'.*omnibench render --native"):
+        evaluate({"sgbm": build_method("sgbm", input="native")}, [group], EvalConfig(), tmp_path / "out",
+                 dataset={"path": str(tmp_path / "my-data")})

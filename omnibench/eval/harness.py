@@ -394,6 +394,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                 continue
 
             gi = make_group_input(group)
+            gi.dataset = str(dataset.get("path") or gi.dataset)  # the folder, for the methods' messages
             outs, runtime, msgs = _predict(methods, gi, config, scale_free)
             all_msgs.extend(msgs)
             if pred_root is not None:

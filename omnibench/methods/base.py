@@ -47,7 +47,8 @@ class NativeInput:
 class GroupInput:
     """What a method may see of a group (never the ground truth, never RGB outside the FOV).
 
-    ``dataset``: the dataset's name (``Group.dataset``), for messages; ``native``: one
+    ``dataset``: the dataset's folder when the harness knows it, else its name (``Group.dataset``),
+    for messages; ``native``: one
     :class:`NativeInput` per view when the dataset was rendered with ``--native``, else None."""
 
     group_id: str
