@@ -65,6 +65,8 @@ def run(args) -> int:
         if s["depth_min"] is not None:
             print(f"  range {s['depth_min']:.3f}-{s['depth_max']:.3f} m (mean {s['depth_mean']:.2f} m), "
                   f"valid {100 * s['valid_fraction']:.1f}% of pixels ({s['depth_sampled_groups']} groups sampled)")
+        if s["native"] is not None:
+            _print_native(s["native"])
         print(f"  {s['bytes'] / 1e6:.2f} MB on disk, {s['bytes_per_group'] / 1e3:.1f} KB/group "
               f"(PNG {s['rgb_bytes_per_group'] / 1e3:.1f} KB, EXR {s['depth_bytes_per_group'] / 1e3:.1f} KB)")
     reader = DatasetReader(path)
@@ -76,3 +78,10 @@ def run(args) -> int:
         contact_sheet(reader, sheet, max_groups=args.groups)
         info(args, f"contact sheet: {sheet}")
     return 0
+
+
+def _print_native(native: dict) -> None:
+    cams = ", ".join(f"{c['model']} {c['resolution'][0]}x{c['resolution'][1]} ({c['views']} views)"
+                     for c in native["cameras"])
+    valid = "" if native["valid_fraction"] is None else f", valid {100 * native['valid_fraction']:.1f}% of pixels"
+    print(f"  native views: {native['views']}: {cams}{valid}; {native['bytes_per_group'] / 1e3:.1f} KB/group")

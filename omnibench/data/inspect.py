@@ -7,7 +7,11 @@
   the FOV mask.
 * :func:`dump_groups` — per group a folder with ``view<k>_rgb.png``, ``view<k>_depth.exr`` (the cell
   itself), ``view<k>_depth_vis.png`` (the dump's shared scale), single-channel ``view<k>_fov_mask.png``
-  and ``view<k>_valid_mask.png``, and ``group.json`` (poses, FOVs, rig, the colour scale).
+  and ``view<k>_valid_mask.png``, and ``group.json`` (poses, FOVs, rig, the colour scale); for a
+  dataset with native views (``render --native``) also ``view<k>_native_rgb.png``,
+  ``view<k>_native_depth.exr`` (the cell), ``view<k>_native_depth_vis.png`` (the same shared scale),
+  ``view<k>_native_valid_mask.png`` and ``view<k>_native_camera.json`` (the ``native_camera`` cell:
+  Kalibr camchain keys).
 """
 
 from __future__ import annotations
@@ -43,9 +47,61 @@ def _column_bytes(reader: DatasetReader) -> dict[str, int]:
     return out
 
 
+def camera_label(entry: dict) -> str:
+    """A camchain camera's model as Kalibr names the pair: ``camera_model``, then ``-distortion_model``
+    unless that is ``none`` (``ds``, ``pinhole-equidistant``, ``omni-radtan``)."""
+    model, dist = str(entry.get("camera_model", "?")), str(entry.get("distortion_model", "none"))
+    return model if dist == "none" else f"{model}-{dist}"
+
+
+def _native_cameras(reader: DatasetReader) -> list[dict] | None:
+    """The native cameras over all shards: one entry per (model, resolution [W, H]) with its view
+    count, from the small ``native_camera`` column only; None when no shard has native views. A cell
+    that is not a JSON object counts as model ``?`` (``verify`` names it)."""
+    counts: dict[tuple[str, int, int], int] = {}
+    seen = False
+    for name in reader.manifest.get("shards", {}):
+        pf = pq.ParquetFile(reader.root / "shards" / name)
+        if "native_camera" not in pf.schema_arrow.names:
+            continue
+        seen = True
+        for cells in pf.read(columns=["native_camera"]).column("native_camera").to_pylist():
+            for cell in cells or ():
+                try:
+                    entry = json.loads(cell)
+                    res = [int(x) for x in entry.get("resolution", (0, 0))][:2]
+                    key = (camera_label(entry), res[0], res[1])
+                except (TypeError, ValueError, AttributeError):
+                    key = ("?", 0, 0)
+                counts[key] = counts.get(key, 0) + 1
+    if not seen:
+        return None
+    return [{"model": m, "resolution": [w, h], "views": c} for (m, w, h), c in sorted(counts.items())]
+
+
+def _native_summary(reader: DatasetReader, sampled: list, col_bytes: dict[str, int], n: int) -> dict | None:
+    """The ``native`` part of :func:`summarize_dataset`: cameras (model, resolution [W, H], views),
+    the valid fraction of the sampled groups' native pixels and the native columns' bytes per group."""
+    cameras = _native_cameras(reader)
+    if cameras is None:
+        return None
+    valid = total = 0
+    for g in sampled:
+        for v in g.views:
+            if v.native is not None:
+                valid += int(v.native.valid.sum())
+                total += v.native.depth.size
+    native_bytes = sum(b for k, b in col_bytes.items() if k.startswith("native_"))
+    return {"views": sum(c["views"] for c in cameras), "cameras": cameras,
+            "valid_fraction": valid / total if total else None,
+            "bytes_per_group": native_bytes / n if n else 0}
+
+
 def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
     """Summary dict of the dataset folder ``path``; depth statistics from ``sample`` evenly spaced
-    groups (0 = all). Depth is range in metres; FOVs in degrees."""
+    groups (0 = all). Depth is range in metres; FOVs in degrees. ``native`` is None, or for a dataset
+    with native views (``render --native``) their cameras (Kalibr model, resolution [W, H], views),
+    valid fraction (sampled groups) and bytes per group."""
     reader = DatasetReader(path)
     m = reader.manifest
     n = len(reader)
@@ -63,8 +119,8 @@ def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
     file_bytes = sum(s["bytes"] for s in m.get("shards", {}).values())
     idx = range(n) if sample <= 0 or n <= sample else np.linspace(0, n - 1, sample).round().astype(int)
     dmin, dmax, valid_px, total_px, dsum = np.inf, 0.0, 0, 0, 0.0
-    for i in idx:
-        g = reader[int(i)]
+    sampled = [reader[int(i)] for i in idx]
+    for g in sampled:
         for v in g.views:
             d = v.depth[v.valid]
             total_px += v.depth.size
@@ -94,6 +150,7 @@ def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
         "bytes_per_group": file_bytes / n if n else 0,
         "rgb_bytes_per_group": col_bytes.get("rgb", 0) / n if n else 0,
         "depth_bytes_per_group": col_bytes.get("depth", 0) / n if n else 0,
+        "native": _native_summary(reader, sampled, col_bytes, n),
     }
 
 
@@ -203,6 +260,26 @@ def _safe(gid: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", gid)
 
 
+_NATIVE_NOTE = ("view<k>_native_rgb.png / _native_depth.exr (range in metres along each pixel's ray, 0 = invalid; "
+                "EXR channel Z) / _native_depth_vis.png (the same scale as depth_vis) / _native_valid_mask.png: "
+                "the camera's own image in its own model and resolution; view<k>_native_camera.json: that model "
+                "in Kalibr camchain keys (pixels in the OpenCV convention)")
+
+
+def _dump_native(d: Path, k: int, native, row: dict, lo: float, hi: float) -> None:
+    """View ``k``'s native files in ``d``: colour, the depth cell as stored, its visualisation on the
+    dump's log scale [lo, hi] m, the valid mask, and the ``native_camera`` cell (pretty-printed)."""
+    from omnibench.data.codecs import PNG_LEVEL_LOOSE, encode_png
+
+    atomic_write_bytes(d / f"view{k}_native_rgb.png", encode_png(native.rgb, PNG_LEVEL_LOOSE))
+    atomic_write_bytes(d / f"view{k}_native_depth.exr", row["native_depth"][k])
+    atomic_write_bytes(d / f"view{k}_native_depth_vis.png",
+                       encode_png(colorize_depth(native.depth, lo, hi), PNG_LEVEL_LOOSE))
+    atomic_write_bytes(d / f"view{k}_native_valid_mask.png", encode_mask_png(native.valid))
+    atomic_write_text(d / f"view{k}_native_camera.json",
+                      json.dumps(json.loads(row["native_camera"][k]), indent=1, sort_keys=True) + "\n")
+
+
 def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: list[str] | None = None,
                 max_groups: int = 4) -> list[Path]:
     """Write loose files for ``group_ids`` (default: the first ``max_groups``) under ``out_dir``,
@@ -226,6 +303,8 @@ def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: li
             atomic_write_bytes(d / f"view{k}_depth_vis.png", encode_png(colorize_depth(v.depth, lo, hi), PNG_LEVEL_LOOSE))
             atomic_write_bytes(d / f"view{k}_fov_mask.png", encode_mask_png(fov_mask(v.height, v.fov_deg)))
             atomic_write_bytes(d / f"view{k}_valid_mask.png", encode_mask_png(v.valid))
+            if v.native is not None:
+                _dump_native(d, k, v.native, row, lo, hi)
         meta = {"group_id": g.group_id, "dataset": g.dataset, "scene_id": g.scene_id, "split": g.split,
                 "height": g.height, "width": g.width, "num_views": g.num_views, "fov_deg": g.fov_deg,
                 "T_world_cam": g.T_world_cam.tolist(), "T_ref_cam": g.T_ref_cam.tolist(), "rig": g.rig,
@@ -233,7 +312,8 @@ def dump_groups(reader: DatasetReader, out_dir: str | os.PathLike, group_ids: li
                 "depth": "range in metres along each ERP ray, 0 = invalid; EXR channel Z",
                 "depth_vis": {"scale": "log", "range_m": [lo, hi], "shared_by": "every view of this dump"},
                 "masks": "view<k>_fov_mask.png: camera FOV, view<k>_valid_mask.png: GT valid; 8-bit grey, 255 = in",
-                "frames": "OpenCV camera (+x right, +y down, +z forward), world Z-up, T_a_b maps b -> a"}
+                "frames": "OpenCV camera (+x right, +y down, +z forward), world Z-up, T_a_b maps b -> a",
+                **({"native": _NATIVE_NOTE} if any(v.native is not None for v in g.views) else {})}
         atomic_write_text(d / "group.json", json.dumps(meta, indent=1) + "\n")
         folders.append(d)
     contact_sheet(reader, out / "contact_sheet.png", groups=indices[:max(max_groups, 1)])

@@ -3,7 +3,10 @@
 Per shard listed in the manifest: the file exists, its size, sha256 and row count match, its
 schema is the shard schema, its footer names it, its group ids are the expected consecutive
 ``<scene_id>/<index>``, and every PNG / EXR cell decodes to the stated size with finite, non-negative
-depth. Shards the plan lists but the manifest does not (interrupted or failed scenes) are reported
+depth. Native views (``render --native``) are checked alike: the ``native_rgb`` / ``native_depth`` /
+``native_camera`` columns all present, in every shard when the manifest's config records
+``native``, each holding ``num_views`` entries; every ``native_camera`` cell a camchain camera
+(``omnibench.geometry.kalibr.camera_from_camchain``) whose resolution the PNG and EXR cells have. Shards the plan lists but the manifest does not (interrupted or failed scenes) are reported
 as missing, and so are recorded shards whose file is gone (MISSING, not CORRUPT); ``*.parquet`` files
 the manifest does not know and stale temp files are reported too.
 """
@@ -20,7 +23,8 @@ import pyarrow.parquet as pq
 
 from omnibench.data import codecs
 from omnibench.data.manifest import SHARDS_DIR, load_manifest, manifest_path
-from omnibench.data.schema import META_SHARD, SCHEMAS, cell_bytes, row_problems, view_problems
+from omnibench.data.schema import META_SHARD, NATIVE_COLUMNS, SCHEMAS, cell_bytes, native_view, row_problems, \
+    view_problems
 from omnibench.data.writer import is_temp_name
 from omnibench.fs.fingerprint import sha256_file
 from omnibench.errors import InputError
@@ -62,7 +66,7 @@ def _check_rows(table, name: str, rec: dict, decode: bool, report: VerifyReport)
         if scene is not None and first is not None and gid != f"{scene}/{first + r}":
             problems.append(f"row {r}: group id {gid!r}, expected {scene}/{first + r}")
         row = {k: d[k][r] for k in ("group_id", "num_views", "height", "width", "fov_deg", "rgb", "depth",
-                                     "T_world_cam")}
+                                     "T_world_cam") + NATIVE_COLUMNS + ("native_normals",) if k in d}
         problems += row_problems(row)
         s, h, w = row["num_views"], row["height"], row["width"]
         if not (isinstance(s, int) and all(isinstance(row[c], list) and len(row[c]) == s for c in ("rgb", "depth"))):
@@ -77,7 +81,25 @@ def _check_rows(table, name: str, rec: dict, decode: bool, report: VerifyReport)
             except InputError as e:
                 problems.append(f"{gid} view {k}: {e}")
             report.cells_checked += 2
+        problems += _check_native(row, report)
         report.groups_checked += 1
+    return problems
+
+
+def _check_native(row: dict, report: VerifyReport) -> list[str]:
+    """The problems of one row's native cells (decoded by ``schema.native_view``), each naming the
+    group and view; none when the row has no native views or its columns do not match its views
+    (``row_problems`` reports that)."""
+    s = row["num_views"]
+    if any(not isinstance(row.get(c), list) or len(row[c]) != s for c in NATIVE_COLUMNS):
+        return []
+    problems = []
+    for k in range(s):
+        try:
+            native_view(row, k)
+        except InputError as e:
+            problems.append(str(e))
+        report.cells_checked += len(NATIVE_COLUMNS) + (row.get("native_normals") is not None)
     return problems
 
 
@@ -129,6 +151,10 @@ def verify_dataset(path: str | os.PathLike, decode: bool = True,
                 problems.append(f"{pf.metadata.num_rows} rows, manifest says {rec.get('rows')}")
             if not any(pf.schema_arrow.remove_metadata().equals(s) for s in SCHEMAS):
                 problems.append("schema differs from the omnibench shard schema")
+            elif bool(manifest.get("config", {}).get("native")) != ("native_rgb" in pf.schema_arrow.names):
+                problems.append("no native columns, but the manifest's config records native views"
+                                if manifest.get("config", {}).get("native") else
+                                "native columns, but the manifest's config records no native views")
             kv = pf.schema_arrow.metadata or {}
             if kv.get(META_SHARD, name.encode()).decode() != name:
                 problems.append(f"footer names shard {kv[META_SHARD].decode()!r}")
