@@ -132,6 +132,10 @@ def _print_dry_run(d) -> None:
         read = (f"{files} scene file header(s) read and checked; " if files else "no scene file to read; ")
         print(f"  {read}{d.scenes_estimated} procedural scene(s) not built, each costed as the largest demo "
               f"room: ≈{totals.replace(', ', ', ≈')} (estimated)")
+    if d.native:
+        sizes = sorted({f"{w}x{h}" for w, h in d.native_sizes})
+        print(f"  native views: {len(d.native_sizes)}/group at {', '.join(sizes)} "
+              f"(~{_fmt_bytes(d.native_bytes_per_group)}/group)")
     print(f"  estimated size: {_fmt_bytes(d.bytes)} ({_fmt_bytes(d.bytes_per_group)}/group)")
     print(f"  estimated CPU time: {_fmt_seconds(d.cpu_seconds)} of one core (reference per-core rates), "
           f"~{_fmt_seconds(d.wall_seconds)} wall with --workers {d.workers}")

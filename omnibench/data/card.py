@@ -35,6 +35,11 @@ def render_command(config: dict, out: str) -> str:
         value = config.get(key)
         if value is not None:
             parts += [flag, str(value)]
+    if config.get("normals"):
+        parts.append("--normals")
+    native = config.get("native")
+    if isinstance(native, dict):
+        parts += ["--native", "--native-size", str(native.get("size")), "--native-scale", f"{native.get('scale'):g}"]
     parts += ["--out", out]
     return shlex.join(parts)
 
@@ -45,20 +50,41 @@ def _yaml_str(s: str) -> str:
 
 def loading_snippet(root: Path, splits: list[str], config: dict) -> list[str]:
     """The card's Python snippet, runnable as written: it loads ``root`` (its absolute path) with
-    ``datasets.load_dataset`` and decodes view 0 of the first group of ``splits[0]``."""
+    ``datasets.load_dataset`` and decodes view 0 of the first group of ``splits[0]`` (and its native
+    view, camera and depth when ``config`` records ``native``)."""
     h, w = config.get("height"), config.get("width")
     depth_dtype = "float16" if config.get("depth_dtype", "half") == "half" else "float32"
+    native = bool(config.get("native"))
     code = [
-        ("import io, datasets, OpenEXR", ""),
+        ("import io, json, datasets, OpenEXR" if native else "import io, datasets, OpenEXR", ""),
         (f"ds = datasets.load_dataset({json.dumps(str(root), ensure_ascii=False)})", f"splits: {', '.join(splits)}"),
         (f"row = ds[{json.dumps(splits[0])}][0]", "one group of S views"),
         ("rgb0 = row[\"rgb\"][0]", f"PIL image, {w}x{h}, RGB"),
         ("depth0 = OpenEXR.File(io.BytesIO(row[\"depth\"][0])).channels()[\"Z\"].pixels",
          f"numpy {depth_dtype} [{h}, {w}]: range in metres, 0 = invalid"),
     ]
+    if native:
+        code += [("cam0 = json.loads(row[\"native_camera\"][0])", "Kalibr camchain keys; resolution [W, H]"),
+                 ("native0 = row[\"native_rgb\"][0]", "PIL image, view 0's camera at its own resolution"),
+                 ("ndepth0 = OpenEXR.File(io.BytesIO(row[\"native_depth\"][0])).channels()[\"Z\"].pixels",
+                  f"numpy {depth_dtype} [H, W] of cam0: range along each pixel's ray, 0 = invalid")]
     col = max(len(c) for c, _ in code) + 2
     return (["```python", "# pip install datasets Pillow OpenEXR    (or: pip install 'omnibench[hf]')"]
             + [f"{c:<{col}}# {note}" if note else c for c, note in code] + ["```"])
+
+
+_NATIVE_TOO = ", and each camera's native view in its own model"
+#: The card's paragraph on the native columns (``render --native``).
+_NATIVE_TEXT = (
+    "Native views (`render --native`): per view, `native_rgb[k]` is the camera's own image (decoded as a PIL "
+    "image like `rgb`), `native_depth[k]` its range map (single-channel OpenEXR like `depth`, range in metres "
+    "along each pixel's ray, 0 = invalid: outside the model's image, outside the FOV cone or no hit) and "
+    "`native_camera[k]` a JSON string of Kalibr camchain keys (`camera_model`, `intrinsics`, "
+    "`distortion_model`, `distortion_coeffs`, `resolution` [W, H]; pixel centres at integers, OpenCV "
+    "convention) that `omnibench.geometry.kalibr.camera_from_camchain` reads; both images have that "
+    "resolution. A calibrated camera is rendered in its own model (resolution x `--native-scale`), a "
+    "FOV-only camera as an equidistant fisheye of its FOV, `--native-size` pixels square. `native_normals` "
+    "cells (with `--normals`) are like `normals`.")
 
 
 def _licences(datasets: list[str]) -> tuple[str, list[str]]:
@@ -110,6 +136,7 @@ def card_text(manifest: dict, root: str | Path) -> str:
             "`omnibench.data.open_dataset(DIR)`."
             + (" `normals` cells are OpenEXR half files too (channels `X`, `Y`, `Z`, camera frame)."
                if config.get("normals") else ""),
+            *(["", _NATIVE_TEXT] if config.get("native") else []),
         ]
     else:
         loading = ["No shard has been written yet: there is nothing to load."]
@@ -119,7 +146,7 @@ def card_text(manifest: dict, root: str | Path) -> str:
         f"# {root.name}",
         "",
         f"An omnibench dataset: {counts.get('groups', 0)} groups of multi-camera ERP RGB-D views "
-        f"({w}x{h}) rendered from {counts.get('scenes_done', 0)} scene(s) with the `{config.get('rig')}` rig. "
+        f"({w}x{h}{_NATIVE_TOO if config.get('native') else ''}) rendered from {counts.get('scenes_done', 0)} scene(s) with the `{config.get('rig')}` rig. "
         + ("" if manifest.get("complete") else "**Incomplete**: some planned shards are missing (see manifest.json)."),
         "",
         "## Loading",
@@ -135,6 +162,8 @@ def card_text(manifest: dict, root: str | Path) -> str:
         "- Camera frame OpenCV (+x right, +y down, +z forward); world +Z up; `T_world_cam` (16·S float64, "
         "row-major 4x4 per view) maps camera points into the world.",
         "- A camera of field of view θ sees the rays within θ/2 of its +z axis (`fov_deg`).",
+        *(["- `native_rgb[k]`/`native_depth[k]`/`native_camera[k]` are view k's camera in its own model; its "
+           "pose is `T_world_cam` of view k."] if config.get("native") else []),
         "",
         "## How it was made",
         "",

@@ -15,10 +15,13 @@ Estimates, from per-scene costs (triangles, decoded texel bytes) and constants m
 * bytes: per view, ``B/pixel(H) * H * 2H`` with the measured bytes per pixel of a whole shard at ERP
   height H (stored-PNG colour + EXR depth cells after Parquet's zstd, row metadata included),
   interpolated in log H, + a per-shard and a manifest constant. Within 25% of the written size for
-  demo and mesh scenes (tests/test_dry_run.py checks it).
+  demo and mesh scenes (tests/test_dry_run.py checks it). With ``--native``, per view also
+  ``B/pixel(h) * w * h`` for its native camera of ``w x h`` pixels (:func:`native_pixels`): a native
+  pixel is costed like an ERP pixel at that height.
 * time (single-core-equivalent seconds): per scene ``load + build`` from its triangles and texel
   bytes, per group the render + encode rate per megapixel of views (+ placement, from the
-  triangles, for mesh-file scenes).
+  triangles, for mesh-file scenes); native pixels count as ERP pixels (one ray cast, colour and
+  depth encoded each).
 * memory of one render worker: a fixed interpreter + libraries part, 3 bytes per texel of its
   largest scene's atlas plus the texture decodes in flight, and bytes per triangle (scene
   arrays, renderer copies, BVH). ``--workers`` x that above the machine's RAM is a warning.
@@ -103,6 +106,9 @@ class DryRunPlan:
     triangles_total: int
     texel_bytes_total: int
     scenes_estimated: int = 0   # procedural scenes whose triangles/texels are estimates (SceneCost.estimated)
+    native: bool = False        # --native: each view's own camera image and depth are written too
+    native_sizes: list[list[int]] = field(default_factory=list)   # per view [W, H] of its native camera
+    native_bytes_per_group: float = 0.0    # the native views' part of bytes_per_group
     warnings: list[str] = field(default_factory=list)
     scenes: list[SceneCost] = field(default_factory=list)
 
@@ -135,6 +141,23 @@ def bytes_per_pixel(height: int, depth_dtype: str) -> float:
     return table[-1][1]
 
 
+def native_pixels(rig, render) -> list[tuple[int, int]]:
+    """Per view (width, height) in pixels of its native image under ``render`` (a RenderConfig):
+    the rig's calibrated camera models at ``native_scale``, FOV-only cameras ``native_size``
+    square (``omnibench.render.native.native_camera``; the sizes do not depend on the sampled
+    FOVs, so one sample of the rig gives them). Empty without ``render.native``."""
+    if not render.native:
+        return []
+    import numpy as np
+
+    from omnibench.render.native import native_camera
+
+    spec = rig.sample(np.random.default_rng(0))
+    models = list(spec.models)
+    cams = [native_camera(m, float(f), render) for m, f in zip(models, spec.fov_deg)]
+    return [(int(c.width), int(c.height)) for c in cams]
+
+
 # -- the plan -----------------------------------------------------------------------------------
 
 def dry_run(plan) -> DryRunPlan:
@@ -147,8 +170,10 @@ def dry_run(plan) -> DryRunPlan:
     views = int(getattr(rig, "num_cameras", 0) or len(getattr(rig, "cameras", []) or []) or 4)
     max_size = job.textures.texture_max_size
     h, w = job.render.height, 2 * job.render.height
-    per_group = views * h * w * bytes_per_pixel(h, job.depth_dtype)
-    mpix = views * h * w / 1e6
+    native = native_pixels(rig, job.render)
+    native_bytes = sum(nw * nh * bytes_per_pixel(nh, job.depth_dtype) for nw, nh in native)
+    per_group = views * h * w * bytes_per_pixel(h, job.depth_dtype) + native_bytes
+    mpix = (views * h * w + sum(nw * nh for nw, nh in native)) / 1e6
     costs = []
     for s in plan.scenes:
         hd = scene_source(s.ref.dataset).header_facts(s.ref)
@@ -188,4 +213,6 @@ def dry_run(plan) -> DryRunPlan:
         texture_max_size=max_size, bytes_per_group=per_group, bytes=total, cpu_seconds=cpu,
         wall_seconds=cpu / max(1, os.cpu_count() or 1), worker_bytes=worker_bytes, machine_bytes=machine,
         triangles_total=sum(c.triangles for c in costs), texel_bytes_total=sum(c.texel_bytes for c in costs),
-        scenes_estimated=sum(c.estimated for c in costs), warnings=warnings, scenes=costs)
+        scenes_estimated=sum(c.estimated for c in costs), native=bool(job.render.native),
+        native_sizes=[[nw, nh] for nw, nh in native], native_bytes_per_group=native_bytes,
+        warnings=warnings, scenes=costs)
