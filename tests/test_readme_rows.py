@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import re
 import shlex
 from pathlib import Path
@@ -182,6 +183,7 @@ def test_every_row_runs_in_order_in_one_folder(tmp_path, monkeypatch, one_torch_
     assert any((tmp_path / "runs/tiny").glob("*.safetensors"))
     assert (tmp_path / "fastvidar.onnx").stat().st_size > 0
     assert (tmp_path / "cam0_erp.png").is_file() and (tmp_path / "cam0_mask.png").is_file()
+    assert json.loads((tmp_path / "cam0_camera.json").read_text())["resolution"] == [64, 64]
     assert (tmp_path / "out" / "fused_range.exr").is_file()
     assert any((tmp_path / "results/figures").rglob("*.png"))
     # one leaderboard gathers eval's two methods and the predictions row; the tables read it

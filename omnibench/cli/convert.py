@@ -17,8 +17,12 @@ ray projects validly under the camera model and lands inside the photo; invalid 
 One photo:   omnibench convert --calib camchain.yaml --image cam0.png --height 512 --out cam0_erp.png
 A whole rig: omnibench convert --calib camchain.yaml --image a.png --cam cam0 --image b.png --cam cam1 \\
                  --height 512 --out erp/ --mask-out erp/
-  (with several photos --out/--mask-out are folders, giving <cam>_erp.png / <cam>_mask.png, or
-   templates containing {cam}, e.g. --out 'out/{cam}.png')
+  (with several photos --out/--mask-out/--camera-out are folders, giving <cam>_erp.png /
+   <cam>_mask.png / <cam>_camera.json, or templates containing {cam}, e.g. --out 'out/{cam}.png')
+
+--camera-out CAM.json writes the photo's camera model (after any intrinsics rescale to the photo's
+size) as the JSON a rendered dataset's native_camera cell holds (Kalibr camchain keys), so real and
+synthetic frames share one description.
 """
 
 
@@ -37,6 +41,9 @@ def register(subparsers) -> None:
                    help="output ERP PNG (several photos: a folder or a template with {cam})")
     p.add_argument("--mask-out", metavar="MASK.png",
                    help="also write the validity mask, 255 = valid, 0 = invalid (several photos: folder or {cam} template)")
+    p.add_argument("--camera-out", metavar="CAM.json",
+                   help="also write the photo's camera model (at the photo's size) as the native_camera JSON of "
+                        "'render --native' datasets (several photos: folder or {cam} template)")
     p.add_argument("--frame", choices=("cam", "cam0"), default="cam",
                    help="ERP orientation: each camera's own frame (default) or cam0's (rig) orientation")
     p.add_argument("--interp", choices=("bilinear", "nearest"), default="bilinear",
@@ -45,12 +52,12 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _output_path(template: str, cam: str, suffix: str, multi: bool) -> Path:
+def _output_path(template: str, cam: str, suffix: str, multi: bool, ext: str = ".png") -> Path:
     if "{cam}" in template:
         return Path(template.replace("{cam}", cam))
     p = Path(template)
     if multi or p.is_dir() or template.endswith(("/", "\\")):
-        return p / f"{cam}_{suffix}.png"
+        return p / f"{cam}_{suffix}{ext}"
     return p
 
 
@@ -79,13 +86,14 @@ def run(args) -> int:
             raise InputError(f"{img}: image not found")
         out = _output_path(args.out, cam, "erp", multi)
         mask = _output_path(args.mask_out, cam, "mask", multi) if args.mask_out else None
-        jobs.append((Path(img), calib, out, mask))
-    outs = [j[2] for j in jobs] + [j[3] for j in jobs if j[3] is not None]
+        camera = _output_path(args.camera_out, cam, "camera", multi, ".json") if args.camera_out else None
+        jobs.append((Path(img), calib, out, mask, camera))
+    outs = [j[2] for j in jobs] + [j[k] for j in jobs for k in (3, 4) if j[k] is not None]
     if len(set(outs)) != len(outs):
         raise InputError(f"output paths collide: {[str(o) for o in outs]}; use a folder or a {{cam}} template")
     _check_outputs(args, jobs, multi)
 
-    for img_path, calib, out, mask in tqdm(jobs, desc="convert", unit="image",
+    for img_path, calib, out, mask, camera in tqdm(jobs, desc="convert", unit="image",
                                            disable=len(jobs) < 2 or not show_progress(args)):
         image = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
         if image is None:
@@ -102,14 +110,17 @@ def run(args) -> int:
             note = f" (intrinsics rescaled from {calib.model.width}x{calib.model.height} to {w}x{h})"
         R_erp_cam = calib.T_cam0_cam[:3, :3] if args.frame == "cam0" else None
         erp_img, valid = camera_to_erp(image, model, args.height, R_erp_cam=R_erp_cam, mode=args.interp)
-        for path in (out, mask):
+        for path in (out, mask, camera):
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
         _write(cv2, out, erp_img)
         if mask is not None:
             _write(cv2, mask, valid.astype("uint8") * 255)
+        if camera is not None:
+            _write_camera(camera, model)
         info(args, f"{calib.name}: {img_path} -> {out} ({2 * args.height}x{args.height}, "
-              f"{100.0 * valid.mean():.1f}% valid){note}" + (f", mask {mask}" if mask else ""))
+              f"{100.0 * valid.mean():.1f}% valid){note}" + (f", mask {mask}" if mask else "")
+             + (f", camera {camera}" if camera else ""))
     return 0
 
 
@@ -124,16 +135,26 @@ def _check_outputs(args, jobs, multi: bool) -> None:
     from omnibench.fs.guard import output_file, refuse_overlap
 
     if multi:
-        for flag, value in (("--out", args.out), ("--mask-out", args.mask_out)):
+        for flag, value in (("--out", args.out), ("--mask-out", args.mask_out), ("--camera-out", args.camera_out)):
             if value and "{cam}" not in value and Path(value).is_file():
                 raise InputError(f"{flag} {value}: is a file, but with {len(jobs)} photos it must be a folder "
                                  f"or a template containing {{cam}}")
     inputs = {"--calib": args.calib, **{f"--image {img}": img for img, *_ in jobs}}
-    for img, _calib, out, mask in jobs:
-        refuse_overlap({"--out": out, "--mask-out": mask}, inputs)
+    for img, _calib, out, mask, camera in jobs:
+        refuse_overlap({"--out": out, "--mask-out": mask, "--camera-out": camera}, inputs)
         output_file(out, "--out", suffixes=OUTPUT_SUFFIXES)
         if mask is not None:
             output_file(mask, "--mask-out", suffixes=OUTPUT_SUFFIXES)
+        if camera is not None:
+            output_file(camera, "--camera-out", suffixes=(".json",))
+
+
+def _write_camera(path: Path, model) -> None:
+    """``model`` as a ``native_camera`` cell's JSON (``omnibench.data.schema.native_camera_json``)."""
+    from omnibench.data.schema import native_camera_json
+    from omnibench.fs.atomic import atomic_write_text
+
+    atomic_write_text(path, native_camera_json(model) + "\n")
 
 
 def _write(cv2, path: Path, image) -> None:

@@ -147,10 +147,17 @@ def group_to_row(group: Group, depth_dtype: str = "half") -> dict[str, Any]:
     }
 
 
-def _native_cells(group: Group, depth_dtype: str) -> dict[str, list]:
-    """The native columns of a group whose views all carry a :class:`~omnibench.records.NativeView`."""
+def native_camera_json(camera) -> str:
+    """A ``native_camera`` cell: ``camera`` (an ``omnibench.geometry.cameras`` model, pixels in the
+    OpenCV convention) as compact JSON of its Kalibr camchain keys, keys sorted (``convert
+    --camera-out`` writes the same text for a photo's camera)."""
     from omnibench.geometry.kalibr import camera_to_camchain
 
+    return json.dumps(camera_to_camchain(camera), sort_keys=True, separators=(",", ":"))
+
+
+def _native_cells(group: Group, depth_dtype: str) -> dict[str, list]:
+    """The native columns of a group whose views all carry a :class:`~omnibench.records.NativeView`."""
     natives = []
     for i, v in enumerate(group.views):
         n = v.native
@@ -163,8 +170,7 @@ def _native_cells(group: Group, depth_dtype: str) -> dict[str, list]:
         natives.append(n)
     cells = {"native_rgb": [{"bytes": codecs.encode_png(n.rgb, codecs.PNG_LEVEL), "path": None} for n in natives],
              "native_depth": [codecs.encode_exr(n.depth, depth_dtype) for n in natives],
-             "native_camera": [json.dumps(camera_to_camchain(n.camera), sort_keys=True, separators=(",", ":"))
-                               for n in natives]}
+             "native_camera": [native_camera_json(n.camera) for n in natives]}
     if any(n.normals is not None for n in natives):
         cells["native_normals"] = [codecs.encode_normals_exr(n.normals) for n in natives]
     return cells
