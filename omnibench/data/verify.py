@@ -6,8 +6,9 @@ schema is the shard schema, its footer names it, its group ids are the expected 
 depth. Native views (``render --native``) are checked alike: the ``native_rgb`` / ``native_depth`` /
 ``native_camera`` columns all present, in every shard when the manifest's config records
 ``native``, each holding ``num_views`` entries; every ``native_camera`` cell a camchain camera
-(``omnibench.geometry.kalibr.camera_from_camchain``) whose resolution the PNG and EXR cells have. Shards the plan lists but the manifest does not (interrupted or failed scenes) are reported
-as missing, and so are recorded shards whose file is gone (MISSING, not CORRUPT); ``*.parquet`` files
+(``omnibench.geometry.kalibr.camera_from_camchain``) whose resolution the PNG and EXR cells have.
+Shards the plan lists but the manifest does not (interrupted or failed scenes) are reported as
+missing, and so are recorded shards whose file is gone (MISSING, not CORRUPT); ``*.parquet`` files
 the manifest does not know and stale temp files are reported too.
 """
 
