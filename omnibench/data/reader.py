@@ -4,6 +4,11 @@ The reader opens only the shards the manifest lists as finished, indexes their r
 scalar columns, and decodes a group's PNG/EXR cells on access. Parquet files are opened lazily and
 per process (the cache is keyed by PID), so a reader that crosses a ``fork`` into DataLoader
 workers never shares file handles with its parent.
+
+Reading for decoding is one thread per process (``use_threads=False``: parallelism comes from the
+DataLoader workers, and Arrow's pool on top of them would oversubscribe the cores), from a memory-mapped
+file, and the PNG/EXR cells go to the decoders as zero-copy views of the Arrow buffers instead of
+Python ``bytes`` copies (benchmarks/RESULTS.md, "Feeding a training step").
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from omnibench.data.manifest import SHARDS_DIR, content_sha256, load_manifest, manifest_path
@@ -113,8 +119,9 @@ class DatasetReader:
         loc = self._locs[index]
         try:
             table = self._row_group(loc)
-            row = {k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()}
-            return row_to_group(row, depth_as_stored=depth_as_stored) if decode else row
+            if not decode:
+                return {k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()}
+            return row_to_group(_row_views(table, loc.row), depth_as_stored=depth_as_stored)
         except Exception as e:  # pyarrow (ArrowInvalid, OSError "ZSTD decompression failed"), codecs, schema
             self._last_key = self._last_table = None
             try:
@@ -146,7 +153,7 @@ class DatasetReader:
             self._files_pid = os.getpid()
         f = self._files.get(name)
         if f is None:
-            f = pq.ParquetFile(self._shard_path(name))
+            f = pq.ParquetFile(self._shard_path(name), memory_map=True)
             self._files[name] = f
             while len(self._files) > self._max_open:
                 self._files.popitem(last=False)
@@ -169,7 +176,7 @@ class DatasetReader:
         # One cached row group: sequential reads inside a row group decode its file chunk once.
         key = (os.getpid(), loc.shard, loc.row_group)
         if self._last_key != key:
-            self._last_table = self._file(loc.shard).read_row_group(loc.row_group)
+            self._last_table = self._file(loc.shard).read_row_group(loc.row_group, use_threads=False)
             self._last_key = key
         return self._last_table
 
@@ -212,6 +219,34 @@ class DatasetReader:
 
     def __iter__(self) -> Iterator[Group]:
         return self.iter_groups()
+
+
+def _cell_view(scalar):
+    """A binary cell as a zero-copy ``memoryview`` of its Arrow buffer (None for a null cell)."""
+    buf = scalar.as_buffer()
+    return None if buf is None else memoryview(buf)
+
+
+def _row_views(table: pa.Table, row: int) -> dict:
+    """Row ``row`` of ``table`` as the dict ``to_pydict`` would give (one value per column), except that
+    cells of list-of-binary columns (``depth``, ``normals``) and of list-of-``{bytes, path}`` columns
+    (``rgb``) hold ``memoryview``s of the Arrow buffers: the decoders read them in place, so the
+    megabytes of a group's cells are not copied into Python ``bytes`` first."""
+    out = {}
+    for name in table.column_names:
+        cell = table.column(name)[row]
+        t = cell.type
+        if not (pa.types.is_list(t) or pa.types.is_large_list(t)) or not cell.is_valid:
+            out[name] = cell.as_py()
+        elif pa.types.is_binary(t.value_type) or pa.types.is_large_binary(t.value_type):
+            out[name] = [_cell_view(c) for c in cell.values]
+        elif pa.types.is_struct(t.value_type) and t.value_type.get_field_index("bytes") >= 0:
+            out[name] = [c.as_py() if not c.is_valid else
+                         {**{k: v.as_py() for k, v in c.items() if k != "bytes"}, "bytes": _cell_view(c["bytes"])}
+                         for c in cell.values]
+        else:
+            out[name] = cell.as_py()
+    return out
 
 
 def open_dataset(path: str | os.PathLike, split: str | None = None) -> DatasetReader:

@@ -99,70 +99,138 @@ def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmas
     ``T_world_cam`` / ``images_unmasked`` when asked; ``image_dtype`` "float32" or "uint8")."""
     if image_dtype not in IMAGE_DTYPES:
         raise InputError(f"image_dtype must be one of {IMAGE_DTYPES}, got {image_dtype!r}")
-    size = _target_size(resize, group.height)
-    imgs, depths, fovs, normals = [], [], [], []
+    opts = _ItemOptions(_target_size(resize, group.height), world_poses, unmasked_rgb, image_dtype)
+    views = _sized_views(group, opts.size)
+    item = {k: b[0] for k, b in _allocate(_layout(views, opts), 1, shared=False).items()}
+    _fill_item(item, group, views, opts)
+    return item
+
+
+class _ItemOptions:
+    """What an item holds: target (H, W) or None, extra keys, image dtype."""
+
+    __slots__ = ("size", "world_poses", "unmasked_rgb", "image_dtype")
+
+    def __init__(self, size, world_poses: bool, unmasked_rgb: bool, image_dtype: str):
+        self.size, self.world_poses, self.unmasked_rgb, self.image_dtype = size, world_poses, unmasked_rgb, image_dtype
+
+
+def _sized_views(group: Group, size) -> list[tuple]:
+    """Each view's (rgb [H, W, 3] uint8, depth [H, W], normals [H, W, 3] | None, FOV mask [H, W] bool),
+    resized to ``size`` (colour area/bilinear, depth and normals nearest) when given."""
     has_normals = all(v.normals is not None for v in group.views)
+    out = []
     for v in group.views:
         rgb, depth = v.rgb, v.depth
-        if has_normals:
-            normals.append(v.normals if size is None else _resize_nearest(v.normals, size))
+        normals = v.normals if has_normals else None
         if size is not None:
             rgb, depth = resize_view(rgb, depth, size)
-        imgs.append(rgb)
-        depths.append(depth)
-        fovs.append(_cached_fov_mask(rgb.shape[0], float(v.fov_deg)))
-    fov = np.stack(fovs)                                        # [S, H, W]
-    if image_dtype == "uint8":
-        return _uint8_item(group, imgs, np.stack(depths), fov, normals, world_poses, unmasked_rgb)
-    depth = np.stack(depths).astype(np.float32, copy=False)     # [S, H, W]
-    # Channel-planar uint8 with the pixels outside each FOV zeroed, in one strided pass per view,
-    # then one contiguous float conversion: the same values as float(rgb) / 255 * mask (x * 0 / 255
-    # is +0 like x / 255 * 0), at a fraction of the cost of converting the permuted stack.
-    planar = np.empty((len(imgs), 3) + imgs[0].shape[:2], dtype=np.uint8)
-    for s, (im, m) in enumerate(zip(imgs, fovs)):
-        np.multiply(im.transpose(2, 0, 1), m[None], out=planar[s])
-    images = torch.from_numpy(planar).float().div_(255.0)     # [S, 3, H, W] float32 in [0, 1]
-    fov_t = torch.from_numpy(fov)
-    item = {"images": images, **_common_keys(group, depth, fov_t, normals, world_poses)}
-    if unmasked_rgb:
-        unmasked = np.ascontiguousarray(np.stack(imgs).transpose(0, 3, 1, 2))
-        item["images_unmasked"] = torch.from_numpy(unmasked).float().div_(255.0)
-    return item
+            normals = None if normals is None else _resize_nearest(normals, size)
+        out.append((rgb, depth, normals, _cached_fov_mask(rgb.shape[0], float(v.fov_deg))))
+    return out
 
 
-def _common_keys(group: Group, depth: np.ndarray, fov_t, normals: list, world_poses: bool) -> dict:
-    """The item's keys other than the images (the same for both image dtypes)."""
-    T = group.T_ref_cam.astype(np.float32)
+def _layout(views: list[tuple], opts: _ItemOptions) -> dict:
+    """key -> (shape, torch dtype) of an item's tensors (``images_unmasked`` of a uint8 item is the
+    ``images`` tensor itself and not listed)."""
+    s = len(views)
+    h, w = views[0][0].shape[:2]
+    uint8 = opts.image_dtype == "uint8"
+    depth_dtype = np.result_type(*(d.dtype for _, d, _, _ in views)) if uint8 else np.float32
+    lay = {"images": ((s, 3, h, w), torch.uint8 if uint8 else torch.float32),
+           "depth": ((s, h, w), torch.from_numpy(np.empty(0, dtype=depth_dtype)).dtype),
+           "valid": ((s, h, w), torch.bool), "fov_mask": ((s, h, w), torch.bool),
+           "T_ref_cam": ((s, 4, 4), torch.float32), "fov_deg": ((s,), torch.float32)}
+    if views[0][2] is not None:
+        lay["normals"] = ((s, 3, h, w), torch.float32)
+    if opts.world_poses:
+        lay["T_world_cam"] = ((s, 4, 4), torch.float64)
+    if opts.unmasked_rgb and not uint8:
+        lay["images_unmasked"] = ((s, 3, h, w), torch.float32)
+    return lay
+
+
+def _allocate(layout: dict, n: int, shared: bool) -> dict:
+    """key -> an uninitialised [n, *shape] tensor per :func:`_layout` entry; in shared memory when
+    ``shared`` (in a DataLoader worker: the batch then reaches the main process without a copy, as
+    torch's own collate does for the stacks it makes there)."""
+    out = {}
+    for key, (shape, dtype) in layout.items():
+        full = (n,) + tuple(shape)
+        if shared:
+            storage = torch.UntypedStorage._new_shared(math.prod(full) * dtype.itemsize)
+            out[key] = torch.empty(0, dtype=dtype).set_(storage, 0, full)
+        else:
+            out[key] = torch.empty(full, dtype=dtype)
+    return out
+
+
+def _fill_item(item: dict, group: Group, views: list[tuple], opts: _ItemOptions) -> None:
+    """Write one group into ``item``, whose tensors are the preallocated slots of :func:`_layout`
+    (values as documented in the module docstring), and add the non-tensor keys."""
+    uint8 = opts.image_dtype == "uint8"
+    # uint8 -> channel-planar in one strided copy per view; the float item zeroes the pixels outside
+    # the FOV in the same pass (x * 0 / 255 is +0 like x / 255 * 0), then converts the planar bytes
+    # in one contiguous pass, at a fraction of the cost of converting the permuted stack
+    planar = item["images"].numpy() if uint8 else np.empty(tuple(item["images"].shape), dtype=np.uint8)
+    depth_out, valid, fov_out = item["depth"].numpy(), item["valid"].numpy(), item["fov_mask"].numpy()
+    for s, (rgb, depth, normals, fov) in enumerate(views):
+        if uint8:
+            np.copyto(planar[s], rgb.transpose(2, 0, 1))
+        else:
+            np.multiply(rgb.transpose(2, 0, 1), fov[None], out=planar[s])
+        np.copyto(depth_out[s], depth)
+        valid[s] = depth_valid(depth_out[s])
+        fov_out[s] = fov
+        if normals is not None:
+            np.copyto(item["normals"].numpy()[s], normals.transpose(2, 0, 1))
+    if not uint8:
+        item["images"].copy_(torch.from_numpy(planar)).div_(255.0)  # float32 in [0, 1]
+    T = item["T_ref_cam"].numpy()
+    T[...] = group.T_ref_cam
     T[0] = np.eye(4, dtype=np.float32)                          # view 0 is the reference by definition
-    item = {
-        "depth": torch.from_numpy(depth),
-        "valid": torch.from_numpy(depth_valid(depth)),
-        "fov_mask": fov_t,
-        "T_ref_cam": torch.from_numpy(T),
-        "fov_deg": torch.tensor(group.fov_deg, dtype=torch.float32),
-        "group_id": group.group_id,
-        "scene_id": group.scene_id,
-        "split": group.split,
-    }
-    if normals:
-        item["normals"] = torch.from_numpy(np.stack(normals).astype(np.float32)).permute(0, 3, 1, 2).contiguous()
-    if world_poses:
-        item["T_world_cam"] = torch.from_numpy(np.ascontiguousarray(group.T_world_cam, dtype=np.float64))
-    return item
+    item["fov_deg"].numpy()[...] = np.asarray(group.fov_deg, dtype=np.float32)
+    item.update(group_id=group.group_id, scene_id=group.scene_id, split=group.split)
+    if opts.world_poses:
+        item["T_world_cam"].numpy()[...] = group.T_world_cam
+    if opts.unmasked_rgb and uint8:
+        item["images_unmasked"] = item["images"]
+    elif opts.unmasked_rgb:
+        for s, (rgb, _, _, _) in enumerate(views):
+            np.copyto(planar[s], rgb.transpose(2, 0, 1))
+        item["images_unmasked"].copy_(torch.from_numpy(planar)).div_(255.0)
 
 
-def _uint8_item(group: Group, imgs: list, depth: np.ndarray, fov: np.ndarray, normals: list, world_poses: bool,
-                unmasked_rgb: bool) -> dict:
-    """The ``image_dtype="uint8"`` item: one strided copy per view to channel-planar uint8 and the
-    depth as decoded; the FOV mask and the float conversion are left to :func:`to_device`."""
-    planar = np.empty((len(imgs), 3) + imgs[0].shape[:2], dtype=np.uint8)
-    for s, im in enumerate(imgs):
-        planar[s] = im.transpose(2, 0, 1)
-    images = torch.from_numpy(planar)
-    item = {"images": images, **_common_keys(group, depth, torch.from_numpy(fov), normals, world_poses)}
-    if unmasked_rgb:
-        item["images_unmasked"] = images
-    return item
+def _stacked(values: list):
+    """The [n, ...] tensor whose rows are ``values`` when they are consecutive, equally shaped,
+    contiguous views of one storage (one :meth:`OmniDataset.__getitems__` batch), else None."""
+    t0 = values[0]
+    if not all(isinstance(v, torch.Tensor) for v in values) or not t0.is_contiguous():
+        return None
+    ptr, off, n = t0.untyped_storage().data_ptr(), t0.storage_offset(), t0.numel()
+    for k, v in enumerate(values):
+        if (v.dtype != t0.dtype or v.shape != t0.shape or v.device != t0.device or not v.is_contiguous()
+                or v.untyped_storage().data_ptr() != ptr or v.storage_offset() != off + k * n):
+            return None
+    return torch.empty(0, dtype=t0.dtype, device=t0.device).set_(
+        t0.untyped_storage(), off, (len(values),) + tuple(t0.shape))
+
+
+def collate_groups(items: list):
+    """Collate :class:`OmniDataset` items (the ``collate_fn`` for a ``DataLoader`` over one): the same
+    batch as torch's ``default_collate``, but the tensors of items that one ``__getitems__`` call built
+    side by side in one buffer are returned as that buffer, without copying them again. Anything else
+    (other datasets' items, tensors a ``transform`` replaced) is collated by ``default_collate``."""
+    from torch.utils.data import default_collate
+
+    if not items or not all(isinstance(it, dict) and it.keys() == items[0].keys() for it in items):
+        return default_collate(items)
+    out = {}
+    for key in items[0]:
+        values = [it[key] for it in items]
+        whole = _stacked(values)
+        out[key] = whole if whole is not None else default_collate(values)
+    return out
 
 
 def to_device(batch: dict, device) -> dict:
@@ -201,8 +269,9 @@ class OmniDataset(torch.utils.data.Dataset):
     ``transform``: a callable ``item -> item`` applied to every item; ``world_poses`` /
     ``unmasked_rgb``: add ``T_world_cam`` / ``images_unmasked`` to the items. ``image_dtype``:
     "float32" (the default item) or "uint8" (images uint8 and depth as stored, for :func:`to_device`).
-    Items are documented in this module's docstring; use the default collate to batch them
-    (all groups of a dataset share S, H and W when rendered by one command).
+    Items are documented in this module's docstring; batch them with :func:`collate_groups` (no second
+    copy of a batch that ``__getitems__`` built) or torch's default collate (the same batch); all groups
+    of a dataset share S, H and W when rendered by one command.
     """
 
     def __init__(self, path: str | os.PathLike, split: str | None = None, resize=None, transform=None,
@@ -227,10 +296,27 @@ class OmniDataset(torch.utils.data.Dataset):
         return len(self.reader)
 
     def __getitem__(self, index: int) -> dict:
+        return self.__getitems__([index])[0]
+
+    def __getitems__(self, indices) -> list[dict]:
+        """The items of ``indices`` (what a ``DataLoader`` asks its dataset for, one batch at a time):
+        each group is decoded straight into its row of one buffer per key (in shared memory inside a
+        DataLoader worker), so :func:`collate_groups` hands the batch on without copying it again;
+        torch's default collate stacks the same items into equal batches."""
         uint8 = self.image_dtype == "uint8"
-        item = group_to_tensors(self.reader.read(index, depth_as_stored=uint8), self.resize, self.world_poses,
-                                self.unmasked_rgb, self.image_dtype)
-        return item if self.transform is None else self.transform(item)
+        opts = _ItemOptions(_target_size(self.resize, 2), self.world_poses, self.unmasked_rgb, self.image_dtype)
+        shared = torch.utils.data.get_worker_info() is not None
+        items, layout, buffers, first = [], None, None, 0
+        for k, index in enumerate(indices):
+            group = self.reader.read(index, depth_as_stored=uint8)
+            views = _sized_views(group, opts.size)
+            lay = _layout(views, opts)
+            if lay != layout:      # the first group, or one of another size: new buffers for the rest
+                layout, buffers, first = lay, _allocate(lay, len(indices) - k, shared), k
+            item = {key: b[k - first] for key, b in buffers.items()}
+            _fill_item(item, group, views, opts)
+            items.append(item if self.transform is None else self.transform(item))
+        return items
 
     @property
     def group_ids(self) -> list[str]:
