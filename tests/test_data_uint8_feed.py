@@ -79,3 +79,56 @@ def test_depth_valid_matches_the_float_comparison_for_every_half_value():
     assert np.array_equal(depth_valid(every), want)
     f32 = np.array([-1.0, -0.0, 0.0, 1e-30, 3.0, np.inf, np.nan], dtype=np.float32)
     assert np.array_equal(depth_valid(f32), f32 > 0)
+
+
+@pytest.mark.parametrize("image_dtype", ["float32", "uint8"])
+def test_batched_items_equal_single_items_and_collate_without_a_copy(dataset, image_dtype):
+    from torch.utils.data import default_collate
+
+    from omnibench.data import collate_groups
+
+    path, _ = dataset
+    ds = OmniDataset(path, image_dtype=image_dtype, world_poses=True, unmasked_rgb=True)
+    order = [1, 0, 1]
+    items = ds.__getitems__(order)
+    singles = [ds[i] for i in order]                  # each item in its own buffers
+    for got, want in zip(items, singles):
+        _assert_batches_equal(got, want)
+    reader = open_dataset(path)
+    for got, i in zip(items, order):                  # against the decoded views, not the dataset
+        for s, v in enumerate(reader[i].views):
+            img = got["images_unmasked"][s].permute(1, 2, 0).numpy()
+            assert np.array_equal(img, v.rgb) if image_dtype == "uint8" else np.allclose(img * 255.0, v.rgb)
+    batch = collate_groups(items)
+    _assert_batches_equal(batch, default_collate(singles))
+    # the batch is the buffer the items were decoded into, not a stacked copy of it
+    assert batch["images"].data_ptr() == items[0]["images"].data_ptr()
+    assert batch["depth"].data_ptr() == items[0]["depth"].data_ptr()
+    # items built one by one (separate buffers) are stacked, as the default collate does
+    _assert_batches_equal(collate_groups(singles), default_collate(singles))
+    assert collate_groups(singles)["images"].data_ptr() != singles[0]["images"].data_ptr()
+
+
+def test_collate_groups_stacks_tensors_a_transform_replaced(dataset):
+    from torch.utils.data import default_collate
+
+    from omnibench.data import collate_groups
+
+    path, _ = dataset
+    ds = OmniDataset(path, image_dtype="uint8", transform=lambda it: {**it, "depth": it["depth"] * 2})
+    items = ds.__getitems__([0, 1])
+    batch = collate_groups(items)
+    _assert_batches_equal(batch, default_collate(items))
+    assert torch.equal(batch["depth"], 2 * torch.stack([OmniDataset(path, image_dtype="uint8")[i]["depth"]
+                                                        for i in (0, 1)]))
+
+
+def test_worker_batches_through_collate_groups_equal_the_float_path(dataset):
+    from omnibench.data import collate_groups
+
+    path, _ = dataset
+    u8 = OmniDataset(path, image_dtype="uint8")
+    loader = torch.utils.data.DataLoader(u8, batch_size=2, num_workers=2, collate_fn=collate_groups)
+    got = [to_device(b, "cpu") for b in loader]
+    assert len(got) == 1
+    _assert_batches_equal(got[0], _collate(OmniDataset(path)))

@@ -368,3 +368,31 @@ def test_no_validation_hold_out_unless_asked(dataset, tmp_path):
     assert cfg.val_fraction == 0.5
     with pytest.raises(InputError, match="val_fraction"):
         train(_cfg(dataset, tmp_path / "b", val_fraction=1.0))
+
+
+class _OneByOne(torch.utils.data.Dataset):
+    """The training items one ``__getitem__`` at a time (no batched reads): the loader stacks them."""
+
+    def __init__(self, path):
+        from omnibench.data import OmniDataset
+
+        self.ds = OmniDataset(path, image_dtype="uint8")
+
+    def __len__(self):
+        return len(self.ds)
+
+    def __getitem__(self, i):
+        return self.ds[i]
+
+
+@pytest.mark.parametrize("workers", [0, 1])
+def test_batched_reads_train_the_weights_of_item_by_item_reads(dataset, tmp_path, workers, one_torch_thread):
+    from safetensors.torch import load_file
+
+    from omnibench.train.loop import train
+
+    kw = dict(epochs=1, val_fraction=0.0, num_workers=workers)
+    train(_cfg(dataset, tmp_path / "batched", **kw))
+    train(_cfg(dataset, tmp_path / "single", **kw), datasets=(_OneByOne(dataset), None))
+    a, b = load_file(tmp_path / "batched" / "last.safetensors"), load_file(tmp_path / "single" / "last.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

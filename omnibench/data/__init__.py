@@ -14,7 +14,7 @@ _EXPORTS = {
     "encode_exr": "omnibench.data.codecs", "decode_exr": "omnibench.data.codecs",
     "open_dataset": "omnibench.data.reader", "DatasetReader": "omnibench.data.reader",
     "OmniDataset": "omnibench.data.torch_dataset", "group_to_tensors": "omnibench.data.torch_dataset",
-    "to_device": "omnibench.data.torch_dataset",
+    "to_device": "omnibench.data.torch_dataset", "collate_groups": "omnibench.data.torch_dataset",
     "verify_dataset": "omnibench.data.verify", "summarize_dataset": "omnibench.data.inspect",
 }
 

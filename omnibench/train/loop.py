@@ -3,7 +3,10 @@
 * Data: ``omnibench.data.OmniDataset(image_dtype="uint8")`` items, made float (``images`` [S,3,H,W]
   FOV-masked in [0, 1], ``depth`` [S,H,W] float32 range in metres over the whole sphere, ``valid``,
   ``fov_mask``) on the training device by ``omnibench.data.to_device``, before augmentation; the loss is
-  ``omnibench.model.loss.erp_depth_loss`` on every view's whole-sphere ground truth.
+  ``omnibench.model.loss.erp_depth_loss`` on every view's whole-sphere ground truth. The loaders batch
+  with ``omnibench.data.collate_groups``: a batch the dataset built in one buffer per key (in shared
+  memory inside a worker) is handed on without a second copy; any other items are stacked as torch's
+  default collate does (the same batch).
 * Optimiser: AdamW; OneCycleLR (``warmup_pct`` = 10 % warm-up, cosine annealing) over
   ``epochs * steps_per_epoch`` steps; gradient clipping; AMP (bf16, or fp16 + GradScaler) on CUDA.
 * Order: every epoch a permutation of the training groups drawn from ``seed + epoch``; incomplete
@@ -282,8 +285,10 @@ def _train_locked(cfg: TrainConfig, run_dir: Path, run: RunInfo, procs: Processe
                              total_steps, content)
         elif changed:
             record_forced_changes(run_dir, run.config or {}, cfg, changed, pos.step, content)
+    from omnibench.data import collate_groups
+
     loader_kw = dict(num_workers=cfg.num_workers, pin_memory=procs.device.type == "cuda",
-                     persistent_workers=False)
+                     persistent_workers=False, collate_fn=collate_groups)
     val_loader = None
     if val_set is not None and procs.is_main:
         val_loader = torch.utils.data.DataLoader(val_set, batch_size=procs.per_rank, shuffle=False, **loader_kw)
