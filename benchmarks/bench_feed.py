@@ -9,12 +9,19 @@ GPU):
 1. in process, one reader (torch on 1 thread, as in a DataLoader worker): ``dataset[i]`` over a shuffled
    order, views/s (median of ``--rounds`` epochs);
 2. through a ``DataLoader`` with one worker and nothing else to do (``--batch`` groups a batch,
-   persistent workers, a warm-up epoch excluded): views/s of that one reader process;
-3. the feed: a ``DataLoader`` with ``--workers`` (2) workers, batches of 20 groups (the paper's 20 x 4
-   views), and a simulated step of ``sleep(t)`` per batch for t in ``--steps`` (0.25 s and 0.1 s):
+   persistent workers, a warm-up epoch excluded): views/s of that one reader process, with
+   ``collate_fn=omnibench.data.collate_groups`` (what ``omnibench train`` passes: the batch the worker
+   decoded into shared memory is handed on as it is) and with torch's default collate (which stacks
+   the same items into a second shared buffer);
+3. the feed: a ``DataLoader`` with ``--workers`` (2) workers and ``collate_groups``, batches of 20 groups
+   (the paper's 20 x 4 views), and a simulated step of ``sleep(t)`` per batch for t in ``--steps``:
    the share of the time the loop waits for its next batch, ``wait / (wait + steps)``, over
    ``--n-steps`` steps after ``--warm-steps`` (worker start-up excluded). The float conversion of
    ``to_device`` is part of the simulated step (on a GPU it takes microseconds); it is not run here.
+
+Before these, the per-view floor of one reader, bare (median ms per view over the dataset, uint8 item):
+the Parquet row-group read, the PNG and EXR decodes, ``omnibench.data.schema.view_problems`` (the
+checks every decoded view passes), and building the item from the decoded group.
 
 Usage: ``python benchmarks/bench_feed.py [--rounds 3] [--n-steps 12] [--cache DIR]``
 """
@@ -37,7 +44,9 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 import torch.utils.data  # noqa: E402
 
-from omnibench.data.torch_dataset import OmniDataset  # noqa: E402
+from omnibench.data import codecs, schema  # noqa: E402
+from omnibench.data.reader import _row_views  # noqa: E402
+from omnibench.data.torch_dataset import OmniDataset, collate_groups, group_to_tensors  # noqa: E402
 from omnibench.generate.job import RenderJob  # noqa: E402
 from omnibench.generate.pipeline import render_dataset  # noqa: E402
 
@@ -70,10 +79,43 @@ def in_process(path: Path, image_dtype: str, rounds: int) -> dict:
     return {"views_per_s": statistics.median(rates), "runs": rates}
 
 
-def one_loader_worker(path: Path, image_dtype: str, epochs: int, batch: int) -> dict:
+def floor(path: Path, rounds: int) -> dict:
+    """Median ms per view of each stage of one uint8 item, each stage timed alone over all groups."""
+    torch.set_num_threads(1)
+    reader = OmniDataset(path, image_dtype="uint8").reader
+    n = len(reader)
+    tables = [reader._row_group(reader._locs[i]) for i in range(n)]
+    rows = [_row_views(tables[i], reader._locs[i].row) for i in range(n)]
+    groups = [schema.row_to_group(r, depth_as_stored=True) for r in rows]
+    h, w = groups[0].height, 2 * groups[0].height
+    depths = [[v.depth for v in g.views] for g in groups]
+    stages = {
+        "Parquet read": lambda i: reader._file(reader._locs[i].shard).read_row_group(reader._locs[i].row_group,
+                                                                                     use_threads=False),
+        "PNG": lambda i: [codecs.decode_png(schema.cell_bytes(c)) for c in rows[i]["rgb"]],
+        "EXR": lambda i: [codecs.decode_exr(c, as_stored=True) for c in rows[i]["depth"]],
+        "view checks": lambda i: [schema.view_problems("g", k, h, w, v.rgb, d)
+                                  for k, (v, d) in enumerate(zip(groups[i].views, depths[i]))],
+        "item": lambda i: group_to_tensors(groups[i], image_dtype="uint8"),
+    }
+    views = sum(len(g.views) for g in groups)
+    out = {}
+    for name, f in stages.items():
+        runs = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for i in range(n):
+                f(i)
+            runs.append((time.perf_counter() - t0) / views * 1e3)
+        out[name] = statistics.median(runs)
+    return out
+
+
+def one_loader_worker(path: Path, image_dtype: str, epochs: int, batch: int, collate) -> dict:
     ds = OmniDataset(path, image_dtype=image_dtype)
     views_per_epoch = len(ds) * ds.reader[0].num_views
-    dl = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=True, num_workers=1, persistent_workers=True)
+    dl = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=True, num_workers=1, persistent_workers=True,
+                                     **({"collate_fn": collate_groups} if collate else {}))
     for _ in dl:            # warm-up epoch: worker start-up, imports, file opening
         pass
     rates = []
@@ -105,7 +147,7 @@ def feed(path: Path, image_dtype: str, step_s: float, workers: int, n_steps: int
     ds = OmniDataset(path, image_dtype=image_dtype)
     views = GROUPS_PER_STEP * ds.reader[0].num_views
     total = n_steps + warm_steps
-    dl = torch.utils.data.DataLoader(ds, batch_size=GROUPS_PER_STEP, num_workers=workers,
+    dl = torch.utils.data.DataLoader(ds, batch_size=GROUPS_PER_STEP, num_workers=workers, collate_fn=collate_groups,
                                      sampler=_Cycle(len(ds), total * GROUPS_PER_STEP), drop_last=True)
     it = iter(dl)
     waits = []
@@ -140,24 +182,29 @@ def main(argv=None) -> int:
     print(f"# bench_feed {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())} cpus={os.cpu_count()} "
           f"load {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
     path = dataset(Path(args.cache))
+    bare = floor(path, args.rounds)
     res = {}
     for dt in DTYPES:
         res[dt] = {"in_process": in_process(path, dt, args.rounds),
-                   "loader": one_loader_worker(path, dt, args.epochs, args.batch),
+                   "loader": one_loader_worker(path, dt, args.epochs, args.batch, collate=True),
+                   "loader_default": one_loader_worker(path, dt, args.epochs, args.batch, collate=False),
                    "feed": {t: feed(path, dt, t, args.workers, args.n_steps, args.warm_steps) for t in steps}}
     n = len(OmniDataset(path))
     print(f"\n{n} groups x 4 views at 640x320 (demo:0-3, render defaults); load after "
           f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())}\n")
-    print("| image_dtype | in process views/s (runs) | DataLoader, 1 worker: views/s (runs) | "
+    print("one reader, bare, ms per view (uint8 item): " + ", ".join(f"{k} {v:.2f}" for k, v in bare.items())
+          + f"; sum {sum(bare.values()):.2f} ms = {1e3 / sum(bare.values()):.0f} views/s\n")
+    print("| image_dtype | in process views/s (runs) | DataLoader, 1 worker, collate_groups: views/s (runs) | "
+          "DataLoader, 1 worker, default collate: views/s (runs) | "
           + " | ".join(f"{args.workers} workers, {t} s step / {GROUPS_PER_STEP} groups: data-wait share "
                        f"(views/s, median wait ms)" for t in steps) + " |")
-    print("|---|---|---|" + "---|" * len(steps))
+    print("|---|---|---|---|" + "---|" * len(steps))
     for dt, r in res.items():
-        ip, ld = r["in_process"], r["loader"]
+        rates = " | ".join(f"**{m['views_per_s']:.0f}** ({', '.join(f'{x:.0f}' for x in m['runs'])})"
+                           for m in (r["in_process"], r["loader"], r["loader_default"]))
         cells = " | ".join(f"**{f['wait_share'] * 100:.1f} %** ({f['views_per_s']:.0f}, {f['median_wait_ms']:.0f})"
                            for f in r["feed"].values())
-        print(f"| {dt} | **{ip['views_per_s']:.0f}** ({', '.join(f'{x:.0f}' for x in ip['runs'])}) | "
-              f"**{ld['views_per_s']:.0f}** ({', '.join(f'{x:.0f}' for x in ld['runs'])}) | {cells} |")
+        print(f"| {dt} | {rates} | {cells} |")
     print("\nneeded: " + ", ".join(f"a {t} s step of {GROUPS_PER_STEP} x 4 views -> {GROUPS_PER_STEP * 4 / t:.0f} "
                                    f"views/s" for t in steps))
     return 0
