@@ -21,7 +21,8 @@ GPU):
 
 Before these, the per-view floor of one reader, bare (median ms per view over the dataset, uint8 item):
 the Parquet row-group read, the PNG and EXR decodes, ``omnibench.data.schema.view_problems`` (the
-checks every decoded view passes), and building the item from the decoded group.
+checks every decoded view passes), building the item from the decoded group, and the extra cost of
+writing the item into fresh shared memory (the worker -> main hand-over).
 
 Usage: ``python benchmarks/bench_feed.py [--rounds 3] [--n-steps 12] [--cache DIR]``
 """
@@ -97,6 +98,9 @@ def floor(path: Path, rounds: int) -> dict:
         "view checks": lambda i: [schema.view_problems("g", k, h, w, v.rgb, d)
                                   for k, (v, d) in enumerate(zip(groups[i].views, depths[i]))],
         "item": lambda i: group_to_tensors(groups[i], image_dtype="uint8"),
+        # the worker -> main hand-over: a view's item bytes written into fresh shared memory (what a
+        # DataLoader worker's batch buffers are), a cost the in-process loop does not pay
+        "shared memory": lambda i: _fresh_shared(group_to_tensors(groups[i], image_dtype="uint8")),
     }
     views = sum(len(g.views) for g in groups)
     out = {}
@@ -109,6 +113,17 @@ def floor(path: Path, rounds: int) -> dict:
             runs.append((time.perf_counter() - t0) / views * 1e3)
         out[name] = statistics.median(runs)
     return out
+
+
+def _fresh_shared(item: dict) -> None:
+    """Copy the item's tensors into one fresh shared-memory buffer (a 4-group batch of the 1-worker
+    loader has 6 buffers for 16 views; this has 1 for 4)."""
+    tensors = [v for v in item.values() if isinstance(v, torch.Tensor)]
+    buf = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(sum(t.nbytes for t in tensors)))
+    at = 0
+    for t in tensors:
+        buf[at:at + t.nbytes].copy_(t.reshape(-1).view(torch.uint8))
+        at += t.nbytes
 
 
 def one_loader_worker(path: Path, image_dtype: str, epochs: int, batch: int, collate) -> dict:
@@ -192,8 +207,11 @@ def main(argv=None) -> int:
     n = len(OmniDataset(path))
     print(f"\n{n} groups x 4 views at 640x320 (demo:0-3, render defaults); load after "
           f"{' / '.join(f'{x:.2f}' for x in os.getloadavg())}\n")
+    hand_over = bare.pop("shared memory") - bare["item"]
+    total = sum(bare.values())
     print("one reader, bare, ms per view (uint8 item): " + ", ".join(f"{k} {v:.2f}" for k, v in bare.items())
-          + f"; sum {sum(bare.values()):.2f} ms = {1e3 / sum(bare.values()):.0f} views/s\n")
+          + f"; sum {total:.2f} ms = {1e3 / total:.0f} views/s in process; + {hand_over:.2f} ms to write the item "
+          f"into fresh shared memory = {1e3 / (total + hand_over):.0f} views/s through a worker\n")
     print("| image_dtype | in process views/s (runs) | DataLoader, 1 worker, collate_groups: views/s (runs) | "
           "DataLoader, 1 worker, default collate: views/s (runs) | "
           + " | ".join(f"{args.workers} workers, {t} s step / {GROUPS_PER_STEP} groups: data-wait share "
