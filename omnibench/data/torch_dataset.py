@@ -26,6 +26,11 @@ equal, value for value, to collating the default items.
 process with ``num_workers > 0``), e.g. augmentation or extra targets; ``f`` must be picklable to be
 sent to workers.
 
+Batches: ``OmniDataset.__getitems__`` (what a ``DataLoader`` calls for each batch) decodes the groups
+straight into one buffer per key, in shared memory inside a worker, and returns the items as views of
+its rows; :func:`collate_groups` hands those buffers on as the batch without a second copy (torch's
+default collate stacks the same items into the same batch).
+
 Safe with ``num_workers > 0``: the reader opens Parquet files lazily in each worker process.
 """
 
