@@ -64,6 +64,76 @@ def _release_freed_memory() -> None:
         pass
 
 
+class _DrTables:
+    """Allocator for ``face_records``: each table is a writable numpy view of a new Dr.Jit array
+    (LLVM), which :meth:`take` then hands over without a copy; where numpy cannot write Dr.Jit's
+    memory (GPU variants) a plain numpy array, copied by :meth:`take`."""
+
+    def __init__(self, mi, dr):
+        self._mi, self._dr = mi, dr
+        self._owned: list[tuple[np.ndarray, object]] = []
+
+    def alloc(self, shape: tuple[int, ...], dtype) -> np.ndarray:
+        from omnibench.render.mitsuba_import import host_writable
+
+        mi = self._mi
+        kind = mi.Float if np.dtype(dtype) == np.float32 else mi.UInt32
+        arr, view = host_writable(mi, self._dr, kind, int(np.prod(shape)))
+        if view is None:
+            return np.empty(shape, dtype)
+        view = view.reshape(shape)
+        self._owned.append((view, arr))
+        return view
+
+    def take(self, table: np.ndarray, kind):
+        """The Dr.Jit array (of type ``kind``) behind ``table``, evaluated."""
+        for view, arr in self._owned:
+            if view is table:
+                return arr
+        arr = kind(np.ascontiguousarray(table).ravel())
+        self._dr.eval(arr)
+        return arr
+
+
+class _ShadingNormals:
+    """What the renderer's normal table needs from the scene's meshes besides the Mitsuba mesh's
+    own vertices and faces: the vertex normals of the meshes that have them (``SceneMesh.vertex_normals``,
+    world frame) with where their faces and vertices start in the concatenated mesh. Holding only
+    these (not the meshes) lets the scene's vertex, face and uv arrays go once the caller drops them."""
+
+    def __init__(self, meshes):
+        self._parts = []
+        n_face = n_vert = 0
+        for m in meshes:
+            if getattr(m, "vertex_normals", None) is not None:
+                self._parts.append((n_face, m.num_triangles, n_vert, m.vertex_normals))
+            n_face += m.num_triangles
+            n_vert += len(m.vertices)
+
+    def table(self, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """[M, 9] float32 corner normals of the faces ``F`` [M, 3] (indices into ``V`` [N, 3], the
+        concatenated mesh; world frame, unit): the vertex normals where a mesh has them, else the
+        face's geometric normal (counter-clockwise winding) three times; entry for entry what
+        ``supersample.corner_normals`` gives for the meshes, computed in steps of ``_NORMAL_CHUNK``
+        faces so the float64 temporaries stay small."""
+        out = np.empty((len(F), 9), np.float32)
+        for lo in range(0, len(F), _NORMAL_CHUNK):
+            f = F[lo:lo + _NORMAL_CHUNK].astype(np.int64)
+            a = V[f[:, 0]].astype(np.float64)
+            g = np.cross(V[f[:, 1]].astype(np.float64) - a, V[f[:, 2]].astype(np.float64) - a)
+            g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)
+            out[lo:lo + len(f)] = np.tile(g, (1, 3))
+        for start, count, vstart, vn in self._parts:
+            n = np.asarray(vn, np.float64)
+            n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+            f = F[start:start + count].astype(np.int64) - vstart
+            out[start:start + count] = n[f].reshape(-1, 9)
+        return out
+
+
+_NORMAL_CHUNK = 1 << 20
+
+
 class MitsubaRenderer:
     """Renders ERP RGB + range for any number of camera poses in one loaded scene."""
 
@@ -86,34 +156,40 @@ class MitsubaRenderer:
 
     def _build_scene(self, meshes, scene_id: str) -> None:
         """The Mitsuba mesh + BVH, the face records and the texel atlas (textures decoded into it
-        one by one, see ``TexelAtlas``); each numpy staging copy is dropped once Dr.Jit holds it."""
+        one by one, see ``TexelAtlas``).
+
+        Memory: the vertex, face and record tables are written straight into the Dr.Jit arrays the
+        renderer keeps (``_DrTables``; no numpy staging copy on LLVM), the BVH is built before the
+        atlas is allocated (so Embree's build memory and the texels never coexist), and the
+        renderer keeps no reference to the scene's mesh arrays (``_ShadingNormals`` holds only
+        the meshes' optional vertex normals)."""
         mi, dr = self._mi, self._dr
         _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
-        V, F, records, textures, n_texels = face_records(meshes, scene_id)
+        tables = _DrTables(mi, dr)
+        V, F, records, textures, n_texels = face_records(meshes, scene_id, tables.alloc)
         if n_texels > MAX_TEXELS or 2 * len(F) >= 2**32:
             raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
                              f"indices of the colour tables (at most 2**31 - 1 faces and {MAX_TEXELS} texels; "
                              "--texture-max-size shrinks the textures)")
         self.num_triangles = len(F)
         self.texel_count = int(n_texels)
-        self._records = mi.UInt32(records.ravel())
-        dr.eval(self._records)
+        self._records = tables.take(records, mi.UInt32)
         del records
+        mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = tables.take(V, mi.Float)
+        del V
+        params["faces"] = tables.take(F, mi.UInt32)
+        del F, tables
+        params.update()
+        self._shading_normals = _ShadingNormals(meshes)   # for the normal table, built on first use
+        self._normal_table = None
+        self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
+        self._mesh = mesh
         atlas = TexelAtlas(mi, dr, n_texels)
         atlas.fill(textures, texture_threads())
         self._texels = atlas.array
         del atlas, textures
-        mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
-        params = mi.traverse(mesh)
-        params["vertex_positions"] = mi.Float(V.ravel())
-        del V
-        params["faces"] = mi.UInt32(F.ravel())
-        del F
-        params.update()
-        self._meshes = meshes          # face order of the Mitsuba mesh, for the normal table
-        self._normal_table = None      # built on the first render with normals
-        self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
-        self._mesh = mesh
         backend = getattr(dr, mi.variant().split("_")[0]).ad
         self._Array4u = backend.Array4u
         self._Float16 = backend.Float16
@@ -418,14 +494,14 @@ class MitsubaRenderer:
 
     def _world_normals(self, ray, T: np.ndarray | None = None, H: int | None = None):
         """(normals [N, 3] float32, hit [N] bool) of ``ray``: the barycentric blend of the hit
-        face's corner normals (``supersample.corner_normals``), unit length, turned to face the
+        face's corner normals (``_ShadingNormals.table``, the same as ``supersample.corner_normals``
+        of the scene's meshes), unit length, turned to face the
         ray origin; world frame, or each view's camera frame (n_cam = R_world_cam^T n) when ``T``
         [S,4,4] and ``H`` say the rays are an ``erp_rays`` batch."""
-        from omnibench.render.supersample import corner_normals
-
         mi, dr = self._mi, self._dr
         if self._normal_table is None:
-            self._normal_table = mi.Float(np.ascontiguousarray(corner_normals(self._meshes).ravel()))
+            _, _, _, V, F = self.intersection_scene()
+            self._normal_table = mi.Float(self._shading_normals.table(V, F).ravel())
             dr.eval(self._normal_table)
         pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
         hit = pi.is_valid()

@@ -56,3 +56,16 @@ def import_mitsuba(variant: str | None = None):
         raise DependencyError(f"Mitsuba variant {variant!r} is unavailable ({e}); available: {mi.variants()}") from e
     _MI = (mi, dr)
     return _MI
+
+
+def host_writable(mi, dr, array_type, n: int):
+    """A new uninitialised Dr.Jit array of ``n`` entries of ``array_type`` (e.g. ``mi.UInt32``) and a
+    writable numpy view of its memory, so that a large table is written once, in place, instead of
+    being built in numpy and copied; the view is None where numpy cannot write Dr.Jit's memory
+    (GPU variants: fill a numpy array and convert it instead)."""
+    arr = dr.empty(array_type, int(n))
+    dr.make_opaque(arr)
+    view = arr.numpy() if mi.variant().startswith("llvm") else None
+    if view is None or not view.flags.writeable:
+        return arr, None
+    return arr, view

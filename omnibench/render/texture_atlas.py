@@ -44,7 +44,14 @@ def _texture_hw(texture, where: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
-def face_records(meshes, scene_id: str):
+_CHUNK = 1 << 20   # faces per step of the table fill: bounds its int64 / uv temporaries
+
+
+def _alloc_numpy(shape: tuple[int, ...], dtype) -> np.ndarray:
+    return np.empty(shape, dtype)
+
+
+def face_records(meshes, scene_id: str, alloc=_alloc_numpy):
     """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
 
     Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, textures, n_texels)`` where
@@ -55,31 +62,34 @@ def face_records(meshes, scene_id: str):
     face: words 0-2 its packed corner colours (vertex colours, else the base colour three times),
     words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture
     shared by several meshes is stored once. No texture is decoded here (see ``TexelAtlas``).
+
+    ``alloc(shape, dtype)``: where the three tables are written (uninitialised; every entry is
+    written here), e.g. views of the renderer's own Dr.Jit arrays, so no staging copy exists. The
+    fill runs in steps of ``_CHUNK`` faces, so its temporaries stay small next to the tables.
     """
     n_faces = n_verts = 0
     for m in meshes:
         V, F = np.asarray(m.vertices), np.asarray(m.faces)
         if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: vertices must be [N,3], faces [M,3]")
+        if not np.all(np.isfinite(V)):
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
+        if len(F) and (F.min() < 0 or F.max() >= len(V)):
+            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
         n_faces += len(F)
         n_verts += len(V)
     if n_verts >= 2**32:
         raise InputError(f"scene {scene_id!r} has {n_verts} vertices, more than one Mitsuba mesh can index")
-    verts = np.empty((n_verts, 3), np.float32)
-    faces = np.empty((n_faces, 3), np.uint32)
-    records = np.zeros((n_faces, 8), np.uint32)
+    verts = alloc((n_verts, 3), np.float32)
+    faces = alloc((n_faces, 3), np.uint32)
+    records = alloc((n_faces, 8), np.uint32)
     textures: list[tuple[int, object]] = []
     tex_at: dict[int, tuple[int, int]] = {}   # id(texture) -> (texel offset, w | h << 16)
     n_vert = n_face = n_texels = 0
     for m in meshes:
-        V = np.asarray(m.vertices, dtype=np.float32)
+        V = np.asarray(m.vertices)
         F = np.asarray(m.faces)
-        if not np.all(np.isfinite(V)):
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
-        if F.min() < 0 or F.max() >= len(V):
-            raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
-        F = F.astype(np.int64)
-        rec = records[n_face:n_face + len(F)]
+        tex = None
         if m.texture is not None and m.uv is not None:
             key = id(m.texture)
             if key not in tex_at:
@@ -88,18 +98,30 @@ def face_records(meshes, scene_id: str):
                 tex_at[key] = (n_texels, w | (h << 16))
                 textures.append((n_texels, m.texture))
                 n_texels += h * w
-            uv = np.ascontiguousarray(np.asarray(m.uv, dtype=np.float32)[F].reshape(-1, 6))
-            rec[:, :6] = uv.view(np.uint32)
-            rec[:, 6], rec[:, 7] = tex_at[key]
-        elif m.vertex_colors is not None:
-            rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[F]
-        else:
-            rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
+            tex = tex_at[key]
+        for lo in range(0, len(F), _CHUNK):
+            f = F[lo:lo + _CHUNK].astype(np.int64)
+            _mesh_records(m, f, tex, records[n_face + lo:n_face + lo + len(f)])
+            f += n_vert
+            faces[n_face + lo:n_face + lo + len(f)] = f
         verts[n_vert:n_vert + len(V)] = V
-        faces[n_face:n_face + len(F)] = F + n_vert
         n_vert += len(V)
         n_face += len(F)
     return verts, faces, records, textures, n_texels
+
+
+def _mesh_records(m, f: np.ndarray, tex: tuple[int, int] | None, rec: np.ndarray) -> None:
+    """Write the records ``rec`` [k, 8] of the faces ``f`` [k, 3] (int64, indices into the mesh's
+    own vertices) of mesh ``m``; ``tex``: (texel offset, w | h << 16) of its texture, or None."""
+    if tex is not None:
+        rec[:, :6] = np.asarray(m.uv, dtype=np.float32)[f].reshape(-1, 6).view(np.uint32)
+        rec[:, 6], rec[:, 7] = tex
+        return
+    if m.vertex_colors is not None:
+        rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[f]
+    else:
+        rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
+    rec[:, 3:] = 0
 
 
 def _array_texels(texture) -> np.ndarray:
@@ -128,11 +150,12 @@ class TexelAtlas:
     """
 
     def __init__(self, mi, dr, n_texels: int):
+        from omnibench.render.mitsuba_import import host_writable
+
         self._mi, self._dr = mi, dr
-        self.array = dr.empty(mi.UInt32, atlas_words(n_texels))   # every texture's bytes are written below
-        dr.make_opaque(self.array)
-        view = self.array.numpy() if mi.variant().startswith("llvm") else None
-        self._bytes = view.view(np.uint8) if view is not None and view.flags.writeable else None
+        # every texture's bytes are written below
+        self.array, view = host_writable(mi, dr, mi.UInt32, atlas_words(n_texels))
+        self._bytes = view.view(np.uint8) if view is not None else None
 
     @staticmethod
     def _write(texture, out: np.ndarray) -> None:

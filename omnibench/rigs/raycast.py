@@ -81,12 +81,20 @@ class _Caster:
         return t.numpy().astype(np.float64), face.numpy().astype(np.int64)
 
     def _device_normals(self):
+        """``normals`` as one Dr.Jit Float64 array of 3·F entries (face f at 3f..3f+2)."""
         if getattr(self, "_normals_dr", None) is None:
-            mi, dr = self._mi, self._dr
-            F64 = self._float64()
-            self._normals_dr = tuple(F64(np.ascontiguousarray(self.normals[:, i])) for i in range(3))
-            dr.eval(*self._normals_dr)
+            self._normals_dr = self._float64()(np.ascontiguousarray(self.normals).ravel())
+            self._dr.eval(self._normals_dr)
         return self._normals_dr
+
+    def _alloc_normals(self, count: int) -> None:
+        """Allocate ``normals`` [count, 3] float64 (uninitialised: the caller writes every row); on
+        LLVM it is a view of the Dr.Jit array the batched casts gather from, so one copy exists."""
+        from omnibench.render.mitsuba_import import host_writable
+
+        arr, view = host_writable(self._mi, self._dr, self._float64(), 3 * count)
+        self.normals = np.empty((count, 3), np.float64) if view is None else view.reshape(count, 3)
+        self._normals_dr = None if view is None else arr
 
     def _float64(self):
         return getattr(self._dr, self._mi.variant().split("_")[0]).ad.Float64
@@ -119,7 +127,7 @@ class _Caster:
             z = np.zeros(0, dtype=np.int64)
             return ClearanceStats(np.zeros(0), z, z.copy())
         (dx, dy, dz), (ex, ey, ez) = self._device_dirs(dirs)
-        nx, ny, nz = self._device_normals()
+        nrm = self._device_normals()
         ox, oy, oz = (mi.Float(np.ascontiguousarray(points[:, i], dtype=np.float32)) for i in range(3))
         idx = dr.arange(mi.UInt32, M * D)
         pt = idx // D
@@ -130,9 +138,10 @@ class _Caster:
         hit = pi.is_valid()
         face = self._face_index(pi)
         F64 = self._float64()
-        dot = (dr.gather(F64, ex, k) * dr.gather(F64, nx, face, hit)
-               + dr.gather(F64, ey, k) * dr.gather(F64, ny, face, hit)
-               + dr.gather(F64, ez, k) * dr.gather(F64, nz, face, hit))
+        f3 = face * 3
+        dot = (dr.gather(F64, ex, k) * dr.gather(F64, nrm, f3, hit)
+               + dr.gather(F64, ey, k) * dr.gather(F64, nrm, f3 + 1, hit)
+               + dr.gather(F64, ez, k) * dr.gather(F64, nrm, f3 + 2, hit))
         t = dr.select(hit, pi.t, dr.inf)
         nhit = dr.select(hit, mi.UInt32(1), mi.UInt32(0))
         nback = dr.select(hit & (dot > 0), mi.UInt32(1), mi.UInt32(0))
@@ -145,11 +154,19 @@ class _Caster:
                               backs.numpy().astype(np.int64))
 
 
-def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    n = np.cross(b - a, c - a).astype(np.float64)
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
-    return n / np.where(ln > 0, ln, 1.0)
+_NORMAL_CHUNK = 1 << 20   # faces per step: bounds the float64 temporaries of a multi-million-face mesh
+
+
+def _face_normals(V: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:
+    """Unit face normals (front = counter-clockwise side; world frame) of the faces ``F`` [M, 3]
+    (indices into ``V`` [N, 3] float32, metres) into ``out`` [M, 3] float64, in steps of
+    ``_NORMAL_CHUNK`` faces (row by row the same arithmetic as one whole-array pass)."""
+    for lo in range(0, len(F), _NORMAL_CHUNK):
+        f = np.asarray(F[lo:lo + _NORMAL_CHUNK]).astype(np.int64)
+        a, b, c = V[f[:, 0]], V[f[:, 1]], V[f[:, 2]]
+        n = np.cross(b - a, c - a).astype(np.float64)
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        out[lo:lo + len(f)] = n / np.where(ln > 0, ln, 1.0)
 
 
 class MitsubaCaster(_Caster):
@@ -161,8 +178,10 @@ class MitsubaCaster(_Caster):
 
         mi, dr = import_mitsuba()
         self._mi, self._dr = mi, dr
-        shapes, offsets, normals, n = {}, [], [], 0
-        for k, m in enumerate(_scene_arrays(scene)):
+        shapes, offsets, n = {}, [], 0
+        meshes = _scene_arrays(scene)
+        self._alloc_normals(sum(m.num_triangles for m in meshes))
+        for k, m in enumerate(meshes):
             V = np.asarray(m.vertices, dtype=np.float32)
             F = np.asarray(m.faces).astype(np.uint32)
             mesh = mi.Mesh(f"m{k}", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
@@ -172,14 +191,13 @@ class MitsubaCaster(_Caster):
             p.update()
             shapes[f"m{k}"] = mesh
             offsets.append(n)
-            normals.append(_face_normals(V, F))
+            _face_normals(V, F, self.normals[n:n + len(F)])
             n += len(F)
         self._scene = mi.load_dict({"type": "scene", **shapes})
         reg = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shapes[f"m{k}"])).numpy()[0]) for k in range(len(shapes))]
         lut = np.zeros(max(reg) + 1, dtype=np.uint32)
         lut[reg] = np.asarray(offsets, dtype=np.uint32)
         self._offset_of_shape = mi.UInt32(lut)
-        self.normals = np.concatenate(normals)
 
     def _face_index(self, pi):
         mi, dr = self._mi, self._dr
@@ -193,7 +211,8 @@ class SceneCaster(_Caster):
 
     def __init__(self, mi, dr, mi_scene, V: np.ndarray, F: np.ndarray):
         self._mi, self._dr, self._scene = mi, dr, mi_scene
-        self.normals = _face_normals(np.asarray(V, np.float32), np.asarray(F).astype(np.int64))
+        self._alloc_normals(len(F))
+        _face_normals(np.asarray(V, np.float32), F, self.normals)
 
 
 _LENT: "weakref.WeakKeyDictionary[object, _Caster]" = weakref.WeakKeyDictionary()

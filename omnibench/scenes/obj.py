@@ -401,22 +401,65 @@ def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return starts, ends, kind
 
 
+_RUN_LINES = 1 << 19   # lines parsed as one block at most: bounds the parse's temporaries on huge runs
+
+
 def _runs(kind: np.ndarray) -> list[tuple[int, int, int]]:
-    """Maximal runs of equal kind as (kind, first line, last line)."""
+    """Maximal runs of equal kind as (kind, first line, last line), each cut into pieces of at
+    most ``_RUN_LINES`` lines (a piece parses as the run would: no statement between them)."""
     if len(kind) == 0:
         return []
     cuts = np.flatnonzero(np.diff(kind)) + 1
     first = np.concatenate([[0], cuts])
     last = np.concatenate([cuts - 1, [len(kind) - 1]])
-    return [(int(kind[f]), int(f), int(l)) for f, l in zip(first, last) if kind[f] != 0]
+    return [(int(kind[f]), a, min(a + _RUN_LINES, int(l) + 1) - 1) for f, l in zip(first, last) if kind[f] != 0
+            for a in range(int(f), int(l) + 1, _RUN_LINES)]
 
 
 def _numbers(block: bytes, prefix: bytes) -> np.ndarray:
     return np.fromstring(block.replace(prefix, b" ").decode("ascii", "replace"), sep=" ")
 
 
+def _table(block: bytes, n: int, cols: int, kind: str) -> np.ndarray | None:
+    """The ``n`` lines of ``block`` as [n, cols] numbers (``kind`` ``"float"``: float64, ``"int"``:
+    int64) when every line is its statement word and exactly ``cols`` numbers, each separated by
+    one space; else None (the caller parses the block with numpy instead).
+
+    pyarrow's CSV reader parses such regular text several times faster than ``numpy.fromstring``
+    and gives the same numbers (both round decimal text correctly); anything irregular (tabs,
+    repeated or trailing spaces, other counts, text pyarrow reads as null or rejects) falls back."""
+    if b"\t" in block:
+        return None
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    names = [f"c{i}" for i in range(cols + 1)]
+    typ = pa.float64() if kind == "float" else pa.int64()
+    try:
+        tab = pacsv.read_csv(
+            pa.py_buffer(block),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 24),
+            parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False,
+                                             escape_char=False),
+            convert_options=pacsv.ConvertOptions(include_columns=names[1:],
+                                                 column_types={c: typ for c in names[1:]}))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    if tab.num_rows != n or any(col.null_count for col in tab.columns):
+        return None
+    out = np.empty((n, cols), np.float64 if kind == "float" else np.int64)
+    for i, col in enumerate(tab.columns):
+        out[:, i] = col.to_numpy()
+    return out
+
+
 def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, what: str) -> np.ndarray:
     """n lines of ``prefix x y ...`` -> [n, k] (k >= min_cols), per line when counts vary."""
+    k = len(block.split(b"\n", 1)[0].split()) - 1
+    if k >= min_cols:
+        tab = _table(block, n, k, "float")
+        if tab is not None:
+            return tab
     vals = _numbers(block, prefix)
     if vals.size % n == 0 and vals.size // n >= min_cols:
         k = vals.size // n
@@ -454,10 +497,14 @@ def _faces_fast(block: bytes, n: int, nv: int, nvt: int, nvn: int):
         return None
     if block.count(b"//") != (n * corners if (slashes == 2 and not has_vt) else 0):
         return None
-    nums = _numbers(block.replace(b"/", b" "), b"f")
-    if nums.size != n * corners * k:
-        return None
-    idx = nums.reshape(n, corners, k).astype(np.int64)
+    body = block.replace(b"//", b"/") if (slashes == 2 and not has_vt) else block
+    idx = _table(body.replace(b"/", b" "), n, corners * k, "int")
+    if idx is None:
+        nums = _numbers(block.replace(b"/", b" "), b"f")
+        if nums.size != n * corners * k:
+            return None
+        idx = nums.astype(np.int64)
+    idx = idx.reshape(n, corners, k)
     v = idx[:, :, 0]
     v = np.where(v > 0, v - 1, nv + v)
     vt = vn = None
