@@ -17,8 +17,20 @@ are printed side by side.
   reported apart).
 * ``cli``: ``omnibench render --scenes mesh:PATH --groups-per-scene G --workers 1`` in a
   subprocess: wall time, groups/s including load, peak RSS of the process tree's largest process.
+* ``baseline``: the same ``omnibench render`` command on ``demo:0`` (a 6k-triangle procedural room):
+  the process's own peak RSS, what any render costs before the scene's bytes.
 
-Run it alone (GBs of memory): ``python benchmarks/bench_paper_scale.py``.
+The two bounds printed for each scene, side by side at the end:
+
+* memory: peak RSS of ``omnibench render`` <= baseline + 2 x decoded texel bytes + 64 B per triangle;
+* time: load + renderer build <= 1.5 x the floor (texture decode + Mitsuba BVH build from in-memory
+  arrays, as ``floor`` measures it).
+
+The ``load`` case also records whether placement built a second Mitsuba scene (it must not: it
+casts in the renderer's, ``omnibench.rigs.raycast.caster_for_renderer``).
+
+Run it alone (GBs of memory): ``python benchmarks/bench_paper_scale.py``; ``--quick`` runs only the
+cases the bounds need (floor, load, cli, baseline), e.g. ``--scenes s2d3ds --repeats 1 --quick``.
 """
 
 from __future__ import annotations
@@ -116,12 +128,14 @@ def case_load(path: str, groups: int = 6, height: int = 320, texture_max_size: i
     t_build = time.perf_counter() - t0
     rss_build = _rss_bytes()
     texel_bytes = sum(texture_nbytes(t) for t in _distinct_textures(scene))
+    from omnibench.rigs import raycast
+
     rig = load_rig("random")
     config = RenderConfig(height=height)
     place, render = [], []
     for g in range(groups):
         t0 = time.perf_counter()
-        poses = sample_group_poses(scene, rig, 1000 + g)
+        poses = sample_group_poses(scene, rig, 1000 + g, caster=raycast.caster_for_renderer(renderer))
         t1 = time.perf_counter()
         T = np.asarray(poses.T_world_cam, np.float64)
         views = renderer.render([T[i] for i in range(T.shape[0])], config, seed=g)
@@ -134,12 +148,13 @@ def case_load(path: str, groups: int = 6, height: int = 320, texture_max_size: i
             "rss_start": rss0, "rss_after_load": rss_load, "rss_after_build": rss_build, "rss_peak": _rss_bytes(),
             "place_first_s": place[0], "render_first_s": render[0],
             "place_s": statistics.median(place[1:]), "render_s": statistics.median(render[1:]),
-            "triangles": renderer.num_triangles}
+            "triangles": renderer.num_triangles, "second_scene": bool(raycast._CACHE)}
 
 
-def case_cli(path: str, groups: int = 6, height: int = 320, texture_max_size: int | None = None, **_) -> dict:
+def case_cli(path: str, groups: int = 6, height: int = 320, texture_max_size: int | None = None,
+             spec: str | None = None, **_) -> dict:
     with tempfile.TemporaryDirectory(prefix="omnibench-paper-") as out:
-        cmd = [sys.executable, "-m", "omnibench", "render", "--scenes", f"mesh:{path}", "--groups-per-scene",
+        cmd = [sys.executable, "-m", "omnibench", "render", "--scenes", spec or f"mesh:{path}", "--groups-per-scene",
                str(groups), "--height", str(height), "--workers", "1", "--out", out, "--no-progress"]
         if texture_max_size:
             cmd += ["--texture-max-size", str(texture_max_size)]
@@ -163,8 +178,17 @@ def case_cli_long(path: str, groups: int = 6, **kw) -> dict:
     return case_cli(path, groups=3 * groups, **kw)
 
 
+def case_baseline(path: str, **kw) -> dict:
+    """``cli`` on ``demo:0`` with the same flags: the process baseline of the memory bound."""
+    return case_cli(path, spec="demo:0", **kw)
+
+
 CASES = {"floor": case_floor, "load": case_load, "cli": case_cli, "load_1thread": case_load_1thread,
-         "cli_long": case_cli_long}
+         "cli_long": case_cli_long, "baseline": case_baseline}
+QUICK = ("floor", "load", "cli", "baseline")
+RSS_PER_TRIANGLE = 64     # bytes a triangle may add to the peak RSS (the memory bound)
+TEXEL_FACTOR = 2          # x decoded texel bytes the peak RSS may add
+FLOOR_FACTOR = 1.5        # load + renderer build may take this x the floor
 
 
 def run_case(name: str, path: str, **kw) -> dict:
@@ -183,6 +207,65 @@ def _median(rows: list[dict], key: str) -> float:
     return statistics.median(r[key] for r in rows)
 
 
+def _report(key: str, path: str, rows: dict[str, list[dict]], a) -> dict:
+    """Print one scene's medians and return them (with both bounds)."""
+    from omnibench.render.texture_atlas import texture_threads
+
+    fl, ld, cl, bl = rows["floor"], rows["load"], rows["cli"], rows["baseline"]
+    texel, tris = ld[0]["texel_bytes"], ld[0]["triangles"]
+    floor_s, lb_s = _median(fl, "floor_s"), _median(ld, "load_build_s")
+    rss_api, rss_cli, rss_base = _median(ld, "rss_peak"), _median(cl, "rss_peak"), _median(bl, "rss_peak")
+    rss_bound = rss_base + TEXEL_FACTOR * texel + RSS_PER_TRIANGLE * tris
+    render_s, place_s = _median(ld, "render_s"), _median(ld, "place_s")
+    first_extra = (_median(ld, "place_first_s") + _median(ld, "render_first_s") - place_s - render_s)
+    print(f"\n== {key}: {path}: {tris:,} triangles, {fl[0]['textures']} textures, "
+          f"{texel / MB:.0f} MB decoded texels (RGB)")
+    print(f"  floor (PIL decode {_median(fl, 'decode_s'):.2f} s + mesh/BVH {_median(fl, 'bvh_s'):.2f} s): "
+          f"{floor_s:.2f} s")
+    print(f"  load {_median(ld, 'load_s'):.2f} s + renderer build {_median(ld, 'build_s'):.2f} s = {lb_s:.2f} s"
+          f"  -> {lb_s / floor_s:.2f}x the floor (bound <= {FLOOR_FACTOR}x)")
+    if "load_1thread" in rows:
+        print(f"  texture decode on 1 thread: load + build {_median(rows['load_1thread'], 'load_build_s'):.2f} s "
+              f"(default {texture_threads()} threads: {lb_s:.2f} s)")
+    if "load_tms1024" in rows:
+        t = rows["load_tms1024"][0]
+        print(f"  --texture-max-size 1024: load + build {t['load_build_s']:.2f} s, peak RSS {t['rss_peak'] / MB:.0f} MB, "
+              f"{t['texel_bytes'] / MB:.0f} MB texels, render {t['render_s'] * 1e3:.0f} ms/group")
+    print(f"  peak RSS, API: {rss_api / MB:.0f} MB after load {_median(ld, 'rss_after_load') / MB:.0f} MB, "
+          f"after build {_median(ld, 'rss_after_build') / MB:.0f} MB (start {_median(ld, 'rss_start') / MB:.0f} MB)")
+    print(f"  peak RSS, omnibench render: {rss_cli / MB:.0f} MB; bound = baseline (demo:0) {rss_base / MB:.0f} MB + "
+          f"{TEXEL_FACTOR} x texels + {RSS_PER_TRIANGLE} B x triangles = {rss_bound / MB:.0f} MB -> "
+          f"{rss_cli / rss_bound:.2f}x the bound; {(rss_cli - rss_base) / tris:.0f} B a triangle above the "
+          f"baseline, (RSS - baseline) / texels = {(rss_cli - rss_base) / texel:.2f}")
+    print(f"  placement built a second Mitsuba scene: {any(r['second_scene'] for r in ld)}")
+    print(f"  per group: placement {place_s * 1e3:.0f} ms, render {render_s * 1e3:.0f} ms "
+          f"(placement/render {place_s / render_s:.2f}); first group: placement "
+          f"{_median(ld, 'place_first_s') * 1e3:.0f} ms, render {_median(ld, 'render_first_s') * 1e3:.0f} ms")
+    out = {"rows": rows, "floor_s": floor_s, "load_build_s": lb_s, "texel_bytes": texel, "triangles": tris,
+           "rss_api": rss_api, "rss_cli": rss_cli, "rss_baseline": rss_base, "rss_bound": rss_bound,
+           "place_s": place_s, "render_s": render_s, "first_extra_s": first_extra}
+    if "cli_long" in rows:
+        per_group_cli = (_median(rows["cli_long"], "wall_s") - _median(cl, "wall_s")) / (2 * a.groups)
+        print(f"  omnibench render incl. start-up and load: {a.groups} groups {_median(cl, 'wall_s'):.1f} s = "
+              f"{_median(cl, 'groups_per_s'):.2f} groups/s, {3 * a.groups} groups "
+              f"{_median(rows['cli_long'], 'wall_s'):.1f} s = {_median(rows['cli_long'], 'groups_per_s'):.2f} groups/s;"
+              f" marginal {per_group_cli:.3f} s/group = {1 / per_group_cli:.2f} groups/s (placement + render + "
+              f"encode + write)")
+        out["per_group_cli_s"] = per_group_cli
+    return out
+
+
+def _bounds_table(results: dict) -> None:
+    """The two bounds of every scene side by side."""
+    keys = list(results)
+    print("\nbounds (medians)            " + "".join(f"{k:>34}" for k in keys))
+    print("load + build / floor        " + "".join(
+        f"{results[k]['load_build_s'] / results[k]['floor_s']:>27.2f}x (<= {FLOOR_FACTOR})" for k in keys))
+    print("peak RSS render / bound     " + "".join(
+        f"{results[k]['rss_cli'] / MB:>9.0f} / {results[k]['rss_bound'] / MB:.0f} MB = {results[k]['rss_cli'] / results[k]['rss_bound']:.2f}x (<= 1)"
+        for k in keys))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--folder", default="/tmp/omnibench_paper_scale", help="where the synthetic scenes go")
@@ -191,6 +274,7 @@ def main() -> int:
     ap.add_argument("--height", type=int, default=320, help="ERP height (hm3d-train: 320)")
     ap.add_argument("--texture-max-size", type=int, default=None)
     ap.add_argument("--scenes", default="hm3d,s2d3ds", help="which synthetic scenes: hm3d, s2d3ds")
+    ap.add_argument("--quick", action="store_true", help=f"only the cases the bounds need: {', '.join(QUICK)}")
     ap.add_argument("--json", help="also write all results to this file")
     ap.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)
     ap.add_argument("--path", help=argparse.SUPPRESS)
@@ -202,8 +286,6 @@ def main() -> int:
 
     import synthetic_scenes as ss
 
-    from omnibench.render.texture_atlas import texture_threads
-
     builders = {"hm3d": ss.hm3d_like_glb, "s2d3ds": ss.s2d3ds_like_obj}
     load_avg = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average at start {load_avg[0]:.2f} {load_avg[1]:.2f} "
@@ -212,47 +294,15 @@ def main() -> int:
     for key in a.scenes.split(","):
         path = str(builders[key](a.folder))
         kw = dict(groups=a.groups, height=a.height, texture_max_size=a.texture_max_size)
-        rows: dict[str, list[dict]] = {"floor": [], "load": [], "cli": [], "load_1thread": [], "cli_long": []}
+        rows: dict[str, list[dict]] = {name: [] for name in (QUICK if a.quick else CASES)}
         for _ in range(a.repeats):
             for name in rows:
                 rows[name].append(run_case(name, path, **kw))
-        if key == "hm3d" and not a.texture_max_size:
+        if key == "hm3d" and not a.texture_max_size and not a.quick:
             rows["load_tms1024"] = [run_case("load", path, **{**kw, "texture_max_size": 1024})]
-        fl, ld, cl = rows["floor"], rows["load"], rows["cli"]
-        texel = ld[0]["texel_bytes"]
-        floor_s, lb_s = _median(fl, "floor_s"), _median(ld, "load_build_s")
-        rss_api, rss_cli = _median(ld, "rss_peak"), _median(cl, "rss_peak")
-        render_s, place_s = _median(ld, "render_s"), _median(ld, "place_s")
-        per_group_cli = (_median(rows["cli_long"], "wall_s") - _median(cl, "wall_s")) / (2 * a.groups)
-        first_extra = (_median(ld, "place_first_s") + _median(ld, "render_first_s") - place_s - render_s)
-        print(f"\n== {key}: {path}: {ld[0]['triangles']:,} triangles, {fl[0]['textures']} textures, "
-              f"{texel / MB:.0f} MB decoded texels (RGB)")
-        print(f"  floor (PIL decode {_median(fl, 'decode_s'):.2f} s + mesh/BVH {_median(fl, 'bvh_s'):.2f} s): "
-              f"{floor_s:.2f} s")
-        print(f"  load {_median(ld, 'load_s'):.2f} s + renderer build {_median(ld, 'build_s'):.2f} s = {lb_s:.2f} s"
-              f"  -> {lb_s / floor_s:.2f}x the floor (target <= 2x)")
-        print(f"  texture decode on 1 thread: load + build {_median(rows['load_1thread'], 'load_build_s'):.2f} s "
-              f"(default {texture_threads()} threads: {lb_s:.2f} s)")
-        if "load_tms1024" in rows:
-            t = rows["load_tms1024"][0]
-            print(f"  --texture-max-size 1024: load + build {t['load_build_s']:.2f} s, peak RSS {t['rss_peak'] / MB:.0f} MB, "
-                  f"{t['texel_bytes'] / MB:.0f} MB texels, render {t['render_s'] * 1e3:.0f} ms/group")
-        print(f"  peak RSS, API: {rss_api / MB:.0f} MB = {rss_api / texel:.2f}x texels; "
-              f"(RSS - 300 MB) / texels = {(rss_api - 300 * MB) / texel:.2f} (target <= 2)")
-        print(f"  peak RSS, omnibench render: {rss_cli / MB:.0f} MB = {rss_cli / texel:.2f}x texels; "
-              f"(RSS - 300 MB) / texels = {(rss_cli - 300 * MB) / texel:.2f}")
-        print(f"  per group: placement {place_s * 1e3:.0f} ms, render {render_s * 1e3:.0f} ms "
-              f"(placement/render {place_s / render_s:.2f}); first group: placement "
-              f"{_median(ld, 'place_first_s') * 1e3:.0f} ms, render {_median(ld, 'render_first_s') * 1e3:.0f} ms")
-        print(f"  omnibench render incl. start-up and load: {a.groups} groups {_median(cl, 'wall_s'):.1f} s = "
-              f"{_median(cl, 'groups_per_s'):.2f} groups/s, {3 * a.groups} groups "
-              f"{_median(rows['cli_long'], 'wall_s'):.1f} s = {_median(rows['cli_long'], 'groups_per_s'):.2f} groups/s;"
-              f" marginal {per_group_cli:.3f} s/group = {1 / per_group_cli:.2f} groups/s (placement + render + "
-              f"encode + write)")
-        results[key] = {"rows": rows, "floor_s": floor_s, "load_build_s": lb_s, "texel_bytes": texel,
-                        "rss_api": rss_api, "rss_cli": rss_cli, "place_s": place_s, "render_s": render_s,
-                        "per_group_cli_s": per_group_cli, "first_extra_s": first_extra}
-    if "hm3d" in results:
+        results[key] = _report(key, path, rows, a)
+    _bounds_table(results)
+    if "hm3d" in results and not a.quick:
         r = results["hm3d"]
         scenes, per_scene = 800, 526
         # per group: placement + render of the API run (encoding runs on a background thread beside

@@ -51,12 +51,15 @@ from omnibench.scenes.base import Scene
 _HIT = 0xFF000000  # alpha byte of a packed colour: "the ray hit something" (before the range cap)
 
 
-def _release_freed_memory() -> None:
-    """Collect garbage cycles and hand freed heap pages back to the OS (glibc ``malloc_trim``), so
-    that a scene's load transients do not add to the renderer's peak RSS."""
+def _release_freed_memory(dr=None) -> None:
+    """Collect garbage cycles and hand freed heap pages back to the OS (glibc ``malloc_trim``, and
+    Dr.Jit's cache of freed arrays when ``dr`` is given), so that a scene's load and build
+    transients do not add to the renderer's peak RSS."""
     import gc
 
     gc.collect()
+    if dr is not None:
+        dr.flush_malloc_cache()
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
         libc.malloc_trim(0)
@@ -131,7 +134,7 @@ class _ShadingNormals:
         return out
 
 
-_NORMAL_CHUNK = 1 << 20
+_NORMAL_CHUNK = 1 << 18   # faces per step of the normal table: bounds its float64 temporaries
 
 
 class MitsubaRenderer:
@@ -194,6 +197,7 @@ class MitsubaRenderer:
         self._Array4u = backend.Array4u
         self._Float16 = backend.Float16
         dr.eval(self._texels)
+        _release_freed_memory(dr)   # the build's temporaries (e.g. the Mitsuba mesh's initial buffers)
 
     # -- building blocks ------------------------------------------------------------------------
     def _grid(self, height: int):

@@ -44,7 +44,7 @@ def _texture_hw(texture, where: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
-_CHUNK = 1 << 20   # faces per step of the table fill: bounds its int64 / uv temporaries
+_CHUNK = 1 << 18   # faces per step of the table fill: bounds its int64 / uv temporaries
 
 
 def _alloc_numpy(shape: tuple[int, ...], dtype) -> np.ndarray:

@@ -154,7 +154,7 @@ class _Caster:
                               backs.numpy().astype(np.int64))
 
 
-_NORMAL_CHUNK = 1 << 20   # faces per step: bounds the float64 temporaries of a multi-million-face mesh
+_NORMAL_CHUNK = 1 << 18   # faces per step: bounds the float64 temporaries of a multi-million-face mesh
 
 
 def _face_normals(V: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:

@@ -442,7 +442,8 @@ def _table(block: bytes, n: int, cols: int, kind: str) -> np.ndarray | None:
             parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False,
                                              escape_char=False),
             convert_options=pacsv.ConvertOptions(include_columns=names[1:],
-                                                 column_types={c: typ for c in names[1:]}))
+                                                 column_types={c: typ for c in names[1:]}),
+            memory_pool=pa.system_memory_pool())   # malloc's: what the parse frees goes back to the OS
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
         return None
     if tab.num_rows != n or any(col.null_count for col in tab.columns):
