@@ -1,0 +1,134 @@
+"""What keeps a geometry-heavy scene's memory bounded, checked without timing or RSS: the OBJ reader's
+compact arrays and the equality of its fast and bounded parse paths with the plain numpy one, the
+face tables written entry for entry into the renderer's own buffers, a renderer that keeps no
+reference to the scene's mesh arrays (its normal table checked against ``corner_normals``), and
+placement of an OBJ scene casting in the renderer's scene (no second Mitsuba scene is built)."""
+
+from __future__ import annotations
+
+import gc
+import weakref
+
+import numpy as np
+import pytest
+from scene_fixtures import write_image, write_two_material_obj
+
+from omnibench.scenes import obj as obj_reader
+from omnibench.scenes.spec import parse_scene_spec
+
+
+def _box_obj(folder, size=(4.0, 3.0, 2.5)):
+    """A closed textured box room (Z up, metres; every triangle faces the inside), one ``f v/vt/vn``
+    material, and a 4x4 texture: an OBJ that renders and places like a scanned room."""
+    folder.mkdir(parents=True, exist_ok=True)
+    write_image(folder / "wall.png", (np.arange(48).reshape(4, 4, 3) * 5).astype(np.uint8))
+    (folder / "box.mtl").write_text("newmtl wall\nKd 1 1 1\nmap_Kd wall.png\n")
+    sx, sy, sz = size
+    corners = np.array([[x, y, z] for x in (0, sx) for y in (0, sy) for z in (0, sz)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    centre = corners.mean(0)
+    lines = ["mtllib box.mtl", *(f"v {x} {y} {z}" for x, y, z in corners),
+             "vt 0 0", "vt 1 0", "vt 1 1", "vt 0 1", "vn 0 0 1", "usemtl wall"]
+    for q in quads:
+        for tri in ((q[0], q[1], q[2]), (q[0], q[2], q[3])):
+            a, b, c = corners[list(tri)]
+            if np.dot(np.cross(b - a, c - a), centre - a) < 0:   # turn it to face the inside
+                tri = (tri[0], tri[2], tri[1])
+            lines.append("f " + " ".join(f"{i + 1}/{k + 1}/1" for k, i in enumerate(tri)))
+    path = folder / "box.obj"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _arrays(meshes):
+    keys = ("vertices", "faces", "uv", "vertex_normals", "vertex_colors")
+    return [(m.name, {k: getattr(m, k) for k in keys}) for m in meshes]
+
+
+def _assert_same(a, b):
+    assert [n for n, _ in a] == [n for n, _ in b]
+    for (_, x), (_, y) in zip(a, b):
+        for k in x:
+            assert (x[k] is None) == (y[k] is None), k
+            if x[k] is not None:
+                assert x[k].dtype == y[k].dtype and np.array_equal(x[k], y[k]), k
+
+
+def test_obj_arrays_are_compact_and_every_parse_path_agrees(tmp_path, monkeypatch):
+    fx = write_two_material_obj(tmp_path / "two")
+    paths = [fx["obj"], _box_obj(tmp_path / "box")]
+    quirky = tmp_path / "quirky.obj"   # tabs, a polygon, negative indices, vertex colours, a comment
+    quirky.write_text("v 0 0 0 1 0 0\nv\t1 0 0 0 1 0\nv 1 1 0 0 0 1   # c\nv 0 1 0 1 1 1\n"
+                      "f 1 2 3 4\nf -4 -2 -1\n")
+    paths.append(quirky)
+    for path in paths:
+        fast = obj_reader.load_obj(path)
+        for m in fast:
+            assert m.vertices.dtype == np.float32 and m.faces.dtype == np.int32
+            assert m.uv is None or m.uv.dtype == np.float32
+            assert m.vertex_normals is None or m.vertex_normals.dtype == np.float32
+        with monkeypatch.context() as mp:
+            mp.setattr(obj_reader, "_RUN_LINES", 2)           # every run parsed in pieces of 2 lines
+            _assert_same(_arrays(obj_reader.load_obj(path)), _arrays(fast))
+        with monkeypatch.context() as mp:
+            mp.setattr(obj_reader, "_table", lambda *a: None)  # numpy's parse only
+            _assert_same(_arrays(obj_reader.load_obj(path)), _arrays(fast))
+
+
+def test_face_tables_are_written_entry_for_entry(tmp_path):
+    from omnibench.render.texture_atlas import face_records
+
+    meshes = parse_scene_spec(f"mesh:{write_two_material_obj(tmp_path / 'two')['obj']}")[0].load().meshes
+    filled = []
+    for junk in (0x00, 0xAB):   # tables handed out full of junk must come back the same
+        def alloc(shape, dtype, junk=junk):
+            out = np.empty(shape, dtype)
+            out.view(np.uint8)[...] = junk
+            return out
+        filled.append(face_records(meshes, "two", alloc)[:3])
+    for a, b in zip(*filled):
+        assert np.array_equal(a, b)
+
+
+def test_renderer_keeps_no_mesh_arrays_and_its_normals_match(tmp_path):
+    from omnibench.render.mitsuba_backend import MitsubaRenderer
+    from omnibench.render.supersample import corner_normals
+
+    scene = parse_scene_spec(f"mesh:{_box_obj(tmp_path / 'box')}")[0].load()
+    fx = write_two_material_obj(tmp_path / "two")
+    scene.meshes += parse_scene_spec(f"mesh:{fx['obj']}")[0].load().meshes   # with and without vn
+    assert any(m.vertex_normals is not None for m in scene.meshes)
+    assert any(m.vertex_normals is None for m in scene.meshes)
+    expected = corner_normals(scene.meshes)
+    renderer = MitsubaRenderer(scene)
+    _, _, _, V, F = renderer.intersection_scene()
+    assert np.array_equal(renderer._shading_normals.table(V, F), expected)
+    refs = [weakref.ref(getattr(m, k)) for m in scene.meshes for k in ("vertices", "faces", "uv")
+            if getattr(m, k) is not None]
+    del scene
+    gc.collect()
+    assert all(r() is None for r in refs)   # the renderer holds Dr.Jit's copies only
+    assert renderer.num_triangles == len(expected)
+
+
+def test_obj_placement_builds_no_second_scene(tmp_path, monkeypatch, capsys):
+    from cli_helpers import run_cli
+
+    from omnibench.rigs import raycast
+
+    def refuse(*_a, **_k):
+        raise AssertionError("placement built its own Mitsuba scene")
+
+    monkeypatch.setattr(raycast.MitsubaCaster, "__init__", refuse)
+    lent = []
+    real = raycast.caster_for_renderer
+    monkeypatch.setattr(raycast, "caster_for_renderer", lambda r: lent.append(r) or real(r))
+    rc, _, err = run_cli(capsys, "render", "--scenes", f"mesh:{_box_obj(tmp_path / 'box')}", "--groups-per-scene",
+                         "2", "--height", "16", "--workers", "1", "--out", tmp_path / "out", "--no-progress")
+    assert rc == 0, err
+    assert lent and all(type(r).__name__ == "MitsubaRenderer" for r in lent)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(monkeypatch):
+    monkeypatch.setenv("OMNIBENCH_TEXTURE_THREADS", "1")
