@@ -27,10 +27,12 @@ warning. A face index out of range is always an InputError.
 the input-file listing of resume fingerprints (``obj_material_files``) and by the dry run's header
 check (``obj_header``, from a streaming ``scan_obj``), so the three always agree on an OBJ's MTLs.
 
-Speed: one vectorized pass finds every line and its statement type from its first bytes; each
-run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed as one block by
-``numpy.fromstring`` (relative, negative indices are resolved per run from the counts before it).
-Only a run of faces with mixed polygon sizes or corner formats is parsed line by line.
+Speed and memory: one vectorized pass finds every line and its statement type from its first
+bytes; each run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed in blocks of at most
+``_RUN_LINES`` lines (so a 5 M-face run never has a whole-run temporary), by pyarrow's CSV reader
+when the block is regular (one space between fields), else by ``numpy.fromstring`` (relative,
+negative indices are resolved per run from the counts before it). Only a run of faces with mixed
+polygon sizes or corner formats is parsed line by line. Parsed arrays are float32 / int32.
 """
 
 from __future__ import annotations
