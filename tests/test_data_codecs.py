@@ -103,3 +103,24 @@ def test_bad_inputs_raise_clear_errors(rgb, depth):
         codecs.decode_exr(b"\x00" * 64)
     with pytest.raises(InputError, match="corrupt EXR"):
         codecs.decode_exr(exr[: len(exr) // 3])
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64])
+def test_depth_check_decides_as_the_float_test(dtype):
+    """view_problems' depth test (on the bit pattern where it can) gives the float test's decision
+    on every special value, in strided views too."""
+    from omnibench.data.schema import view_problems
+
+    specials = np.array([0.0, -0.0, 1e-4, 1.0, 60000.0, -1e-4, -1.0, np.inf, -np.inf, np.nan, -np.nan])
+    rng = np.random.default_rng(3)
+    cases = [np.abs(rng.normal(size=(4, 6))).astype(dtype)]
+    for v in specials:
+        base = np.abs(rng.normal(size=(4, 6))).astype(dtype)
+        base[2, 3] = v
+        cases += [base, base[:, ::2]]
+    for depth in cases:
+        h, w = depth.shape
+        rgb = np.zeros((h, w, 3), np.uint8)
+        with np.errstate(invalid="ignore"):
+            bad = not (np.all(np.isfinite(depth)) and depth.min() >= 0)
+        assert bool(view_problems("g", 0, h, w, rgb, depth)) == bad

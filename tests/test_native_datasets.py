@@ -315,3 +315,61 @@ def test_open_dataset_groups_carry_the_native_views(data):
             assert n.depth.shape == (24, 24) and n.depth.dtype == np.float32
             assert 0 < n.valid.mean() < 1   # the fisheye's image circle leaves the corners invalid
     assert all(v.native is None for g in open_dataset(data["plain"]) for v in g.views)
+
+
+# -- OmniDataset -----------------------------------------------------------------------------------
+
+def _exr_cell(cell: bytes) -> np.ndarray:
+    import io
+
+    import OpenEXR
+
+    return np.asarray(OpenEXR.File(io.BytesIO(cell)).channels()["Z"].pixels, dtype=np.float32)
+
+
+def test_omnidataset_native_items_hold_each_cameras_own_view(data):
+    import torch
+
+    from omnibench.data import OmniDataset
+
+    rows = _rows(data["kalibr"])
+    ds = OmniDataset(data["kalibr"], native=True, resize=8)
+    item = ds[0]
+    assert item["images"].shape == (2, 3, 8, 16)       # resize applies to the ERP views only
+    for k in range(2):
+        rgb = _png(rows[0]["native_rgb"][k])
+        depth = _exr_cell(rows[0]["native_depth"][k])
+        assert item["native_images"][k].shape == (3, 24, 32) and item["native_images"][k].dtype == torch.float32
+        np.testing.assert_array_equal(item["native_images"][k].numpy(), rgb.transpose(2, 0, 1) / np.float32(255))
+        np.testing.assert_array_equal(item["native_depth"][k].numpy(), depth)
+        np.testing.assert_array_equal(item["native_valid"][k].numpy(), depth > 0)
+        entry = json.loads(item["native_camera"][k])
+        assert entry == json.loads(rows[0]["native_camera"][k]) and entry["resolution"] == [32, 24]
+    assert "native_images" not in OmniDataset(data["kalibr"])[0]
+
+
+def test_omnidataset_native_uint8_batches_equal_the_float_items_on_device(data):
+    import torch
+
+    from omnibench.data import OmniDataset, collate_groups, to_device
+
+    float_items = [OmniDataset(data["fov"], native=True)[i] for i in range(2)]
+    loader = torch.utils.data.DataLoader(OmniDataset(data["fov"], native=True, image_dtype="uint8"),
+                                         batch_size=2, collate_fn=collate_groups, num_workers=1)
+    (batch,) = list(loader)
+    assert batch["native_images"][0].dtype == torch.uint8 and batch["native_images"][0].shape == (2, 3, 24, 24)
+    assert len(batch["native_camera"]) == 4 and len(batch["native_camera"][0]) == 2
+    moved = to_device(batch, "cpu")
+    for k in range(4):
+        for b in range(2):
+            assert torch.equal(moved["native_images"][k][b], float_items[b]["native_images"][k])
+            assert torch.equal(moved["native_depth"][k][b], float_items[b]["native_depth"][k])
+            assert moved["native_camera"][k][b] == float_items[b]["native_camera"][k]
+
+
+def test_omnidataset_native_refuses_a_dataset_without_native_views(data):
+    from omnibench.data import OmniDataset
+    from omnibench.errors import InputError
+
+    with pytest.raises(InputError, match=r"native=True\) needs native views.*--native"):
+        OmniDataset(data["plain"], native=True)

@@ -25,9 +25,11 @@ import pyarrow.parquet as pq
 
 from omnibench.data.manifest import SHARDS_DIR, content_sha256, load_manifest, manifest_path
 from omnibench.data.names import check_group_id, check_scene_id, regular_file_inside
-from omnibench.data.schema import row_to_group
+from omnibench.data.schema import NATIVE_COLUMNS, NATIVE_NORMALS_FIELD, row_to_group
 from omnibench.errors import InputError
 from omnibench.records import Group
+
+_NATIVE_CELLS = frozenset(NATIVE_COLUMNS + (NATIVE_NORMALS_FIELD.name,))
 
 
 @dataclass(frozen=True)
@@ -113,15 +115,16 @@ class DatasetReader:
         return (f"run 'omnibench verify --data {self.root}', then re-run 'omnibench render' with the same options "
                 f"to repair it")
 
-    def _decode(self, index: int, decode: bool = True, depth_as_stored: bool = False):
-        """Group ``index`` as a raw row dict, or decoded when ``decode``; damage is an InputError naming
-        the shard, the row and the group."""
+    def _decode(self, index: int, decode: bool = True, depth_as_stored: bool = False, native: bool = True):
+        """Group ``index`` as a raw row dict, or decoded when ``decode`` (native views left undecoded
+        unless ``native``); damage is an InputError naming the shard, the row and the group."""
         loc = self._locs[index]
         try:
             table = self._row_group(loc)
             if not decode:
                 return {k: v[0] for k, v in table.slice(loc.row, 1).to_pydict().items()}
-            return row_to_group(_row_views(table, loc.row), depth_as_stored=depth_as_stored)
+            skip = () if native else _NATIVE_CELLS
+            return row_to_group(_row_views(table, loc.row, skip), depth_as_stored=depth_as_stored)
         except Exception as e:  # pyarrow (ArrowInvalid, OSError "ZSTD decompression failed"), codecs, schema
             self._last_key = self._last_table = None
             try:
@@ -192,13 +195,21 @@ class DatasetReader:
             raise IndexError(f"group index {index} out of range for {len(self)} groups")
         return self._decode(index)
 
-    def read(self, index: int, depth_as_stored: bool = False) -> Group:
+    def read(self, index: int, depth_as_stored: bool = False, native: bool = True) -> Group:
         """``self[index]``; with ``depth_as_stored`` each view's ``depth`` (and ``valid``) come in the
-        stored pixel type (float16 for ``--depth-dtype half`` datasets) instead of float32."""
+        stored pixel type (float16 for ``--depth-dtype half`` datasets) instead of float32; with
+        ``native=False`` the views' ``native`` stay None (their cells are not decoded)."""
         index = int(index)
         if not -len(self) <= index < len(self):
             raise IndexError(f"group index {index} out of range for {len(self)} groups")
-        return self._decode(index, depth_as_stored=depth_as_stored)
+        return self._decode(index, depth_as_stored=depth_as_stored, native=native)
+
+    @property
+    def has_native(self) -> bool:
+        """Whether the dataset's shards hold native views (``render --native``): the first shard's
+        schema (every shard of a dataset has the same columns)."""
+        first = self._locs[0].shard if self._locs else None
+        return first is not None and "native_rgb" in self._file(first).schema_arrow.names
 
     def index_of(self, group_id: str) -> int:
         try:
@@ -227,13 +238,16 @@ def _cell_view(scalar):
     return None if buf is None else memoryview(buf)
 
 
-def _row_views(table: pa.Table, row: int) -> dict:
+def _row_views(table: pa.Table, row: int, skip=()) -> dict:
     """Row ``row`` of ``table`` as the dict ``to_pydict`` would give (one value per column), except that
     cells of list-of-binary columns (``depth``, ``normals``) and of list-of-``{bytes, path}`` columns
     (``rgb``) hold ``memoryview``s of the Arrow buffers: the decoders read them in place, so the
-    megabytes of a group's cells are not copied into Python ``bytes`` first."""
+    megabytes of a group's cells are not copied into Python ``bytes`` first. Columns in ``skip`` are
+    left out."""
     out = {}
     for name in table.column_names:
+        if name in skip:
+            continue
         cell = table.column(name)[row]
         t = cell.type
         if not (pa.types.is_list(t) or pa.types.is_large_list(t)) or not cell.is_valid:

@@ -22,6 +22,22 @@ the whole sphere (not yet FOV-masked) and ``depth`` [S, H, W] as stored (float16
 :func:`to_device` moves a collated batch of such items to a device and makes the float batch there:
 equal, value for value, to collating the default items.
 
+With ``OmniDataset(native=True)`` (datasets rendered with ``render --native``) an item also holds each
+camera's own view, one entry per view ``k`` in lists of S, at the camera's own resolution (h_k, w_k;
+never resized, and the same for every group of a dataset, so a collated batch holds S tensors
+[B, ...] and S lists of B strings):
+
+* ``native_images`` [3, h_k, w_k] float32 in [0, 1] (uint8 with ``image_dtype="uint8"``), sRGB, 0
+  outside the camera model's valid region and FOV;
+* ``native_depth`` [h_k, w_k] float32 (as stored with ``image_dtype="uint8"``) range in metres along
+  the ray of pixel (u, v) = (column, row), 0 = invalid; ``native_valid`` [h_k, w_k] bool (depth > 0);
+* ``native_camera`` the camera as rendered: its JSON string of Kalibr camchain keys
+  (``omnibench.geometry.kalibr.camera_from_camchain`` reads it back), pose ``T_ref_cam[k]``;
+* ``native_normals`` [3, h_k, w_k] float32 in the camera frame (OpenCV), 0 = invalid, for datasets
+  rendered with ``--normals`` too.
+
+Without ``native=True`` the native cells are not decoded at all.
+
 ``OmniDataset(transform=f)`` applies ``f(item) -> item`` to each item after it is built (in the worker
 process with ``num_workers > 0``), e.g. augmentation or extra targets; ``f`` must be picklable to be
 sent to workers.
@@ -99,12 +115,13 @@ IMAGE_DTYPES = ("float32", "uint8")
 
 
 def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmasked_rgb: bool = False,
-                     image_dtype: str = "float32") -> dict:
+                     image_dtype: str = "float32", native: bool = False) -> dict:
     """A decoded :class:`Group` -> the item dict documented in the module docstring (with
-    ``T_world_cam`` / ``images_unmasked`` when asked; ``image_dtype`` "float32" or "uint8")."""
+    ``T_world_cam`` / ``images_unmasked`` / the native keys when asked; ``image_dtype`` "float32" or
+    "uint8")."""
     if image_dtype not in IMAGE_DTYPES:
         raise InputError(f"image_dtype must be one of {IMAGE_DTYPES}, got {image_dtype!r}")
-    opts = _ItemOptions(_target_size(resize, group.height), world_poses, unmasked_rgb, image_dtype)
+    opts = _ItemOptions(_target_size(resize, group.height), world_poses, unmasked_rgb, image_dtype, native)
     views = _sized_views(group, opts.size)
     item = {k: b[0] for k, b in _allocate(_layout(views, opts), 1, shared=False).items()}
     _fill_item(item, group, views, opts)
@@ -114,10 +131,11 @@ def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmas
 class _ItemOptions:
     """What an item holds: target (H, W) or None, extra keys, image dtype."""
 
-    __slots__ = ("size", "world_poses", "unmasked_rgb", "image_dtype")
+    __slots__ = ("size", "world_poses", "unmasked_rgb", "image_dtype", "native")
 
-    def __init__(self, size, world_poses: bool, unmasked_rgb: bool, image_dtype: str):
+    def __init__(self, size, world_poses: bool, unmasked_rgb: bool, image_dtype: str, native: bool = False):
         self.size, self.world_poses, self.unmasked_rgb, self.image_dtype = size, world_poses, unmasked_rgb, image_dtype
+        self.native = native
 
 
 def _sized_views(group: Group, size) -> list[tuple]:
@@ -204,6 +222,32 @@ def _fill_item(item: dict, group: Group, views: list[tuple], opts: _ItemOptions)
         for s, (rgb, _, _, _) in enumerate(views):
             np.copyto(planar[s], rgb.transpose(2, 0, 1))
         item["images_unmasked"].copy_(torch.from_numpy(planar)).div_(255.0)
+    if opts.native:
+        item.update(_native_entries(group, uint8))
+
+
+def _native_entries(group: Group, uint8: bool) -> dict:
+    """The native keys of an item (module docstring), one list entry per view, at each camera's own
+    resolution (pixel (u, v) = column u, row v of its model); InputError naming the group if a view
+    has no native view."""
+    from omnibench.data.schema import native_camera_json
+
+    out = {"native_images": [], "native_depth": [], "native_valid": [], "native_camera": []}
+    natives = [v.native for v in group.views]
+    for k, n in enumerate(natives):
+        if n is None:
+            raise InputError(f"group {group.group_id!r} view {k}: no native view (the dataset was rendered "
+                             f"without --native)")
+        planar = torch.from_numpy(np.array(n.rgb.transpose(2, 0, 1), dtype=np.uint8, order="C"))
+        depth = torch.from_numpy(np.array(n.depth, dtype=n.depth.dtype if uint8 else np.float32))
+        out["native_images"].append(planar if uint8 else planar.float().div_(255.0))
+        out["native_depth"].append(depth)
+        out["native_valid"].append(depth > 0)
+        out["native_camera"].append(native_camera_json(n.camera))
+    if all(n.normals is not None for n in natives):
+        out["native_normals"] = [torch.from_numpy(np.array(n.normals.transpose(2, 0, 1), dtype=np.float32, order="C"))
+                                 for n in natives]
+    return out
 
 
 def _stacked(values: list):
@@ -243,10 +287,19 @@ def to_device(batch: dict, device) -> dict:
 
     Every tensor is moved (``non_blocking``, so pinned batches overlap the copy); uint8 ``images``
     become float32 in [0, 1] with the pixels outside each view's FOV mask zeroed, uint8
-    ``images_unmasked`` float32 in [0, 1], and float16 ``depth`` float32 (exact), all on ``device``:
+    ``images_unmasked`` float32 in [0, 1], and float16 ``depth`` float32 (exact), all on ``device``
+    (the native lists alike: each ``native_images`` tensor float32 in [0, 1], ``native_depth`` float32):
     the result equals collating the default float items, value for value. Float batches are only
     moved. Other keys (strings, lists) are passed through. Returns a new dict."""
-    out = {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    out = {k: _moved(v, device) for k, v in batch.items()}
+    native = out.get("native_images")
+    if isinstance(native, list):
+        out["native_images"] = [x.float().div_(255.0) if isinstance(x, torch.Tensor) and x.dtype == torch.uint8
+                                else x for x in native]
+    native_depth = out.get("native_depth")
+    if isinstance(native_depth, list):
+        out["native_depth"] = [x.float() if isinstance(x, torch.Tensor) and x.is_floating_point() else x
+                               for x in native_depth]
     img = out.get("images")
     if isinstance(img, torch.Tensor) and img.dtype == torch.uint8:
         # uint8 x {0, 1} then / 255: the float item's exact values (its mask is applied in uint8 too)
@@ -258,6 +311,15 @@ def to_device(batch: dict, device) -> dict:
     if isinstance(depth, torch.Tensor) and depth.dtype != torch.float32 and depth.is_floating_point():
         out["depth"] = depth.float()
     return out
+
+
+def _moved(value, device):
+    """A tensor, or a list of tensors (the native keys), on ``device``; anything else as it is."""
+    if isinstance(value, torch.Tensor):
+        return value.to(device, non_blocking=True)
+    if isinstance(value, list) and value and all(isinstance(x, torch.Tensor) for x in value):
+        return [x.to(device, non_blocking=True) for x in value]
+    return value
 
 
 def _resize_nearest(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -274,13 +336,15 @@ class OmniDataset(torch.utils.data.Dataset):
     ``transform``: a callable ``item -> item`` applied to every item; ``world_poses`` /
     ``unmasked_rgb``: add ``T_world_cam`` / ``images_unmasked`` to the items. ``image_dtype``:
     "float32" (the default item) or "uint8" (images uint8 and depth as stored, for :func:`to_device`).
+    ``native``: add each camera's own view (``render --native`` datasets; an InputError otherwise).
     Items are documented in this module's docstring; batch them with :func:`collate_groups` (no second
     copy of a batch that ``__getitems__`` built) or torch's default collate (the same batch); all groups
     of a dataset share S, H and W when rendered by one command.
     """
 
     def __init__(self, path: str | os.PathLike, split: str | None = None, resize=None, transform=None,
-                 world_poses: bool = False, unmasked_rgb: bool = False, image_dtype: str = "float32"):
+                 world_poses: bool = False, unmasked_rgb: bool = False, image_dtype: str = "float32",
+                 native: bool = False):
         if image_dtype not in IMAGE_DTYPES:
             raise InputError(f"OmniDataset image_dtype must be one of {IMAGE_DTYPES}, got {image_dtype!r}")
         if transform is not None and not callable(transform):
@@ -291,9 +355,13 @@ class OmniDataset(torch.utils.data.Dataset):
         self.world_poses = bool(world_poses)
         self.unmasked_rgb = bool(unmasked_rgb)
         self.image_dtype = image_dtype
+        self.native = bool(native)
         if len(self.reader) == 0:
             raise InputError(f"{path}: no groups" + (f" in split {split!r} (splits: {self.reader.splits})"
                                                      if split else ""))
+        if self.native and not self.reader.has_native:
+            raise InputError(f"{path}: OmniDataset(native=True) needs native views, and this dataset has none "
+                             f"(render it with 'omnibench render --native')")
         # Validate the size once, up front, rather than inside a worker.
         _target_size(resize, 2)
 
@@ -309,11 +377,12 @@ class OmniDataset(torch.utils.data.Dataset):
         DataLoader worker), so :func:`collate_groups` hands the batch on without copying it again;
         torch's default collate stacks the same items into equal batches."""
         uint8 = self.image_dtype == "uint8"
-        opts = _ItemOptions(_target_size(self.resize, 2), self.world_poses, self.unmasked_rgb, self.image_dtype)
+        opts = _ItemOptions(_target_size(self.resize, 2), self.world_poses, self.unmasked_rgb, self.image_dtype,
+                            self.native)
         shared = torch.utils.data.get_worker_info() is not None
         items, layout, buffers, first = [], None, None, 0
         for k, index in enumerate(indices):
-            group = self.reader.read(index, depth_as_stored=uint8)
+            group = self.reader.read(index, depth_as_stored=uint8, native=self.native)
             views = _sized_views(group, opts.size)
             lay = _layout(views, opts)
             if lay != layout:      # the first group, or one of another size: new buffers for the rest
