@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_native.py [--height 320] [--reps 7] [--scene demo:0]
 
 One scene, one loaded ``MitsubaRenderer``, one group of 4 poses (placed as ``render`` places them).
-Per row, median seconds over ``--reps`` (after a warm-up that compiles the kernels and fills the
-ray-grid cache) and the ratio to the ERP row of the same pixel count:
+Per row, median seconds over ``--reps`` rounds that time every row once in turn (after a warm-up
+that compiles the kernels and fills the ray-grid cache) and the ratio to the ERP row of the same pixel count:
 
 * ``erp``: ``MitsubaRenderer.render`` of 4 ERP views at H x 2H (the ERP part of ``render``);
 * ``native equidistant 360``: ``render_native`` of 4 equidistant fisheyes of 360° FOV, N x N with
@@ -47,14 +47,18 @@ from omnibench.rigs import load_rig, sample_group_poses  # noqa: E402
 from omnibench.scenes.spec import load_scene  # noqa: E402
 
 
-def _median_time(fn, reps: int) -> float:
-    fn()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
+def _interleaved_medians(fns: list, reps: int) -> list[float]:
+    """Median seconds of each of ``fns`` over ``reps`` rounds, every round timing each once in turn
+    (after one warm-up call each), so that a slow spell of a shared machine hits all rows alike."""
+    for fn in fns:
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    times = [[] for _ in fns]
+    for _ in range(reps):
+        for fn, ts in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+    return [statistics.median(ts) for ts in times]
 
 
 def cameras_of_pixels(pixels: int):
@@ -77,14 +81,14 @@ def stage_rows(scene_spec: str, H: int, reps: int) -> list[tuple[str, int, int, 
     poses = sample_group_poses(scene, load_rig("random"), seed=0)
     T = np.asarray(poses.T_world_cam)
     config = RenderConfig(height=H)
-    rows = [("erp", 2 * H * H, 2 * H * H,
-             _median_time(lambda: renderer.render([T[i] for i in range(4)], config), reps))]
+    names, sizes, fns = ["erp"], [(2 * H * H, 2 * H * H)], [lambda: renderer.render([T[i] for i in range(4)], config)]
     for name, (camera, fov) in cameras_of_pixels(2 * H * H).items():
-        rays = native_rays(camera, fov)
-        t = _median_time(lambda: render_native(renderer, T, [camera] * 4, [fov] * 4, config), reps)
-        rows.append((name, camera.width * camera.height, int(rays.index.size), t))
+        names.append(name)
+        sizes.append((camera.width * camera.height, int(native_rays(camera, fov).index.size)))
+        fns.append(lambda camera=camera, fov=fov: render_native(renderer, T, [camera] * 4, [fov] * 4, config))
+    times = _interleaved_medians(fns, reps)
     renderer.close()
-    return rows
+    return [(n, px, nr, t) for n, (px, nr), t in zip(names, sizes, times)]
 
 
 def cli_rows(H: int, size: int, groups: int, reps: int) -> dict[str, float]:

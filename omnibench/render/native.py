@@ -149,11 +149,12 @@ def _render_one(caster: CameraRayCaster, T: np.ndarray, camera: CameraModel, fov
     rng_, rgb_, nrm_ = caster.cast_camera_rays(T, rays.directions, config.max_range, config.normals)
     depth = np.zeros(h * w, dtype=np.float32)
     rgb = np.zeros((h * w, 3), dtype=np.uint8)
-    depth[rays.index], rgb[rays.index] = rng_, rgb_
+    depth[rays.index] = rng_
+    _scatter_rows(rgb, rays.index, rgb_)
     normals = None
     if nrm_ is not None:
         normals = np.zeros((h * w, 3), dtype=np.float32)
-        normals[rays.index] = nrm_
+        _scatter_rows(normals, rays.index, nrm_)
     _recast_edge_misses(caster, T, camera, config, rays, depth, rgb, normals)
     depth, rgb = depth.reshape(h, w), rgb.reshape(h, w, 3)
     if config.spp > 1:
@@ -167,6 +168,13 @@ def _render_one(caster: CameraRayCaster, T: np.ndarray, camera: CameraModel, fov
         normals = normals.reshape(h, w, 3)
         normals[~(depth > 0)] = 0.0
     return NativeView(rgb=rgb, depth=depth, camera=camera, normals=normals)
+
+
+def _scatter_rows(dst: np.ndarray, index: np.ndarray, rows: np.ndarray) -> None:
+    """``dst[index] = rows`` for C-contiguous [N, C] arrays of one dtype, each row moved as one
+    opaque item (numpy's 2-D fancy assignment is several times slower per row)."""
+    item = np.dtype((np.void, dst.dtype.itemsize * dst.shape[1]))
+    dst.view(item).reshape(-1)[index] = np.ascontiguousarray(rows, dtype=dst.dtype).view(item).reshape(-1)
 
 
 def _recast_edge_misses(caster, T, camera, config, rays: NativeRays, depth, rgb, normals) -> None:
@@ -189,9 +197,10 @@ def _recast_edge_misses(caster, T, camera, config, rays: NativeRays, depth, rgb,
     if flat.size == 0:
         return
     r, c, n = caster.cast_camera_rays(T, dirs, config.max_range, normals is not None)
-    depth[flat], rgb[flat] = r, c
+    depth[flat] = r
+    _scatter_rows(rgb, flat, c)
     if normals is not None:
-        normals[flat] = n
+        _scatter_rows(normals, flat, n)
 
 
 def _antialias(caster, T, camera, fov, config, seed, view, rays: NativeRays, centre: np.ndarray,
@@ -228,5 +237,5 @@ def _antialias(caster, T, camera, fov, config, seed, view, rays: NativeRays, cen
     x = np.clip(acc / config.spp, 0.0, 1.0)
     srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
     out = np.zeros((h * w, 3), dtype=np.uint8)
-    out[rays.index] = np.clip(np.round(srgb * 255.0), 0, 255).astype(np.uint8)
+    _scatter_rows(out, rays.index, np.clip(np.round(srgb * 255.0), 0, 255).astype(np.uint8))
     return out.reshape(h, w, 3)
