@@ -21,8 +21,9 @@ GPU):
 
 Before these, the per-view floor of one reader, bare (median ms per view over the dataset, uint8 item):
 the Parquet row-group read, the PNG and EXR decodes, ``omnibench.data.schema.view_problems`` (the
-checks every decoded view passes), building the item from the decoded group, and the extra cost of
-writing the item into fresh shared memory (the worker -> main hand-over).
+checks every decoded view passes), building the item from the decoded group (into a reused segment of
+``omnibench.data.shared_batch``, as a worker's batches are), and, for comparison, the extra cost of
+writing the item into fresh shared memory (torch's own worker -> main route).
 
 Usage: ``python benchmarks/bench_feed.py [--rounds 3] [--n-steps 12] [--cache DIR]``
 """
@@ -98,8 +99,8 @@ def floor(path: Path, rounds: int) -> dict:
         "view checks": lambda i: [schema.view_problems("g", k, h, w, v.rgb, d)
                                   for k, (v, d) in enumerate(zip(groups[i].views, depths[i]))],
         "item": lambda i: group_to_tensors(groups[i], image_dtype="uint8"),
-        # the worker -> main hand-over: a view's item bytes written into fresh shared memory (what a
-        # DataLoader worker's batch buffers are), a cost the in-process loop does not pay
+        # torch's worker -> main route: a view's item bytes written into fresh shared memory (what a
+        # worker's batch buffers would be without the reused segments)
         "shared memory": lambda i: _fresh_shared(group_to_tensors(groups[i], image_dtype="uint8")),
     }
     views = sum(len(g.views) for g in groups)
@@ -210,8 +211,8 @@ def main(argv=None) -> int:
     hand_over = bare.pop("shared memory") - bare["item"]
     total = sum(bare.values())
     print("one reader, bare, ms per view (uint8 item): " + ", ".join(f"{k} {v:.2f}" for k, v in bare.items())
-          + f"; sum {total:.2f} ms = {1e3 / total:.0f} views/s in process; + {hand_over:.2f} ms to write the item "
-          f"into fresh shared memory = {1e3 / (total + hand_over):.0f} views/s through a worker\n")
+          + f"; sum {total:.2f} ms = {1e3 / total:.0f} views/s; writing the item into fresh shared memory "
+          f"instead (torch's route) would add {hand_over:.2f} ms = {1e3 / (total + hand_over):.0f} views/s\n")
     print("| image_dtype | in process views/s (runs) | DataLoader, 1 worker, collate_groups: views/s (runs) | "
           "DataLoader, 1 worker, default collate: views/s (runs) | "
           + " | ".join(f"{args.workers} workers, {t} s step / {GROUPS_PER_STEP} groups: data-wait share "

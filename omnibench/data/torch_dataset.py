@@ -62,6 +62,7 @@ import torch.utils.data
 
 from omnibench.data.codecs import depth_valid
 from omnibench.data.reader import DatasetReader
+from omnibench.data.shared_batch import worker_pool
 from omnibench.errors import InputError
 from omnibench.geometry.erp import angle_to_axis, fov_mask as _fov_mask, ray_grid
 from omnibench.records import Group
@@ -123,7 +124,7 @@ def group_to_tensors(group: Group, resize=None, world_poses: bool = False, unmas
         raise InputError(f"image_dtype must be one of {IMAGE_DTYPES}, got {image_dtype!r}")
     opts = _ItemOptions(_target_size(resize, group.height), world_poses, unmasked_rgb, image_dtype, native)
     views = _sized_views(group, opts.size)
-    item = {k: b[0] for k, b in _allocate(_layout(views, opts), 1, shared=False).items()}
+    item = {k: b[0] for k, b in _allocate(_layout(views, opts), 1).items()}
     _fill_item(item, group, views, opts)
     return item
 
@@ -173,14 +174,20 @@ def _layout(views: list[tuple], opts: _ItemOptions) -> dict:
     return lay
 
 
-def _allocate(layout: dict, n: int, shared: bool) -> dict:
-    """key -> an uninitialised [n, *shape] tensor per :func:`_layout` entry; in shared memory when
-    ``shared`` (in a DataLoader worker: the batch then reaches the main process without a copy, as
-    torch's own collate does for the stacks it makes there)."""
+def _allocate(layout: dict, n: int) -> dict:
+    """key -> an uninitialised [n, *shape] tensor per :func:`_layout` entry, in shared memory (inside a
+    DataLoader worker the batch then reaches the training process without a copy): views of one
+    segment that this process reuses once the tensors written there before are freed
+    (``omnibench.data.shared_batch``; fresh pages cost more to write than the decoding does), or
+    else torch's shared memory in a worker and private memory outside one."""
+    pool = worker_pool()
+    if pool is not None:
+        return pool.buffers(layout, n)
+    in_worker = torch.utils.data.get_worker_info() is not None
     out = {}
     for key, (shape, dtype) in layout.items():
         full = (n,) + tuple(shape)
-        if shared:
+        if in_worker:
             storage = torch.UntypedStorage._new_shared(math.prod(full) * dtype.itemsize)
             out[key] = torch.empty(0, dtype=dtype).set_(storage, 0, full)
         else:
@@ -269,7 +276,10 @@ def collate_groups(items: list):
     """Collate :class:`OmniDataset` items (the ``collate_fn`` for a ``DataLoader`` over one): the same
     batch as torch's ``default_collate``, but the tensors of items that one ``__getitems__`` call built
     side by side in one buffer are returned as that buffer, without copying them again. Anything else
-    (other datasets' items, tensors a ``transform`` replaced) is collated by ``default_collate``."""
+    (other datasets' items, tensors a ``transform`` replaced) is collated by ``default_collate``. In a
+    DataLoader worker the batch is a ``shared_batch.SharedBatch`` (a ``dict``) that reaches the
+    training process as its segment and frees the segment for the worker's next batch once the
+    training process has freed it; it arrives as a plain ``dict``."""
     from torch.utils.data import default_collate
 
     if not items or not all(isinstance(it, dict) and it.keys() == items[0].keys() for it in items):
@@ -279,7 +289,9 @@ def collate_groups(items: list):
         values = [it[key] for it in items]
         whole = _stacked(values)
         out[key] = whole if whole is not None else default_collate(values)
-    return out
+    pool = worker_pool() if torch.utils.data.get_worker_info() is not None else None
+    shared = pool.shared_batch(out) if pool is not None else None
+    return out if shared is None else shared
 
 
 def to_device(batch: dict, device) -> dict:
@@ -379,14 +391,13 @@ class OmniDataset(torch.utils.data.Dataset):
         uint8 = self.image_dtype == "uint8"
         opts = _ItemOptions(_target_size(self.resize, 2), self.world_poses, self.unmasked_rgb, self.image_dtype,
                             self.native)
-        shared = torch.utils.data.get_worker_info() is not None
         items, layout, buffers, first = [], None, None, 0
         for k, index in enumerate(indices):
             group = self.reader.read(index, depth_as_stored=uint8, native=self.native)
             views = _sized_views(group, opts.size)
             lay = _layout(views, opts)
             if lay != layout:      # the first group, or one of another size: new buffers for the rest
-                layout, buffers, first = lay, _allocate(lay, len(indices) - k, shared), k
+                layout, buffers, first = lay, _allocate(lay, len(indices) - k), k
             item = {key: b[k - first] for key, b in buffers.items()}
             _fill_item(item, group, views, opts)
             items.append(item if self.transform is None else self.transform(item))
