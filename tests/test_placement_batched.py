@@ -59,3 +59,65 @@ def test_renderer_scene_gives_the_same_poses():
             b = sample_group_poses(scene, sampler, seed, cfg, caster=lent)
             assert np.array_equal(a.T_world_cam, b.T_world_cam)
     renderer.close()
+
+
+def _table_normals(V, F):
+    """The per-face table placement used to keep, recomputed here in numpy: float32 edges and cross
+    product, float64 norm, 0 for a degenerate face ([M, 3] float64, world frame)."""
+    f = np.asarray(F).astype(np.int64)
+    a, b, c = V[f[:, 0]], V[f[:, 1]], V[f[:, 2]]
+    n = np.cross(b - a, c - a).astype(np.float64)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(ln > 0, ln, 1.0)
+
+
+def _random_scene():
+    from omnibench.scenes.base import Scene, SceneMesh
+
+    rng = np.random.default_rng(7)
+    meshes = []
+    for k, (nv, nf) in enumerate(((60, 300), (40, 150))):
+        V = rng.uniform(-2.0, 2.0, (nv, 3)).astype(np.float32)
+        F = np.argsort(rng.random((nf, nv)), axis=1)[:, :3].astype(np.int32)   # three distinct corners
+        F[0] = (3, 3, 5)                                   # a degenerate face: normal 0
+        meshes.append(SceneMesh(f"m{k}", V, F))
+    return Scene("random", "test", "all", meshes)
+
+
+@pytest.mark.parametrize("lent", [True, False], ids=["renderer's scene", "own scene"])
+def test_hit_face_normals_equal_the_table(lent):
+    """Normals computed at the hit faces from the Mitsuba buffers equal, bit for bit, a numpy table
+    of every face's normal, and so give the same back-face decisions."""
+    scene = _random_scene()
+    renderer = make_renderer("mitsuba", scene) if lent else None
+    caster = caster_for_renderer(renderer) if lent else MitsubaCaster(scene)
+    V = np.concatenate([m.vertices for m in scene.meshes])
+    offsets = np.cumsum([0] + [len(m.vertices) for m in scene.meshes[:-1]])
+    F = np.concatenate([m.faces + o for m, o in zip(scene.meshes, offsets)])
+    table = _table_normals(V, F)
+    assert np.all(table[[0, 300]] == 0) and np.all(np.abs(np.linalg.norm(table[1:300], axis=1) - 1) < 1e-12)
+    mi, dr = caster._mi, caster._dr
+    faces = np.arange(len(F), dtype=np.uint32)
+    active = mi.Bool(faces % 5 != 4)                       # inactive lanes give 0
+    n = caster.hit_normals(mi.UInt32(faces), active)
+    got = np.stack([c.numpy() for c in n], axis=1)
+    on = faces % 5 != 4
+    assert np.array_equal(got[on], table[on]) and np.all(got[~on] == 0)
+
+    # casts: the back-face flags equal the dot product with the table's normal of the hit face
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-1.0, 1.0, (4000, 3))
+    d = rng.standard_normal((4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t, back = caster.cast(o, d)
+    ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T, dtype=np.float32)),
+                   mi.Vector3f(np.ascontiguousarray(d.T, dtype=np.float32)))
+    face = caster._face_index(caster._scene.ray_intersect_preliminary(ray, coherent=False)).numpy()
+    hit = np.isfinite(t)
+    assert hit.sum() > 1000
+    nt = table[face[hit].astype(np.int64)]
+    dh = d[hit]
+    assert np.array_equal(back[hit], dh[:, 0] * nt[:, 0] + dh[:, 1] * nt[:, 1] + dh[:, 2] * nt[:, 2] > 0)
+    assert not back[~hit].any() and 0 < back.sum() < hit.sum()
+    if renderer is not None:
+        renderer.close()

@@ -49,10 +49,11 @@ class ClearanceStats:
 
 
 class _Caster:
-    """Subclasses set ``_mi``, ``_dr``, ``_scene`` (a Mitsuba scene), ``normals`` [F, 3] float64 unit
-    face normals (front = counter-clockwise side) in the order :meth:`_face_index` numbers faces."""
-
-    normals: np.ndarray
+    """Subclasses set ``_mi``, ``_dr``, ``_scene`` (a Mitsuba scene), ``_positions`` (Dr.Jit Float,
+    3·N: vertex v's x, y, z at 3v..3v+2, world frame, metres) and ``_corners`` (Dr.Jit UInt32, 3·F:
+    face f's vertex indices at 3f..3f+2, counter-clockwise seen from the front), faces numbered as
+    :meth:`_face_index` numbers them. No per-face table: a hit face's normal is computed from its
+    three vertices where it is needed (:meth:`hit_normals`)."""
 
     def _face_index(self, pi):
         """Global face index (Dr.Jit UInt32) of a preliminary intersection."""
@@ -61,40 +62,49 @@ class _Caster:
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """origins, dirs [N, 3] (world, unit dirs) -> (t [N] float64, inf = miss; backface [N] bool,
         True where the ray hit a triangle's back side)."""
-        t, face = self._first_hits(np.asarray(origins, np.float64), np.asarray(dirs, np.float64))
+        d = np.asarray(dirs, np.float64)
+        t, n = self._first_hits(np.asarray(origins, np.float64), d)
         hit = np.isfinite(t)
         back = np.zeros(len(t), dtype=bool)
-        n = self.normals[face[hit]]
-        d = np.asarray(dirs, np.float64)[hit]
+        n, d = n[hit], d[hit]
         back[hit] = d[:, 0] * n[:, 0] + d[:, 1] * n[:, 1] + d[:, 2] * n[:, 2] > 0
         return t, back
 
     def _first_hits(self, origins, dirs):
+        """(t [N] float64, inf = miss; n [N, 3] float64 unit normal of the hit face, world frame, 0 on
+        a miss) of the rays ``origins`` + t·``dirs`` (world, metres; cast as float32)."""
         mi, dr = self._mi, self._dr
         ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(origins.T, dtype=np.float32)),
                        mi.Vector3f(np.ascontiguousarray(dirs.T, dtype=np.float32)))
         pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
         hit = pi.is_valid()
-        face = self._face_index(pi)
+        n = self.hit_normals(self._face_index(pi), hit)
         t = dr.select(hit, pi.t, dr.inf)
-        dr.eval(t, face)
-        return t.numpy().astype(np.float64), face.numpy().astype(np.int64)
+        dr.eval(t, *n)
+        return t.numpy().astype(np.float64), np.stack([c.numpy() for c in n], axis=1)
 
-    def _device_normals(self):
-        """``normals`` as one Dr.Jit Float64 array of 3·F entries (face f at 3f..3f+2)."""
-        if getattr(self, "_normals_dr", None) is None:
-            self._normals_dr = self._float64()(np.ascontiguousarray(self.normals).ravel())
-            self._dr.eval(self._normals_dr)
-        return self._normals_dr
+    def hit_normals(self, face, active):
+        """Unit normals (three Dr.Jit Float64 arrays x, y, z; world frame; front = counter-clockwise
+        side) of the faces ``face`` (UInt32, numbered as :meth:`_face_index`) where ``active``,
+        0 elsewhere and for degenerate faces, from the faces' three vertices gathered out of
+        ``_corners`` / ``_positions`` (metres).
 
-    def _alloc_normals(self, count: int) -> None:
-        """Allocate ``normals`` [count, 3] float64 (uninitialised: the caller writes every row); on
-        LLVM it is a view of the Dr.Jit array the batched casts gather from, so one copy exists."""
-        from omnibench.render.mitsuba_import import host_writable
-
-        arr, view = host_writable(self._mi, self._dr, self._float64(), 3 * count)
-        self.normals = np.empty((count, 3), np.float64) if view is None else view.reshape(count, 3)
-        self._normals_dr = None if view is None else arr
+        The arithmetic of a numpy per-face table, operation for operation: float32 edges ``b - a``,
+        ``c - a`` and their cross product (``numpy.cross``'s order), then the float64 norm and
+        division (0 / 1 for a degenerate face), so every back-face decision is the one such a table
+        gave; ``tests/test_placement_batched.py`` checks them bit for bit. Costs nothing per face
+        of the scene: only the hit faces are gathered."""
+        mi, dr = self._mi, self._dr
+        F64 = self._float64()
+        corner = dr.gather(mi.Vector3u, self._corners, face, active)
+        a, b, c = (dr.gather(mi.Vector3f, self._positions, corner[k], active) for k in range(3))
+        e1, e2 = b - a, c - a
+        n = (F64(e1.y * e2.z - e1.z * e2.y),    # numpy.cross's order of operations
+             F64(e1.z * e2.x - e1.x * e2.z),
+             F64(e1.x * e2.y - e1.y * e2.x))
+        ln = dr.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        ln = dr.select(ln > 0, ln, F64(1.0))
+        return tuple(x / ln for x in n)
 
     def _float64(self):
         return getattr(self._dr, self._mi.variant().split("_")[0]).ad.Float64
@@ -118,7 +128,7 @@ class _Caster:
         [M, 3] (world, metres) in one batch; see :class:`ClearanceStats`.
 
         Same rays and the same back-face test as :meth:`cast` of the M·D pairs (float32 rays,
-        float64 dot product with the face normal), reduced per point in Dr.Jit."""
+        float64 dot product with the hit face's normal, :meth:`hit_normals`), reduced per point in Dr.Jit."""
         mi, dr = self._mi, self._dr
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
@@ -127,7 +137,6 @@ class _Caster:
             z = np.zeros(0, dtype=np.int64)
             return ClearanceStats(np.zeros(0), z, z.copy())
         (dx, dy, dz), (ex, ey, ez) = self._device_dirs(dirs)
-        nrm = self._device_normals()
         ox, oy, oz = (mi.Float(np.ascontiguousarray(points[:, i], dtype=np.float32)) for i in range(3))
         idx = dr.arange(mi.UInt32, M * D)
         pt = idx // D
@@ -136,12 +145,9 @@ class _Caster:
                        mi.Vector3f(dr.gather(mi.Float, dx, k), dr.gather(mi.Float, dy, k), dr.gather(mi.Float, dz, k)))
         pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
         hit = pi.is_valid()
-        face = self._face_index(pi)
+        n0, n1, n2 = self.hit_normals(self._face_index(pi), hit)
         F64 = self._float64()
-        f3 = face * 3
-        dot = (dr.gather(F64, ex, k) * dr.gather(F64, nrm, f3, hit)
-               + dr.gather(F64, ey, k) * dr.gather(F64, nrm, f3 + 1, hit)
-               + dr.gather(F64, ez, k) * dr.gather(F64, nrm, f3 + 2, hit))
+        dot = dr.gather(F64, ex, k) * n0 + dr.gather(F64, ey, k) * n1 + dr.gather(F64, ez, k) * n2
         t = dr.select(hit, pi.t, dr.inf)
         nhit = dr.select(hit, mi.UInt32(1), mi.UInt32(0))
         nback = dr.select(hit & (dot > 0), mi.UInt32(1), mi.UInt32(0))
@@ -154,24 +160,12 @@ class _Caster:
                               backs.numpy().astype(np.int64))
 
 
-_NORMAL_CHUNK = 1 << 18   # faces per step: bounds the float64 temporaries of a multi-million-face mesh
-
-
-def _face_normals(V: np.ndarray, F: np.ndarray, out: np.ndarray) -> None:
-    """Unit face normals (front = counter-clockwise side; world frame) of the faces ``F`` [M, 3]
-    (indices into ``V`` [N, 3] float32, metres) into ``out`` [M, 3] float64, in steps of
-    ``_NORMAL_CHUNK`` faces (row by row the same arithmetic as one whole-array pass)."""
-    for lo in range(0, len(F), _NORMAL_CHUNK):
-        f = np.asarray(F[lo:lo + _NORMAL_CHUNK]).astype(np.int64)
-        a, b, c = V[f[:, 0]], V[f[:, 1]], V[f[:, 2]]
-        n = np.cross(b - a, c - a).astype(np.float64)
-        ln = np.linalg.norm(n, axis=1, keepdims=True)
-        out[lo:lo + len(f)] = n / np.where(ln > 0, ln, 1.0)
-
-
 class MitsubaCaster(_Caster):
     """A geometry-only Mitsuba scene of ``scene``'s meshes (one shape per mesh; faces numbered
-    mesh by mesh), for placement where no renderer lends its scene (see the module docstring)."""
+    mesh by mesh), for placement where no renderer lends its scene (see the module docstring).
+    Besides the shapes it keeps the meshes' vertices and faces concatenated (``_positions``,
+    ``_corners`` with vertex indices into the concatenation: 12 B a vertex + 12 B a face), from
+    which :meth:`hit_normals` computes the hit faces' normals."""
 
     def __init__(self, scene: Scene):
         from omnibench.render.mitsuba_import import import_mitsuba
@@ -180,7 +174,7 @@ class MitsubaCaster(_Caster):
         self._mi, self._dr = mi, dr
         shapes, offsets, n = {}, [], 0
         meshes = _scene_arrays(scene)
-        self._alloc_normals(sum(m.num_triangles for m in meshes))
+        positions, corners, nv = [], [], 0
         for k, m in enumerate(meshes):
             V = np.asarray(m.vertices, dtype=np.float32)
             F = np.asarray(m.faces).astype(np.uint32)
@@ -191,13 +185,19 @@ class MitsubaCaster(_Caster):
             p.update()
             shapes[f"m{k}"] = mesh
             offsets.append(n)
-            _face_normals(V, F, self.normals[n:n + len(F)])
+            positions.append(V.ravel())
+            corners.append((F + np.uint32(nv)).ravel())
             n += len(F)
+            nv += len(V)
+        self._positions = mi.Float(np.concatenate(positions))
+        self._corners = mi.UInt32(np.concatenate(corners))
+        del positions, corners
         self._scene = mi.load_dict({"type": "scene", **shapes})
         reg = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shapes[f"m{k}"])).numpy()[0]) for k in range(len(shapes))]
         lut = np.zeros(max(reg) + 1, dtype=np.uint32)
         lut[reg] = np.asarray(offsets, dtype=np.uint32)
         self._offset_of_shape = mi.UInt32(lut)
+        dr.eval(self._positions, self._corners, self._offset_of_shape)
 
     def _face_index(self, pi):
         mi, dr = self._mi, self._dr
@@ -207,12 +207,17 @@ class MitsubaCaster(_Caster):
 
 class SceneCaster(_Caster):
     """A caster over an already loaded one-mesh Mitsuba scene (the renderer's): ``prim_index`` is
-    the face index; ``V`` [N, 3] float32 and ``F`` [M, 3] are that mesh's vertices and faces."""
+    the face index, and the hit faces' normals are gathered from that mesh's own vertex and face
+    buffers (Dr.Jit arrays shared with the renderer: no copy, no per-face table)."""
 
-    def __init__(self, mi, dr, mi_scene, V: np.ndarray, F: np.ndarray):
+    def __init__(self, mi, dr, mi_scene):
         self._mi, self._dr, self._scene = mi, dr, mi_scene
-        self._alloc_normals(len(F))
-        _face_normals(np.asarray(V, np.float32), F, self.normals)
+        shapes = mi_scene.shapes()
+        if len(shapes) != 1:
+            raise ValueError(f"SceneCaster needs a one-mesh scene, got {len(shapes)} shapes")
+        params = mi.traverse(shapes[0])
+        self._positions = params["vertex_positions"]
+        self._corners = params["faces"]
 
 
 _LENT: "weakref.WeakKeyDictionary[object, _Caster]" = weakref.WeakKeyDictionary()
@@ -232,8 +237,8 @@ def caster_for_renderer(renderer) -> _Caster | None:
         cached = None
     if cached is not None:
         return cached
-    mi, dr, mi_scene, V, F = renderer.intersection_scene()
-    caster = SceneCaster(mi, dr, mi_scene, V, F)
+    mi, dr, mi_scene, _V, _F = renderer.intersection_scene()
+    caster = SceneCaster(mi, dr, mi_scene)
     try:
         _LENT[renderer] = caster
     except TypeError:
