@@ -1,7 +1,8 @@
 """What keeps a geometry-heavy scene's memory bounded, checked without timing or RSS: the OBJ reader's
 compact arrays and the equality of its fast and bounded parse paths with the plain numpy one, the
 face tables written entry for entry into the renderer's own buffers, a renderer that keeps no
-reference to the scene's mesh arrays (its normal table checked against ``corner_normals``), and
+reference to the scene's mesh arrays (its normal table checked against ``corner_normals``), a
+worker's scene cache that frees them once the renderer is built (same groups as with them kept), and
 placement of an OBJ scene casting in the renderer's scene (no second Mitsuba scene is built)."""
 
 from __future__ import annotations
@@ -127,6 +128,57 @@ def test_obj_placement_builds_no_second_scene(tmp_path, monkeypatch, capsys):
                          "2", "--height", "16", "--workers", "1", "--out", tmp_path / "out", "--no-progress")
     assert rc == 0, err
     assert lent and all(type(r).__name__ == "MitsubaRenderer" for r in lent)
+
+
+def test_worker_cache_drops_the_scene_arrays_once_the_renderer_is_built(tmp_path, monkeypatch):
+    """The worker's scene cache keeps, of a scene whose renderer lends its scene to placement, only
+    the bounds, flags and meta: every mesh array is freed after the build, nothing later reads them
+    (placement and renders give the same groups as with the arrays kept), and the pyrender-like
+    case (no lent scene) keeps them for placement's own caster."""
+    from omnibench.generate import shard_builder
+    from omnibench.generate.job import RenderJob
+    from omnibench.generate.plan import plan_render
+    from omnibench.scenes.base import Scene
+
+    plan = plan_render(RenderJob.from_options(out=str(tmp_path / "out"), scenes=f"mesh:{_box_obj(tmp_path / 'box')}",
+                                              groups_per_scene=2, height=16))
+    task = plan.shards[0]
+    refs, real = [], Scene.release_mesh_arrays
+
+    def release(scene):
+        refs.extend(weakref.ref(getattr(m, k)) for m in scene.meshes
+                    for k in ("vertices", "faces", "uv", "texture") if getattr(m, k) is not None)
+        bounds = scene.bounds()
+        real(scene)
+        assert np.array_equal(scene.bounds(), bounds) and scene.bounds().dtype == bounds.dtype
+
+    monkeypatch.setattr(Scene, "release_mesh_arrays", release)
+    cache = shard_builder.SceneCache(shard_builder.WorkerSettings.for_plan(plan))
+    scene, renderer = cache.scene_and_renderer(task)
+    gc.collect()
+    assert scene.meshes == [] and scene.num_triangles == renderer.num_triangles == 12
+    assert len(refs) >= 3 and all(r() is None for r in refs)   # nothing holds the scene's arrays
+    groups = [shard_builder.render_group(cache, task, i) for i in task.group_indices]
+    facts = shard_builder.scene_facts(cache, task)
+    cache.close()
+
+    monkeypatch.setattr(shard_builder, "release_for_lender", lambda *_a: False)   # arrays kept
+    kept = shard_builder.SceneCache(shard_builder.WorkerSettings.for_plan(plan))
+    assert kept.scene_and_renderer(task)[0].meshes
+    for g, i in zip(groups, task.group_indices):
+        h = shard_builder.render_group(kept, task, i)
+        for a, b in zip(g.views, h.views):
+            assert np.array_equal(a.T_world_cam, b.T_world_cam)
+            assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
+    assert shard_builder.scene_facts(kept, task) == facts
+    kept.close()
+
+
+def test_scene_without_a_lent_scene_keeps_its_arrays(tmp_path):
+    from omnibench.generate.shard_builder import release_for_lender
+
+    scene = parse_scene_spec(f"mesh:{_box_obj(tmp_path / 'box')}")[0].load()
+    assert not release_for_lender(scene, object()) and scene.meshes and scene.released is None
 
 
 @pytest.fixture(autouse=True)

@@ -79,9 +79,25 @@ class WorkerSettings:
                    config_sha256=plan.config_sha256, render_threads=render_threads)
 
 
+def release_for_lender(scene, renderer) -> bool:
+    """Drop ``scene``'s mesh arrays (``Scene.release_mesh_arrays``: bounds and triangle count stay)
+    when ``renderer`` lends its own loaded scene to placement (``IntersectionSceneLender``): then
+    nothing of a shard reads them again — placement casts in the renderer's scene and gathers the
+    hit faces' normals from its buffers, and needs of the scene only its bounds, ``meta`` and
+    flags — so on a 5 M-triangle OBJ the worker no longer holds ~112 MB of float32 vertices, int32
+    faces and float32 uv beside the renderer's copy. Returns whether it dropped them."""
+    from omnibench.render.base import IntersectionSceneLender
+
+    if not isinstance(renderer, IntersectionSceneLender):
+        return False   # placement builds its own caster from the scene's meshes (pyrender, plugins)
+    scene.release_mesh_arrays()
+    return True
+
+
 class SceneCache:
     """Per-process state: the last loaded scene with its renderer (a worker renders all groups of a
-    scene after loading it once)."""
+    scene after loading it once). Once the renderer is built, a scene whose renderer lends its
+    loaded scene to placement keeps only its bounds, flags and ``meta`` (:func:`release_for_lender`)."""
 
     def __init__(self, settings: WorkerSettings):
         self.settings = settings
@@ -111,6 +127,7 @@ class SceneCache:
 
             limit_scene_textures(scene, textures.texture_max_size)
         renderer = make_renderer(self.settings.job.renderer, scene)
+        release_for_lender(scene, renderer)
         self._loaded = (task.scene_id, scene, renderer)
         return scene, renderer
 

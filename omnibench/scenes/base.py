@@ -89,15 +89,39 @@ class Scene:
     indoor: bool | str = True
     source: str = ""
     meta: dict = field(default_factory=dict)
+    #: (bounds [2, 3], triangle count) of the meshes dropped by :meth:`release_mesh_arrays`, else None
+    released: tuple[np.ndarray, int] | None = field(default=None, repr=False, compare=False)
 
     @property
     def num_triangles(self) -> int:
+        if self.released is not None:
+            return self.released[1]
         return sum(m.num_triangles for m in self.meshes)
 
     def bounds(self) -> np.ndarray:
-        """[2, 3] axis-aligned bounds (min, max) in world metres."""
-        v = np.concatenate([m.vertices for m in self.meshes if len(m.vertices)], axis=0)
-        return np.stack([v.min(0), v.max(0)])
+        """[2, 3] axis-aligned bounds (min, max) of the vertices, world frame, metres (the vertices'
+        dtype, float32 for loaded scenes); kept by :meth:`release_mesh_arrays`. Taken mesh by mesh
+        (the min of the meshes' mins is the min of their concatenation: no copy of the vertices)."""
+        if self.released is not None:
+            return self.released[0].copy()
+        vs = [m.vertices for m in self.meshes if len(m.vertices)]
+        if not vs:
+            raise ValueError(f"scene {self.scene_id!r} has no vertices")
+        dtype = np.result_type(*vs)
+        lo = np.min(np.stack([v.min(0) for v in vs]), axis=0).astype(dtype, copy=False)
+        hi = np.max(np.stack([v.max(0) for v in vs]), axis=0).astype(dtype, copy=False)
+        return np.stack([lo, hi])
+
+    def release_mesh_arrays(self) -> None:
+        """Drop the meshes (vertices, faces, uv, textures, colours, normals), keeping only what rig
+        placement reads besides a ray caster: :meth:`bounds` and :attr:`num_triangles` (plus the
+        id, flags, source and ``meta``, which stay). For a scene whose renderer holds its own copy
+        of the geometry and lends its scene to placement (``omnibench.generate.shard_builder``):
+        a caster built from the scene itself (``omnibench.rigs.raycast.MitsubaCaster``) finds no
+        triangles afterwards."""
+        if self.released is None:
+            self.released = (self.bounds(), self.num_triangles)
+        self.meshes = []
 
 
 @dataclass
