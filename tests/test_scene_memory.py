@@ -143,26 +143,42 @@ def test_worker_cache_drops_the_scene_arrays_once_the_renderer_is_built(tmp_path
     plan = plan_render(RenderJob.from_options(out=str(tmp_path / "out"), scenes=f"mesh:{_box_obj(tmp_path / 'box')}",
                                               groups_per_scene=2, height=16))
     task = plan.shards[0]
-    refs, real = [], Scene.release_mesh_arrays
+    refs, kinds, real = [], [], Scene.release_mesh_arrays
 
     def release(scene):
-        refs.extend(weakref.ref(getattr(m, k)) for m in scene.meshes
-                    for k in ("vertices", "faces", "uv", "texture") if getattr(m, k) is not None)
+        for m in scene.meshes:
+            for k in ("vertices", "faces", "uv", "texture"):
+                if getattr(m, k) is not None:
+                    refs.append(weakref.ref(getattr(m, k)))
+                    kinds.append(k)
         bounds = scene.bounds()
         real(scene)
         assert np.array_equal(scene.bounds(), bounds) and scene.bounds().dtype == bounds.dtype
 
+    from omnibench.render import mitsuba_backend
+
+    gone_at_atlas, atlas = [], mitsuba_backend.TexelAtlas
+
+    def atlas_after_release(*a, **k):
+        gc.collect()
+        geometry = [r for r, k in zip(refs, kinds) if k != "texture"]   # the atlas still needs the texture
+        gone_at_atlas.append(bool(geometry) and all(r() is None for r in geometry))
+        return atlas(*a, **k)
+
     monkeypatch.setattr(Scene, "release_mesh_arrays", release)
+    monkeypatch.setattr(mitsuba_backend, "TexelAtlas", atlas_after_release)
     cache = shard_builder.SceneCache(shard_builder.WorkerSettings.for_plan(plan))
     scene, renderer = cache.scene_and_renderer(task)
     gc.collect()
     assert scene.meshes == [] and scene.num_triangles == renderer.num_triangles == 12
     assert len(refs) >= 3 and all(r() is None for r in refs)   # nothing holds the scene's arrays
+    assert gone_at_atlas == [True]   # dropped by the renderer's build, before its BVH and atlas
     groups = [shard_builder.render_group(cache, task, i) for i in task.group_indices]
     facts = shard_builder.scene_facts(cache, task)
     cache.close()
 
     monkeypatch.setattr(shard_builder, "release_for_lender", lambda *_a: False)   # arrays kept
+    monkeypatch.setattr(Scene, "geometry_disposable", property(lambda _s: False, lambda _s, _v: None))
     kept = shard_builder.SceneCache(shard_builder.WorkerSettings.for_plan(plan))
     assert kept.scene_and_renderer(task)[0].meshes
     for g, i in zip(groups, task.group_indices):

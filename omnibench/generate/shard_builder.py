@@ -85,7 +85,10 @@ def release_for_lender(scene, renderer) -> bool:
     nothing of a shard reads them again — placement casts in the renderer's scene and gathers the
     hit faces' normals from its buffers, and needs of the scene only its bounds, ``meta`` and
     flags — so on a 5 M-triangle OBJ the worker no longer holds ~112 MB of float32 vertices, int32
-    faces and float32 uv beside the renderer's copy. Returns whether it dropped them."""
+    faces and float32 uv beside the renderer's copy. The worker also marks the scene
+    ``geometry_disposable`` before the build, so the Mitsuba renderer drops them itself as soon as
+    its tables hold their copy (before its BVH and atlas); this call then only records that they
+    are gone. Returns whether they are dropped."""
     from omnibench.render.base import IntersectionSceneLender
 
     if not isinstance(renderer, IntersectionSceneLender):
@@ -126,6 +129,7 @@ class SceneCache:
             from omnibench.scenes.texture_image import limit_scene_textures
 
             limit_scene_textures(scene, textures.texture_max_size)
+        scene.geometry_disposable = True   # only the renderer reads the mesh arrays from here on
         renderer = make_renderer(self.settings.job.renderer, scene)
         release_for_lender(scene, renderer)
         self._loaded = (task.scene_id, scene, renderer)

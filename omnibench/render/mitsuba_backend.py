@@ -147,33 +147,42 @@ class MitsubaRenderer:
         self._mi, self._dr = mi, dr
         self.scene_id = scene.scene_id
         self.variant = mi.variant()
-        meshes = [m for m in scene.meshes if m.num_triangles > 0]
-        if not meshes:
+        if not any(m.num_triangles > 0 for m in scene.meshes):
             raise InputError(f"scene {scene.scene_id!r} ({scene.source or scene.dataset}) has no triangles to render")
         if texture_filter not in ("bilinear", "nearest"):
             raise InputError(f"texture_filter must be 'bilinear' or 'nearest', got {texture_filter!r}")
         self.texture_filter = texture_filter
 
-        self._build_scene(meshes, scene.scene_id)
+        self._build_scene(scene)
         self._grids: dict[int, tuple] = {}
 
-    def _build_scene(self, meshes, scene_id: str) -> None:
+    def _build_scene(self, scene: Scene) -> None:
         """The Mitsuba mesh + BVH, the face records and the texel atlas (textures decoded into it
-        one by one, see ``TexelAtlas``).
+        one by one, see ``TexelAtlas``) of ``scene`` (world frame, metres).
 
         Memory: the vertex, face and record tables are written straight into the Dr.Jit arrays the
         renderer keeps (``_DrTables``; no numpy staging copy on LLVM), the BVH is built before the
         atlas is allocated (so Embree's build memory and the texels never coexist), and the
         renderer keeps no reference to the scene's mesh arrays (``_ShadingNormals`` holds only
-        the meshes' optional vertex normals)."""
+        the meshes' optional vertex normals). A scene marked ``geometry_disposable`` drops its mesh
+        arrays (``Scene.release_mesh_arrays``) as soon as the tables hold their copy, before the
+        BVH and the atlas exist."""
         mi, dr = self._mi, self._dr
+        scene_id = scene.scene_id
         _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
         tables = _DrTables(mi, dr)
+        meshes = [m for m in scene.meshes if m.num_triangles > 0]
         V, F, records, textures, n_texels = face_records(meshes, scene_id, tables.alloc)
         if n_texels > MAX_TEXELS or 2 * len(F) >= 2**32:
             raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
                              f"indices of the colour tables (at most 2**31 - 1 faces and {MAX_TEXELS} texels; "
                              "--texture-max-size shrinks the textures)")
+        self._shading_normals = _ShadingNormals(meshes)   # for the normal table, built on first use
+        self._normal_table = None
+        del meshes
+        if scene.geometry_disposable:
+            scene.release_mesh_arrays()   # ``textures`` keeps the (lazy) texture images the atlas needs
+            _release_freed_memory()
         self.num_triangles = len(F)
         self.texel_count = int(n_texels)
         self._records = tables.take(records, mi.UInt32)
@@ -185,8 +194,6 @@ class MitsubaRenderer:
         params["faces"] = tables.take(F, mi.UInt32)
         del F, tables
         params.update()
-        self._shading_normals = _ShadingNormals(meshes)   # for the normal table, built on first use
-        self._normal_table = None
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
         self._mesh = mesh
         atlas = TexelAtlas(mi, dr, n_texels)

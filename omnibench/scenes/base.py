@@ -91,6 +91,11 @@ class Scene:
     meta: dict = field(default_factory=dict)
     #: (bounds [2, 3], triangle count) of the meshes dropped by :meth:`release_mesh_arrays`, else None
     released: tuple[np.ndarray, int] | None = field(default=None, repr=False, compare=False)
+    #: set by the scene's owner when nothing but the renderer being built reads the mesh arrays
+    #: again: a renderer that copies the geometry and lends its own scene to placement may then call
+    #: :meth:`release_mesh_arrays` as soon as it has its copy (the Mitsuba renderer does, before its
+    #: BVH and texel atlas are built, so the arrays never coexist with them)
+    geometry_disposable: bool = field(default=False, repr=False, compare=False)
 
     @property
     def num_triangles(self) -> int:
