@@ -161,7 +161,7 @@ class _Caster:
 
 
 class MitsubaCaster(_Caster):
-    """A geometry-only Mitsuba scene of ``scene``'s meshes (one shape per mesh; faces numbered
+    """A geometry-only Mitsuba scene of ``scene``'s meshes (world frame, metres; one shape per mesh; faces numbered
     mesh by mesh), for placement where no renderer lends its scene (see the module docstring).
     Besides the shapes it keeps the meshes' vertices and faces concatenated (``_positions``,
     ``_corners`` with vertex indices into the concatenation: 12 B a vertex + 12 B a face), from
@@ -206,7 +206,7 @@ class MitsubaCaster(_Caster):
 
 
 class SceneCaster(_Caster):
-    """A caster over an already loaded one-mesh Mitsuba scene (the renderer's): ``prim_index`` is
+    """A caster over an already loaded one-mesh Mitsuba scene (the renderer's; world frame, metres): ``prim_index`` is
     the face index, and the hit faces' normals are gathered from that mesh's own vertex and face
     buffers (Dr.Jit arrays shared with the renderer: no copy, no per-face table)."""
 

@@ -119,8 +119,9 @@ class Scene:
 
     def release_mesh_arrays(self) -> None:
         """Drop the meshes (vertices, faces, uv, textures, colours, normals), keeping only what rig
-        placement reads besides a ray caster: :meth:`bounds` and :attr:`num_triangles` (plus the
-        id, flags, source and ``meta``, which stay). For a scene whose renderer holds its own copy
+        placement reads besides a ray caster: :meth:`bounds` ([2, 3], world frame, metres) and
+        :attr:`num_triangles` (plus the id, flags, source and ``meta``, which stay). For a scene
+        whose renderer holds its own copy
         of the geometry and lends its scene to placement (``omnibench.generate.shard_builder``):
         a caster built from the scene itself (``omnibench.rigs.raycast.MitsubaCaster``) finds no
         triangles afterwards."""
