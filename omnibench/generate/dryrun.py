@@ -49,9 +49,12 @@ _PLACE_S_PER_GROUP = 0.12
 _PLACE_S_PER_GROUP_PER_MTRI = 0.025
 _S_PER_TEXEL_BYTE = 1.0e-8           # PIL decode (PNG) into the atlas, per decoded RGB byte, one thread
 _S_PER_TRIANGLE = 1.56e-6            # parse + Mitsuba mesh + BVH (fitted on the two paper-scale scenes)
-_WORKER_FIXED_BYTES = 475_000_000    # interpreter + libraries + load transients (fitted, see below)
+_WORKER_FIXED_BYTES = 423_000_000    # interpreter + libraries + load transients (fitted, see _BYTES_PER_TRIANGLE)
 _ATLAS_BYTES_PER_TEXEL_BYTE = 1.0    # the texel atlas stores 3 bytes a texel, as decoded
-_BYTES_PER_TRIANGLE = 260           # scene arrays, renderer + placement copies, two BVHs (fitted)
+# renderer tables + Embree BVH + placement's ray batches; the scene's own arrays are dropped once the
+# renderer holds its copy (fitted with _WORKER_FIXED_BYTES on the peak RSS of `omnibench render` on the
+# two paper-scale scenes of benchmarks/bench_paper_scale.py: 1073 MB and 1310-1328 MB)
+_BYTES_PER_TRIANGLE = 110
 _DECODE_IN_FLIGHT = 3                # transient copies per texture being decoded
 _PROCEDURAL_LOAD_S = 0.65            # a scene with no file: the demo rooms' build time
 
