@@ -102,3 +102,19 @@ def test_a_transform_that_replaces_tensors_is_collated_by_value(dataset):
             assert torch.equal(batch["depth"][j], it["depth"])
         if b == 1:
             break
+
+
+def test_threads_of_one_process_never_share_a_segment():
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = shared_batch.WorkerBatchPool()
+    layout = {"x": ((256,), torch.int64)}
+
+    def fill(k):
+        buf = pool.buffers(layout, 1)["x"]
+        buf.fill_(k)
+        return buf
+
+    with ThreadPoolExecutor(4) as ex:
+        held = list(ex.map(fill, range(64)))
+    assert all(bool((b == k).all()) for k, b in enumerate(held))

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import mmap
 import os
+import threading
 import weakref
 from multiprocessing.reduction import DupFd
 
@@ -85,6 +86,8 @@ class WorkerBatchPool:
         self._flags_fd, self._flags = _memfd(MAX_SEGMENTS, "omnibench-batch-flags")
         self._segments: list[_Segment] = []
         self._by_storage: dict[int, _Lease] = {}
+        # threads of one process (a thread pool over dataset[i]) must not pick the same free segment
+        self._lock = threading.RLock()   # re-entrant: a finalizer may run inside buffers()
 
     def _is_free(self, seg: _Segment) -> bool:
         return self._flags[seg.slot] == _FREE and (seg.storage_ref is None or seg.storage_ref() is None)
@@ -114,23 +117,25 @@ class WorkerBatchPool:
         """key -> an uninitialised [n, *shape] tensor per ``layout`` entry (key -> (shape, torch
         dtype)), all views of one shared segment: a free reusable one, or a fresh one."""
         regions, nbytes = _region_offsets(layout, n)
-        seg = self._free_segment(nbytes)
-        if seg is None:
-            fd, map_ = _memfd(nbytes, "omnibench-batch")
-        else:
-            fd, map_ = seg.fd, seg.map
-        tensors = _tensors_over(map_, regions)
-        storage = next(iter(tensors.values())).untyped_storage()
-        lease = _Lease(self, seg, fd, map_, regions, storage.data_ptr())
-        if seg is not None:
-            seg.storage_ref = weakref.ref(storage)
-        self._by_storage[lease.storage_ptr] = lease
+        with self._lock:
+            seg = self._free_segment(nbytes)
+            if seg is None:
+                fd, map_ = _memfd(nbytes, "omnibench-batch")
+            else:
+                fd, map_ = seg.fd, seg.map
+            tensors = _tensors_over(map_, regions)
+            storage = next(iter(tensors.values())).untyped_storage()
+            lease = _Lease(self, seg, fd, map_, regions, storage.data_ptr())
+            if seg is not None:
+                seg.storage_ref = weakref.ref(storage)
+            self._by_storage[lease.storage_ptr] = lease
         weakref.finalize(storage, self._forget, lease)
         return tensors
 
     def _forget(self, lease: "_Lease") -> None:
-        if self._by_storage.get(lease.storage_ptr) is lease:
-            del self._by_storage[lease.storage_ptr]
+        with self._lock:
+            if self._by_storage.get(lease.storage_ptr) is lease:
+                del self._by_storage[lease.storage_ptr]
         if lease.segment is None:        # a one-off segment: nothing else holds its descriptor
             os.close(lease.fd)
 
