@@ -363,6 +363,23 @@ def depth_valid(depth: np.ndarray) -> np.ndarray:
     return depth > 0
 
 
+# IEEE bit patterns below +inf are exactly the finite values with a clear sign bit.
+_POSITIVE_FINITE_BELOW = {np.dtype(np.float16): (np.uint16, 0x7C00), np.dtype(np.float32): (np.uint32, 0x7F800000)}
+
+
+def depth_finite_non_negative(depth: np.ndarray) -> bool:
+    """Every value of a range map finite and >= 0 (``schema.view_problems``). The integer test on
+    the bit pattern decides the common case (numpy's float16 ``isfinite``/``min`` have no vector
+    loops); anything it rejects (say -0.0) falls back to the float test, so the decision is the
+    float test's."""
+    if depth.size == 0:
+        return True
+    bits = _POSITIVE_FINITE_BELOW.get(depth.dtype)
+    if bits is not None and depth.flags.c_contiguous and depth.view(bits[0]).max() < bits[1]:
+        return True
+    return bool(np.all(np.isfinite(depth)) and depth.min() >= 0)
+
+
 def exr_pixel_type(data: bytes) -> str:
     """``float32`` or ``half``: the stored pixel type of an EXR cell (for verify / inspect)."""
     import OpenEXR

@@ -226,22 +226,6 @@ def row_problems(row: dict[str, Any]) -> list[str]:
     return problems
 
 
-# IEEE bit patterns below +inf are exactly the finite values with a clear sign bit.
-_POSITIVE_FINITE_BELOW = {np.dtype(np.float16): (np.uint16, 0x7C00), np.dtype(np.float32): (np.uint32, 0x7F800000)}
-
-
-def _finite_non_negative(depth: np.ndarray) -> bool:
-    """Every value finite and >= 0. The integer test on the bit pattern decides the common case
-    (numpy's float16 ``isfinite``/``min`` have no vector loops); anything it rejects (say -0.0)
-    falls back to the float test, so the decision is the float test's."""
-    if depth.size == 0:
-        return True
-    bits = _POSITIVE_FINITE_BELOW.get(depth.dtype)
-    if bits is not None and depth.flags.c_contiguous and depth.view(bits[0]).max() < bits[1]:
-        return True
-    return bool(np.all(np.isfinite(depth)) and depth.min() >= 0)
-
-
 def view_problems(gid: str, k: int, height: int, width: int, rgb: np.ndarray, depth: np.ndarray) -> list[str]:
     """What is wrong with view ``k``'s decoded cells: the PNG (h, w, 3) and the EXR (h, w) of the
     row's stated size, depth (range, metres) finite and non-negative."""
@@ -250,7 +234,7 @@ def view_problems(gid: str, k: int, height: int, width: int, rgb: np.ndarray, de
         problems.append(f"{gid} view {k}: PNG is {rgb.shape}, expected {(height, width, 3)}")
     if depth.shape != (height, width):
         problems.append(f"{gid} view {k}: EXR is {depth.shape}, expected {(height, width)}")
-    elif not _finite_non_negative(depth):
+    elif not codecs.depth_finite_non_negative(depth):
         problems.append(f"{gid} view {k}: depth has negative or non-finite values")
     return problems
 

@@ -246,10 +246,10 @@ def _native_entries(group: Group, uint8: bool) -> dict:
             raise InputError(f"group {group.group_id!r} view {k}: no native view (the dataset was rendered "
                              f"without --native)")
         planar = torch.from_numpy(np.array(n.rgb.transpose(2, 0, 1), dtype=np.uint8, order="C"))
-        depth = torch.from_numpy(np.array(n.depth, dtype=n.depth.dtype if uint8 else np.float32))
+        depth = np.array(n.depth, dtype=n.depth.dtype if uint8 else np.float32)
         out["native_images"].append(planar if uint8 else planar.float().div_(255.0))
-        out["native_depth"].append(depth)
-        out["native_valid"].append(depth > 0)
+        out["native_depth"].append(torch.from_numpy(depth))
+        out["native_valid"].append(torch.from_numpy(depth_valid(depth)))
         out["native_camera"].append(native_camera_json(n.camera))
     if all(n.normals is not None for n in natives):
         out["native_normals"] = [torch.from_numpy(np.array(n.normals.transpose(2, 0, 1), dtype=np.float32, order="C"))
