@@ -118,3 +118,14 @@ def test_threads_of_one_process_never_share_a_segment():
     with ThreadPoolExecutor(4) as ex:
         held = list(ex.map(fill, range(64)))
     assert all(bool((b == k).all()) for k, b in enumerate(held))
+
+
+def test_items_kept_outside_a_worker_hold_no_file_descriptors(dataset):
+    import os
+
+    ds = OmniDataset(dataset)
+    before = len(os.listdir("/proc/self/fd"))
+    kept = [ds[i % len(ds)] for i in range(40)]
+    assert len(os.listdir("/proc/self/fd")) - before <= 2 * (shared_batch.MAX_SEGMENTS + 1)   # + the flags
+    assert _same({k: torch.stack([it[k] for it in kept[:4]]) for k in kept[0] if k in ("images", "depth", "valid",
+                  "fov_mask", "T_ref_cam", "fov_deg")}, [ds[i] for i in range(4)])

@@ -113,12 +113,17 @@ class WorkerBatchPool:
         self._segments[slot] = seg = _Segment(fd, map_, nbytes, slot)
         return seg
 
-    def buffers(self, layout: dict, n: int) -> dict:
+    def buffers(self, layout: dict, n: int, one_off: bool = True) -> dict | None:
         """key -> an uninitialised [n, *shape] tensor per ``layout`` entry (key -> (shape, torch
-        dtype)), all views of one shared segment: a free reusable one, or a fresh one."""
+        dtype)), all views of one shared segment: a free reusable one, or a fresh one when every
+        reusable one is in use (None then, without ``one_off``: a one-off segment holds two file
+        descriptors for as long as its tensors live, which only a batch on its way to another
+        process needs)."""
         regions, nbytes = _region_offsets(layout, n)
         with self._lock:
             seg = self._free_segment(nbytes)
+            if seg is None and not one_off:
+                return None
             if seg is None:
                 fd, map_ = _memfd(nbytes, "omnibench-batch")
             else:

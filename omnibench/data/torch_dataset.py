@@ -178,12 +178,15 @@ def _allocate(layout: dict, n: int) -> dict:
     """key -> an uninitialised [n, *shape] tensor per :func:`_layout` entry, in shared memory (inside a
     DataLoader worker the batch then reaches the training process without a copy): views of one
     segment that this process reuses once the tensors written there before are freed
-    (``omnibench.data.shared_batch``; fresh pages cost more to write than the decoding does), or
-    else torch's shared memory in a worker and private memory outside one."""
-    pool = worker_pool()
-    if pool is not None:
-        return pool.buffers(layout, n)
+    (``omnibench.data.shared_batch``; fresh pages cost more to write than the decoding does). When
+    every reusable segment is still in use: a fresh segment in a worker, private memory outside one
+    (items a caller keeps then hold no file descriptors); torch's shared memory in a worker where
+    the platform has no segments."""
     in_worker = torch.utils.data.get_worker_info() is not None
+    pool = worker_pool()
+    reused = None if pool is None else pool.buffers(layout, n, one_off=in_worker)
+    if reused is not None:
+        return reused
     out = {}
     for key, (shape, dtype) in layout.items():
         full = (n,) + tuple(shape)
