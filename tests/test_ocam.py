@@ -117,8 +117,12 @@ def test_resized_scales_pixels_in_corner_convention():
     a, _ = oc.project(rays)
     b, _ = big.project(rays)
     np.testing.assert_allclose(b, (a + 0.5) * 2 - 0.5, atol=1e-6)
-    with pytest.raises(InputError):
-        oc.resized(1200, 600)
+    # rounded sizes scale the two axes differently (1280x1024 at 0.3 -> 384x307): each axis by its own factor
+    wide = oc.resized(384, 307)
+    c, _ = wide.project(rays)
+    np.testing.assert_allclose(c, (a + 0.5) * [384 / 600, 307 / 600] - 0.5, atol=1e-6)
+    back, ok = wide.unproject(c)
+    np.testing.assert_allclose(back[ok], rays[ok], atol=1e-6)
 
 
 def test_fit_rejects_a_non_radially_symmetric_camera():

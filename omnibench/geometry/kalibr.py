@@ -11,7 +11,8 @@ Supported ``camera_model`` / ``distortion_model`` pairs and their ``intrinsics``
 * beyond Kalibr's list (the same keys, so that every model of :mod:`omnibench.geometry.cameras` has
   one description): ``ucm`` [alpha, fu, fv, pu, pv] with ``none`` -> :class:`UCM`, and ``ocam``
   [xc, yc, c, d, e] with ``none`` plus the keys ``pol``, ``invpol`` (OCamCalib's polynomials) and
-  ``fov_deg`` -> :class:`~omnibench.geometry.ocam.OCamCalib`. ``pinhole`` + ``equidistant`` with
+  ``fov_deg`` -> :class:`~omnibench.geometry.ocam.OCamCalib` (OCamCalib's order: ``xc`` is the centre's
+  row and ``yc`` its column, in 0-based OpenCV pixels). ``pinhole`` + ``equidistant`` with
   four zero coefficients reads as :class:`Equidistant`.
 
 :func:`camera_to_camchain` writes one camera in these keys (``camera_model``, ``intrinsics``,

@@ -84,17 +84,16 @@ class OCamCalib(CameraModel):
         return (type(other) is OCamCalib and self.to_dict() == other.to_dict())
 
     def resized(self, width: int, height: int) -> "OCamCalib":
-        """The same camera for an image scaled by s = width / self.width (= height / self.height):
-        sensor radii scale by s, so pol'(r) = s pol(r / s) and invpol' = s invpol; the centre scales in
-        the corner convention."""
-        s = width / self.width
-        if abs(height / self.height - s) > 1e-9:
-            raise InputError("OCamCalib.resized: only uniform scaling keeps the model's form")
+        """The same camera for an image scaled by sx = width / self.width across and sy = height /
+        self.height down (pixels in the corner convention, as every ``CameraModel.resized``): plane
+        radii scale by sx, so pol'(r) = sx pol(r / sx) and invpol' = sx invpol; the row terms of the
+        affine (c, d) by sy / sx; the centre (xc row, yc column) by sy and sx."""
+        sx, sy = width / self.width, height / self.height
         powers = np.arange(self.pol.size)
-        xc = pixel_centers_erp_to_opencv(pixel_centers_opencv_to_erp(self.xc) * s)
-        yc = pixel_centers_erp_to_opencv(pixel_centers_opencv_to_erp(self.yc) * s)
-        return OCamCalib(self.pol * s ** (1.0 - powers), self.invpol * s, xc, yc, width, height,
-                         self.c, self.d, self.e, self.fov_deg)
+        xc = pixel_centers_erp_to_opencv(pixel_centers_opencv_to_erp(self.xc) * sy)
+        yc = pixel_centers_erp_to_opencv(pixel_centers_opencv_to_erp(self.yc) * sx)
+        return OCamCalib(self.pol * sx ** (1.0 - powers), self.invpol * sx, xc, yc, width, height,
+                         self.c * sy / sx, self.d * sy / sx, self.e, self.fov_deg)
 
     # --------------------------------------------------------------------- model maps
     def _to_plane(self, p):

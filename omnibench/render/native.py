@@ -33,13 +33,16 @@ from omnibench.errors import InputError
 from omnibench.geometry.cameras import CameraModel, Equidistant
 from omnibench.records import NativeView
 from omnibench.render.base import CameraRayCaster, RenderConfig
+from omnibench.render.postprocess import MAX_NATIVE_SIZE
 
 #: Second word of the native sub-pixel jitter seed (the first is the group seed), and of the
 #: native depth noise; distinct from the ERP streams so that adding --native changes no ERP pixel.
 NATIVE_SAMPLE_STREAM = 0x4E41
 NATIVE_NOISE_STREAM = 0x4E4E
-#: Ray grids kept per process (a fixed rig needs one per camera; random FOVs miss anyway).
+#: Ray grids kept per process (a fixed rig needs one per camera; random FOVs miss anyway), and the
+#: bytes they may hold together (20 B a valid pixel: a 2048² fisheye is ~66 MB).
 _CACHE_SIZE = 16
+_CACHE_BYTES = 256 * 2**20
 #: Pixels of a centre ray re-cast for an edge miss move this far off the centre (pixels).
 _NUDGE_PX = 1e-4
 
@@ -64,6 +67,9 @@ def native_camera(model: CameraModel | None, fov_deg: float, config: RenderConfi
     if scale == 1.0:
         return model
     w, h = max(1, round(model.width * scale)), max(1, round(model.height * scale))
+    if max(w, h) > MAX_NATIVE_SIZE:
+        raise InputError(f"--native-scale {scale:g}: {model.width}x{model.height} -> {w}x{h} exceeds "
+                         f"{MAX_NATIVE_SIZE} pixels a side")
     try:
         return model.resized(w, h)
     except InputError as e:
@@ -121,7 +127,8 @@ def native_rays(camera: CameraModel, fov_deg: float) -> NativeRays:
         a.setflags(write=False)
     out = NativeRays(index=index, directions=dirs, height=camera.height, width=camera.width)
     _ray_cache[key] = out
-    while len(_ray_cache) > _CACHE_SIZE:
+    while len(_ray_cache) > 1 and (len(_ray_cache) > _CACHE_SIZE or sum(
+            r.index.nbytes + r.directions.nbytes for r in _ray_cache.values()) > _CACHE_BYTES):
         _ray_cache.popitem(last=False)
     return out
 
