@@ -393,8 +393,7 @@ def evaluate(methods: Mapping[str, Method], groups: Iterable, config: EvalConfig
                     progress(idx + 1, total, group.group_id)
                 continue
 
-            gi = make_group_input(group)
-            gi.dataset = str(dataset.get("path") or gi.dataset)  # the folder, for the methods' messages
+            gi = make_group_input(group, str(dataset.get("path") or "") or None)   # the folder, for messages
             outs, runtime, msgs = _predict(methods, gi, config, scale_free)
             all_msgs.extend(msgs)
             if pred_root is not None:

@@ -155,10 +155,11 @@ def group_fov_masks(group) -> np.ndarray:
     return np.stack([fov_mask(v.height, float(v.fov_deg), v.width) for v in group.views])
 
 
-def make_group_input(group) -> GroupInput:
+def make_group_input(group, dataset: str | None = None) -> GroupInput:
     """What a method sees of a group: FOV-masked ERP RGB [S,H,W,3] uint8 (0 outside each FOV), the FOV
     masks, ``fov_deg`` and the known rig poses ``T_ref_cam`` [S,4,4] (view 0's camera frame, metres).
-    Never the ground truth."""
+    Never the ground truth. ``dataset``: what the methods' messages call the data (default: the
+    group's dataset name)."""
     fov = group_fov_masks(group)
     rgb = np.stack([v.rgb for v in group.views]).astype(np.uint8, copy=True)
     rgb[~fov] = 0
@@ -166,7 +167,8 @@ def make_group_input(group) -> GroupInput:
     if group.views and all(v.native is not None for v in group.views):
         native = [native_input(v.native.rgb, v.native.camera, float(v.fov_deg)) for v in group.views]
     return GroupInput(group_id=group.group_id, scene_id=group.scene_id, rgb=rgb, fov_mask=fov,
-                      fov_deg=group.fov_deg, T_ref_cam=group.T_ref_cam, dataset=group.dataset, native=native)
+                      fov_deg=group.fov_deg, T_ref_cam=group.T_ref_cam, dataset=dataset or group.dataset,
+                      native=native)
 
 
 def native_input(rgb: np.ndarray, camera, fov_deg: float) -> NativeInput:
@@ -174,10 +176,12 @@ def native_input(rgb: np.ndarray, camera, fov_deg: float) -> NativeInput:
     unprojects through ``camera`` (OpenCV pixel convention, rays in the camera frame) to a ray
     within the FOV cone of full angle ``fov_deg`` degrees about +z. The mask comes from the model
     and the FOV, never from the native depth (which would tell where the scene has surfaces)."""
-    rays, ok = camera.ray_grid()
-    if fov_deg < 360.0:
-        with np.errstate(invalid="ignore"):
-            ok &= np.nan_to_num(rays[..., 2], nan=-2.0) >= np.cos(np.radians(fov_deg) / 2.0)
+    from omnibench.render.native import native_rays
+
+    rays = native_rays(camera, fov_deg)   # the renderer's own valid pixels, cached per camera
+    ok = np.zeros(rays.height * rays.width, dtype=bool)
+    ok[rays.index] = True
+    ok = ok.reshape(rays.height, rays.width)
     img = np.asarray(rgb, dtype=np.uint8).copy()
     img[~ok] = 0
     return NativeInput(rgb=img, valid=ok, camera=camera)
