@@ -79,18 +79,14 @@ def _native_cameras(reader: DatasetReader) -> list[dict] | None:
     return [{"model": m, "resolution": [w, h], "views": c} for (m, w, h), c in sorted(counts.items())]
 
 
-def _native_summary(reader: DatasetReader, sampled: list, col_bytes: dict[str, int], n: int) -> dict | None:
+def _native_summary(reader: DatasetReader, valid: int, total: int, col_bytes: dict[str, int],
+                    n: int) -> dict | None:
     """The ``native`` part of :func:`summarize_dataset`: cameras (model, resolution [W, H], views),
-    the valid fraction of the sampled groups' native pixels and the native columns' bytes per group."""
+    the valid fraction of the sampled groups' native pixels (``valid`` of ``total``) and the native
+    columns' bytes per group."""
     cameras = _native_cameras(reader)
     if cameras is None:
         return None
-    valid = total = 0
-    for g in sampled:
-        for v in g.views:
-            if v.native is not None:
-                valid += int(v.native.valid.sum())
-                total += v.native.depth.size
     native_bytes = sum(b for k, b in col_bytes.items() if k.startswith("native_"))
     return {"views": sum(c["views"] for c in cameras), "cameras": cameras,
             "valid_fraction": valid / total if total else None,
@@ -119,9 +115,12 @@ def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
     file_bytes = sum(s["bytes"] for s in m.get("shards", {}).values())
     idx = range(n) if sample <= 0 or n <= sample else np.linspace(0, n - 1, sample).round().astype(int)
     dmin, dmax, valid_px, total_px, dsum = np.inf, 0.0, 0, 0, 0.0
-    sampled = [reader[int(i)] for i in idx]
-    for g in sampled:
-        for v in g.views:
+    native_valid = native_total = 0
+    for i in idx:
+        for v in reader[int(i)].views:
+            if v.native is not None:
+                native_valid += int(v.native.valid.sum())
+                native_total += v.native.depth.size
             d = v.depth[v.valid]
             total_px += v.depth.size
             if d.size:
@@ -150,7 +149,7 @@ def summarize_dataset(path: str | os.PathLike, sample: int = 32) -> dict:
         "bytes_per_group": file_bytes / n if n else 0,
         "rgb_bytes_per_group": col_bytes.get("rgb", 0) / n if n else 0,
         "depth_bytes_per_group": col_bytes.get("depth", 0) / n if n else 0,
-        "native": _native_summary(reader, sampled, col_bytes, n),
+        "native": _native_summary(reader, native_valid, native_total, col_bytes, n),
     }
 
 
