@@ -99,9 +99,10 @@ def face_records(meshes, scene_id: str, alloc=_alloc_numpy):
                 textures.append((n_texels, m.texture))
                 n_texels += h * w
             tex = tex_at[key]
+        corner = _corner_words(m, tex)
         for lo in range(0, len(F), _CHUNK):
             f = F[lo:lo + _CHUNK].astype(np.int64)
-            _mesh_records(m, f, tex, records[n_face + lo:n_face + lo + len(f)])
+            _mesh_records(corner, f, tex, records[n_face + lo:n_face + lo + len(f)])
             f += n_vert
             faces[n_face + lo:n_face + lo + len(f)] = f
         verts[n_vert:n_vert + len(V)] = V
@@ -110,17 +111,25 @@ def face_records(meshes, scene_id: str, alloc=_alloc_numpy):
     return verts, faces, records, textures, n_texels
 
 
-def _mesh_records(m, f: np.ndarray, tex: tuple[int, int] | None, rec: np.ndarray) -> None:
-    """Write the records ``rec`` [k, 8] of the faces ``f`` [k, 3] (int64, indices into the mesh's
-    own vertices) of mesh ``m``; ``tex``: (texel offset, w | h << 16) of its texture, or None."""
+def _corner_words(m, tex: tuple[int, int] | None) -> np.ndarray:
+    """What a face record takes per vertex of mesh ``m``, made once per mesh: float32 uv [N, 2] of
+    a textured mesh, packed vertex colours [N] uint32, or the packed base colour (a scalar)."""
     if tex is not None:
-        rec[:, :6] = np.asarray(m.uv, dtype=np.float32)[f].reshape(-1, 6).view(np.uint32)
+        return np.asarray(m.uv, dtype=np.float32)
+    if m.vertex_colors is not None:
+        return _pack_rgb(np.asarray(m.vertex_colors)[:, :3])
+    return _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
+
+
+def _mesh_records(corner: np.ndarray, f: np.ndarray, tex: tuple[int, int] | None, rec: np.ndarray) -> None:
+    """Write the records ``rec`` [k, 8] of the faces ``f`` [k, 3] (int64, indices into the mesh's
+    own vertices) from the mesh's ``_corner_words``; ``tex``: (texel offset, w | h << 16) of its
+    texture, or None."""
+    if tex is not None:
+        rec[:, :6] = corner[f].reshape(-1, 6).view(np.uint32)
         rec[:, 6], rec[:, 7] = tex
         return
-    if m.vertex_colors is not None:
-        rec[:, :3] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])[f]
-    else:
-        rec[:, :3] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
+    rec[:, :3] = corner[f] if corner.ndim else corner
     rec[:, 3:] = 0
 
 
