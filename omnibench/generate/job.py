@@ -98,13 +98,13 @@ class RenderJob:
             raise InputError(f"--height must be at most {MAX_HEIGHT} (ERP rows; width 2x), got {r.height}")
         if not isinstance(r.spp, int) or isinstance(r.spp, bool) or not 1 <= r.spp <= 256:
             raise InputError(f"--spp must be an integer in 1..256, got {r.spp!r}")
-        from omnibench.render.postprocess import validate_config
-
-        validate_config(r)
         if not r.max_range > 0:
             raise InputError(f"--max-range must be > 0 m, got {r.max_range}")
         if not 0 <= r.depth_noise < 1:
             raise InputError(f"depth_noise is a relative std in [0, 1), got {r.depth_noise!r}")
+        from omnibench.render.postprocess import validate_config
+
+        validate_config(r)   # what every backend checks: here the --native settings and a finite range
         if t.missing_textures not in MISSING_TEXTURES:
             raise InputError(f"--missing-textures {t.missing_textures!r}: choose {' or '.join(MISSING_TEXTURES)}")
         if t.texture_max_size is not None and (not isinstance(t.texture_max_size, int)
