@@ -442,3 +442,24 @@ def test_without_native_the_shards_are_unchanged(random_pair):
     rest = {k: v for k, v in mb["config"].items() if k != "native"}
     assert config_sha256(ma["config"]) == ma["config_sha256"] == config_sha256(rest)
     assert ma["content_sha256"] != mb["content_sha256"]
+
+
+def test_depth_noise_perturbs_valid_native_pixels_on_their_own_stream():
+    """depth_noise: native depth = clean depth x (1 + noise x N(0, 1)) with N drawn from the view's
+    own stream (seed, NATIVE_NOISE_STREAM, view), invalid pixels staying 0; checked against a draw
+    made here with numpy."""
+    from omnibench.render import RenderConfig, make_renderer
+    from omnibench.render.native import NATIVE_NOISE_STREAM, equidistant_for_fov, render_native
+
+    renderer = make_renderer("mitsuba", generate_demo_scene(0, "train"))
+    T = np.eye(4)[None].copy()
+    T[0, :3, 3] = [2.0, 2.0, 1.5]
+    cam = equidistant_for_fov(200.0, 40)
+    clean = render_native(renderer, T, [cam], [200.0], RenderConfig(height=8))[0].depth
+    noisy = render_native(renderer, T, [cam], [200.0], RenderConfig(height=8, depth_noise=0.01), seed=7)[0].depth
+    n = np.random.default_rng((7, NATIVE_NOISE_STREAM, 0)).standard_normal((40, 40)).astype(np.float32)
+    want = clean * (1 + np.float32(0.01) * n)
+    ok = clean > 0
+    assert ok.mean() > 0.5 and np.all(noisy[~ok] == 0)
+    np.testing.assert_allclose(noisy[ok], want[ok], rtol=1e-6)
+    renderer.close()

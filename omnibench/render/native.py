@@ -33,7 +33,7 @@ from omnibench.errors import InputError
 from omnibench.geometry.cameras import CameraModel, Equidistant
 from omnibench.records import NativeView
 from omnibench.render.base import CameraRayCaster, RenderConfig
-from omnibench.render.postprocess import MAX_NATIVE_SIZE
+from omnibench.render.postprocess import MAX_NATIVE_SIZE, finish_views
 
 #: Second word of the native sub-pixel jitter seed (the first is the group seed), and of the
 #: native depth noise; distinct from the ERP streams so that adding --native changes no ERP pixel.
@@ -166,11 +166,8 @@ def _render_one(caster: CameraRayCaster, T: np.ndarray, camera: CameraModel, fov
     depth, rgb = depth.reshape(h, w), rgb.reshape(h, w, 3)
     if config.spp > 1:
         rgb = _antialias(caster, T, camera, fov, config, seed, view, rays, rgb, depth > 0)
-    if config.depth_noise > 0:
-        noise = np.random.default_rng((int(seed), NATIVE_NOISE_STREAM, view)).standard_normal((h, w))
-        depth = np.where(depth > 0, depth * (1.0 + np.float32(config.depth_noise) * noise.astype(np.float32)),
-                         np.float32(0))
-        depth = np.where(depth > 0, depth, np.float32(0)).astype(np.float32)
+    if config.depth_noise > 0:   # the ERP views' noise rule, on this view's own stream
+        depth = finish_views([depth], [rgb], config, (int(seed), NATIVE_NOISE_STREAM, view), capped=True)[0].depth
     if normals is not None:
         normals = normals.reshape(h, w, 3)
         normals[~(depth > 0)] = 0.0
