@@ -112,7 +112,7 @@ def hf_metadata(native: bool = False) -> dict[bytes, bytes]:
 
 #: Columns holding encoded image files: no dictionary encoding (identical blobs would otherwise
 #: collapse and fake tiny shards); their Parquet compression is ``writer.BLOB_COMPRESSION``.
-BLOB_COLUMNS = ("rgb", "depth", "native_rgb", "native_depth")
+BLOB_COLUMNS = ("rgb", "depth")
 SCALAR_COLUMNS = tuple(n for n in SCHEMA.names if n not in BLOB_COLUMNS)
 
 

@@ -249,7 +249,7 @@ def _native_entries(group: Group, uint8: bool) -> dict:
             raise InputError(f"group {group.group_id!r} view {k}: no native view (the dataset was rendered "
                              f"without --native)")
         planar = torch.from_numpy(np.array(n.rgb.transpose(2, 0, 1), dtype=np.uint8, order="C"))
-        depth = np.array(n.depth, dtype=n.depth.dtype if uint8 else np.float32)
+        depth = np.asarray(n.depth, dtype=None if uint8 else np.float32)   # decoded for this item: no copy
         out["native_images"].append(planar if uint8 else planar.float().div_(255.0))
         out["native_depth"].append(torch.from_numpy(depth))
         out["native_valid"].append(torch.from_numpy(depth_valid(depth)))

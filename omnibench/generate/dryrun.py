@@ -147,18 +147,16 @@ def bytes_per_pixel(height: int, depth_dtype: str) -> float:
 def native_pixels(rig, render) -> list[tuple[int, int]]:
     """Per view (width, height) in pixels of its native image under ``render`` (a RenderConfig):
     the rig's calibrated camera models at ``native_scale``, FOV-only cameras ``native_size``
-    square (``omnibench.render.native.native_camera``; the sizes do not depend on the sampled
+    square (``omnibench.render.native.native_cameras``; the sizes do not depend on the sampled
     FOVs, so one sample of the rig gives them). Empty without ``render.native``."""
     if not render.native:
         return []
     import numpy as np
 
-    from omnibench.render.native import native_camera
+    from omnibench.render.native import native_cameras
 
     spec = rig.sample(np.random.default_rng(0))
-    models = list(spec.models)
-    cams = [native_camera(m, float(f), render) for m, f in zip(models, spec.fov_deg)]
-    return [(int(c.width), int(c.height)) for c in cams]
+    return [(int(c.width), int(c.height)) for c in native_cameras(spec.models, spec.fov_deg, render)]
 
 
 # -- the plan -----------------------------------------------------------------------------------

@@ -181,13 +181,12 @@ def render_group(cache: SceneCache, task: ShardTask, index: int) -> Group:
 
 def _native_views(renderer, poses, T: np.ndarray, config, seed: int) -> list:
     """Each view's :class:`~omnibench.records.NativeView` with ``config.native`` (its camera from
-    ``omnibench.render.native.native_camera``), else None per view."""
+    ``omnibench.render.native.native_cameras``), else None per view."""
     if not config.native:
         return [None] * T.shape[0]
-    from omnibench.render.native import native_camera, render_native
+    from omnibench.render.native import native_cameras, render_native
 
-    models = list(poses.models) or [None] * T.shape[0]
-    cameras = [native_camera(models[i], float(poses.fov_deg[i]), config) for i in range(T.shape[0])]
+    cameras = native_cameras(poses.models, poses.fov_deg, config)
     return render_native(renderer, T, cameras, poses.fov_deg, config, seed=seed)
 
 

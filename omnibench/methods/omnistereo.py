@@ -176,7 +176,7 @@ class OmniStereoMethod(Method):
         """View ``s``'s fisheye [n, n, 3] uint8 resampled from its FOV-masked ERP (the fisheye shares
         the view's camera frame), its camera and the OCamCalib fit."""
         fov = min(float(group.fov_deg[s]), 359.0)
-        cam = self.fisheye_camera(self.fisheye_size or DEFAULT_FISHEYE_SIZE, fov)
+        cam = self.fisheye_camera(self.fisheye_size, fov)
         img, ok = erp_to_camera(group.rgb[s], cam)
         inside, _ = erp_to_camera(group.fov_mask[s], cam, mode="nearest")
         img = np.where((np.asarray(ok, bool) & np.asarray(inside, bool))[..., None], img, 0).astype(np.uint8)

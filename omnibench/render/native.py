@@ -76,6 +76,13 @@ def native_camera(model: CameraModel | None, fov_deg: float, config: RenderConfi
         raise InputError(f"--native-scale {scale:g}: {model.width}x{model.height} -> {w}x{h}: {e}") from None
 
 
+def native_cameras(models: Sequence[CameraModel | None], fov_deg: Sequence[float],
+                   config: RenderConfig) -> list[CameraModel]:
+    """:func:`native_camera` of every view: ``models`` per view (empty: every camera FOV-only)."""
+    models = list(models) or [None] * len(fov_deg)
+    return [native_camera(m, float(f), config) for m, f in zip(models, fov_deg)]
+
+
 @dataclass(frozen=True)
 class NativeRays:
     """The rays of one native camera: ``index`` [N] int64 flat pixel indices (row-major) of the
