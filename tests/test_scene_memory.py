@@ -1,7 +1,7 @@
 """What keeps a geometry-heavy scene's memory bounded, checked without timing or RSS: the OBJ reader's
 compact arrays and the equality of its fast and bounded parse paths with the plain numpy one, the
 face tables written entry for entry into the renderer's own buffers, a renderer that keeps no
-reference to the scene's mesh arrays (its normal table checked against ``corner_normals``), a
+reference to the scene's mesh arrays (its normal table checked against a mesh-by-mesh numpy reference), a
 worker's scene cache that frees them once the renderer is built (same groups as with them kept), and
 placement of an OBJ scene casting in the renderer's scene (no second Mitsuba scene is built)."""
 
@@ -91,16 +91,35 @@ def test_face_tables_are_written_entry_for_entry(tmp_path):
         assert np.array_equal(a, b)
 
 
+def _corner_normals(meshes) -> np.ndarray:
+    """Reference: [M, 9] float32 corner normals of every face of ``meshes`` in concatenation order
+    (world frame, unit), mesh by mesh: the vertex normals where a mesh has them, else the face's
+    geometric normal (counter-clockwise winding) three times."""
+    out = []
+    for m in meshes:
+        V = np.asarray(m.vertices, np.float64)
+        F = np.asarray(m.faces, np.int64)
+        vn = getattr(m, "vertex_normals", None)
+        if vn is not None:
+            n = np.asarray(vn, np.float64)
+            n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+            out.append(n[F].reshape(-1, 9).astype(np.float32))
+            continue
+        g = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)
+        out.append(np.tile(g, (1, 3)).astype(np.float32))
+    return np.concatenate(out) if out else np.zeros((0, 9), np.float32)
+
+
 def test_renderer_keeps_no_mesh_arrays_and_its_normals_match(tmp_path):
     from omnibench.render.mitsuba_backend import MitsubaRenderer
-    from omnibench.render.supersample import corner_normals
 
     scene = parse_scene_spec(f"mesh:{_box_obj(tmp_path / 'box')}")[0].load()
     fx = write_two_material_obj(tmp_path / "two")
     scene.meshes += parse_scene_spec(f"mesh:{fx['obj']}")[0].load().meshes   # with and without vn
     assert any(m.vertex_normals is not None for m in scene.meshes)
     assert any(m.vertex_normals is None for m in scene.meshes)
-    expected = corner_normals(scene.meshes)
+    expected = _corner_normals(scene.meshes)
     renderer = MitsubaRenderer(scene)
     _, _, _, V, F = renderer.intersection_scene()
     assert np.array_equal(renderer._shading_normals.table(V, F), expected)

@@ -116,9 +116,8 @@ class _ShadingNormals:
     def table(self, V: np.ndarray, F: np.ndarray) -> np.ndarray:
         """[M, 9] float32 corner normals of the faces ``F`` [M, 3] (indices into ``V`` [N, 3], the
         concatenated mesh; world frame, unit): the vertex normals where a mesh has them, else the
-        face's geometric normal (counter-clockwise winding) three times; entry for entry what
-        ``supersample.corner_normals`` gives for the meshes, computed in steps of ``_NORMAL_CHUNK``
-        faces so the float64 temporaries stay small."""
+        face's geometric normal (counter-clockwise winding) three times, computed in steps of
+        ``_NORMAL_CHUNK`` faces so the float64 temporaries stay small."""
         out = np.empty((len(F), 9), np.float32)
         for lo in range(0, len(F), _NORMAL_CHUNK):
             f = F[lo:lo + _NORMAL_CHUNK].astype(np.int64)
@@ -538,8 +537,7 @@ class MitsubaRenderer:
 
     def _world_normals(self, ray, T: np.ndarray | None = None, H: int | None = None):
         """(normals [N, 3] float32, hit [N] bool) of ``ray``: the barycentric blend of the hit
-        face's corner normals (``_ShadingNormals.table``, the same as ``supersample.corner_normals``
-        of the scene's meshes), unit length, turned to face the
+        face's corner normals (``_ShadingNormals.table``), unit length, turned to face the
         ray origin; world frame, or each view's camera frame (n_cam = R_world_cam^T n) when ``T``
         [S,4,4] and ``H`` say the rays are an ``erp_rays`` batch."""
         mi, dr = self._mi, self._dr

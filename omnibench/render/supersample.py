@@ -65,23 +65,3 @@ def world_to_camera_normals(n_world: np.ndarray, T_world_cam: np.ndarray, valid:
     n = np.where(norm > 0, n / np.where(norm > 0, norm, 1.0), 0.0)
     n[~np.asarray(valid, bool)] = 0.0
     return n.astype(np.float32)
-
-
-def corner_normals(meshes) -> np.ndarray:
-    """[M, 9] float32 corner normals of every face of ``meshes`` in concatenation order (world
-    frame, unit): the mesh's vertex normals where it has them (shading normals), else the face's
-    geometric normal (counter-clockwise winding) three times."""
-    out = []
-    for m in meshes:
-        V = np.asarray(m.vertices, np.float64)
-        F = np.asarray(m.faces, np.int64)
-        vn = getattr(m, "vertex_normals", None)
-        if vn is not None:
-            n = np.asarray(vn, np.float64)
-            n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-            out.append(n[F].reshape(-1, 9).astype(np.float32))
-            continue
-        g = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)
-        out.append(np.tile(g, (1, 3)).astype(np.float32))
-    return np.concatenate(out) if out else np.zeros((0, 9), np.float32)
