@@ -129,7 +129,9 @@ class SceneCache:
             from omnibench.scenes.texture_image import limit_scene_textures
 
             limit_scene_textures(scene, textures.texture_max_size)
-        scene.geometry_disposable = True   # only the renderer reads the mesh arrays from here on
+        # a renderer that copies the mesh arrays may drop them while it builds (Mitsuba does; pyrender
+        # ignores the flag, and placement then reads them for its own caster)
+        scene.geometry_disposable = True
         renderer = make_renderer(self.settings.job.renderer, scene)
         release_for_lender(scene, renderer)
         self._loaded = (task.scene_id, scene, renderer)
