@@ -188,14 +188,21 @@ def _scatter_rows(dst: np.ndarray, index: np.ndarray, rows: np.ndarray) -> None:
     dst.view(item).reshape(-1)[index] = np.ascontiguousarray(rows, dtype=dst.dtype).view(item).reshape(-1)
 
 
+def _neighbours_set(mask: np.ndarray) -> np.ndarray:
+    """[h, w] bool: pixels whose four image neighbours (up, down, left, right; none across the image
+    border, unlike an ERP's wrapping columns) are all set in ``mask`` [h, w]; border pixels False."""
+    out = np.zeros_like(mask, dtype=bool)
+    out[1:-1, 1:-1] = mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    return out
+
+
 def _recast_edge_misses(caster, T, camera, config, rays: NativeRays, depth, rgb, normals) -> None:
     """Re-cast, 1e-4 px off centre, the valid pixels that missed while their four image neighbours
     hit (Embree edge misses, see ``postprocess.isolated_misses``); writes ``depth``/``rgb``/``normals``
     (flat, row-major) in place. A pixel that misses again stays invalid."""
     h, w = rays.height, rays.width
     hit = depth.reshape(h, w) > 0
-    inner = np.zeros_like(hit)
-    inner[1:-1, 1:-1] = hit[:-2, 1:-1] & hit[2:, 1:-1] & hit[1:-1, :-2] & hit[1:-1, 2:]
+    inner = _neighbours_set(hit)
     candidates = np.zeros(h * w, dtype=bool)
     candidates[rays.index] = True
     flat = np.flatnonzero(candidates & inner.reshape(-1) & ~hit.reshape(-1))
@@ -227,9 +234,7 @@ def _antialias(caster, T, camera, fov, config, seed, view, rays: NativeRays, cen
     v0, u0 = np.divmod(rays.index, w)
     to_linear = srgb_to_linear_table()
     flat_centre = centre.reshape(-1, 3)[rays.index]
-    inner = np.zeros_like(valid)
-    inner[1:-1, 1:-1] = valid[1:-1, 1:-1] & valid[:-2, 1:-1] & valid[2:, 1:-1] & valid[1:-1, :-2] & valid[1:-1, 2:]
-    inner = inner.reshape(-1)[rays.index]
+    inner = (valid & _neighbours_set(valid)).reshape(-1)[rays.index]
     jitter = np.random.default_rng((int(seed), NATIVE_SAMPLE_STREAM, view))
     acc = np.zeros((rays.index.size, 3), dtype=np.float32)
     for k in range(config.spp):
