@@ -87,7 +87,10 @@ def _random_scene():
 @pytest.mark.parametrize("lent", [True, False], ids=["renderer's scene", "own scene"])
 def test_hit_face_normals_equal_the_table(lent):
     """Normals computed at the hit faces from the Mitsuba buffers equal, bit for bit, a numpy table
-    of every face's normal, and so give the same back-face decisions."""
+    of every face's normal, and so give the same back-face decisions. Bit for bit on the LLVM backend
+    (the CPU renders whose placement is reproducible, docs/design.md §4); a GPU backend's compiler
+    may fuse a multiply-add, so there the normals agree within 1e-12 and the decisions away from
+    |dot| < 1e-9."""
     scene = _random_scene()
     renderer = make_renderer("mitsuba", scene) if lent else None
     caster = caster_for_renderer(renderer) if lent else MitsubaCaster(scene)
@@ -97,12 +100,17 @@ def test_hit_face_normals_equal_the_table(lent):
     table = _table_normals(V, F)
     assert np.all(table[[0, 300]] == 0) and np.all(np.abs(np.linalg.norm(table[1:300], axis=1) - 1) < 1e-12)
     mi, dr = caster._mi, caster._dr
+    exact = mi.variant().startswith("llvm")
     faces = np.arange(len(F), dtype=np.uint32)
     active = mi.Bool(faces % 5 != 4)                       # inactive lanes give 0
     n = caster.hit_normals(mi.UInt32(faces), active)
     got = np.stack([c.numpy() for c in n], axis=1)
     on = faces % 5 != 4
-    assert np.array_equal(got[on], table[on]) and np.all(got[~on] == 0)
+    if exact:
+        assert np.array_equal(got[on], table[on])
+    else:
+        np.testing.assert_allclose(got[on], table[on], rtol=0, atol=1e-12)
+    assert np.all(got[~on] == 0)
 
     # casts: the back-face flags equal the dot product with the table's normal of the hit face
     rng = np.random.default_rng(3)
@@ -117,7 +125,9 @@ def test_hit_face_normals_equal_the_table(lent):
     assert hit.sum() > 1000
     nt = table[face[hit].astype(np.int64)]
     dh = d[hit]
-    assert np.array_equal(back[hit], dh[:, 0] * nt[:, 0] + dh[:, 1] * nt[:, 1] + dh[:, 2] * nt[:, 2] > 0)
+    dot = dh[:, 0] * nt[:, 0] + dh[:, 1] * nt[:, 1] + dh[:, 2] * nt[:, 2]
+    decided = np.ones_like(dot, bool) if exact else np.abs(dot) >= 1e-9
+    assert np.array_equal(back[hit][decided], (dot > 0)[decided])
     assert not back[~hit].any() and 0 < back.sum() < hit.sum()
     if renderer is not None:
         renderer.close()
