@@ -129,5 +129,24 @@ def test_hit_face_normals_equal_the_table(lent):
     decided = np.ones_like(dot, bool) if exact else np.abs(dot) >= 1e-9
     assert np.array_equal(back[hit][decided], (dot > 0)[decided])
     assert not back[~hit].any() and 0 < back.sum() < hit.sum()
+
+    # distances: the plane of the hit face in float64 numpy, never Embree's ISA-dependent float32 t
+    fh = face[hit].astype(np.int64)
+    a = V[F[fh, 0]].astype(np.float64)
+    oh = o[hit]
+    along = dh[:, 0] * nt[:, 0] + dh[:, 1] * nt[:, 1] + dh[:, 2] * nt[:, 2]
+    plane = ((a[:, 0] - oh[:, 0]) * nt[:, 0] + (a[:, 1] - oh[:, 1]) * nt[:, 1]
+             + (a[:, 2] - oh[:, 2]) * nt[:, 2]) / along
+    embree = caster._scene.ray_intersect_preliminary(ray, coherent=False).t.numpy()[hit]
+    assert not np.any(along == 0)                          # the degenerate faces are never hit
+    if exact:
+        assert np.array_equal(t[hit], plane)
+    else:
+        np.testing.assert_allclose(t[hit], plane, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(t[hit], embree, rtol=1e-5, atol=1e-5)   # the same hit, to float32 rays
+    assert not np.array_equal(t[hit], embree.astype(np.float64))    # (it is not Embree's t passed through)
+    st = caster.clearance_stats(o[:50], np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    t_pairs, _ = caster.cast(np.repeat(o[:50], 2, axis=0), np.tile([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], (50, 1)))
+    assert np.array_equal(st.nearest, t_pairs.reshape(50, 2).min(axis=1))
     if renderer is not None:
         renderer.close()

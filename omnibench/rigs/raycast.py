@@ -71,17 +71,21 @@ class _Caster:
         return t, back
 
     def _first_hits(self, origins, dirs):
-        """(t [N] float64, inf = miss; n [N, 3] float64 unit normal of the hit face, world frame, 0 on
-        a miss) of the rays ``origins`` + t·``dirs`` (world, metres; cast as float32)."""
+        """(t [N] float64, inf = miss (:meth:`hit_distances`); n [N, 3] float64 unit normal of the hit
+        face, world frame, 0 on a miss) of the rays ``origins`` + t·``dirs`` (world, metres; cast as
+        float32)."""
         mi, dr = self._mi, self._dr
+        F64 = self._float64()
         ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(origins.T, dtype=np.float32)),
                        mi.Vector3f(np.ascontiguousarray(dirs.T, dtype=np.float32)))
         pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
         hit = pi.is_valid()
-        n = self.hit_normals(self._face_index(pi), hit)
-        t = dr.select(hit, pi.t, dr.inf)
+        a, n = self._hit_faces(self._face_index(pi), hit)
+        o = tuple(F64(np.ascontiguousarray(origins[:, i])) for i in range(3))
+        d = tuple(F64(np.ascontiguousarray(dirs[:, i])) for i in range(3))
+        t = self.hit_distances(a, n, o, d, pi.t, hit)
         dr.eval(t, *n)
-        return t.numpy().astype(np.float64), np.stack([c.numpy() for c in n], axis=1)
+        return t.numpy(), np.stack([c.numpy() for c in n], axis=1)
 
     def hit_normals(self, face, active):
         """Unit normals (three Dr.Jit Float64 arrays x, y, z; world frame; front = counter-clockwise
@@ -94,6 +98,11 @@ class _Caster:
         division (0 / 1 for a degenerate face), so every back-face decision is the one such a table
         gave; ``tests/test_placement_batched.py`` checks them bit for bit. Costs nothing per face
         of the scene: only the hit faces are gathered."""
+        return self._hit_faces(face, active)[1]
+
+    def _hit_faces(self, face, active):
+        """(first corner of each face ``face`` as three Float64 arrays, metres; its unit normal as
+        :meth:`hit_normals` returns it), both 0 where not ``active``."""
         mi, dr = self._mi, self._dr
         F64 = self._float64()
         corner = dr.gather(mi.Vector3u, self._corners, face, active)
@@ -104,7 +113,25 @@ class _Caster:
              F64(e1.x * e2.y - e1.y * e2.x))
         ln = dr.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         ln = dr.select(ln > 0, ln, F64(1.0))
-        return tuple(x / ln for x in n)
+        return (F64(a.x), F64(a.y), F64(a.z)), tuple(x / ln for x in n)
+
+    def hit_distances(self, a, n, o, d, t_embree, active):
+        """Distances (Dr.Jit Float64, metres; inf where not ``active``) along the rays ``o`` + s·``d``
+        (three Float64 arrays each; world frame, unit directions) to the planes of their hit faces
+        (a corner ``a`` and unit normal ``n`` from :meth:`_hit_faces`), or Embree's float32
+        ``t_embree`` where the face is degenerate or the ray runs along its plane.
+
+        Embree's own distance comes from code chosen for the CPU's vector ISA, and its last bit
+        differs between CPUs (AVX2 and AVX-512 machines disagree on some rays); this is float64
+        arithmetic on the face's float32 vertices, IEEE operations in a fixed order (the LLVM
+        backend fuses none), so with the same hit face every CPU gets the same distance: placement's
+        poses and clearance decisions are made from it (docs/design.md §4)."""
+        dr = self._dr
+        F64 = self._float64()
+        along = d[0] * n[0] + d[1] * n[1] + d[2] * n[2]
+        s = ((a[0] - o[0]) * n[0] + (a[1] - o[1]) * n[1] + (a[2] - o[2]) * n[2]) / along
+        s = dr.select(along != 0, s, F64(t_embree))
+        return dr.select(active, s, F64(dr.inf))
 
     def _float64(self):
         return getattr(self._dr, self._mi.variant().split("_")[0]).ad.Float64
@@ -137,6 +164,8 @@ class _Caster:
             z = np.zeros(0, dtype=np.int64)
             return ClearanceStats(np.zeros(0), z, z.copy())
         (dx, dy, dz), (ex, ey, ez) = self._device_dirs(dirs)
+        F64 = self._float64()
+        o64 = tuple(F64(np.ascontiguousarray(points[:, i])) for i in range(3))
         ox, oy, oz = (mi.Float(np.ascontiguousarray(points[:, i], dtype=np.float32)) for i in range(3))
         idx = dr.arange(mi.UInt32, M * D)
         pt = idx // D
@@ -145,10 +174,10 @@ class _Caster:
                        mi.Vector3f(dr.gather(mi.Float, dx, k), dr.gather(mi.Float, dy, k), dr.gather(mi.Float, dz, k)))
         pi = self._scene.ray_intersect_preliminary(ray, coherent=False)
         hit = pi.is_valid()
-        n0, n1, n2 = self.hit_normals(self._face_index(pi), hit)
-        F64 = self._float64()
-        dot = dr.gather(F64, ex, k) * n0 + dr.gather(F64, ey, k) * n1 + dr.gather(F64, ez, k) * n2
-        t = dr.select(hit, pi.t, dr.inf)
+        a, (n0, n1, n2) = self._hit_faces(self._face_index(pi), hit)
+        e = (dr.gather(F64, ex, k), dr.gather(F64, ey, k), dr.gather(F64, ez, k))
+        dot = e[0] * n0 + e[1] * n1 + e[2] * n2
+        t = self.hit_distances(a, (n0, n1, n2), tuple(dr.gather(F64, c, pt) for c in o64), e, pi.t, hit)
         nhit = dr.select(hit, mi.UInt32(1), mi.UInt32(0))
         nback = dr.select(hit & (dot > 0), mi.UInt32(1), mi.UInt32(0))
         dr.eval(t, nhit, nback)
