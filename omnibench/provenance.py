@@ -127,6 +127,11 @@ def timing_versions(extra=()) -> dict[str, str]:
     return out
 
 
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def cpu_threads() -> int:
     """Intra-op threads torch uses in this process (the count recorded with CPU timings); the
     usable CPUs where torch is not installed."""
@@ -135,7 +140,7 @@ def cpu_threads() -> int:
 
         return int(torch.get_num_threads())
     except ImportError:
-        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return usable_cpus()
 
 
 #: CPU flags (``/proc/cpuinfo`` spelling) that select different code in numpy, OpenBLAS, Dr.Jit's

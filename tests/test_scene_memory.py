@@ -1,5 +1,5 @@
 """What keeps a geometry-heavy scene's memory bounded, checked without timing or RSS: the OBJ reader's
-compact arrays and the equality of its fast and bounded parse paths with the plain numpy one, the
+compact arrays and the equality of its fast and bounded parse paths with the line-by-line one, the
 face tables written entry for entry into the renderer's own buffers, a renderer that keeps no
 reference to the scene's mesh arrays (its normal table checked against a mesh-by-mesh numpy reference), a
 worker's scene cache that frees them once the renderer is built (same groups as with them kept), and
@@ -72,7 +72,7 @@ def test_obj_arrays_are_compact_and_every_parse_path_agrees(tmp_path, monkeypatc
             mp.setattr(obj_reader, "_RUN_LINES", 2)           # every run parsed in pieces of 2 lines
             _assert_same(_arrays(obj_reader.load_obj(path)), _arrays(fast))
         with monkeypatch.context() as mp:
-            mp.setattr(obj_reader, "_table", lambda *a: None)  # numpy's parse only
+            mp.setattr(obj_reader, "_table", lambda *a: None)  # line by line only
             _assert_same(_arrays(obj_reader.load_obj(path)), _arrays(fast))
 
 

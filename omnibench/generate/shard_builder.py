@@ -100,9 +100,14 @@ def release_for_lender(scene, renderer) -> bool:
 class SceneCache:
     """Per-process state: the last loaded scene with its renderer (a worker renders all groups of a
     scene after loading it once). Once the renderer is built, a scene whose renderer lends its
-    loaded scene to placement keeps only its bounds, flags and ``meta`` (:func:`release_for_lender`)."""
+    loaded scene to placement keeps only its bounds, flags and ``meta`` (:func:`release_for_lender`).
+    The process's large freed blocks go back to the OS (:func:`omnibench.generate.heap.return_large_blocks`),
+    so one scene's load temporaries do not stay resident through its renderer's build."""
 
     def __init__(self, settings: WorkerSettings):
+        from omnibench.generate.heap import return_large_blocks
+
+        return_large_blocks()
         self.settings = settings
         self._loaded: tuple[str, Any, Any] | None = None  # (scene_id, scene, renderer)
         self.load_warnings: list[str] = []  # warnings raised while loading the current scene

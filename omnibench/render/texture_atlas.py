@@ -19,6 +19,7 @@ import os
 import numpy as np
 
 from omnibench.errors import InputError
+from omnibench.provenance import usable_cpus
 from omnibench.scenes.texture_image import TextureImage
 
 MAX_TEXELS = (2**32 - 16) // 3   # texel k is at byte 3k of the atlas: 3k must fit 32 bits
@@ -228,8 +229,4 @@ def texture_threads() -> int:
             return max(1, int(env))
         except ValueError:
             raise InputError(f"OMNIBENCH_TEXTURE_THREADS must be an integer, got {env!r}") from None
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:
-        n = os.cpu_count() or 1
-    return max(1, min(8, n))
+    return max(1, min(8, usable_cpus()))

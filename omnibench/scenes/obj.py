@@ -27,12 +27,17 @@ warning. A face index out of range is always an InputError.
 the input-file listing of resume fingerprints (``obj_material_files``) and by the dry run's header
 check (``obj_header``, from a streaming ``scan_obj``), so the three always agree on an OBJ's MTLs.
 
-Speed and memory: one vectorized pass finds every line and its statement type from its first
-bytes; each run of consecutive ``v`` / ``vt`` / ``f`` lines is then parsed in blocks of at most
-``_RUN_LINES`` lines (so a 5 M-face run never has a whole-run temporary), by pyarrow's CSV reader
-when the block is regular (one space between fields), else by ``numpy.fromstring`` (relative,
-negative indices are resolved per run from the counts before it). Only a run of faces with mixed
-polygon sizes or corner formats is parsed line by line. Parsed arrays are float32 / int32.
+Speed and memory: one vectorized pass (newline scan on a few threads, statement kinds from each
+line's first two bytes by table lookup) finds every line and its statement type. Consecutive runs
+of ``v`` / ``vt`` / ``vn`` / ``f`` lines of one kind and one line format (a material's faces, the
+vertices between them) are batched, up to ``_BATCH_BYTES`` of text, and each batch is parsed in one
+call of pyarrow's CSV reader, on its reader threads (text spaced irregularly, with tabs, aligned
+columns or inline comments, is made single-spaced first); runs are cut in pieces of at most
+``_RUN_LINES`` lines, and relative, negative indices are resolved per run from the counts before
+it. pyarrow checks every line's field count, so a batch whose lines differ (mixed polygon sizes
+or corner formats, vertices with and without colours) is parsed run by run, and such a run line
+by line. Parsed arrays are float32 / int32; distinct vertices are found by marking a table over
+their index range where it is narrow (a material's vertices, stored together) instead of sorting.
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ DEFAULT_GREY = (180, 180, 180)
 MISSING_TEXTURES = ("error", "grey")
 _WS = re.compile(rb"[ \t]+")
 _WS_STR = re.compile(r"[ \t]+")
+_CONTINUATION = re.compile(rb"\\[ \t]*\n")
 
 @dataclass
 class Material:
@@ -346,32 +352,66 @@ def obj_header(path: Path) -> HeaderFacts:
 # OBJ
 # ----------------------------------------------------------------------------------------------
 
-_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB, _K_VN = 1, 2, 3, 4, 5, 6
+_K_V, _K_VT, _K_F, _K_USEMTL, _K_MTLLIB, _K_VN, _K_INDENTED = 1, 2, 3, 4, 5, 6, 7
 
 
-_SCAN_CHUNK = 1 << 24   # bytes per scan step: bounds the scan's temporary mask to 16 MiB
+_SCAN_CHUNK = 1 << 24   # bytes per scan step: bounds a scan thread's temporary mask to 16 MiB
+_SCAN_THREADS = 4       # newline scans run on at most this many threads (numpy releases the GIL)
 
 
 def _byte_positions(data: bytes, byte: int, lead: bool = False) -> np.ndarray:
-    """Offsets of every ``byte`` in ``data`` (int32 under 2 GiB, else int64), scanned in chunks so
-    the temporary mask stays at most 16 MiB; ``lead``: offsets + 1 with a leading 0 (line starts
-    for ``byte`` = newline)."""
+    """Offsets of every ``byte`` in ``data`` (int32 under 2 GiB, else int64), scanned in chunks on
+    up to ``_SCAN_THREADS`` threads, so each temporary mask stays at most 16 MiB; ``lead``: offsets
+    + 1 with a leading 0 (line starts for ``byte`` = newline)."""
+    from omnibench.provenance import usable_cpus
+
     arr = np.frombuffer(data, np.uint8)
     idx = np.int32 if len(arr) < 2**31 - 2 else np.int64
-    parts = [np.zeros(1, idx)] if lead else []
-    for lo in range(0, len(arr), _SCAN_CHUNK):
+    shift = 1 if lead else 0
+
+    def chunk(lo: int) -> np.ndarray:
         hit = np.flatnonzero(arr[lo:lo + _SCAN_CHUNK] == byte).astype(idx)
-        hit += lo + (1 if lead else 0)
-        parts.append(hit)
+        hit += lo + shift
+        return hit
+
+    chunks = range(0, len(arr), _SCAN_CHUNK)
+    threads = min(_SCAN_THREADS, usable_cpus(), len(chunks))
+    if threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="omnibench-scan") as pool:
+            parts = list(pool.map(chunk, chunks))
+    else:
+        parts = [chunk(lo) for lo in chunks]
+    if lead:
+        parts.insert(0, np.zeros(1, idx))
     return np.concatenate(parts) if parts else np.zeros(0, idx)
+
+
+def _kind_table() -> np.ndarray:
+    """Statement kind by a line's first two bytes (index ``first * 256 + second``)."""
+    table = np.zeros(1 << 16, np.int8)
+    first = lambda c: slice(ord(c) << 8, (ord(c) + 1) << 8)  # noqa: E731  (every second byte)
+    table[first("u")] = _K_USEMTL
+    table[first("m")] = _K_MTLLIB
+    table[first(" ")] = table[first("\t")] = _K_INDENTED
+    for second in (" ", "\t"):
+        table[(ord("v") << 8) | ord(second)] = _K_V
+        table[(ord("f") << 8) | ord(second)] = _K_F
+    table[(ord("v") << 8) | ord("t")] = _K_VT
+    table[(ord("v") << 8) | ord("n")] = _K_VN
+    return table
+
+
+_KINDS_BY_BYTES = _kind_table()
 
 
 def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(start, end, kind) of every line, from a vectorized scan for newlines and first bytes.
 
-    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 6 ``vn``, 0 anything
-    else. Offsets are int32 for files under 2 GiB (int64 above); the newline scan runs in chunks so
-    its temporary arrays stay small next to the file itself."""
+    kind: 1 ``v``, 2 ``vt``, 3 ``f``, 4 ``u...`` (usemtl), 5 ``m...`` (mtllib), 6 ``vn``, 7 a line
+    starting with a space or tab, 0 anything else. Offsets are int32 for files under 2 GiB (int64
+    above); the newline scan runs in chunks so its temporary arrays stay small next to the file itself."""
     arr = np.frombuffer(data, np.uint8)
     n = len(arr)
     starts = _byte_positions(data, 10, lead=True)
@@ -379,28 +419,16 @@ def _line_kinds(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ends[:-1] = starts[1:] - 1
     ends[-1] = n
     # first two bytes of every line; only the last two starts can reach the end of the data
-    c0 = np.full(len(starts), 10, np.uint8)
-    c1 = np.full(len(starts), 10, np.uint8)
+    code = np.full(len(starts), 10 << 8 | 10, np.uint16)
     k = max(len(starts) - 2, 0)
-    c0[:k] = arr[starts[:k]]
-    nxt = starts[:k] + 1                          # < n: a start before the last two has 2+ bytes after it
-    c1[:k] = arr[nxt]
-    del nxt
+    code[:k] = arr[starts[:k]]
+    code[:k] <<= 8
+    code[:k] |= arr[starts[:k] + 1]             # < n: a start before the last two has 2+ bytes after it
     for i in range(k, len(starts)):
-        if starts[i] < n:
-            c0[i] = arr[starts[i]]
-        if starts[i] + 1 < n:
-            c1[i] = arr[starts[i] + 1]
-    c1[c0 == 10] = 10
-    ws = (c1 == 32) | (c1 == 9)
-    kind = np.zeros(len(starts), np.int8)
-    kind[(c0 == ord("v")) & ws] = _K_V
-    kind[(c0 == ord("v")) & (c1 == ord("t"))] = _K_VT
-    kind[(c0 == ord("v")) & (c1 == ord("n"))] = _K_VN
-    kind[(c0 == ord("f")) & ws] = _K_F
-    kind[c0 == ord("u")] = _K_USEMTL
-    kind[c0 == ord("m")] = _K_MTLLIB
-    return starts, ends, kind
+        c0 = arr[starts[i]] if starts[i] < n else 10
+        c1 = arr[starts[i] + 1] if starts[i] + 1 < n else 10
+        code[i] = int(c0) << 8 | int(c1)
+    return starts, ends, _KINDS_BY_BYTES[code]
 
 
 _RUN_LINES = 1 << 19   # lines parsed as one block at most: bounds the parse's temporaries on huge runs
@@ -418,29 +446,30 @@ def _runs(kind: np.ndarray) -> list[tuple[int, int, int]]:
             for a in range(int(f), int(l) + 1, _RUN_LINES)]
 
 
-def _numbers(block: bytes, prefix: bytes) -> np.ndarray:
-    return np.fromstring(block.replace(prefix, b" ").decode("ascii", "replace"), sep=" ")
+_TABLE_BLOCK = 1 << 20   # pyarrow's block: a batch of text splits into several, parsed on its reader threads
 
 
-def _table(block: bytes, n: int, cols: int, kind: str) -> np.ndarray | None:
-    """The ``n`` lines of ``block`` as [n, cols] numbers (``kind`` ``"float"``: float64, ``"int"``:
-    int64) when every line is its statement word and exactly ``cols`` numbers, each separated by
-    one space; else None (the caller parses the block with numpy instead).
+def _table(block: bytes, n: int, cols: int, dtype) -> np.ndarray | None:
+    """The ``n`` lines of ``block`` as [n, cols] numbers of ``dtype`` (float64 or int32) when every
+    line is its statement word and exactly ``cols`` numbers, each separated by one space; else None.
 
-    pyarrow's CSV reader parses such regular text several times faster than ``numpy.fromstring``
-    and gives the same numbers (both round decimal text correctly); anything irregular (tabs,
-    repeated or trailing spaces, other counts, text pyarrow reads as null or rejects) falls back."""
+    pyarrow's CSV reader parses such regular text many times faster than Python and gives the
+    same numbers (decimal text correctly rounded), on its reader threads when the text spans
+    several of its blocks. It checks every line's field count, so a line with other counts, tabs,
+    repeated or trailing spaces, text it reads as null or rejects, or an int32 overflow gives
+    None (:func:`_regular_table` then makes the spacing regular and tries again)."""
     if b"\t" in block:
         return None
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
+    dtype = np.dtype(dtype)
     names = [f"c{i}" for i in range(cols + 1)]
-    typ = pa.float64() if kind == "float" else pa.int64()
+    typ = pa.from_numpy_dtype(dtype)
     try:
         tab = pacsv.read_csv(
             pa.py_buffer(block),
-            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 24),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=_TABLE_BLOCK),
             parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False,
                                              escape_char=False),
             convert_options=pacsv.ConvertOptions(include_columns=names[1:],
@@ -450,25 +479,42 @@ def _table(block: bytes, n: int, cols: int, kind: str) -> np.ndarray | None:
         return None
     if tab.num_rows != n or any(col.null_count for col in tab.columns):
         return None
-    out = np.empty((n, cols), np.float64 if kind == "float" else np.int64)
+    out = np.empty((n, cols), dtype)
     for i, col in enumerate(tab.columns):
-        out[:, i] = col.to_numpy()
+        row = 0
+        for chunk in col.chunks:
+            # from the value buffer itself: pyarrow's to_numpy imports pandas (≈ 0.7 s, once a process)
+            m = len(chunk)
+            out[row:row + m, i] = np.frombuffer(chunk.buffers()[1], dtype, count=m,
+                                                offset=chunk.offset * dtype.itemsize)
+            row += m
     return out
 
 
+_SPACE_AT_LINE_EDGE = re.compile(rb" (?=\n)|(?<=\n) ")
+
+
+def _regular_table(block: bytes, n: int, cols: int, dtype) -> np.ndarray | None:
+    """:func:`_table`, and when it gives None, :func:`_table` of the text with its spacing made
+    regular (runs of spaces and tabs one space, none at line ends: tabs, aligned columns, the blank
+    left by an inline comment); None when the lines still are not ``cols`` numbers each."""
+    tab = _table(block, n, cols, dtype)
+    if tab is None:
+        spaced = _SPACE_AT_LINE_EDGE.sub(b"", _WS.sub(b" ", block)).strip(b" ")
+        if spaced != block:
+            tab = _table(spaced, n, cols, dtype)
+    return tab
+
+
 def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, what: str) -> np.ndarray:
-    """n lines of ``prefix x y ...`` -> [n, k] (k >= min_cols), per line when counts vary."""
+    """n lines of ``prefix x y ...`` -> [n, k] (k >= min_cols): one table when every line has the
+    first line's count, else line by line (all values when every line has as many, else the first
+    ``min_cols`` of each line)."""
     k = len(block.split(b"\n", 1)[0].split()) - 1
     if k >= min_cols:
-        tab = _table(block, n, k, "float")
+        tab = _regular_table(block, n, k, np.float64)
         if tab is not None:
             return tab
-    vals = _numbers(block, prefix)
-    if vals.size % n == 0 and vals.size // n >= min_cols:
-        k = vals.size // n
-        first = block.split(b"\n", 1)[0].split()
-        if len(first) - 1 == k:
-            return vals.reshape(n, k)
     rows = []
     for ln in block.split(b"\n"):
         try:
@@ -477,8 +523,68 @@ def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, w
             raise InputError(f"OBJ file {path}: bad {what} line {ln[:60]!r}") from None
         if len(v) < min_cols:
             raise InputError(f"OBJ file {path}: {what} line with {len(v)} values: {ln[:60]!r}")
-        rows.append(v[:min_cols])
+        rows.append(v)
+    if any(len(r) != len(rows[0]) for r in rows):
+        rows = [r[:min_cols] for r in rows]
     return np.asarray(rows, np.float64)
+
+
+class _FaceFormat(NamedTuple):
+    """The corner format of a face line: corners (3 or 4), slashes a corner, whether it names a texcoord."""
+
+    corners: int
+    slashes: int
+    has_vt: bool
+
+    @property
+    def fields(self) -> int:
+        """Indices a corner: position (+ texcoord) (+ normal)."""
+        return 1 + int(self.has_vt) + int(self.slashes == 2)
+
+
+def _face_format(first_line: bytes) -> _FaceFormat | None:
+    """The format of a face line (``f`` and its corners), None when not a triangle or a quad."""
+    corners = first_line.split()[1:]
+    if len(corners) not in (3, 4):
+        return None
+    slashes = corners[0].count(b"/")
+    fields = corners[0].split(b"/")
+    return _FaceFormat(len(corners), slashes, slashes >= 1 and len(fields) > 1 and fields[1] != b"")
+
+
+def _face_table(block: bytes, n: int, fmt: _FaceFormat) -> np.ndarray | None:
+    """The ``n`` face lines of ``block`` as their 1-based / negative indices [n, corners * fields]
+    (int32), or None unless every line has ``fmt``'s corners and slashes (the slash count is a quick
+    first test; the table's per-line field count is the exact one)."""
+    if block.count(b"/") != n * fmt.corners * fmt.slashes:
+        return None
+    bare_normals = fmt.slashes == 2 and not fmt.has_vt   # ``v//vn``
+    # elsewhere an empty field (``//``) leaves a null: no table
+    if bare_normals and block.count(b"//") != n * fmt.corners:
+        return None
+    body = (block.replace(b"//", b"/") if bare_normals else block).replace(b"/", b" ")
+    return _regular_table(body, n, fmt.corners * fmt.fields, np.int32)
+
+
+def _absolute(idx: np.ndarray, defined: int) -> np.ndarray:
+    """OBJ indices (1-based, or negative: relative to the ``defined`` entries before the line) as 0-based."""
+    if idx.size and idx.min() > 0:
+        return idx - 1
+    return np.where(idx > 0, idx - 1, defined + idx)
+
+
+def _face_indices(idx: np.ndarray, fmt: _FaceFormat, seen: tuple[int, int, int]):
+    """The corner indices ``idx`` [n, corners * fields] of faces in format ``fmt`` as 0-based (v [m, 3],
+    vt [m, 3] or None, vn [m, 3] or None), each quad as (0, 1, 2), (0, 2, 3). ``seen``: the v / vt / vn
+    counts before the faces' run (relative indices)."""
+    nv, nvt, nvn = seen
+    idx = idx.reshape(len(idx), fmt.corners, fmt.fields)
+    v = _absolute(idx[:, :, 0], nv)
+    vt = _absolute(idx[:, :, 1], nvt) if fmt.has_vt else None
+    vn = _absolute(idx[:, :, fmt.fields - 1], nvn) if fmt.slashes == 2 else None
+    if fmt.corners == 4:   # a quad's two triangles one after the other, as the fan of a polygon
+        v, vt, vn = (None if a is None else a[:, [0, 1, 2, 0, 2, 3]].reshape(-1, 3) for a in (v, vt, vn))
+    return v, vt, vn
 
 
 def _faces_fast(block: bytes, n: int, nv: int, nvt: int, nvn: int):
@@ -487,43 +593,9 @@ def _faces_fast(block: bytes, n: int, nv: int, nvt: int, nvn: int):
     nv / nvt / nvn: positions / texcoords / normals defined before these lines (for negative,
     relative indices). Returns 0-based (v [m, 3], vt [m, 3] or None, vn [m, 3] or None), or None
     to use the line-by-line path."""
-    first = block.split(b"\n", 1)[0].split()[1:]
-    corners = len(first)
-    if corners not in (3, 4):
-        return None
-    tok = first[0]
-    slashes = tok.count(b"/")
-    fields = tok.split(b"/")
-    has_vt = slashes >= 1 and len(fields) > 1 and fields[1] != b""
-    k = 1 + (1 if has_vt else 0) + (1 if slashes == 2 else 0)
-    if block.count(b"/") != n * corners * slashes:
-        return None
-    if block.count(b"//") != (n * corners if (slashes == 2 and not has_vt) else 0):
-        return None
-    body = block.replace(b"//", b"/") if (slashes == 2 and not has_vt) else block
-    idx = _table(body.replace(b"/", b" "), n, corners * k, "int")
-    if idx is None:
-        nums = _numbers(block.replace(b"/", b" "), b"f")
-        if nums.size != n * corners * k:
-            return None
-        idx = nums.astype(np.int64)
-    idx = idx.reshape(n, corners, k)
-    v = idx[:, :, 0]
-    v = np.where(v > 0, v - 1, nv + v)
-    vt = vn = None
-    if has_vt:
-        vt = idx[:, :, 1]
-        vt = np.where(vt > 0, vt - 1, nvt + vt)
-    if slashes == 2:
-        vn = idx[:, :, k - 1]
-        vn = np.where(vn > 0, vn - 1, nvn + vn)
-    if corners == 4:  # split quads (0, 1, 2, 3) -> (0, 1, 2), (0, 2, 3)
-        v = np.concatenate([v[:, [0, 1, 2]], v[:, [0, 2, 3]]])
-        if vt is not None:
-            vt = np.concatenate([vt[:, [0, 1, 2]], vt[:, [0, 2, 3]]])
-        if vn is not None:
-            vn = np.concatenate([vn[:, [0, 1, 2]], vn[:, [0, 2, 3]]])
-    return v, vt, vn
+    fmt = _face_format(block.split(b"\n", 1)[0])
+    idx = None if fmt is None else _face_table(block, n, fmt)
+    return None if idx is None else _face_indices(idx, fmt, (nv, nvt, nvn))
 
 
 def _faces_slow(lines: list[bytes], nv: int, nvt: int, nvn: int, path: Path,
@@ -564,7 +636,7 @@ def _index32(idx: np.ndarray, defined: int, path: Path) -> np.ndarray:
     if idx.size and (idx.min() < -1 or idx.max() >= 2**31 - 1):
         raise InputError(f"OBJ file {path}: face index out of range ({int(idx.min()) + 1}..{int(idx.max()) + 1} "
                          f"with {defined} defined before the face)")
-    return idx.astype(np.int32)
+    return idx.astype(np.int32, copy=False)
 
 
 def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, vn: np.ndarray | None, skipped: dict[str, int]):
@@ -578,9 +650,27 @@ def _drop_degenerate(v: np.ndarray, vt: np.ndarray | None, vn: np.ndarray | None
     return v[keep], (vt[keep] if vt is not None else None), (vn[keep] if vn is not None else None)
 
 
+_FEW = 256   # occurrences found one by one (memchr) before a vectorized scan pays
+
+
+def _few_positions(data: bytes, byte: bytes) -> np.ndarray | None:
+    """Offsets of ``byte`` in ``data`` when it occurs at most ``_FEW`` times (a file's header
+    comments), else None."""
+    found: list[int] = []
+    at = data.find(byte)
+    while at >= 0:
+        if len(found) == _FEW:
+            return None
+        found.append(at)
+        at = data.find(byte, at + 1)
+    return np.asarray(found, np.int64)
+
+
 def _strip_inline_comments(data: bytes, starts: np.ndarray, ends: np.ndarray, kind: np.ndarray) -> bytes:
     """Blank ``# ...`` tails of ``v`` / ``vt`` / ``f`` lines (whole comment lines are kind 0 already)."""
-    hashes = _byte_positions(data, 35)
+    hashes = _few_positions(data, b"#")
+    if hashes is None:
+        hashes = _byte_positions(data, 35)
     if hashes.size == 0:
         return data
     line = np.searchsorted(starts, hashes, side="right") - 1
@@ -673,13 +763,13 @@ def _read_obj_text(path: Path) -> _ObjText:
         raise InputError(f"OBJ file {path}: cannot read it ({e})") from e
     if b"\r" in data:
         data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-    if b"\\\n" in data:  # a backslash at the end of a line continues the statement on the next line
-        data = re.sub(rb"\\[ \t]*\n", b" ", data)
+    # a backslash at the end of a line continues the statement on the next line (one byte is found
+    # far faster than the two-byte pattern)
+    if b"\\" in data and _CONTINUATION.search(data):
+        data = _CONTINUATION.sub(b" ", data)
     starts, ends, kind = _line_kinds(data)
     # statements indented by whitespace are legal but rare: check the indented lines only
-    indented = np.flatnonzero(np.isin(np.frombuffer(data, np.uint8)[np.minimum(starts, max(len(data) - 1, 0))],
-                                      (32, 9))) if len(data) else np.zeros(0, np.int64)
-    for i in indented:
+    for i in np.flatnonzero(kind == _K_INDENTED):
         if data[starts[i]:ends[i]].lstrip()[:1] in (b"v", b"f", b"u", b"m"):
             data = b"\n".join(ln.strip() for ln in data.split(b"\n"))
             starts, ends, kind = _line_kinds(data)
@@ -723,9 +813,43 @@ def _obj_materials(path: Path, text: _ObjText, missing_textures: str,
     return materials, _MaterialUses(use_materials, use_idx, use_names)
 
 
+_BATCH_BYTES = 1 << 25   # text of consecutive same-format runs parsed in one table call at most
+
+
+@dataclass
+class _Batch:
+    """Runs of one statement kind in one line format, parsed in one table call: one call over many
+    short runs (a material's faces, its vertices) lets pyarrow spread its blocks over its threads and
+    pays its per-call cost once. ``spans``: each run's byte span in the text; ``lines``: its line
+    count; ``runs``: per run what its parse needs besides the text (faces: the v / vt / vn counts
+    before the run and its material key)."""
+
+    kind: int
+    form: object
+    spans: list[tuple[int, int]] = field(default_factory=list)
+    lines: list[int] = field(default_factory=list)
+    runs: list[object] = field(default_factory=list)
+    nbytes: int = 0
+
+    def text(self, data: bytes) -> bytes:
+        if len(self.spans) == 1:
+            a, b = self.spans[0]
+            return data[a:b]
+        view = memoryview(data)
+        return b"\n".join(view[a:b] for a, b in self.spans)
+
+    def blocks(self, data: bytes):
+        """Each run's own text, line count and facts, for the run-by-run fallback."""
+        return [(data[a:b], n, run) for (a, b), n, run in zip(self.spans, self.lines, self.runs)]
+
+
+_NUMBER_KINDS = {_K_V: (b"v", 3, "vertex"), _K_VT: (b"vt", 2, "texcoord"), _K_VN: (b"vn", 3, "normal")}
+
+
 def _parse_statements(path: Path, text: _ObjText, uses: _MaterialUses,
                       skipped: dict[str, int]) -> tuple[_VertexParts, dict[str, _Faces], list[str]]:
-    """Parse each run of ``v`` / ``vt`` / ``vn`` / ``f`` lines as one block, in file order.
+    """Parse the ``v`` / ``vt`` / ``vn`` / ``f`` runs, batching consecutive runs of one kind and line
+    format (at most ``_BATCH_BYTES`` of text a batch); each kind's batches are parsed in file order.
 
     Returns the vertex arrays (file frame), the 0-based face indices of each material (the key
     ``""`` for faces without one) and the materials in the order their first face appears.
@@ -734,55 +858,116 @@ def _parse_statements(path: Path, text: _ObjText, uses: _MaterialUses,
     parts = _VertexParts()
     faces: dict[str, _Faces] = {}
     order: list[str] = []
+    pending: dict[int, _Batch] = {}
+
+    def flush(batch: _Batch) -> None:
+        if batch.kind == _K_F:
+            for key, face_run in _parse_face_batch(path, text.data, batch, skipped):
+                if key not in faces:
+                    faces[key] = _Faces()
+                    order.append(key)
+                fv, ft, fn = face_run
+                faces[key].v.append(fv)
+                faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
+                faces[key].vn.append(fn)
+        else:
+            for arr in _parse_number_batch(path, text.data, batch):
+                if batch.kind == _K_V:
+                    parts.positions.append(arr[:, :3].astype(np.float32))
+                    parts.colors.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
+                elif batch.kind == _K_VT:
+                    parts.uvs.append(arr[:, :2].astype(np.float32))
+                else:
+                    parts.normals.append(arr[:, :3].astype(np.float32))
+
     for k, a, b in _runs(text.kind):
+        if k != _K_F and k not in _NUMBER_KINDS:
+            continue
         n = b - a + 1
-        block = text.data[text.starts[a]:text.ends[b]]
+        span = (int(text.starts[a]), int(text.ends[b]))
+        line_end = text.data.find(b"\n", span[0], span[1])
+        first = text.data[span[0]:span[1] if line_end < 0 else line_end]
+        run: object = None
+        if k == _K_F:
+            j = int(np.searchsorted(uses.lines, a)) - 1
+            run = ((nv_seen, nvt_seen, nvn_seen), uses.names[j] if (j >= 0 and uses.active) else "")
+            form: object = _face_format(first)
+        else:
+            form = len(first.split()) - 1
+        batch = pending.get(k)
+        if batch is not None and (batch.form != form or batch.nbytes + span[1] - span[0] > _BATCH_BYTES
+                                  or form is None):
+            flush(pending.pop(k))
+            batch = None
+        if batch is None:
+            batch = pending[k] = _Batch(k, form)
+        batch.spans.append(span)
+        batch.lines.append(n)
+        batch.runs.append(run)
+        batch.nbytes += span[1] - span[0] + 1
         if k == _K_V:
-            arr = _float_run(block, n, b"v", 3, path, "vertex")
-            parts.positions.append(arr[:, :3].astype(np.float32))
-            parts.colors.append(arr[:, 3:6] if arr.shape[1] >= 6 else None)
             nv_seen += n
         elif k == _K_VT:
-            parts.uvs.append(_float_run(block, n, b"vt", 2, path, "texcoord")[:, :2].astype(np.float32))
             nvt_seen += n
         elif k == _K_VN:
-            parts.normals.append(_float_run(block, n, b"vn", 3, path, "normal")[:, :3].astype(np.float32))
             nvn_seen += n
-        elif k == _K_F:
-            face_run = _face_run(path, block, n, (nv_seen, nvt_seen, nvn_seen), skipped)
-            if face_run is None:
-                continue
-            j = int(np.searchsorted(uses.lines, a)) - 1
-            key = uses.names[j] if (j >= 0 and uses.active) else ""
-            if key not in faces:
-                faces[key] = _Faces()
-                order.append(key)
-            fv, ft, fn = face_run
-            faces[key].v.append(fv)
-            faces[key].vt.append(ft if ft is not None else np.full_like(fv, -1))
-            faces[key].vn.append(fn)
-        del block
+    for batch in pending.values():
+        flush(batch)
     return parts, faces, order
+
+
+def _parse_number_batch(path: Path, data: bytes, batch: _Batch) -> list[np.ndarray]:
+    """A batch of ``v`` / ``vt`` / ``vn`` runs as float64 arrays in file order: one table when every
+    line has the batch's count, else run by run (:func:`_float_run`; bad lines are InputErrors)."""
+    prefix, min_cols, what = _NUMBER_KINDS[batch.kind]
+    if batch.form >= min_cols:
+        tab = _regular_table(batch.text(data), sum(batch.lines), batch.form, np.float64)
+        if tab is not None:
+            return [tab]
+    return [_float_run(block, n, prefix, min_cols, path, what) for block, n, _ in batch.blocks(data)]
+
+
+def _parse_face_batch(path: Path, data: bytes, batch: _Batch, skipped: dict[str, int]):
+    """A batch of face runs as (material key, int32 0-based (v, vt or None, vn or None) [m, 3]) per
+    run that keeps a triangle, in file order: one table when every line has the batch's format, else
+    run by run."""
+    idx = None
+    if batch.form is not None and len(batch.spans) > 1:
+        idx = _face_table(batch.text(data), sum(batch.lines), batch.form)
+    if idx is None:
+        runs = ((key, _face_run(path, block, n, seen, skipped)) for block, n, (seen, key) in batch.blocks(data))
+        return [(key, r) for key, r in runs if r is not None]
+    out, row = [], 0
+    for n, (seen, key) in zip(batch.lines, batch.runs):
+        r = _finished_faces(path, *_face_indices(idx[row:row + n], batch.form, seen), seen, skipped)
+        row += n
+        if r is not None:
+            out.append((key, r))
+    return out
 
 
 def _face_run(path: Path, block: bytes, n: int, seen: tuple[int, int, int], skipped: dict[str, int]):
     """The ``n`` face lines of ``block`` as int32 0-based (position, texcoord or None, normal or
     None) index arrays [m, 3] after fan triangulation, with degenerate triangles dropped; None
     when no triangle is left. ``seen``: the v / vt / vn counts before the run (relative indices)."""
-    nv_before, nvt_before, nvn_seen = seen
-    fast = _faces_fast(block, n, nv_before, nvt_before, nvn_seen)
+    fast = _faces_fast(block, n, *seen)
     if fast is None:
-        fv, ft, fn = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], nv_before, nvt_before,
-                                 nvn_seen, path, skipped)
-    else:
-        fv, ft, fn = fast
+        fast = _faces_slow([ln.strip()[1:] for ln in block.split(b"\n")], *seen, path, skipped)
+    return _finished_faces(path, *fast, seen, skipped)
+
+
+def _finished_faces(path: Path, fv: np.ndarray, ft: np.ndarray | None, fn: np.ndarray | None,
+                    seen: tuple[int, int, int], skipped: dict[str, int]):
+    """0-based face indices with degenerate triangles dropped (counted in ``skipped``), as int32;
+    None when no triangle is left."""
     fv, ft, fn = _drop_degenerate(fv, ft, fn, skipped)
     if len(fv) == 0:
         return None
-    # int32 indices: half the memory of the parse's int64; bounds are checked in _assemble
+    nv_before, nvt_before, nvn_before = seen
+    # int32 indices: half the memory of int64; bounds are checked in _assemble
     fv = _index32(fv, nv_before, path)
     ft = None if ft is None else _index32(ft, nvt_before, path)
-    fn = None if fn is None or (fn < 0).any() else _index32(fn, nvn_seen, path)
+    fn = None if fn is None or (fn < 0).any() else _index32(fn, nvn_before, path)
     return fv, ft, fn
 
 
@@ -791,6 +976,43 @@ def _split_names(s: str) -> list[str]:
         return shlex.split(s)
     except ValueError:
         return s.split()
+
+
+_MARK_SPAN = 4   # keys spanning at most this many times their count are compacted by marking, not sorting
+
+
+def _compact(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``numpy.unique(keys, return_inverse=True)`` for 1-D non-negative integer keys: the sorted
+    distinct keys (int64) and each key's index among them (int32). Keys spanning a range of at
+    most a few times their count (a material's vertices, which files store together) are marked
+    in a table over that range instead of sorted."""
+    if keys.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int32)
+    lo, hi = int(keys.min()), int(keys.max())
+    if hi - lo + 1 > _MARK_SPAN * keys.size + 1024:
+        uniq, inv = np.unique(keys, return_inverse=True)
+        return uniq.astype(np.int64, copy=False), inv.astype(np.int32)
+    local = keys - lo
+    mark = np.zeros(hi - lo + 1, bool)
+    mark[local] = True
+    rank = np.cumsum(mark, dtype=np.int32)
+    rank -= 1
+    return np.flatnonzero(mark) + lo, rank[local]
+
+
+def _compact_pairs(a: np.ndarray, b: np.ndarray, nb: int) -> tuple[np.ndarray, np.ndarray]:
+    """``_compact(a * nb + b)`` for 1-D index arrays a, b (0 <= b < nb): the distinct (a, b) pairs as
+    sorted keys ``a * nb + b`` and each pair's index among them. When each a comes with one b (a
+    position with one texcoord, the usual case) the pairs sort as their a and need no sort of
+    their own; otherwise the pairs are ranked on both indices compacted first."""
+    ua, ia = _compact(a)
+    b_of_a = np.zeros(len(ua), np.int64)
+    b_of_a[ia] = b
+    if np.array_equal(b_of_a[ia], b):
+        return ua * nb + b_of_a, ia
+    ub, ib = _compact(b)
+    local, inv = _compact(ia.astype(np.int64) * len(ub) + ib)
+    return ua[local // len(ub)] * nb + ub[local % len(ub)], inv
 
 
 def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials: dict[str, Material],
@@ -824,10 +1046,10 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                 raise InputError(f"OBJ file {path}: material {key!r} (usemtl) is not defined in its MTL file(s)")
         has_uv = (ft >= 0).all(axis=1)
         groups = [(has_uv, True), (~has_uv, False)] if has_uv.any() and not has_uv.all() else \
-            [(np.ones(len(fv), bool), bool(has_uv.all()) and len(ft) > 0)]
+            [(None, bool(has_uv.all()) and len(ft) > 0)]
         for sel, with_uv in groups:
-            gv, gt = fv[sel], ft[sel]
-            gn = None if fn is None else fn[sel]
+            gv, gt = (fv, ft) if sel is None else (fv[sel], ft[sel])
+            gn = None if fn is None else (fn if sel is None else fn[sel])
             if len(gv) == 0:
                 continue
             textured = with_uv and mat is not None and mat.texture_path is not None
@@ -839,30 +1061,27 @@ def _assemble(path: Path, faces: dict[str, _Faces], order: list[str], materials:
                     raise InputError(f"OBJ file {path}: texture coordinate index out of range in material "
                                      f"{key!r} ({int(gt.min()) + 1}..{int(gt.max()) + 1} for {nvt} texcoords)")
                 # a vertex is a (position, texcoord) pair (+ its normal index)
-                pair = gv.astype(np.int64) * nvt + gt.astype(np.int64)
-                uniq, inv = np.unique(pair.reshape(-1), return_inverse=True)
+                uniq, inv = _compact_pairs(gv.reshape(-1), gt.reshape(-1), nvt)
                 pn = None
                 if gn is not None:
-                    triple = inv.astype(np.int64) * nvn + gn.reshape(-1)
-                    ut, inv = np.unique(triple, return_inverse=True)
+                    ut, inv = _compact_pairs(inv, gn.reshape(-1), nvn)
                     uniq, pn = uniq[ut // nvn], ut % nvn
                 pv, pt = uniq // nvt, uniq % nvt
                 uv = uvs[pt].astype(np.float64) * np.asarray(mat.uv_scale) + np.asarray(mat.uv_offset)
                 tex = tex_cache.get(mat.texture_path)
                 if tex is None:
                     tex = tex_cache[mat.texture_path] = TextureImage.from_file(mat.texture_path)  # decoded on demand
-                mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
-                                 uv=uv.astype(np.float32), texture=tex, base_color=mat.kd)
+                mesh = SceneMesh(name, positions[pv], inv.reshape(-1, 3), uv=uv.astype(np.float32), texture=tex,
+                                 base_color=mat.kd)
             elif gn is not None:
-                ut, inv = np.unique(gv.astype(np.int64).reshape(-1) * nvn + gn.reshape(-1), return_inverse=True)
+                ut, inv = _compact_pairs(gv.reshape(-1), gn.reshape(-1), nvn)
                 pv, pn = ut // nvn, ut % nvn
             else:
-                uniq, inv = np.unique(gv.reshape(-1), return_inverse=True)
-                pv, pn = uniq, None
+                pv, inv = _compact(gv.reshape(-1))
+                pn = None
             if not textured:
                 base = mat.kd if mat is not None else DEFAULT_GREY
-                mesh = SceneMesh(name, positions[pv].astype(np.float32), inv.reshape(-1, 3).astype(np.int32),
-                                 base_color=base)
+                mesh = SceneMesh(name, positions[pv], inv.reshape(-1, 3), base_color=base)
             if pn is not None:
                 mesh.vertex_normals = normals[pn].astype(np.float32)
             if colors is not None and mesh.texture is None:
