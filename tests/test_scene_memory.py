@@ -3,7 +3,8 @@ compact arrays and the equality of its fast and bounded parse paths with the lin
 face tables written entry for entry into the renderer's own buffers, a renderer that keeps no
 reference to the scene's mesh arrays (its normal table checked against a mesh-by-mesh numpy reference), a
 worker's scene cache that frees them once the renderer is built (same groups as with them kept), and
-placement of an OBJ scene casting in the renderer's scene (no second Mitsuba scene is built)."""
+placement of an OBJ scene casting in the renderer's scene (no second Mitsuba scene is built), and
+render processes fixing glibc's mmap threshold (``generate.heap``) unless the user set one."""
 
 from __future__ import annotations
 
@@ -219,3 +220,23 @@ def test_scene_without_a_lent_scene_keeps_its_arrays(tmp_path):
 @pytest.fixture(autouse=True)
 def _one_thread(monkeypatch):
     monkeypatch.setenv("OMNIBENCH_TEXTURE_THREADS", "1")
+
+
+def test_render_processes_fix_the_mmap_threshold_unless_the_user_did(monkeypatch):
+    import platform
+
+    from omnibench.generate import heap, shard_builder
+
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=65536")
+    assert heap.return_large_blocks() is False            # the user's own setting stays
+    monkeypatch.delenv("GLIBC_TUNABLES")
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "65536")
+    assert heap.return_large_blocks() is False
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
+    glibc = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    assert heap.return_large_blocks() is glibc
+    calls = []
+    monkeypatch.setattr(heap, "return_large_blocks", lambda: calls.append(1) or True)
+    shard_builder.SceneCache(None)
+    assert calls == [1]                                   # every render process's scene cache sets it
