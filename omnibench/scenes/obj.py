@@ -813,7 +813,7 @@ def _obj_materials(path: Path, text: _ObjText, missing_textures: str,
     return materials, _MaterialUses(use_materials, use_idx, use_names)
 
 
-_BATCH_BYTES = 1 << 25   # text of consecutive same-format runs parsed in one table call at most
+_BATCH_BYTES = 1 << 23   # text of consecutive same-format runs parsed in one table call at most (8 blocks)
 
 
 @dataclass
