@@ -702,6 +702,27 @@ def test_second_render_into_a_locked_folder_says_it_is_in_use(tmp_path, capsys):
     assert run_cli(capsys, *RENDER, "--out", out)[0] == 0  # released with the holder
 
 
+@pytest.mark.parametrize("argv", [
+    ["train", "--data", "{absent}", "--out", "{tmp}/run"],
+    ["eval", "--method", "sgbm", "--data", "{absent}", "--out", "{tmp}/ev"],
+    ["figures", "--method", "sgbm", "--data", "{absent}", "--out", "{tmp}/fig"],
+    ["verify", "--data", "{absent}"],
+    ["infer", "--checkpoint", "{absent}/w.safetensors", "--calib", "{absent}/chain.yaml",
+     "--image", "cam0={absent}/a.png", "--out", "{tmp}/inf"],
+    ["export", "--checkpoint", "{absent}/w.safetensors", "--onnx", "{tmp}/onnx/m.onnx"],
+    ["eval", "--method", "sgbm", "--data", "{absent}", "--out", "{tmp}/ev", "--leaderboard", "{tmp}/lb/x.csv",
+     "--save-predictions", "{tmp}/pred"],
+], ids=lambda a: " ".join(a[:1] + [x for x in a if x in ("--leaderboard",)]))
+def test_an_error_before_any_progress_is_the_whole_output_with_bars_on(tmp_path, capsys, argv):
+    # progress bars are on (no -q/--no-progress): a bar drawn before the inputs are checked would
+    # leave an empty bar in front of the error line; no output folder is made for a run that fails
+    args = [a.format(absent=tmp_path / "absent", tmp=tmp_path) for a in argv]
+    rc, out, err = run_cli(capsys, *args)
+    assert rc == 2 and not out
+    assert err.strip() == one_error_line(err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
 # ------------------------------------------------------------------------------ fuzz
 
 hypothesis = pytest.importorskip("hypothesis")

@@ -95,3 +95,52 @@ def print_json(obj) -> None:
     import json
 
     print(json.dumps(obj, indent=1, default=_jsonable))
+
+
+class LazyBar:
+    """A tqdm progress bar drawn at its first update, so that an error raised before any progress (a
+    bad path, a refused output) is the command's only output. ``enabled``: whether to draw at all
+    (:func:`show_progress`); the keywords go to ``tqdm``. Use as a context manager, or call
+    :meth:`close`, which is a no-op for a bar never drawn."""
+
+    def __init__(self, enabled: bool, **tqdm_kwargs):
+        self._kwargs = {"dynamic_ncols": True, **tqdm_kwargs, "disable": not enabled}
+        self._bar = None
+
+    def _drawn(self):
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(**self._kwargs)
+        return self._bar
+
+    def show(self, n: int, total: int | None = None, postfix: str | dict | None = None) -> None:
+        """Set the count to ``n`` (of ``total``, when given) and the text after the bar."""
+        bar = self._drawn()
+        if total is not None and bar.total != total:
+            bar.total = total
+        bar.n = n
+        if isinstance(postfix, dict):
+            bar.set_postfix(postfix, refresh=False)
+        elif postfix is not None:
+            bar.set_postfix_str(postfix, refresh=False)
+        bar.refresh()
+
+    def update(self, k: int = 1) -> None:
+        self._drawn().update(k)
+
+    def write(self, text: str) -> None:
+        """Print a line above the bar (or plainly, before the bar is drawn)."""
+        from tqdm import tqdm
+
+        (self._bar.write if self._bar is not None else tqdm.write)(text)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

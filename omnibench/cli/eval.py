@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from omnibench.cli._style import add_output_options, info, print_json, show_progress
+from omnibench.cli._style import LazyBar, add_output_options, info, print_json, show_progress
 
 ORDER = 40
 
@@ -190,33 +190,16 @@ def run(args) -> int:
         return 0
     if not args.method or not args.data or not args.out:
         raise InputError("eval needs --method NAME, --data DIR and --out DIR")
-    from tqdm import tqdm
-
     from omnibench.eval.runner import run_eval
 
     config = config_from_args(args)
     leaderboard = leaderboard_path(args)
-    bar = None   # drawn once the first group is ready: an error before that is the only output
-
-    def progress(done, total, group_id):
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(desc="eval", unit="group", total=total, dynamic_ncols=True, disable=not show_progress(args))
-        if total is not None and bar.total != total:
-            bar.total = total
-        bar.n = done
-        bar.set_postfix_str(group_id, refresh=False)
-        bar.refresh()
-
-    try:
+    with LazyBar(show_progress(args), desc="eval", unit="group") as bar:
         res, rows = run_eval(args.method, args.data, args.out, config, method_options(args),
                              leaderboard=leaderboard,
                              save_predictions=args.save_predictions, figures=args.figures,
-                             export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=progress,
+                             export_ply=args.export_ply, ply_ground_truth=args.ply_gt, progress=bar.show,
                              force=args.force)
-    finally:
-        if bar is not None:
-            bar.close()
     from omnibench.eval.leaderboard import format_table
 
     if args.json:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from omnibench.cli._style import add_output_options, show_progress
+from omnibench.cli._style import LazyBar, add_output_options, show_progress
 
 ORDER = 61
 
@@ -31,7 +31,6 @@ def run(args) -> int:
     import dataclasses
     import tempfile
 
-    from tqdm import tqdm
 
     from pathlib import Path
 
@@ -44,20 +43,14 @@ def run(args) -> int:
     output_folder(args.out, "--out", create=False)
     refuse_overlap({"--out": args.out}, dataset_inputs(args.data))
     config = dataclasses.replace(config_from_args(args), limit=args.figures)
-    bar = tqdm(desc="figures", unit="group", total=args.figures, disable=not show_progress(args))
-
-    def progress(done, total, gid):
-        bar.n = done
-        bar.refresh()
+    bar = LazyBar(show_progress(args), desc="figures", unit="group", total=args.figures)
 
     # the scores go to a scratch folder; only the figures are kept
     with tempfile.TemporaryDirectory(prefix="omnibench-figures-") as tmp:
-        try:
+        with bar:
             res, _ = run_eval(args.method, args.data, tmp, config, method_options(args), leaderboard=None,
                               figures=args.figures, export_ply=args.export_ply, ply_ground_truth=args.ply_gt,
-                              progress=progress)
-        finally:
-            bar.close()
+                              progress=lambda done, total, gid: bar.show(done))
         dst = output_folder(Path(args.out) / "figures", "--out")
         written = []
         for f in [*res.figures, *res.point_clouds]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from omnibench.cli._style import add_output_options, show_progress
+from omnibench.cli._style import LazyBar, add_output_options, show_progress
 
 ORDER = 45
 
@@ -39,14 +39,11 @@ def parse_images(items) -> dict:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
     from omnibench.workflows.inference import infer_rig
 
-    with tqdm(total=1, desc="infer", unit="rig", disable=not show_progress(args)) as bar:
+    with LazyBar(show_progress(args), desc="infer", unit="stage") as bar:
         res = infer_rig(args.checkpoint, args.calib, parse_images(args.image), args.out, height=args.height,
-                        fusion=args.fusion, device=args.device)
-        bar.update(1)
+                        fusion=args.fusion, device=args.device, progress=bar.show)
     print(f"reference frame: {res.reference}; fused coverage {res.coverage:.3f}; median fused range "
           f"{res.median_range:.2f} m")
     for f in res.files:

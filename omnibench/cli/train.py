@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from omnibench.cli._style import add_output_options, show_progress
+from omnibench.cli._style import LazyBar, add_output_options, show_progress
 
 ORDER = 30
 
@@ -126,8 +126,6 @@ def config_from_args(args):
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
     from omnibench.train.loop import train
     from omnibench.train.processes import dist_info
 
@@ -139,14 +137,12 @@ def run(args) -> int:
         recipe = get_recipe(args.recipe)
         over = {k: v for k, v in _explicit(args).items() if k in recipe.settings and recipe.settings[k] != v}
         print(recipe_report(recipe, over), flush=True)
-    bar = tqdm(total=None, unit="step", disable=not (main and show_progress(args)), dynamic_ncols=True)
+    bar = LazyBar(main and show_progress(args), unit="step")
 
     def progress(ev):
         if ev["event"] == "step":
-            bar.total = ev["total_steps"]
-            bar.n = ev["step"]
-            bar.set_postfix(epoch=ev["epoch"], loss=f"{ev['loss']:.4f}", lr=f"{ev['lr']:.2e}")
-            bar.refresh()
+            bar.show(ev["step"], ev["total_steps"],
+                     {"epoch": ev["epoch"], "loss": f"{ev['loss']:.4f}", "lr": f"{ev['lr']:.2e}"})
         elif ev["event"] == "epoch":
             va = ev.get("val_abs_rel")
             if main and not args.quiet:
@@ -154,8 +150,8 @@ def run(args) -> int:
                           + (f", val AbsRel {va:.4f} RMSE {ev['val_rmse']:.3f} d1 {ev['val_delta1']:.3f}"
                              if va not in ("", None) else ""))
 
-    res = train(cfg, progress=progress)
-    bar.close()
+    with bar:
+        res = train(cfg, progress=progress)
     if main and not args.quiet:
         print(f"validation: {res.validation}")
         if res.stopped_early:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from omnibench.cli._args import add_dataset_option, dataset_path
-from omnibench.cli._style import add_output_options, print_json, show_progress
+from omnibench.cli._style import LazyBar, add_output_options, print_json, show_progress
 
 ORDER = 12
 
@@ -25,13 +25,11 @@ def register(sub) -> None:
 def run(args) -> int:
     import sys
 
-    from tqdm import tqdm
-
     from omnibench.data.verify import verify_dataset
 
     path = dataset_path(args)
-    with tqdm(desc="verify", unit="shard", disable=not show_progress(args), file=sys.stderr) as bar:
-        r = verify_dataset(path, decode=not args.no_decode, progress=lambda name: bar.update(1))
+    with LazyBar(show_progress(args), desc="verify", unit="shard", file=sys.stderr) as bar:
+        r = verify_dataset(path, decode=not args.no_decode, progress=lambda name: bar.update())
     if args.json:
         print_json({"ok": r.ok, "root": r.root, "shards_checked": r.shards_checked, "groups_checked": r.groups_checked,
                     "cells_checked": r.cells_checked, "bytes_checked": r.bytes_checked,

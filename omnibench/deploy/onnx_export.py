@@ -313,11 +313,11 @@ def _write_commands(onnx_path: Path, commands: list[str], fp16: bool, frames: in
 
 
 def check_onnx_output(onnx_path: str | Path, flag: str = "--onnx") -> Path:
-    """``onnx_path`` as the export's output: an ``.onnx`` file path whose folder (created if missing)
-    takes new files, refused now rather than after the minutes of an export."""
+    """``onnx_path`` as the export's output: an ``.onnx`` file path whose folder takes new files (or
+    can be made; it is made by the export), refused now rather than after the minutes of an export."""
     from omnibench.fs.guard import check_writable, output_file
 
-    path = output_file(onnx_path, flag)
+    path = output_file(onnx_path, flag, create=False)
     if path.suffix != ".onnx":
         raise InputError(f"{flag} {path}: the output file must end in .onnx")
     check_writable(path.parent)
@@ -341,6 +341,7 @@ def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320
 
     from omnibench.deploy.trt_ops import TRT_MAX_OPSET, check_tensorrt_compat
     from omnibench.fs.atomic import commit_temp, temp_path_for
+    from omnibench.fs.guard import output_folder
 
     if not 17 <= int(opset) <= TRT_MAX_OPSET:
         raise InputError(f"--opset must be in 17..{TRT_MAX_OPSET} (LayerNormalization needs >= 17, "
@@ -351,6 +352,7 @@ def export_onnx(model, onnx_path: str | Path, frames: int = 4, height: int = 320
     model = model.float().cpu().eval()
     net = _wrapper(model)
     images, fov_mask = example_inputs(frames, height, width, seed=seed)
+    output_folder(onnx_path.parent, "--onnx folder")
     # the exporter writes a temp file (omnibench's naming) that becomes onnx_path only when complete
     fp32_path = temp_path_for(onnx_path)
     try:

@@ -139,7 +139,7 @@ def read_leaderboard(path: str | os.PathLike) -> list[dict[str, str]]:
 
 def check_leaderboard(path: str | os.PathLike) -> None:
     """Refuse, before an evaluation, a leaderboard that :func:`append_rows` could not append to: a
-    foreign or unreadable file, or a folder in which the file cannot be replaced."""
+    foreign or unreadable file, or a folder in which the file cannot be replaced (or made)."""
     from omnibench.fs.guard import check_writable
 
     path = Path(path)

@@ -72,9 +72,11 @@ def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = T
     return p
 
 
-def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | None = None) -> Path:
+def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | None = None,
+                create: bool = True) -> Path:
     """``path`` as an output file: refused when it is a folder, its parent is a file, or (with
-    ``suffixes``) its extension is not one of them, or the path is empty. Creates the parent folder."""
+    ``suffixes``) its extension is not one of them, or the path is empty. Creates the parent folder
+    when ``create`` (a check made before the work leaves the disk as it is)."""
     p = given_path(path, flag)
     if str(path).endswith(("/", os.sep)) or p.is_dir():
         raise InputError(f"{flag} {p}: is a folder; give a file path")
@@ -83,17 +85,21 @@ def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | No
         if p.suffix.lower() not in sfx:
             raise InputError(f"{flag} {p}: unsupported extension {p.suffix or '(none)'!r}; use "
                              f"{', '.join(sfx)}")
-    output_folder(p.parent, flag=f"{flag} folder")
+    output_folder(p.parent, flag=f"{flag} folder", create=create)
     return p
 
 
 def check_writable(folder: str | os.PathLike) -> None:
-    """Create and remove one temp file (omnibench's temp naming) in existing ``folder``: a read-only
-    file system, a missing permission or a full inode table is a FileOperationError now, not after the
-    work whose result was meant for it."""
+    """Create and remove one temp file (omnibench's temp naming) in ``folder``, or, when it does not
+    exist yet, in the nearest folder above it that does (where it would be made; nothing is made
+    here): a read-only file system, a missing permission or a full inode table is a
+    FileOperationError now, not after the work whose result was meant for it."""
     from omnibench.fs.atomic import temp_path_for
 
-    probe = temp_path_for(Path(folder) / "write-probe")
+    folder = Path(folder)
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    probe = temp_path_for(folder / "write-probe")
     try:
         fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
     except OSError as e:

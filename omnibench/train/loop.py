@@ -250,22 +250,25 @@ def train(config: TrainConfig, progress: Callable[[dict], None] | None = None, d
     procs = setup_processes(cfg)
     run_dir = Path(cfg.out)
     try:
+        # the datasets open before --out is made: a wrong --data leaves the disk as it was
+        sets = open_datasets(cfg, datasets)
         with contextlib.ExitStack() as stack:
             run = _open_run_dir(cfg, run_dir, procs, stack)
-            return _train_locked(cfg, run_dir, run, procs, progress, datasets)
+            return _train_locked(cfg, run_dir, run, procs, progress, datasets, sets)
     finally:
         if procs.own_process_group and dist.is_initialized():
             dist.destroy_process_group()
 
 
 def _train_locked(cfg: TrainConfig, run_dir: Path, run: RunInfo, procs: Processes, progress,
-                  datasets) -> TrainResult:
+                  datasets, sets) -> TrainResult:
+    """The run in the locked ``run_dir``; ``sets``: what :func:`open_datasets` returned."""
     import torch
     import torch.distributed as dist
 
     from omnibench.model.network import build_model
 
-    train_set, val_set, validation, data_hash = open_datasets(cfg, datasets)
+    train_set, val_set, validation, data_hash = sets
     content = dataset_fingerprints(cfg, datasets)
     n_train = len(train_set)
     steps_per_epoch = n_train // cfg.batch_size

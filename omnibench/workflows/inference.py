@@ -18,7 +18,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -111,8 +111,12 @@ def output_names(cameras) -> list[str]:
 
 
 def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_dir, *, height: int = 320,
-              fusion: str = "mean", device: str = "cpu") -> InferResult:
-    """Run FastViDAR on photos of a calibrated rig and write the outputs listed in the module docstring."""
+              fusion: str = "mean", device: str = "cpu",
+              progress: Callable[[int, int, str], None] | None = None) -> InferResult:
+    """Run FastViDAR on photos of a calibrated rig and write the outputs listed in the module docstring.
+
+    ``progress(done, total, stage)``, if given, is called once every input has been checked and read
+    (0 of 2, "predict"), after the prediction (1, "write") and when the outputs are written (2, "done")."""
     from omnibench.data.codecs import encode_png
     from omnibench.eval.figures import export_fused_ply
     from omnibench.eval.harness import check_output, fuse_output
@@ -137,8 +141,11 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
         refuse_overlap({"--out": target}, inputs)
     gi, names, ref = photos_to_group_input(calib, images, height)
     method = FastViDARMethod(checkpoint, device=device)
+    step = progress or (lambda done, total, stage: None)
+    step(0, 2, "predict")
     out, _ = check_output("fastvidar", method.predict(gi), gi, method)
     fused = fuse_output(out, gi, fusion)
+    step(1, 2, "write")
     out_dir = output_folder(out_dir, "--out")
     files = []
     for k, name in enumerate(names):
@@ -158,4 +165,5 @@ def infer_rig(checkpoint, calib, images: Mapping[str, str | os.PathLike], out_di
             "frames": "ERP per camera in its own OpenCV frame; fused in the reference camera's frame; range in metres"}
     files.append(_atomic(out_dir / "info.json", json.dumps(info, indent=2).encode()))
     med = float(np.median(fused.depth[valid])) if valid.any() else float("nan")
+    step(2, 2, "done")
     return InferResult(out_dir, ref, files, float(valid.mean()), med)
