@@ -70,26 +70,25 @@ def codec_table(views, depth_dtype_default):
               "on disk; the cell read back is the stored PNG")
     lz4 = pa.Codec("lz4")
     bench("PNG stored + Parquet lz4", lambda x: lz4.compress(codecs.encode_png(x, 0)).to_pybytes(), rgbs, "on disk")
-    if codecs._isal_zlib() is not None:
-        isal_zlib = codecs._isal_zlib()
-
-        def isal_png_payload(x, lv):
+    libdeflate = codecs._libdeflate()
+    if libdeflate is not None:
+        def deflated_png_payload(x, lv):
             # the deflate part of a filter-0 PNG (what a deflated-cell variant would cost)
             h, w, _ = x.shape
             rows_ = np.zeros((h, 1 + 3 * w), np.uint8)
             rows_[:, 1:] = x.reshape(h, -1)
-            return isal_zlib.compress(rows_, lv)
+            return libdeflate.zlib_compress(rows_, lv)
 
         for lv in (1, 2):
-            bench(f"PNG filter 0 + ISA-L level {lv} (not used)", lambda x, lv=lv: isal_png_payload(x, lv), rgbs,
-                  "cells would be deflated, not stored")
+            bench(f"PNG filter 0 + libdeflate level {lv} (not used)", lambda x, lv=lv: deflated_png_payload(x, lv),
+                  rgbs, "cells would be deflated, not stored")
     for dtype in ("float32", "half"):
         a = [np.asarray(x, dtype=np.float16 if dtype == "half" else np.float32) for x in depths]
-        if codecs._isal_zlib() is not None:
-            for lv in (0, 1, 2):
-                bench(f"EXR {dtype} ZIP, omnibench writer ISA-L level {lv}" + (" (default)" if lv == 1 else ""),
+        if libdeflate is not None:
+            for lv in (1, 2, 3):
+                bench(f"EXR {dtype} ZIP, omnibench writer libdeflate level {lv}" + (" (default)" if lv == 1 else ""),
                       lambda x, lv=lv: codecs._zip_exr(x, lv), a, "format: ZIP")
-        bench(f"EXR {dtype} ZIP, OpenEXR binding (previous)", lambda x: codecs._binding_exr(x, "zip"), a,
+        bench(f"EXR {dtype} ZIP, OpenEXR binding (fallback)", lambda x: codecs._binding_exr(x, "zip"), a,
               "format: ZIP")
         for comp in ("zips", "none", "piz"):
             bench(f"EXR {dtype} {comp.upper()} (binding)", lambda x, c=comp: codecs._binding_exr(x, c), a, "reference")

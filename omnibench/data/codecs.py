@@ -13,10 +13,12 @@ Why these defaults (the measurements are in ``benchmarks/RESULTS.md``, "Dataset 
   The stored writer is one vectorised copy + ``zlib.compress(level=0)`` + ``zlib.crc32``, faster
   than a general PNG encoder. ``encode_png(rgb, level=N)`` with N > 0 writes a deflated PNG (OpenCV).
 * Depth: OpenEXR, one channel ``Z``, ``ZIP`` compression (zlib over 16-scanline blocks, docs/design.md §4).
-  When the ``isal`` package (Intel ISA-L) is installed, ZIP files are written by :func:`_zip_exr`
-  (the OpenEXR layout, header byte-identical to the library's, ISA-L deflate), which is faster than
+  When the ``deflate`` package (libdeflate) is installed, ZIP files are written by :func:`_zip_exr`
+  (the OpenEXR layout, header byte-identical to the library's, libdeflate), which is faster than
   the OpenEXR binding at a slightly larger size; without it, by the binding. Both decode to the same
-  pixels with OpenEXR.
+  pixels with OpenEXR. libdeflate, not ISA-L: its output is a function of the input and the level
+  only, so a shard's bytes are the same in every process (ISA-L's deflate, through ``isal``, can give
+  another, equally valid stream for the same chunk in another process).
   ``half`` is the default: its relative spacing is 2^-11, so the error is <= 0.025 % of the range
   (<= 3.9 mm at 13 m, <= 31 mm at 100 m), far below the renderer's own accuracy (one 640x320 ERP
   pixel spans 0.56 deg, so the range varies by >= 1 % across a pixel on any surface tilted more than
@@ -39,7 +41,7 @@ PNG_LEVEL = 0
 #: zlib level for PNG files meant to be opened loose (the default of ``encode_png``): level 3 is
 #: nearly as small as level 6 and much faster on rendered views (benchmarks/RESULTS.md).
 PNG_LEVEL_LOOSE = 3
-#: Deflate level inside EXR ZIP blocks with ISA-L (0-3): level 1 is the size/time balance measured
+#: libdeflate level inside EXR ZIP blocks (0-12): level 1 is the size/time balance measured
 #: in benchmarks/RESULTS.md. The OpenEXR binding offers no level and uses its default.
 EXR_ZIP_LEVEL = 1
 #: Name of the single EXR channel holding range depth.
@@ -77,11 +79,11 @@ def encode_png(rgb: np.ndarray, level: int = PNG_LEVEL_LOOSE) -> bytes:
 
 
 def _checksums():
-    """(crc32, adler32) with zlib's signatures: ISA-L's when the ``isal`` package is installed
-    (same values, ~5-15x faster on a 600 KB cell), else zlib's."""
-    isal_zlib = _isal_zlib()
-    if isal_zlib is not None:
-        return isal_zlib.crc32, isal_zlib.adler32
+    """(crc32, adler32) with zlib's signatures: libdeflate's when the ``deflate`` package is
+    installed (same values, ~9-40x faster on a 600 KB cell), else zlib's."""
+    libdeflate = _libdeflate()
+    if libdeflate is not None:
+        return libdeflate.crc32, libdeflate.adler32
     return zlib.crc32, zlib.adler32
 
 
@@ -205,7 +207,7 @@ def encode_exr(depth: np.ndarray, dtype: str = "float32", compression: str = "zi
     spacing 2^-11, max 65504 m; the renderer's 100 m range cap keeps values finite). Shards use the
     render job's ``depth_dtype`` (default ``half``, see the module docstring).
 
-    ZIP files are written by :func:`_zip_exr` (ISA-L deflate at ``level``) when the ``isal``
+    ZIP files are written by :func:`_zip_exr` (libdeflate at ``level``) when the ``deflate``
     package is installed, otherwise by the OpenEXR binding; both decode to the same pixels.
     """
     depth = np.asarray(depth)
@@ -217,7 +219,7 @@ def encode_exr(depth: np.ndarray, dtype: str = "float32", compression: str = "zi
         arr = np.ascontiguousarray(depth, dtype=np.float16)
     else:
         raise InputError(f"unknown depth dtype {dtype!r}; choose one of {DEPTH_DTYPES}")
-    if compression == "zip" and _isal_zlib() is not None and arr.size > 0:
+    if compression == "zip" and _libdeflate() is not None and arr.size > 0:
         return _zip_exr(arr, int(level))
     return _binding_exr(arr, compression)
 
@@ -237,18 +239,18 @@ def _binding_exr(arr: np.ndarray, compression: str) -> bytes:
     return out.getvalue()
 
 
-_ISAL = []
+_LIBDEFLATE = []
 
 
-def _isal_zlib():
-    """The ``isal.isal_zlib`` module (Intel ISA-L deflate, zlib-format streams) or None."""
-    if not _ISAL:
+def _libdeflate():
+    """The ``deflate`` module (libdeflate: zlib-format streams, crc32, adler32) or None."""
+    if not _LIBDEFLATE:
         try:
-            from isal import isal_zlib
+            import deflate
         except ImportError:
-            isal_zlib = None
-        _ISAL.append(isal_zlib)
-    return _ISAL[0]
+            deflate = None
+        _LIBDEFLATE.append(deflate)
+    return _LIBDEFLATE[0]
 
 
 #: Scanlines per chunk of a ZIP-compressed EXR (fixed by the format; ZIPS is 1).
@@ -283,13 +285,13 @@ def _zip_exr(arr: np.ndarray, level: int) -> bytes:
     16 scanlines: (first y, byte count, data). ZIP chunk data is the pixel bytes split into even-
     then odd-indexed bytes, delta-coded (d = b[i] - b[i-1] + 128 mod 256), zlib-compressed, or
     raw when that is not smaller. The split and the deltas run vectorised over all chunks; the
-    deflate is ISA-L (``level`` 0-3; ~2.5x faster than OpenEXR's own zlib on rendered ranges).
+    deflate is libdeflate (``level`` 0-12; faster than OpenEXR's own zlib on rendered ranges).
     """
-    isal_zlib = _isal_zlib()
+    libdeflate = _libdeflate()
     h, w = arr.shape
     header = _zip_exr_header(w, h, arr.dtype)
     raw = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<")).view(np.uint8).reshape(h, -1)
-    lv = min(max(int(level), 0), 3)
+    lv = min(max(int(level), 0), 12)
     full = h // _EXR_ZIP_LINES * _EXR_ZIP_LINES
     blocks = [raw[:full].reshape(full // _EXR_ZIP_LINES, -1)] if full else []
     if full < h:
@@ -303,7 +305,7 @@ def _zip_exr(arr: np.ndarray, level: int) -> bytes:
         np.subtract(split[:, 1:], split[:, :-1], out=coded[:, 1:])  # uint8 wraps mod 256
         coded[:, 1:] += 128
         for k in range(b.shape[0]):
-            packed = isal_zlib.compress(coded[k], lv)
+            packed = libdeflate.zlib_compress(coded[k], lv)
             if len(packed) >= b.shape[1]:
                 packed = b[k].tobytes()
             chunks.append(struct.pack("<ii", y, len(packed)) + packed)
