@@ -239,7 +239,7 @@ def main(argv=None) -> int:
     n = args.groups
     S = len(views_kept[0:4])
     print(f"machine: {provenance.machine_info()}")
-    print(f"scene {task.scene_id}, {n} groups x {S} views at {2 * j.height}x{j.height}, renderer {j.renderer}, "
+    print(f"scene {task.scene_id}, {n} groups x {S} views at {2 * j.render.height}x{j.render.height}, renderer {j.renderer}, "
           f"depth {j.depth_dtype}, {args.rounds} alternating rounds (median)")
     print(f"render only            : {r / n * 1e3:7.1f} ms/group  {n / r:6.2f} groups/s")
     print(f"render + encode + write: {f / n * 1e3:7.1f} ms/group  {n / f:6.2f} groups/s")
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
           f"{frc / n * 1e3:.1f} ms/group, ratio {frc / rc:.3f}; {shard_bytes_raw[-1] / n / 1e3:.1f} KB/group)")
     print(f"load average (1 min) before / after the timed rounds: {load0:.2f} / {os.getloadavg()[0]:.2f} "
           f"on {os.cpu_count()} cores")
-    print(f"bytes per group: {shard_bytes[-1] / n / 1e3:.1f} KB ({shard_bytes[-1] / n / (S * 2 * j.height ** 2):.2f} "
+    print(f"bytes per group: {shard_bytes[-1] / n / 1e3:.1f} KB ({shard_bytes[-1] / n / (S * 2 * j.render.height ** 2):.2f} "
           f"B/pixel-view)")
 
     kept_groups = [views_kept[i:i + S] for i in range(0, len(views_kept), S)]

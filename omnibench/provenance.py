@@ -14,8 +14,8 @@ from pathlib import Path
 
 import omnibench
 
-_TRACKED = ("numpy", "torch", "mitsuba", "drjit", "trimesh", "pyarrow", "openexr", "opencv-python-headless",
-            "pyrender", "onnx", "onnxruntime", "ray")
+_TRACKED = ("numpy", "torch", "mitsuba", "drjit", "trimesh", "pyarrow", "openexr", "deflate",
+            "opencv-python-headless", "pyrender", "onnx", "onnxruntime", "ray")
 
 
 def package_version(name: str) -> str | None:
