@@ -78,12 +78,12 @@ def case_floor(path: str, **_) -> dict:
     from PIL import Image
 
     from omnibench.render.mitsuba_import import import_mitsuba
-    from omnibench.render.texture_atlas import face_records
+    from omnibench.render.texture_atlas import colour_tables
 
     mi, dr = import_mitsuba()
     scene = _scene(path)
     textures = _distinct_textures(scene)
-    V, F, _, _, _ = face_records([m for m in scene.meshes if m.num_triangles], scene.scene_id)
+    V, F = colour_tables([m for m in scene.meshes if m.num_triangles], scene.scene_id)[:2]
     t0 = time.perf_counter()
     texel_bytes = 0
     for tex in textures:                       # the bare decode: PIL straight to numpy

@@ -77,8 +77,8 @@ def test_obj_arrays_are_compact_and_every_parse_path_agrees(tmp_path, monkeypatc
             _assert_same(_arrays(obj_reader.load_obj(path)), _arrays(fast))
 
 
-def test_face_tables_are_written_entry_for_entry(tmp_path):
-    from omnibench.render.texture_atlas import face_records
+def test_colour_tables_are_written_entry_for_entry(tmp_path):
+    from omnibench.render.texture_atlas import colour_tables
 
     meshes = parse_scene_spec(f"mesh:{write_two_material_obj(tmp_path / 'two')['obj']}")[0].load().meshes
     filled = []
@@ -87,7 +87,7 @@ def test_face_tables_are_written_entry_for_entry(tmp_path):
             out = np.empty(shape, dtype)
             out.view(np.uint8)[...] = junk
             return out
-        filled.append(face_records(meshes, "two", alloc)[:3])
+        filled.append(colour_tables(meshes, "two", alloc)[:5])
     for a, b in zip(*filled):
         assert np.array_equal(a, b)
 

@@ -178,3 +178,42 @@ def test_broken_texture_is_an_error_naming_it(scene_files, tmp_path):
     tex.write_bytes(b"not an image")
     with pytest.raises(InputError, match="panel002.png"):
         parse_scene_spec(f"mesh:{folder / 's2d3ds_like.obj'}")[0].load()
+
+
+def test_colour_tables_give_each_face_its_corner_uvs_colours_and_texture():
+    """Gathered the way the renderer's kernel gathers them (the face's vertices, their words, the
+    face's mesh), the tables hold each face's corner UVs and texture, or its corner colours: checked
+    against the meshes' own arrays, face by face."""
+    from omnibench.render.texture_atlas import colour_tables
+    from omnibench.scenes.base import SceneMesh
+
+    rng = np.random.default_rng(4)
+
+    def mesh(name, n, **kw):
+        return SceneMesh(name=name, vertices=rng.normal(size=(n, 3)).astype(np.float32),
+                         faces=rng.integers(0, n, (2 * n, 3)).astype(np.int32), **kw)
+
+    tex = np.zeros((5, 7, 3), np.uint8)
+    meshes = [mesh("textured", 6, uv=rng.random((6, 2)).astype(np.float32), texture=tex),
+              mesh("coloured", 5, vertex_colors=rng.integers(0, 256, (5, 3)).astype(np.uint8)),
+              mesh("plain", 4, base_color=np.array([10, 20, 30], np.uint8)),
+              mesh("same texture", 3, uv=rng.random((3, 2)).astype(np.float32), texture=tex)]
+    V, F, words, face_mesh, mesh_tex, textures, n_texels = colour_tables(meshes, "t")
+    assert [off for off, _ in textures] == [0] and n_texels == 35   # the shared texture is stored once
+    face = 0
+    for k, m in enumerate(meshes):
+        for f in np.asarray(m.faces):
+            corners = words[F[face]]                                  # [3, 2] words of the face's vertices
+            assert face_mesh[face] == k
+            if m.texture is not None:
+                assert np.array_equal(corners.view(np.float32), m.uv[f])
+                assert tuple(mesh_tex[k]) == (0, 7 | (5 << 16))
+            else:
+                want = m.vertex_colors[f] if m.vertex_colors is not None else np.tile(m.base_color, (3, 1))
+                got = np.stack([corners[:, 0] & 0xFF, (corners[:, 0] >> 8) & 0xFF, corners[:, 0] >> 16], 1)
+                assert np.array_equal(got, want) and not corners[:, 1].any() and not mesh_tex[k].any()
+            face += 1
+    assert face == len(F)
+    bad = mesh("short uv", 4, uv=np.zeros((3, 2), np.float32), texture=tex)
+    with pytest.raises(InputError, match=r"'short uv'.*uv must be \[4, 2\]"):
+        colour_tables([bad], "t")

@@ -6,11 +6,13 @@ R_world_cam, starting at the camera centre. ``si.t`` of a unit ray is the range 
 
 How it is fast (benchmarks/bench_render.py, benchmarks/RESULTS.md (Rendering)):
 * The scene's meshes are concatenated into ONE ``mi.Mesh``, so ``prim_index`` alone names the
-  face; a per-face 32-byte record and one 3-byte-per-texel atlas of all textures hold what colour
-  needs (``omnibench.render.texture_atlas``).
+  face and the mesh's face buffer its vertices; two words per vertex (UV or colour), one word per
+  face (its mesh), a per-mesh texture table and one 3-byte-per-texel atlas of all textures hold what
+  colour needs (``omnibench.render.texture_atlas``): 12 bytes a face on a typical mesh, not the 32
+  of a per-face record of corner UVs, for the same colours.
 * Per group there is ONE ray batch of S·H·W rays in view-major order and two kernels. Kernel 1:
-  ``ray_intersect_preliminary(coherent=True)`` (Embree is called inside the kernel), two 4-word
-  packet gathers of the face record, the UV interpolation and texel address (or the blended
+  ``ray_intersect_preliminary(coherent=True)`` (Embree is called inside the kernel), the gathers
+  of the face's vertices, their words and the mesh's texture, the UV interpolation and texel address (or the blended
   vertex/base colour), the range cap, the valid mask. Kernel 2 fetches the texels (nearest
   filter, the default; see ``shade`` for why that is cheaper than fetching them in kernel 1) and
   writes the colours directly as the bytes of a contiguous [S, H, W, 3] uint8 image
@@ -45,7 +47,7 @@ from omnibench.geometry import erp
 from omnibench.render.base import RenderConfig, RenderedView
 from omnibench.render.mitsuba_import import import_mitsuba
 from omnibench.render.postprocess import finish_views, isolated_among, validate_config, validate_poses
-from omnibench.render.texture_atlas import MAX_TEXELS, TexelAtlas, face_records, texture_threads
+from omnibench.render.texture_atlas import MAX_TEXELS, TexelAtlas, colour_tables, texture_threads
 from omnibench.scenes.base import Scene
 
 _HIT = 0xFF000000  # alpha byte of a packed colour: "the ray hit something" (before the range cap)
@@ -68,7 +70,7 @@ def _release_freed_memory(dr=None) -> None:
 
 
 class _DrTables:
-    """Allocator for ``face_records``: each table is a writable numpy view of a new Dr.Jit array
+    """Allocator for ``colour_tables``: each table is a writable numpy view of a new Dr.Jit array
     (LLVM), which :meth:`take` then hands over without a copy; where numpy cannot write Dr.Jit's
     memory (GPU variants) a plain numpy array, copied by :meth:`take`."""
 
@@ -156,10 +158,10 @@ class MitsubaRenderer:
         self._grids: dict[int, tuple] = {}
 
     def _build_scene(self, scene: Scene) -> None:
-        """The Mitsuba mesh + BVH, the face records and the texel atlas (textures decoded into it
+        """The Mitsuba mesh + BVH, the colour tables and the texel atlas (textures decoded into it
         one by one, see ``TexelAtlas``) of ``scene`` (world frame, metres).
 
-        Memory: the vertex, face and record tables are written straight into the Dr.Jit arrays the
+        Memory: the vertex, face and colour tables are written straight into the Dr.Jit arrays the
         renderer keeps (``_DrTables``; no numpy staging copy on LLVM), the BVH is built before the
         atlas is allocated (so Embree's build memory and the texels never coexist), and the
         renderer keeps no reference to the scene's mesh arrays (``_ShadingNormals`` holds only
@@ -171,11 +173,12 @@ class MitsubaRenderer:
         _release_freed_memory()   # what the loader dropped (e.g. trimesh's parse of a GLB) goes first
         tables = _DrTables(mi, dr)
         meshes = [m for m in scene.meshes if m.num_triangles > 0]
-        V, F, records, textures, n_texels = face_records(meshes, scene_id, tables.alloc)
-        if n_texels > MAX_TEXELS or 2 * len(F) >= 2**32:
+        V, F, vertex_words, face_mesh, mesh_textures, textures, n_texels = colour_tables(meshes, scene_id,
+                                                                                          tables.alloc)
+        if n_texels > MAX_TEXELS or 3 * len(F) >= 2**32:
             raise InputError(f"scene {scene_id!r}: {len(F)} faces / {n_texels} texels exceed the 32-bit "
-                             f"indices of the colour tables (at most 2**31 - 1 faces and {MAX_TEXELS} texels; "
-                             "--texture-max-size shrinks the textures)")
+                             f"indices of the colour tables (at most {(2**32 - 1) // 3} faces and {MAX_TEXELS} "
+                             "texels; --texture-max-size shrinks the textures)")
         self._shading_normals = _ShadingNormals(meshes)   # for the normal table, built on first use
         self._normal_table = None
         del meshes
@@ -184,8 +187,10 @@ class MitsubaRenderer:
             _release_freed_memory()
         self.num_triangles = len(F)
         self.texel_count = int(n_texels)
-        self._records = tables.take(records, mi.UInt32)
-        del records
+        self._vertex_words = tables.take(vertex_words, mi.UInt32)
+        self._face_mesh = tables.take(face_mesh, mi.UInt32)
+        self._mesh_textures = mi.UInt32(mesh_textures.ravel())
+        del vertex_words, face_mesh
         mesh = mi.Mesh("scene", len(V), len(F), has_vertex_normals=False, has_vertex_texcoords=False)
         params = mi.traverse(mesh)
         params["vertex_positions"] = tables.take(V, mi.Float)
@@ -195,12 +200,13 @@ class MitsubaRenderer:
         params.update()
         self._scene = mi.load_dict({"type": "scene", "mesh": mesh})
         self._mesh = mesh
+        self._faces = mi.traverse(mesh)["faces"]   # the mesh's own face buffer, not a copy
         atlas = TexelAtlas(mi, dr, n_texels)
         atlas.fill(textures, texture_threads())
         self._texels = atlas.array
         del atlas, textures
         backend = getattr(dr, mi.variant().split("_")[0]).ad
-        self._Array4u = backend.Array4u
+        self._Array2u, self._Array3u = backend.Array2u, backend.Array3u
         self._Float16 = backend.Float16
         dr.eval(self._texels)
         _release_freed_memory(dr)   # the build's temporaries (e.g. the Mitsuba mesh's initial buffers)
@@ -288,17 +294,18 @@ class MitsubaRenderer:
         mi, dr = self._mi, self._dr
         pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
         hit = pi.is_valid()
-        f2 = pi.prim_index * 2
-        ra = dr.gather(self._Array4u, self._records, f2, hit)        # u0 v0 u1 v1 | colours c0 c1 c2 -
-        rb = dr.gather(self._Array4u, self._records, f2 + 1, hit)    # u2 v2 offset size | 0 0 0 0
-        off, info = rb[2], rb[3]
+        corner = dr.gather(self._Array3u, self._faces, pi.prim_index, hit)          # the face's vertices
+        ra, rb, rc = (dr.gather(self._Array2u, self._vertex_words, corner[j], hit) for j in range(3))
+        tex_info = dr.gather(self._Array2u, self._mesh_textures,
+                             dr.gather(mi.UInt32, self._face_mesh, pi.prim_index, hit), hit)
+        off, info = tex_info[0], tex_info[1]
         w, h = info & 0xFFFF, info >> 16
         textured = hit & (w > 0)
         b1, b2 = pi.prim_uv.x, pi.prim_uv.y
         b0 = 1.0 - b1 - b2
 
         # Textured: interpolate the corner UVs; v is up and row 0 the top, so the texel row is (1 - v)·h.
-        fl = [dr.reinterpret_array(mi.Float, c) for c in (ra[0], ra[1], ra[2], ra[3], rb[0], rb[1])]
+        fl = [dr.reinterpret_array(mi.Float, c) for c in (ra[0], ra[1], rb[0], rb[1], rc[0], rc[1])]
         u = b0 * fl[0] + b1 * fl[2] + b2 * fl[4]
         v = b0 * fl[1] + b1 * fl[3] + b2 * fl[5]
         wf, hf = mi.Float(w), mi.Float(h)
@@ -328,7 +335,7 @@ class MitsubaRenderer:
 
         # Untextured: barycentric blend of the corner colours (three equal ones for a base colour,
         # which the rounding below returns exactly: the weights sum to 1 within 1e-6).
-        k0, k1, k2 = (self._unpack(ra[j]) for j in range(3))
+        k0, k1, k2 = (self._unpack(r[0]) for r in (ra, rb, rc))
         packed = dr.select(hit, mi.UInt32(_HIT), mi.UInt32(0))
         for ch in range(3):
             val = b0 * k0[ch] + b1 * k1[ch] + b2 * k2[ch]
@@ -588,5 +595,6 @@ class MitsubaRenderer:
     def close(self) -> None:
         self._scene = None
         self._mesh = None
+        self._faces = None
         self._placement_caster = None
         self._grids.clear()

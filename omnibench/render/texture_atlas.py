@@ -1,13 +1,15 @@
-"""The colour tables of the Mitsuba renderer (docs/design.md §5): one 32-byte record per face and
-one texel atlas holding every texture.
+"""The colour tables of the Mitsuba renderer (docs/design.md §5): two words per vertex, one word
+per face and one texel atlas holding every texture.
 
 The scene's meshes are concatenated into one triangle list, so the renderer's ``prim_index`` alone
-names the face. A face's record (:func:`face_records`) holds what its colour needs: the corner UVs,
-texel offset and texture size of a textured face, or the three packed corner colours (vertex
-colours, or the base colour thrice) of any other. All textures (each distinct texture object once)
-are stored as 3-byte RGB texels in one Dr.Jit UInt32 buffer (:class:`TexelAtlas`, addressed by the
-records' offsets; 3 bytes, not 4, as the atlas is most of a paper-scale scene's memory), each
-decoded straight into it. The renderer's kernels read both (``MitsubaRenderer.shade``).
+names the face and the Mitsuba mesh's face buffer its three vertices. What a face's colour needs
+(:func:`colour_tables`) is split by what varies where: per vertex, its UV (textured meshes) or its
+packed colour (vertex colours, or the base colour); per face, the index of its mesh; per mesh, the
+texel offset and size of its texture (width 0 = untextured). All textures (each distinct texture
+object once) are stored as 3-byte RGB texels in one Dr.Jit UInt32 buffer (:class:`TexelAtlas`,
+addressed by the mesh table's offsets; 3 bytes, not 4, as the atlas is most of a paper-scale
+scene's memory), each decoded straight into it. The renderer's kernels read all of them
+(``MitsubaRenderer.shade``).
 
 Textures are row-major, row 0 at the top, sRGB uint8, stored unchanged.
 """
@@ -45,28 +47,29 @@ def _texture_hw(texture, where: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
-_CHUNK = 1 << 18   # faces per step of the table fill: bounds its int64 / uv temporaries
+_CHUNK = 1 << 18   # faces per step of the face-table fill: bounds its int64 temporaries
 
 
 def _alloc_numpy(shape: tuple[int, ...], dtype) -> np.ndarray:
     return np.empty(shape, dtype)
 
 
-def face_records(meshes, scene_id: str, alloc=_alloc_numpy):
+def colour_tables(meshes, scene_id: str, alloc=_alloc_numpy):
     """Concatenate ``meshes`` (world frame, metres) into one triangle list and build the colour tables.
 
-    Returns ``(V [N,3] float32, F [M,3] uint32, records [M,8] uint32, textures, n_texels)`` where
-    ``textures`` lists ``(texel offset, texture)`` once per distinct texture object, in atlas order
-    (offsets are multiples of 4, so every texture starts on a 32-bit word of the 3-byte atlas).
-    Record of a textured face: words 0-5 the float32 bits of its corner UVs u0 v0 u1 v1 u2 v2,
-    word 6 the offset of its texture in the texel atlas, word 7 width | height << 16. Any other
-    face: words 0-2 its packed corner colours (vertex colours, else the base colour three times),
-    words 3-7 zero (width 0 = untextured). Textures are row-major, row 0 at the top; a texture
-    shared by several meshes is stored once. No texture is decoded here (see ``TexelAtlas``).
+    Returns ``(V [N,3] float32, F [M,3] uint32, vertex_words [N,2] uint32, face_mesh [M] uint32,
+    mesh_textures [K,2] uint32, textures, n_texels)``. ``vertex_words``: the float32 bits of a
+    textured mesh's vertex UV (u, v), else the vertex's packed colour r | g << 8 | b << 16 (vertex
+    colours, else the base colour) and 0. ``face_mesh``: the index of each face's mesh.
+    ``mesh_textures``: per mesh the texel offset of its texture in the atlas and width | height << 16,
+    or (0, 0) for an untextured mesh. ``textures`` lists ``(texel offset, texture)`` once per
+    distinct texture object, in atlas order (offsets are multiples of 4, so every texture starts on a
+    32-bit word of the 3-byte atlas). Textures are row-major, row 0 at the top; a texture shared by
+    several meshes is stored once. No texture is decoded here (see ``TexelAtlas``).
 
-    ``alloc(shape, dtype)``: where the three tables are written (uninitialised; every entry is
+    ``alloc(shape, dtype)``: where the four large tables are written (uninitialised; every entry is
     written here), e.g. views of the renderer's own Dr.Jit arrays, so no staging copy exists. The
-    fill runs in steps of ``_CHUNK`` faces, so its temporaries stay small next to the tables.
+    face fill runs in steps of ``_CHUNK`` faces, so its temporaries stay small next to the tables.
     """
     n_faces = n_verts = 0
     for m in meshes:
@@ -77,17 +80,26 @@ def face_records(meshes, scene_id: str, alloc=_alloc_numpy):
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has non-finite vertices")
         if len(F) and (F.min() < 0 or F.max() >= len(V)):
             raise InputError(f"mesh {m.name!r} of scene {scene_id!r} has face indices outside its vertices")
+        for what, arr, cols in (("uv", m.uv if m.texture is not None else None, 2),
+                                ("vertex_colors", m.vertex_colors, 3)):
+            shape = None if arr is None else np.shape(arr)
+            if shape is not None and (len(shape) != 2 or shape[0] != len(V) or shape[1] < cols):
+                raise InputError(f"mesh {m.name!r} of scene {scene_id!r}: {what} must be [{len(V)}, {cols}] "
+                                 f"(one row per vertex), got shape {shape}")
         n_faces += len(F)
         n_verts += len(V)
-    if n_verts >= 2**32:
-        raise InputError(f"scene {scene_id!r} has {n_verts} vertices, more than one Mitsuba mesh can index")
+    if 2 * n_verts >= 2**32:
+        raise InputError(f"scene {scene_id!r} has {n_verts} vertices, more than the renderer's 32-bit "
+                         "vertex tables can index (at most 2**31 - 1)")
     verts = alloc((n_verts, 3), np.float32)
     faces = alloc((n_faces, 3), np.uint32)
-    records = alloc((n_faces, 8), np.uint32)
+    vertex_words = alloc((n_verts, 2), np.uint32)
+    face_mesh = alloc((n_faces,), np.uint32)
+    mesh_textures = np.zeros((len(meshes), 2), np.uint32)
     textures: list[tuple[int, object]] = []
     tex_at: dict[int, tuple[int, int]] = {}   # id(texture) -> (texel offset, w | h << 16)
     n_vert = n_face = n_texels = 0
-    for m in meshes:
+    for k, m in enumerate(meshes):
         V = np.asarray(m.vertices)
         F = np.asarray(m.faces)
         tex = None
@@ -100,38 +112,30 @@ def face_records(meshes, scene_id: str, alloc=_alloc_numpy):
                 textures.append((n_texels, m.texture))
                 n_texels += h * w
             tex = tex_at[key]
-        corner = _corner_words(m, tex)
+            mesh_textures[k] = tex
+        _vertex_words(m, tex, vertex_words[n_vert:n_vert + len(V)])
         for lo in range(0, len(F), _CHUNK):
             f = F[lo:lo + _CHUNK].astype(np.int64)
-            _mesh_records(corner, f, tex, records[n_face + lo:n_face + lo + len(f)])
             f += n_vert
             faces[n_face + lo:n_face + lo + len(f)] = f
+        face_mesh[n_face:n_face + len(F)] = k
         verts[n_vert:n_vert + len(V)] = V
         n_vert += len(V)
         n_face += len(F)
-    return verts, faces, records, textures, n_texels
+    return verts, faces, vertex_words, face_mesh, mesh_textures, textures, n_texels
 
 
-def _corner_words(m, tex: tuple[int, int] | None) -> np.ndarray:
-    """What a face record takes per vertex of mesh ``m``, made once per mesh: float32 uv [N, 2] of
-    a textured mesh, packed vertex colours [N] uint32, or the packed base colour (a scalar)."""
+def _vertex_words(m, tex: tuple[int, int] | None, out: np.ndarray) -> None:
+    """Write mesh ``m``'s rows of ``vertex_words`` (``out`` [N, 2] uint32): the float32 bits of its
+    UV where it is textured (``tex``), else its packed vertex colours or base colour and 0."""
     if tex is not None:
-        return np.asarray(m.uv, dtype=np.float32)
-    if m.vertex_colors is not None:
-        return _pack_rgb(np.asarray(m.vertex_colors)[:, :3])
-    return _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
-
-
-def _mesh_records(corner: np.ndarray, f: np.ndarray, tex: tuple[int, int] | None, rec: np.ndarray) -> None:
-    """Write the records ``rec`` [k, 8] of the faces ``f`` [k, 3] (int64, indices into the mesh's
-    own vertices) from the mesh's ``_corner_words``; ``tex``: (texel offset, w | h << 16) of its
-    texture, or None."""
-    if tex is not None:
-        rec[:, :6] = corner[f].reshape(-1, 6).view(np.uint32)
-        rec[:, 6], rec[:, 7] = tex
+        out[:] = np.ascontiguousarray(np.asarray(m.uv, dtype=np.float32)[:, :2]).view(np.uint32)
         return
-    rec[:, :3] = corner[f] if corner.ndim else corner
-    rec[:, 3:] = 0
+    if m.vertex_colors is not None:
+        out[:, 0] = _pack_rgb(np.asarray(m.vertex_colors)[:, :3])
+    else:
+        out[:, 0] = _pack_rgb(np.asarray(m.base_color, dtype=np.uint8))
+    out[:, 1] = 0
 
 
 def _array_texels(texture) -> np.ndarray:
@@ -154,7 +158,7 @@ class TexelAtlas:
     Each texture is decoded (a TextureImage) or copied (an array) straight into its slot: on the
     LLVM backend into the Dr.Jit array's own memory through its numpy view, elsewhere through one
     texture-sized staging buffer scattered into it (textures start on a word, see
-    ``face_records``). Decoding runs on up to ``threads`` threads (PIL and numpy release the GIL),
+    ``colour_tables``). Decoding runs on up to ``threads`` threads (PIL and numpy release the GIL),
     at most ``threads`` textures in flight, so the transient memory is a few textures, never a
     second copy of the atlas.
     """
