@@ -116,7 +116,7 @@ def run_list(args) -> int:
         out = given_path(args.write_list, "--write-list")
         for label, path in _list_inputs(spec, refs):
             refuse_overlap({"--write-list": out}, {label: path})
-        output_file(out, "--write-list")
+        output_file(out, "--write-list", create=True)
         atomic_write_text(out, "".join(f"{r.scene_id}\n" for r in refs))
         print(f"wrote {len(refs)} scene ids to {out}", file=sys.stderr)
     _print_source_notes(refs)

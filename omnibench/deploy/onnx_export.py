@@ -317,7 +317,7 @@ def check_onnx_output(onnx_path: str | Path, flag: str = "--onnx") -> Path:
     can be made; it is made by the export), refused now rather than after the minutes of an export."""
     from omnibench.fs.guard import check_writable, output_file
 
-    path = output_file(onnx_path, flag, create=False)
+    path = output_file(onnx_path, flag)
     if path.suffix != ".onnx":
         raise InputError(f"{flag} {path}: the output file must end in .onnx")
     check_writable(path.parent)

@@ -82,7 +82,7 @@ def check_eval_paths(data, out_dir, leaderboard, save_predictions, options: Mapp
     if leaderboard is not None:
         from omnibench.eval.leaderboard import check_leaderboard
 
-        check_leaderboard(output_file(leaderboard, "--leaderboard", suffixes=(".csv",), create=False))
+        check_leaderboard(output_file(leaderboard, "--leaderboard", suffixes=(".csv",)))
 
 
 def run_eval(method_names, data, out_dir, config: EvalConfig, options: Mapping[str, Any], *,

@@ -73,10 +73,11 @@ def output_folder(path: str | os.PathLike, flag: str = "--out", create: bool = T
 
 
 def output_file(path: str | os.PathLike, flag: str, suffixes: Iterable[str] | None = None,
-                create: bool = True) -> Path:
+                create: bool = False) -> Path:
     """``path`` as an output file: refused when it is a folder, its parent is a file, or (with
-    ``suffixes``) its extension is not one of them, or the path is empty. Creates the parent folder
-    when ``create`` (a check made before the work leaves the disk as it is)."""
+    ``suffixes``) its extension is not one of them, or the path is empty. The parent folder is made
+    only with ``create`` (for a write that follows at once): a check made before the work leaves the
+    disk as it is, and the writer makes the folder."""
     p = given_path(path, flag)
     if str(path).endswith(("/", os.sep)) or p.is_dir():
         raise InputError(f"{flag} {p}: is a folder; give a file path")

@@ -37,11 +37,12 @@ def return_large_blocks() -> bool:
     if _user_set_threshold():
         return False
     try:
-        mallopt = ctypes.CDLL(None).mallopt
-        gnu_get_libc_version = ctypes.CDLL(None).gnu_get_libc_version   # glibc only (musl has a no-op mallopt)
-    except (AttributeError, OSError):
+        libc = ctypes.CDLL(None)
+    except OSError:
         return False
-    del gnu_get_libc_version
+    if not (hasattr(libc, "mallopt") and hasattr(libc, "gnu_get_libc_version")):   # glibc only (musl's mallopt is a no-op)
+        return False
+    mallopt = libc.mallopt
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
     return mallopt(_M_MMAP_THRESHOLD, LARGE_BLOCK) == 1

@@ -57,6 +57,6 @@ def export_ply(scene: Scene, path: str | Path) -> dict:
     from omnibench.fs.atomic import atomic_write_bytes
     from omnibench.fs.guard import output_file
 
-    output_file(path, "--out")
+    output_file(path, "--out", create=True)
     atomic_write_bytes(path, data)
     return {"vertices": int(len(V)), "triangles": int(len(F)), "materials": len(scene.meshes), "path": str(path)}

@@ -506,8 +506,8 @@ def _regular_table(block: bytes, n: int, cols: int, dtype) -> np.ndarray | None:
     return tab
 
 
-def _float_run(block: bytes, n: int, prefix: bytes, min_cols: int, path: Path, what: str) -> np.ndarray:
-    """n lines of ``prefix x y ...`` -> [n, k] (k >= min_cols): one table when every line has the
+def _float_run(block: bytes, n: int, min_cols: int, path: Path, what: str) -> np.ndarray:
+    """n lines of ``v|vt|vn x y ...`` -> [n, k] (k >= min_cols): one table when every line has the
     first line's count, else line by line (all values when every line has as many, else the first
     ``min_cols`` of each line)."""
     k = len(block.split(b"\n", 1)[0].split()) - 1
@@ -843,7 +843,7 @@ class _Batch:
         return [(data[a:b], n, run) for (a, b), n, run in zip(self.spans, self.lines, self.runs)]
 
 
-_NUMBER_KINDS = {_K_V: (b"v", 3, "vertex"), _K_VT: (b"vt", 2, "texcoord"), _K_VN: (b"vn", 3, "normal")}
+_NUMBER_KINDS = {_K_V: (3, "vertex"), _K_VT: (2, "texcoord"), _K_VN: (3, "normal")}
 
 
 def _parse_statements(path: Path, text: _ObjText, uses: _MaterialUses,
@@ -919,12 +919,12 @@ def _parse_statements(path: Path, text: _ObjText, uses: _MaterialUses,
 def _parse_number_batch(path: Path, data: bytes, batch: _Batch) -> list[np.ndarray]:
     """A batch of ``v`` / ``vt`` / ``vn`` runs as float64 arrays in file order: one table when every
     line has the batch's count, else run by run (:func:`_float_run`; bad lines are InputErrors)."""
-    prefix, min_cols, what = _NUMBER_KINDS[batch.kind]
+    min_cols, what = _NUMBER_KINDS[batch.kind]
     if batch.form >= min_cols:
         tab = _regular_table(batch.text(data), sum(batch.lines), batch.form, np.float64)
         if tab is not None:
             return [tab]
-    return [_float_run(block, n, prefix, min_cols, path, what) for block, n, _ in batch.blocks(data)]
+    return [_float_run(block, n, min_cols, path, what) for block, n, _ in batch.blocks(data)]
 
 
 def _parse_face_batch(path: Path, data: bytes, batch: _Batch, skipped: dict[str, int]):
